@@ -1,0 +1,65 @@
+"""The robot catalog: ``names()``, ``load(name, **overrides)``, ``load_urdf(path)``.
+
+Every catalog robot ships as a URDF file (with the trackleg extension, see
+:mod:`trackleg_gym.model.urdf`) in ``robots/assets``; ``load(name)`` builds it
+from its parametric builder, and a test checks that the shipped URDF loads to
+the same model.
+"""
+
+from __future__ import annotations
+
+import inspect
+from pathlib import Path
+
+from ..model.robot import Robot
+from .catalog import BUILDERS
+
+__all__ = ["names", "load", "load_urdf", "build_spec", "asset_path", "parameter_names"]
+
+ASSETS = Path(__file__).parent / "assets"
+
+
+def names() -> list[str]:
+    """Catalog robot names."""
+    return list(BUILDERS)
+
+
+def parameter_names(name: str) -> list[str]:
+    _check(name)
+    return [p for p in inspect.signature(BUILDERS[name]).parameters]
+
+
+def _check(name: str) -> None:
+    if name not in BUILDERS:
+        raise ValueError(f"unknown robot {name!r}; catalog: {names()}")
+
+
+def build_spec(name: str, **overrides):
+    """(RobotSpec, default body coordinates) of a catalog robot."""
+    _check(name)
+    allowed = parameter_names(name)
+    bad = [k for k in overrides if k not in allowed]
+    if bad:
+        raise ValueError(f"robot {name!r}: unknown parameter(s) {bad}; accepted: {allowed}")
+    return BUILDERS[name](**overrides)
+
+
+def load(name: str, **overrides) -> Robot:
+    """Build a catalog robot; keyword arguments override its parameters
+    (``robots.parameter_names(name)`` lists them; ``track_model="consistent"``
+    selects the energy-consistent track variant)."""
+    spec, q0 = build_spec(name, **overrides)
+    return Robot(spec, q0)
+
+
+def asset_path(name: str) -> Path:
+    """Path of the shipped URDF of a catalog robot."""
+    _check(name)
+    return ASSETS / f"{name}.urdf"
+
+
+def load_urdf(path, track_model: str | None = None) -> Robot:
+    """Load a robot from a URDF file with the trackleg extension."""
+    from ..model.urdf import load_urdf as _load
+
+    return _load(path, track_model=track_model)

@@ -1,0 +1,255 @@
+"""Builders of the catalog robots (numbers of ``shared/design/robots-and-tasks.md``).
+
+Each builder takes the robot's named parameters as keyword arguments and returns
+``(RobotSpec, default_q)``: the spec and the body coordinates of a rest pose in
+the default contact mode (contact coordinates and heights are completed by
+projection onto the constraints).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+from ..model.spec import EllipseShape, Joint, Link, Rod, RobotSpec, Wheel
+from ..terrain import ramp, step
+
+__all__ = ["BUILDERS", "DEFAULTS"]
+
+_FLAT = ((-1.0, 0.0), (1.0, 0.0))
+
+
+def _disc(m: float, r: float) -> float:
+    return 0.5 * m * r * r
+
+
+def _rod(m: float, L: float) -> float:
+    return m * L * L / 12.0
+
+
+def _ell(m: float, a: float, b: float) -> float:
+    return m * (a * a + b * b) / 4.0
+
+
+def _b(a: float, e: float) -> float:
+    if not (0.0 <= e < 1.0):
+        raise ValueError(f"eccentricity {e!r} is not accepted: need 0 <= e < 1")
+    return a * math.sqrt(1.0 - e * e)
+
+
+def wheel_ramp(wheel_radius=0.25, wheel_mass=1.0, ramp_angle_deg=20.0, torque_limit=5.0,
+               start_arc=0.5, track_model="paper"):
+    r = wheel_radius
+    terr = ramp(ramp_angle_deg).points
+    a = math.radians(ramp_angle_deg)
+    p = (start_arc * math.cos(a), start_arc * math.sin(a))
+    c = (p[0] - r * math.sin(a), p[1] + r * math.cos(a))
+    spec = RobotSpec(
+        name="wheel_ramp",
+        links=(Link("wheel", wheel_mass, _disc(wheel_mass, r)),),
+        wheels=(Wheel("wheel", "wheel", r),),
+        base="wheel",
+        base_torque_limit=torque_limit,
+        terrain=terr,
+        default_mode=(("wheel", "seg1"),),
+        parameters=tuple(dict(wheel_radius=r, wheel_mass=wheel_mass, ramp_angle_deg=ramp_angle_deg,
+                              torque_limit=torque_limit, start_arc=start_arc).items()),
+    )
+    return spec, {"x": c[0], "y": c[1]}
+
+
+def rolling_ellipse(semi_major=0.5, eccentricity=0.7, mass=1.0, torque_limit=5.0, track_model="paper"):
+    a, b = semi_major, _b(semi_major, eccentricity)
+    spec = RobotSpec(
+        name="rolling_ellipse",
+        links=(Link("ellipse", mass, _ell(mass, a, b)),),
+        ellipses=(EllipseShape("ellipse", "ellipse", a, b),),
+        base="ellipse",
+        base_torque_limit=torque_limit,
+        terrain=_FLAT,
+        default_mode=(("ellipse", "seg0"),),
+        parameters=tuple(dict(semi_major=a, eccentricity=eccentricity, mass=mass,
+                              torque_limit=torque_limit).items()),
+    )
+    return spec, {"y": b}
+
+
+def _tracked_ellipse_parts(a, b, mass, track_inertia, drive_limit):
+    link = Link("ellipse", mass, _ell(mass, a, b))
+    shape = EllipseShape("ellipse", "ellipse", a, b, tracked=True, track_inertia=track_inertia,
+                         drive_limit=drive_limit)
+    return link, shape
+
+
+def tracked_ellipse(semi_major=0.5, eccentricity=0.7, mass=1.0, track_inertia=0.2, drive_limit=10.0,
+                    track_model="paper"):
+    a, b = semi_major, _b(semi_major, eccentricity)
+    link, shape = _tracked_ellipse_parts(a, b, mass, track_inertia, drive_limit)
+    spec = RobotSpec(
+        name="tracked_ellipse",
+        links=(link,),
+        ellipses=(shape,),
+        base="ellipse",
+        track_model=track_model,
+        terrain=_FLAT,
+        default_mode=(("ellipse", "seg0"),),
+        parameters=tuple(dict(semi_major=a, eccentricity=eccentricity, mass=mass,
+                              track_inertia=track_inertia, drive_limit=drive_limit).items()),
+    )
+    return spec, {"y": b}
+
+
+def tracked_double_pendulum(semi_major=0.5, eccentricity=0.7, mass=1.0, track_inertia=0.2,
+                            drive_limit=10.0, rod_length=0.5, rod_mass=0.5, track_model="paper"):
+    a, b = semi_major, _b(semi_major, eccentricity)
+    link, shape = _tracked_ellipse_parts(a, b, mass, track_inertia, drive_limit)
+    L, m = rod_length, rod_mass
+    rods = (Link("rod1", m, _rod(m, L), (L / 2, 0.0)), Link("rod2", m, _rod(m, L), (L / 2, 0.0)))
+    spec = RobotSpec(
+        name="tracked_double_pendulum",
+        links=(link,) + rods,
+        joints=(
+            Joint("pivot1", "ellipse", "rod1", (0.0, 0.0), math.pi / 2),
+            Joint("pivot2", "rod1", "rod2", (L, 0.0), 0.0),
+        ),
+        ellipses=(shape,),
+        rods=(Rod("rod1", (0.0, 0.0), (L, 0.0)), Rod("rod2", (0.0, 0.0), (L, 0.0))),
+        base="ellipse",
+        track_model=track_model,
+        terrain=_FLAT,
+        default_mode=(("ellipse", "seg0"),),
+        parameters=tuple(dict(semi_major=a, eccentricity=eccentricity, mass=mass,
+                              track_inertia=track_inertia, drive_limit=drive_limit,
+                              rod_length=L, rod_mass=m).items()),
+    )
+    return spec, {"y": b}
+
+
+def tracked_bicycle(base_length=2.0, base_mass=1.0, leg_length=1.4, leg_mass=0.5, semi_major=0.75,
+                    eccentricity=0.9, ellipse_mass=1.0, track_inertia=0.2, hip_limit=30.0,
+                    ellipse_joint_limit=10.0, drive_limit=10.0, splay_deg=60.0, track_model="paper"):
+    a, b = semi_major, _b(semi_major, eccentricity)
+    Lb, Ll = base_length, leg_length
+    links = [Link("base", base_mass, _rod(base_mass, Lb))]
+    joints, ellipses, rods = [], [], [Rod("base", (-Lb / 2, 0.0), (Lb / 2, 0.0))]
+    q0 = {}
+    sp = math.radians(splay_deg)
+    for side, hx, sgn in (("rear", -Lb / 2, -1.0), ("front", Lb / 2, 1.0)):
+        links.append(Link(f"{side}_leg", leg_mass, _rod(leg_mass, Ll), (Ll / 2, 0.0)))
+        links.append(Link(f"{side}_ellipse", ellipse_mass, _ell(ellipse_mass, a, b)))
+        joints.append(Joint(f"{side}_hip", "base", f"{side}_leg", (hx, 0.0), -math.pi / 2,
+                            actuated=True, effort_limit=hip_limit))
+        joints.append(Joint(f"{side}_ellipse_joint", f"{side}_leg", f"{side}_ellipse", (Ll, 0.0),
+                            math.pi / 2, actuated=True, effort_limit=ellipse_joint_limit))
+        ellipses.append(EllipseShape(side, f"{side}_ellipse", a, b, tracked=True,
+                                     track_inertia=track_inertia, drive_limit=drive_limit))
+        rods.append(Rod(f"{side}_leg", (0.0, 0.0), (Ll, 0.0)))
+        q0[f"{side}_hip"] = sgn * sp
+        q0[f"{side}_ellipse_joint"] = -sgn * sp
+    q0["y"] = b + Ll * math.cos(sp)
+    spec = RobotSpec(
+        name="tracked_bicycle",
+        links=tuple(links),
+        joints=tuple(joints),
+        ellipses=tuple(ellipses),
+        rods=tuple(rods),
+        base="base",
+        track_model=track_model,
+        terrain=_FLAT,
+        default_mode=(("rear", "seg0"), ("front", "seg0")),
+        parameters=tuple(dict(base_length=Lb, base_mass=base_mass, leg_length=Ll, leg_mass=leg_mass,
+                              semi_major=a, eccentricity=eccentricity, ellipse_mass=ellipse_mass,
+                              track_inertia=track_inertia, hip_limit=hip_limit,
+                              ellipse_joint_limit=ellipse_joint_limit, drive_limit=drive_limit,
+                              splay_deg=splay_deg).items()),
+    )
+    return spec, q0
+
+
+def wheeled_bicycle(base_length=1.5, base_mass=1.0, leg_length=0.8, leg_mass=0.5, wheel_radius=0.3,
+                    wheel_mass=0.5, hip_limit=30.0, axle_limit=10.0, ramp_x=4.0, ramp_angle_deg=15.0,
+                    track_model="paper"):
+    Lb, Ll, r = base_length, leg_length, wheel_radius
+    links = [Link("base", base_mass, _rod(base_mass, Lb))]
+    joints, wheels, rods = [], [], [Rod("base", (-Lb / 2, 0.0), (Lb / 2, 0.0))]
+    for side, hx in (("rear", -Lb / 2), ("front", Lb / 2)):
+        links.append(Link(f"{side}_leg", leg_mass, _rod(leg_mass, Ll), (Ll / 2, 0.0)))
+        links.append(Link(f"{side}_wheel", wheel_mass, _disc(wheel_mass, r)))
+        joints.append(Joint(f"{side}_hip", "base", f"{side}_leg", (hx, 0.0), -math.pi / 2,
+                            actuated=True, effort_limit=hip_limit))
+        joints.append(Joint(f"{side}_axle", f"{side}_leg", f"{side}_wheel", (Ll, 0.0), 0.0,
+                            actuated=True, effort_limit=axle_limit))
+        wheels.append(Wheel(side, f"{side}_wheel", r))
+        rods.append(Rod(f"{side}_leg", (0.0, 0.0), (Ll, 0.0)))
+    spec = RobotSpec(
+        name="wheeled_bicycle",
+        links=tuple(links),
+        joints=tuple(joints),
+        wheels=tuple(wheels),
+        rods=tuple(rods),
+        base="base",
+        terrain=ramp(ramp_angle_deg, foot_x=ramp_x).points,
+        default_mode=(("rear", "seg0"), ("front", "seg0")),
+        parameters=tuple(dict(base_length=Lb, base_mass=base_mass, leg_length=Ll, leg_mass=leg_mass,
+                              wheel_radius=r, wheel_mass=wheel_mass, hip_limit=hip_limit,
+                              axle_limit=axle_limit, ramp_x=ramp_x,
+                              ramp_angle_deg=ramp_angle_deg).items()),
+    )
+    return spec, {"y": r + Ll}
+
+
+def articulated_ugv(base_length=1.0, base_mass=1.0, thigh_length=0.6, thigh_mass=0.3,
+                    shank_length=0.6, shank_mass=0.3, wheel_radius=0.2, wheel_mass=0.5,
+                    joint_limit=30.0, axle_limit=10.0, step_x=2.0, step_height=0.3,
+                    hip_deg=45.0, track_model="paper"):
+    Lb, Lt, Ls, r = base_length, thigh_length, shank_length, wheel_radius
+    links = [
+        Link("base", base_mass, _rod(base_mass, Lb)),
+        Link("BW1_wheel", wheel_mass, _disc(wheel_mass, r)),
+        Link("thigh", thigh_mass, _rod(thigh_mass, Lt), (Lt / 2, 0.0)),
+        Link("FW1_wheel", wheel_mass, _disc(wheel_mass, r)),
+        Link("shank", shank_mass, _rod(shank_mass, Ls), (Ls / 2, 0.0)),
+        Link("FW2_wheel", wheel_mass, _disc(wheel_mass, r)),
+    ]
+    joints = (
+        Joint("BW1_axle", "base", "BW1_wheel", (-Lb / 2, 0.0), 0.0, True, axle_limit),
+        Joint("hip", "base", "thigh", (Lb / 2, 0.0), 0.0, True, joint_limit),
+        Joint("FW1_axle", "thigh", "FW1_wheel", (Lt, 0.0), 0.0, True, axle_limit),
+        Joint("knee", "thigh", "shank", (Lt, 0.0), 0.0, True, joint_limit),
+        Joint("FW2_axle", "shank", "FW2_wheel", (Ls, 0.0), 0.0, True, axle_limit),
+    )
+    wheels = (Wheel("BW1", "BW1_wheel", r), Wheel("FW1", "FW1_wheel", r), Wheel("FW2", "FW2_wheel", r))
+    rods = (Rod("base", (-Lb / 2, 0.0), (Lb / 2, 0.0)), Rod("thigh", (0.0, 0.0), (Lt, 0.0)),
+            Rod("shank", (0.0, 0.0), (Ls, 0.0)))
+    h = math.radians(hip_deg)
+    knee_y = Lt * math.sin(h)
+    shank_abs = -math.asin(min(1.0, knee_y / Ls))
+    spec = RobotSpec(
+        name="articulated_ugv",
+        links=tuple(links),
+        joints=joints,
+        wheels=wheels,
+        rods=rods,
+        base="base",
+        terrain=step(step_height, step_x).points,
+        default_mode=(("BW1", "seg0"), ("FW2", "seg0")),
+        parameters=tuple(dict(base_length=Lb, base_mass=base_mass, thigh_length=Lt,
+                              thigh_mass=thigh_mass, shank_length=Ls, shank_mass=shank_mass,
+                              wheel_radius=r, wheel_mass=wheel_mass, joint_limit=joint_limit,
+                              axle_limit=axle_limit, step_x=step_x, step_height=step_height,
+                              hip_deg=hip_deg).items()),
+    )
+    return spec, {"y": r, "hip": h, "knee": shank_abs - h}
+
+
+BUILDERS: dict[str, Callable] = {
+    "wheel_ramp": wheel_ramp,
+    "rolling_ellipse": rolling_ellipse,
+    "tracked_ellipse": tracked_ellipse,
+    "tracked_double_pendulum": tracked_double_pendulum,
+    "tracked_bicycle": tracked_bicycle,
+    "wheeled_bicycle": wheeled_bicycle,
+    "articulated_ugv": articulated_ugv,
+}
+
+DEFAULTS = {name: None for name in BUILDERS}
