@@ -494,7 +494,7 @@ class Dynamics:
         q = self._check("q", q, self.robot.nq)
         v = self._check("v", v, self.robot.nq)
         M, h, A, b = self._f_eom(q, v)
-        return (np.asarray(M), np.asarray(h).ravel(), self.robot.B, np.asarray(A).reshape(self.nc, -1), np.asarray(b).ravel())
+        return (np.asarray(M), np.asarray(h).ravel(), self.robot.B, np.asarray(A).reshape(self.nc, self.robot.nq), np.asarray(b).ravel())
 
     def kkt(self, q, v, u):
         """Solve the KKT system; returns (qdd, lam)."""
@@ -524,7 +524,7 @@ class Dynamics:
         return np.asarray(self._f_phi(np.asarray(q, float))[0]).ravel()
 
     def A(self, q) -> np.ndarray:
-        return np.asarray(self._f_A(np.asarray(q, float))).reshape(self.nc, -1)
+        return np.asarray(self._f_A(np.asarray(q, float))).reshape(self.nc, self.robot.nq)
 
     def contact_forces(self, q, lam) -> dict[str, tuple[float, float]]:
         """Contact force on each active contact as (tangential, normal), N,
