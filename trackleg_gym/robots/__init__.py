@@ -1,9 +1,10 @@
 """The robot catalog: ``names()``, ``load(name, **overrides)``, ``load_urdf(path)``.
 
 Every catalog robot ships as a URDF file (with the trackleg extension, see
-:mod:`trackleg_gym.model.urdf`) in ``robots/assets``; ``load(name)`` builds it
-from its parametric builder, and a test checks that the shipped URDF loads to
-the same model.
+:mod:`trackleg_gym.model.urdf` and ``docs/urdf.md``) in ``robots/assets``;
+``load(name)`` reads it, ``load(name, **overrides)`` rebuilds it from its
+parametric builder (``robots/catalog.py``), and a test checks that the shipped
+files equal the builders' output (regenerate with ``scripts/gen_urdf_assets.py``).
 """
 
 from __future__ import annotations
@@ -48,6 +49,8 @@ def load(name: str, **overrides) -> Robot:
     """Build a catalog robot; keyword arguments override its parameters
     (``robots.parameter_names(name)`` lists them; ``track_model="consistent"``
     selects the energy-consistent track variant)."""
+    if not overrides:  # the shipped URDF file is the catalog robot
+        return load_urdf(asset_path(name))
     spec, q0 = build_spec(name, **overrides)
     return Robot(spec, q0)
 
