@@ -1,0 +1,204 @@
+"""Compiled evaluation of a flat ``y = f(x)`` CasADi function, single or batched.
+
+Backends:
+
+``"c"``
+    CasADi generates C for the function; gcc compiles it once into a shared
+    library with a batch driver (OpenMP over rows), cached on disk under
+    ``$TRACKLEG_CACHE_DIR`` (default ``$XDG_CACHE_HOME/trackleg_gym/sim`` or
+    ``~/.cache/trackleg_gym/sim``) and keyed by a hash of everything the code
+    depends on; it is called through :mod:`ctypes` with preallocated buffers
+    (a few microseconds of overhead per call).
+``"casadi"``
+    the :class:`casadi.Function` itself (no compiler needed; slower per call);
+    the batch uses ``Function.map``.
+
+``"auto"`` picks ``"c"`` when a C compiler is found and compiling succeeds,
+else ``"casadi"``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+from pathlib import Path
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["CompiledFunction", "cache_dir", "compile_function", "BACKENDS"]
+
+BACKENDS = ("auto", "c", "casadi")
+_LOCK = threading.Lock()
+_DRIVER = r"""
+/* ---- trackleg batch driver ---- */
+#define TL_NX {nx}
+#define TL_NY {ny}
+#define TL_SZ_ARG {sz_arg}
+#define TL_SZ_RES {sz_res}
+#define TL_SZ_IW {sz_iw}
+#define TL_SZ_W {sz_w}
+CASADI_SYMBOL_EXPORT int tl_dims(long long* d) {{ d[0] = TL_NX; d[1] = TL_NY; return 0; }}
+CASADI_SYMBOL_EXPORT int tl_eval(const double* x, double* y) {{
+  const casadi_real* arg[TL_SZ_ARG + 1]; casadi_real* res[TL_SZ_RES + 1];
+  casadi_int iw[TL_SZ_IW + 1]; casadi_real w[TL_SZ_W + 1];
+  arg[0] = x; res[0] = y;
+  return {name}(arg, res, iw, w, 0);
+}}
+CASADI_SYMBOL_EXPORT int tl_batch(long long n, const double* X, double* Y, int nthreads) {{
+  int fail = 0;
+  long long i;
+#pragma omp parallel for num_threads(nthreads) schedule(static) reduction(|:fail) if(n >= 16 && nthreads > 1)
+  for (i = 0; i < n; ++i) {{
+    const casadi_real* arg[TL_SZ_ARG + 1]; casadi_real* res[TL_SZ_RES + 1];
+    casadi_int iw[TL_SZ_IW + 1]; casadi_real w[TL_SZ_W + 1];
+    arg[0] = X + i * TL_NX; res[0] = Y + i * TL_NY;
+    fail |= {name}(arg, res, iw, w, 0);
+  }}
+  return fail;
+}}
+"""
+
+
+def cache_dir() -> Path:
+    """Directory of the compiled step libraries."""
+    env = os.environ.get("TRACKLEG_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "trackleg_gym" / "sim"
+
+
+def _compiler() -> str | None:
+    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+def _default_threads() -> int:
+    return max(1, min(os.cpu_count() or 1, 8))
+
+
+class CompiledFunction:
+    """``y = f(x)`` on flat float64 vectors, single (:meth:`__call__`) or
+    batched over rows (:meth:`batch`).
+
+    Attributes:
+        nx, ny: input and output lengths.
+        backend: ``"c"`` or ``"casadi"``.
+    """
+
+    def __init__(self, nx: int, ny: int, backend: str, lib=None, fun: ca.Function | None = None,
+                 path: Path | None = None):
+        self.nx, self.ny, self.backend = nx, ny, backend
+        self.path = path
+        self._fun = fun
+        self._lib = lib
+        self._x = np.zeros(nx)
+        self._maps: dict[int, ca.Function] = {}
+        self.threads = _default_threads()
+        if lib is not None:
+            self._eval = lib.tl_eval
+            self._eval.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+            self._eval.restype = ctypes.c_int
+            self._batch = lib.tl_batch
+            self._batch.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+            self._batch.restype = ctypes.c_int
+            self._xp = self._x.ctypes.data
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Evaluate at one input vector (float64, length nx); returns a new array."""
+        if self._lib is not None:
+            x = np.ascontiguousarray(x, dtype=float)
+            y = np.empty(self.ny)
+            self._eval(x.ctypes.data, y.ctypes.data)
+            return y
+        return np.asarray(self._fun(x)).ravel()
+
+    def batch(self, X: np.ndarray) -> np.ndarray:
+        """Evaluate at the rows of ``X`` (N, nx); returns (N, ny)."""
+        X = np.ascontiguousarray(X, dtype=float)
+        N = X.shape[0]
+        if self._lib is not None:
+            Y = np.empty((N, self.ny))
+            if N:
+                self._batch(N, X.ctypes.data, Y.ctypes.data, self.threads)
+            return Y
+        if N == 0:
+            return np.empty((0, self.ny))
+        if N not in self._maps:
+            self._maps[N] = self._fun.map(N, "thread", self.threads) if N > 1 else self._fun
+        return np.asarray(self._maps[N](X.T)).reshape(self.ny, N).T.copy()
+
+
+def _load(path: Path, nx: int, ny: int) -> CompiledFunction:
+    lib = ctypes.CDLL(str(path))
+    dims = (ctypes.c_longlong * 2)()
+    lib.tl_dims(dims)
+    if (dims[0], dims[1]) != (nx, ny):
+        raise RuntimeError(f"{path}: dimensions {tuple(dims)} != expected {(nx, ny)}")
+    return CompiledFunction(nx, ny, "c", lib=lib, path=path)
+
+
+def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: int,
+                     backend: str = "auto") -> CompiledFunction:
+    """A compiled ``y = f(x)``.
+
+    Args:
+        key: a string that determines the function completely (hashed into
+            the cache file name; the C source is generated only on a miss).
+        build: returns the :class:`casadi.Function` (one input, one output).
+        nx, ny: input and output lengths.
+        backend: ``"auto"``, ``"c"`` or ``"casadi"``.
+
+    Raises:
+        ValueError: unknown backend.
+        RuntimeError: ``backend="c"`` and compiling failed.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend {backend!r} is not accepted; use one of {BACKENDS}")
+    if backend == "casadi":
+        return CompiledFunction(nx, ny, "casadi", fun=build())
+    cc = _compiler()
+    if cc is None:
+        if backend == "c":
+            raise RuntimeError("backend 'c' needs a C compiler (gcc or $CC); none found")
+        return CompiledFunction(nx, ny, "casadi", fun=build())
+    h = hashlib.sha256((key + "|" + ca.__version__ + "|" + cc).encode()).hexdigest()[:24]
+    d = cache_dir()
+    so = d / f"tl_{h}.so"
+    with _LOCK:
+        if so.exists():
+            try:
+                return _load(so, nx, ny)
+            except (OSError, RuntimeError):
+                pass
+        fun = build()
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=d) as tmp:
+                src = Path(tmp) / "tl_step.c"
+                cwd = os.getcwd()
+                os.chdir(tmp)
+                try:
+                    fun.generate("tl_step.c", {"with_header": False})
+                finally:
+                    os.chdir(cwd)
+                with open(src, "a") as fh:
+                    fh.write(_DRIVER.format(nx=nx, ny=ny, sz_arg=fun.sz_arg(), sz_res=fun.sz_res(),
+                                            sz_iw=fun.sz_iw(), sz_w=fun.sz_w(), name=fun.name()))
+                out = Path(tmp) / "tl_step.so"
+                cmd = [cc, "-O2", "-fPIC", "-shared", "-fopenmp", str(src), "-o", str(out), "-lm"]
+                p = subprocess.run(cmd, capture_output=True, text=True)
+                if p.returncode != 0:
+                    raise RuntimeError(f"compiling the step failed: {' '.join(cmd)}\n{p.stderr[-2000:]}")
+                os.replace(out, so)  # atomic: concurrent processes see a whole file
+            return _load(so, nx, ny)
+        except (OSError, RuntimeError):
+            if backend == "c":
+                raise
+            return CompiledFunction(nx, ny, "casadi", fun=fun)

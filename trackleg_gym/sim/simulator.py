@@ -1,0 +1,702 @@
+"""The analytic simulator: compiled constrained dynamics through contact changes.
+
+:class:`Simulator` advances a :class:`SimState` by one control period ``dt``
+under a zero-order-hold input (``step``), or many states at once
+(``step_batch``). It integrates the model's own equations (paper eq. 1-3, no
+physics engine): RK4 sub-steps with a KKT solve per stage, then a projection
+onto the closed-form position constraints and onto ``A(q) v = 0``, all in one
+compiled call per contact mode (:mod:`trackleg_gym.sim.integrator`). Contact
+events (:mod:`trackleg_gym.sim.events`) are located in time by root finding on
+re-integrated sub-steps and handled by a mode switch (with a plastic impact on
+touch-down).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import weakref
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..model.robot import Dynamics, Mode, Robot
+from ..terrain import Terrain
+from . import compiled as _compiled
+from . import events as _events
+from .events import ContactEvent
+from .integrator import StepLayout, build_step_function
+
+__all__ = [
+    "Simulator",
+    "SimState",
+    "StepInfo",
+    "BatchStepInfo",
+    "project_state",
+    "impact",
+    "MAX_SUBSTEP",
+]
+
+MAX_SUBSTEP = 0.005
+"""Longest RK4 sub-step (s) when ``substeps`` is not given."""
+
+_MAX_EVENTS_PER_STEP = 32
+_RES_TOL = 1e-8  # max |phi| after projection before it counts as a failure
+_STATE_TOL = 1e-8  # initial_state: accepted |phi| (m, rad) and |A v|
+_PENETRATION_TOL = 1e-6  # initial_state: accepted penetration (m)
+
+
+# ---------------------------------------------------------------- records
+@dataclass(frozen=True)
+class SimState:
+    """A simulator state.
+
+    Attributes:
+        t: time (s).
+        q: coordinates (nq,), ordered as ``robot.coordinates``.
+        v: their rates (nq,).
+        mode: the contact mode (:class:`~trackleg_gym.model.Mode`).
+    """
+
+    t: float
+    q: np.ndarray
+    v: np.ndarray
+    mode: Mode
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """What happened during one control step.
+
+    Attributes:
+        contact_forces: ``{contact: (tangential, normal)}`` (N) for the
+            contacts active at the end of the step, at the end state under the
+            step's input, in the contact frame (tangent along the terrain
+            feature, normal out of it; normal > 0 is compressive).
+        events: contact changes during the step, in time order.
+        failure: None, or why the step stopped (the returned state is then
+            the last good one).
+        cone_ratio: with a friction coefficient, ``|tangential| / normal`` per
+            active contact; else None.
+        cone_violated: contacts whose ratio exceeds the friction coefficient.
+    """
+
+    contact_forces: dict[str, tuple[float, float]]
+    events: list[ContactEvent] = field(default_factory=list)
+    failure: str | None = None
+    cone_ratio: dict[str, float] | None = None
+    cone_violated: tuple[str, ...] = ()
+
+
+class BatchStepInfo(Sequence):
+    """Per-state step information of :meth:`Simulator.step_batch`, as arrays
+    (cheap) and, by indexing, as :class:`StepInfo` records.
+
+    Attributes:
+        contacts: contact names (``robot.contacts``).
+        contact_forces: (N, n_contacts, 2) tangential and normal force (N), 0
+            for contacts not in touch.
+        in_contact: (N, n_contacts) bool.
+        cone_ratio: (N, n_contacts) ``|tangential| / normal`` (NaN where not
+            in touch), or None without friction coefficient.
+        cone_violated: (N, n_contacts) bool, or None.
+        events: per state, the list of :class:`ContactEvent` (mostly empty).
+        failure: per state, None or the failure message.
+    """
+
+    def __init__(self, contacts, contact_forces, in_contact, cone_ratio, cone_violated, events, failure):
+        self.contacts = list(contacts)
+        self.contact_forces = contact_forces
+        self.in_contact = in_contact
+        self.cone_ratio = cone_ratio
+        self.cone_violated = cone_violated
+        self.events = events
+        self.failure = failure
+
+    def __len__(self) -> int:
+        return len(self.failure)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        cf = {c: (float(self.contact_forces[i, k, 0]), float(self.contact_forces[i, k, 1]))
+              for k, c in enumerate(self.contacts) if self.in_contact[i, k]}
+        ratio = None
+        viol: tuple[str, ...] = ()
+        if self.cone_ratio is not None:
+            ratio = {c: float(self.cone_ratio[i, k]) for k, c in enumerate(self.contacts) if self.in_contact[i, k]}
+            viol = tuple(c for k, c in enumerate(self.contacts) if self.cone_violated[i, k])
+        return StepInfo(cf, list(self.events[i]), self.failure[i], ratio, viol)
+
+
+# ------------------------------------------------------------ mode steps
+_CODE_HASH: str | None = None
+
+
+def _code_hash() -> str:
+    """Hash of the source files the compiled step depends on."""
+    global _CODE_HASH
+    if _CODE_HASH is None:
+        root = Path(__file__).resolve().parent.parent
+        h = hashlib.sha256()
+        for rel in ("sim/integrator.py", "sim/events.py", "sim/compiled.py", "model/robot.py",
+                    "model/spec.py", "geometry.py", "terrain.py"):
+            p = root / rel
+            if p.exists():
+                h.update(p.read_bytes())
+        _CODE_HASH = h.hexdigest()
+    return _CODE_HASH
+
+
+class _ModeStep:
+    """The compiled step of one (robot, terrain, mode, substeps)."""
+
+    def __init__(self, robot: Robot, terrain: Terrain, mode: Mode, substeps: int, backend: str):
+        self.dyn: Dynamics = robot.dynamics(mode, terrain)
+        self.mode = self.dyn.mode
+        self.events = _events.build_event_set(self.dyn)
+        self.specs = self.events.specs
+        self.tol = self.events.tolerances
+        self.active = list(self.events.active)
+        self.substeps = substeps
+        box: dict[str, Any] = {}
+
+        def build():
+            fun, lay = build_step_function(self.dyn, substeps, self.events)
+            box["lay"] = lay
+            return fun
+
+        lay = StepLayout(robot.nq, robot.nu, self.dyn.nc, self.events.n_forces, self.events.n_events, substeps)
+        self.layout = lay
+        key = "|".join([_code_hash(), repr(robot.spec), str(self.mode), repr(terrain.points), str(substeps)])
+        self.fn = _compiled.compile_function(key, build, lay.nx, lay.ny, backend)
+        if "lay" in box and box["lay"] != lay:  # internal invariant
+            raise RuntimeError(f"step layout mismatch {box['lay']} != {lay}")
+        n = robot.nq
+        self.sl_q = slice(0, n)
+        self.sl_v = slice(n, 2 * n)
+        self.i_res = lay.off_res
+        self.sl_f = slice(lay.off_forces, lay.off_events)
+        self.sl_e = slice(lay.off_events, lay.ny)
+        self.contact_index = [robot.contacts.index(c) for c in self.active]
+
+
+_STEP_CACHE: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
+
+
+def _mode_step(robot: Robot, terrain: Terrain, mode: Mode, substeps: int, backend: str) -> _ModeStep:
+    d = _STEP_CACHE.setdefault(robot, {})
+    key = (terrain, mode, substeps, backend)
+    ms = d.get(key)
+    if ms is None:
+        ms = d[key] = _ModeStep(robot, terrain, mode, substeps, backend)
+    return ms
+
+
+# ---------------------------------------------------------- state helpers
+def impact(dyn: Dynamics, q: np.ndarray, v_minus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Plastic impact into ``dyn``'s mode: ``[[M, -A^T], [A, 0]] [v+; Lambda]
+    = [M v-; 0]`` (the M-weighted projection of ``v-`` onto ``A v = 0``; M is
+    singular in the massless wheel contact coordinates, the KKT matrix is not).
+
+    Returns:
+        (v+, Lambda) with Lambda the constraint impulses (N s, per row of A).
+
+    Raises:
+        numpy.linalg.LinAlgError: singular KKT matrix.
+    """
+    M, _, _, A, _ = dyn.matrices(q, v_minus)
+    n, m = M.shape[0], A.shape[0]
+    if m == 0:
+        return np.array(v_minus, float), np.zeros(0)
+    K = np.zeros((n + m, n + m))
+    K[:n, :n] = M
+    K[:n, n:] = -A.T
+    K[n:, :n] = A
+    sol = np.linalg.solve(K, np.concatenate([M @ v_minus, np.zeros(m)]))
+    return sol[:n], sol[n:]
+
+
+def _wrap_like(robot: Robot, q_new: np.ndarray, q_old: np.ndarray) -> np.ndarray:
+    """Keep each wheel's contact angle within pi of its previous value."""
+    for w in robot.wheels:
+        i = robot.index(f"phi_{w.name}")
+        q_new[i] += 2 * math.pi * round((q_old[i] - q_new[i]) / (2 * math.pi))
+    return q_new
+
+
+def _enter_mode(robot: Robot, terrain: Terrain, mode: Mode, q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray, Dynamics]:
+    """Contact coordinates, position projection and plastic impact into ``mode``."""
+    dyn = robot.dynamics(mode, terrain)
+    q1 = _wrap_like(robot, dyn.init_contact_coordinates(q), np.asarray(q, float))
+    q1, _ = dyn.project(q1, np.zeros(robot.nq))
+    v1, lam = impact(dyn, q1, np.asarray(v, float))
+    return q1, v1, lam, dyn
+
+
+def project_state(robot: Robot, q, v, mode=None, terrain: Terrain | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Project a near-consistent state onto a contact mode's constraints.
+
+    Sets the wheel contact coordinates from the wheel poses, moves ``q`` onto
+    ``phi(q) = 0`` (minimum-norm Gauss-Newton) and ``v`` onto ``A(q) v = 0``
+    (M-weighted, i.e. the plastic-impact velocity).
+
+    Args:
+        robot: the robot.
+        q, v: coordinates and rates (nq,).
+        mode: contact mode (anything ``robot.mode`` accepts; None = default).
+        terrain: terrain (None = the robot's).
+
+    Returns:
+        (q, v) consistent with the mode.
+
+    Raises:
+        ValueError: bad shapes, non-finite values, unknown mode, or a state too
+            far from the constraints to project.
+    """
+    terrain = terrain or robot.terrain
+    m = robot.mode(mode, terrain)
+    q = _vector("q", q, robot.nq)
+    v = _vector("v", v, robot.nq)
+    try:
+        q1, v1, _, _ = _enter_mode(robot, terrain, m, q, v)
+    except np.linalg.LinAlgError as e:
+        raise ValueError(f"cannot project onto mode {m}: singular constraint matrix ({e})") from None
+    return q1, v1
+
+
+def _vector(name: str, x, size: int) -> np.ndarray:
+    try:
+        a = np.array(x, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {x!r} is not a numeric vector of length {size}") from None
+    if a.shape != (size,):
+        raise ValueError(f"{name} has shape {a.shape}; expected ({size},)")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} = {a} is not finite")
+    return a
+
+
+# ---------------------------------------------------------------- simulator
+class Simulator:
+    """Steps a robot's constrained dynamics by control periods.
+
+    Args:
+        robot: the robot (``robots.load(...)``).
+        terrain: terrain (None = the robot's own).
+        dt: control period (s), > 0; the input is held over it.
+        substeps: RK4 sub-steps per control period (None: the fewest with a
+            sub-step of at most :data:`MAX_SUBSTEP`).
+        friction: Coulomb friction coefficient for the cone check (None: the
+            paper's unbounded no-slip friction, no check). The contacts stay
+            no-slip either way; a violated cone is reported, not simulated.
+        backend: ``"auto"``, ``"c"`` (generated C, compiled and cached) or
+            ``"casadi"`` (see :mod:`trackleg_gym.sim.compiled`).
+
+    Raises:
+        ValueError: ``dt`` not a positive finite number, ``substeps`` < 1,
+            negative friction, unknown backend.
+    """
+
+    def __init__(self, robot: Robot, terrain: Terrain | None = None, dt: float = 0.02,
+                 substeps: int | None = None, friction: float | None = None, backend: str = "auto"):
+        if not isinstance(robot, Robot):
+            raise ValueError(f"robot {robot!r} is not a trackleg_gym Robot (use robots.load(name))")
+        try:
+            dt = float(dt)
+        except (TypeError, ValueError):
+            raise ValueError(f"dt = {dt!r} is not accepted: need a number > 0 (s)") from None
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt = {dt!r} is not accepted: need a finite number > 0 (s)")
+        if substeps is None:
+            substeps = max(1, math.ceil(dt / MAX_SUBSTEP - 1e-9))
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"substeps = {substeps!r} is not accepted: need an integer >= 1")
+        if friction is not None:
+            friction = float(friction)
+            if not (math.isfinite(friction) and friction >= 0):
+                raise ValueError(f"friction = {friction!r} is not accepted: need a finite number >= 0")
+        if backend not in _compiled.BACKENDS:
+            raise ValueError(f"backend {backend!r} is not accepted; use one of {_compiled.BACKENDS}")
+        if terrain is not None and not isinstance(terrain, Terrain):
+            raise ValueError(f"terrain {terrain!r} is not a trackleg_gym.terrain.Terrain")
+        self.robot = robot
+        self.terrain = terrain or robot.terrain
+        self.dt = dt
+        self.substeps = int(substeps)
+        self.friction = friction
+        self.backend = backend
+        self._modes: dict[Any, Mode] = {}
+        self._nc = len(robot.contacts)
+
+    # ------------------------------------------------------------ helpers
+    def mode(self, mode=None) -> Mode:
+        """Normalize a mode (``robot.mode``), cached; raises ValueError if unknown."""
+        try:
+            return self._modes[mode]
+        except (KeyError, TypeError):
+            pass
+        m = self.robot.mode(mode, self.terrain)
+        try:
+            self._modes[mode] = m
+        except TypeError:  # unhashable (dict)
+            pass
+        return m
+
+    def _ms(self, mode: Mode) -> _ModeStep:
+        return _mode_step(self.robot, self.terrain, mode, self.substeps, self.backend)
+
+    def compiled_backend(self, mode=None) -> str:
+        """The backend actually used for a mode (``"c"`` or ``"casadi"``)."""
+        return self._ms(self.mode(mode)).fn.backend
+
+    def _control(self, u) -> np.ndarray:
+        nu = self.robot.nu
+        try:
+            a = np.asarray(u, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"control u = {u!r} is not numeric; expected shape ({nu},) "
+                             f"ordered as {self.robot.actuators}") from None
+        if a.shape != (nu,):
+            if a.size == nu and a.ndim <= 1:
+                a = a.reshape(nu)
+            else:
+                raise ValueError(f"control u has shape {a.shape}; expected ({nu},) ordered as "
+                                 f"{self.robot.actuators}")
+        if not np.isfinite(a).all():
+            raise ValueError(f"control u = {a} is not finite")
+        return a
+
+    def _pack(self, q, v, u, dt) -> np.ndarray:
+        n = self.robot.nq
+        x = np.empty(2 * n + self.robot.nu + 1)
+        x[:n] = q
+        x[n : 2 * n] = v
+        x[2 * n : -1] = u
+        x[-1] = dt
+        return x
+
+    # ------------------------------------------------------------- states
+    def initial_state(self, q, v, mode=None, t: float = 0.0) -> SimState:
+        """A validated initial state.
+
+        Args:
+            q, v: coordinates and rates (nq,), consistent with the mode's
+                constraints (``sim.project_state`` makes a near-consistent
+                state consistent).
+            mode: contact mode (anything ``robot.mode`` accepts; None = the
+                robot's default mode).
+            t: start time (s).
+
+        Raises:
+            ValueError: wrong shape, non-finite values, unknown mode, a state
+                that violates the mode's constraints beyond 1e-8, or a free
+                contact penetrating the terrain by more than 1e-6 m.
+        """
+        r = self.robot
+        q = _vector("q", q, r.nq)
+        v = _vector("v", v, r.nq)
+        m = self.mode(mode)
+        ms = self._ms(m)
+        dyn = ms.dyn
+        ph = dyn.phi(q)
+        if ph.size and np.max(np.abs(ph)) > _STATE_TOL:
+            k = int(np.argmax(np.abs(ph)))
+            raise ValueError(
+                f"q violates the position constraints of mode {m}: |phi| = {abs(ph[k]):.3e} > "
+                f"{_STATE_TOL:g} (row {k}); sim.project_state(robot, q, v, mode) projects a "
+                f"near-consistent state")
+        if dyn.nc:
+            Av = dyn.A(q) @ v
+            if np.max(np.abs(Av)) > _STATE_TOL:
+                raise ValueError(
+                    f"v violates the velocity constraints A(q) v = 0 of mode {m}: |A v| = "
+                    f"{np.max(np.abs(Av)):.3e} > {_STATE_TOL:g} (a free wheel's contact-coordinate "
+                    f"rates must be 0); sim.project_state(robot, q, v, mode) projects it")
+        if ms.layout.n_events:
+            y = ms.fn(self._pack(q, v, np.zeros(r.nu), 0.0))
+            E = y[ms.sl_e].reshape(ms.substeps + 1, -1)[0]
+            for g, sp in zip(E, ms.specs):
+                if sp.kind == "touch-down" and g < -_PENETRATION_TOL:
+                    raise ValueError(
+                        f"contact {sp.contact!r} penetrates terrain feature {sp.feature!r} by "
+                        f"{-g:.3e} m in mode {m}; put it in contact (mode) or lift it")
+        return SimState(float(t), q, v, m)
+
+    def contact_forces(self, state: SimState, u) -> dict[str, tuple[float, float]]:
+        """Contact forces ``{contact: (tangential, normal)}`` (N) at a state
+        under input ``u``."""
+        u = self._control(u)
+        ms = self._ms(state.mode)
+        y = ms.fn(self._pack(state.q, state.v, u, 0.0))
+        f = y[ms.sl_f]
+        return {c: (float(f[2 * k]), float(f[2 * k + 1])) for k, c in enumerate(ms.active)}
+
+    # --------------------------------------------------------------- step
+    def step(self, state: SimState, u) -> tuple[SimState, StepInfo]:
+        """Advance ``state`` by ``dt`` under the input ``u`` (N, N m; shape
+        (nu,), ordered as ``robot.actuators``), held constant.
+
+        Returns:
+            (new state, :class:`StepInfo`). A numerical failure does not
+            raise: the last good state is returned with ``info.failure`` set.
+
+        Raises:
+            ValueError: a wrong-shaped or non-finite ``u``.
+        """
+        u = self._control(u)
+        ms = self._ms(state.mode)
+        q, v, mode, t, y, ms, evs, fail = self._advance(state.q, state.v, ms, u, state.t)
+        f = y[ms.sl_f] if y is not None else ()
+        cf = {c: (float(f[2 * k]), float(f[2 * k + 1])) for k, c in enumerate(ms.active)}
+        ratio, viol = None, ()
+        if self.friction is not None:
+            ratio = {c: (abs(ft) / fn if fn > 0 else math.inf) for c, (ft, fn) in cf.items()}
+            viol = tuple(c for c, rr in ratio.items() if rr > self.friction)
+        return SimState(t, q, v, mode), StepInfo(cf, evs, fail, ratio, viol)
+
+    def _advance(self, q, v, ms: _ModeStep, u, t0):
+        """Integrate one control period with events. Returns (q, v, mode, t,
+        y_end, mode_step, events, failure)."""
+        dt = self.dt
+        remaining = dt
+        evs: list[ContactEvent] = []
+        x = self._pack(q, v, u, remaining)
+        for _ in range(_MAX_EVENTS_PER_STEP):
+            y = ms.fn(x)
+            fail = self._check(y, ms)
+            if fail:
+                return self._failed(x, ms, t0 + dt - remaining, evs, fail)
+            if ms.layout.n_events:
+                E = y[ms.sl_e].reshape(ms.substeps + 1, -1)
+                trig = E < -ms.tol
+                if trig.any():
+                    j = int(np.argmax(trig.any(axis=1)))
+                    cols = np.nonzero(trig[j])[0]
+                    if j == 0:
+                        tau, col = 0.0, int(cols[np.argmin(E[0, cols] / ms.tol[cols])])
+                        yb = None
+                    else:
+                        h = remaining / ms.substeps
+                        best = None
+                        for c in cols:
+                            tc, yc = self._root(ms, x, int(c), (j - 1) * h, j * h, E[j - 1, c], E[j, c])
+                            if yc is None:
+                                fail = f"numerical failure while locating a {ms.specs[c].kind} event"
+                                return self._failed(x, ms, t0 + dt - remaining, evs, fail)
+                            if best is None or tc < best[0]:
+                                best = (tc, int(c), yc)
+                        tau, col, yb = best
+                    n = self.robot.nq
+                    qe, ve = (x[:n], x[n : 2 * n]) if yb is None else (yb[ms.sl_q], yb[ms.sl_v])
+                    te = t0 + (dt - remaining) + tau
+                    out = self._apply(ms, col, qe, ve, te)
+                    if isinstance(out, str):
+                        xe = self._pack(qe, ve, u, 0.0)
+                        return self._failed(xe, ms, te, evs, out)
+                    qn, vn, mode_new, new_evs = out
+                    evs.extend(new_evs)
+                    ms = self._ms(mode_new)
+                    remaining = max(0.0, remaining - tau)
+                    x = self._pack(qn, vn, u, remaining)
+                    continue
+            n = self.robot.nq
+            return y[:n].copy(), y[n : 2 * n].copy(), ms.mode, t0 + dt, y, ms, evs, None
+        return self._failed(x, ms, t0 + dt - remaining, evs,
+                            f"more than {_MAX_EVENTS_PER_STEP} contact events in one step (Zeno?)")
+
+    def _check(self, y: np.ndarray, ms: _ModeStep) -> str | None:
+        if not np.isfinite(y).all():
+            return (f"non-finite state or force in mode {ms.mode} (singular or indefinite KKT "
+                    f"system, or the state blew up)")
+        if y[ms.i_res] > _RES_TOL:
+            return f"constraint projection did not converge in mode {ms.mode}: |phi| = {y[ms.i_res]:.3e}"
+        return None
+
+    def _failed(self, x, ms, t, evs, msg):
+        n = self.robot.nq
+        y = ms.fn(self._pack(x[:n], x[n : 2 * n], x[2 * n : -1], 0.0))
+        if not np.isfinite(y).all():
+            y = None
+        return x[:n].copy(), x[n : 2 * n].copy(), ms.mode, t, y, ms, evs, msg
+
+    def _root(self, ms: _ModeStep, x, col: int, a: float, b: float, ga: float, gb: float):
+        """Illinois (modified regula falsi) search for the zero of event
+        function ``col`` on [a, b] (times from the start of x's interval).
+        Returns (tau, y at tau) on the crossed side."""
+        i_e = ms.layout.off_events + ms.substeps * ms.layout.n_events + col
+        xx = x.copy()
+
+        def ev(tau):
+            xx[-1] = tau
+            yy = ms.fn(xx)
+            return (float(yy[i_e]) if np.isfinite(yy).all() else math.nan), yy
+
+        fb, yb = ev(b)
+        if not math.isfinite(fb):
+            return b, None
+        if fb >= 0:  # the re-integrated end did not cross: take the sub-step end
+            fb = min(gb, -1e-300)
+        if a > 0:
+            fa, _ = ev(a)
+        else:
+            fa = ga
+        if not math.isfinite(fa):
+            return a, None
+        if fa <= 0:  # already crossed at the bracket's start
+            return a, ev(a)[1]
+        tol_t = 1e-13 * max(1.0, x[-1])
+        gtol = 1e-3 * ms.tol[col]
+        side = 0
+        for _ in range(200):
+            if b - a <= tol_t:
+                break
+            c = (a * fb - b * fa) / (fb - fa)
+            if not (a < c < b):
+                c = 0.5 * (a + b)
+            fc, yc = ev(c)
+            if not math.isfinite(fc):
+                return c, None
+            if fc < 0:
+                b, fb, yb = c, fc, yc
+                if side == -1:
+                    fa *= 0.5
+                side = -1
+                if -fc <= gtol:
+                    break
+            else:
+                a, fa = c, fc
+                if side == 1:
+                    fb *= 0.5
+                side = 1
+                if fc <= gtol and b - a <= 1e-9 * max(1.0, x[-1]):
+                    break
+        return b, yb
+
+    def _apply(self, ms: _ModeStep, col: int, q, v, te: float):
+        """Apply event ``col`` of ``ms`` at (q, v). Returns (q, v, mode,
+        events) or a failure message."""
+        sp = ms.specs[col]
+        md = ms.mode.as_dict()
+        prev = md.get(sp.contact)
+        if sp.kind == "terrain-end":
+            return (f"contact {sp.contact!r} ran off the modelled terrain at the end of feature "
+                    f"{sp.feature!r} at t = {te:.6g} s")
+        evs = []
+        if sp.kind == "lift-off":
+            md.pop(sp.contact, None)
+            evs.append(ContactEvent(te, sp.contact, sp.feature, "lift-off", prev))
+        else:
+            md[sp.contact] = sp.feature
+            evs.append(ContactEvent(te, sp.contact, sp.feature, sp.kind, prev))
+        for _ in range(len(self.robot.contacts) + 1):
+            mode = self.robot.mode(md, self.terrain)
+            try:
+                qn, vn, lam, dyn = _enter_mode(self.robot, self.terrain, mode, q, v)
+            except (ValueError, np.linalg.LinAlgError) as e:
+                return f"could not switch to mode {mode} at t = {te:.6g} s ({sp.kind} of {sp.contact!r}): {e}"
+            if sp.kind != "touch-down" or not lam.size:
+                return qn, vn, mode, evs
+            # active set: an impact may not pull on another contact
+            imp = dyn.contact_forces(qn, lam)
+            tol = 1e-9 * (1.0 + float(np.abs(lam).max()))
+            pulling = [c for c, (_, fn) in imp.items() if fn < -tol and c != sp.contact]
+            if not pulling:
+                return qn, vn, mode, evs
+            for c in pulling:
+                evs.append(ContactEvent(te, c, md[c], "lift-off", md[c]))
+                md.pop(c)
+        return f"impact active set did not settle at t = {te:.6g} s"
+
+    # -------------------------------------------------------------- batch
+    def step_batch(self, Q, V, U, modes=None):
+        """Advance N states by ``dt`` in one compiled call per contact mode.
+
+        Args:
+            Q, V: (N, nq) coordinates and rates.
+            U: (N, nu) inputs (N, N m).
+            modes: list of N modes (anything ``robot.mode`` accepts), one mode
+                for all, or None (default mode).
+
+        Returns:
+            (Q2, V2, modes2, infos): new (N, nq) arrays, list of N
+            :class:`Mode`, and a :class:`BatchStepInfo`. States with a contact
+            event or a failure are re-stepped one by one (events located as in
+            :meth:`step`); a failed state keeps its last good value and has
+            ``infos.failure[i]`` set. All states share the start time 0 for
+            the event times (add your own clock).
+
+        Raises:
+            ValueError: wrong shapes, non-finite inputs or an unknown mode.
+        """
+        r = self.robot
+        n, nu = r.nq, r.nu
+        Q = np.asarray(Q, dtype=float)
+        V = np.asarray(V, dtype=float)
+        U = np.asarray(U, dtype=float)
+        if Q.ndim != 2 or Q.shape[1] != n:
+            raise ValueError(f"Q has shape {Q.shape}; expected (N, {n})")
+        N = Q.shape[0]
+        if V.shape != (N, n):
+            raise ValueError(f"V has shape {V.shape}; expected ({N}, {n})")
+        if nu == 0 and U.size == 0:
+            U = np.zeros((N, 0))
+        if U.shape != (N, nu):
+            raise ValueError(f"U has shape {U.shape}; expected ({N}, {nu}) ordered as {r.actuators}")
+        X = np.empty((N, 2 * n + nu + 1))
+        X[:, :n] = Q
+        X[:, n : 2 * n] = V
+        X[:, 2 * n : -1] = U
+        X[:, -1] = self.dt
+        if not np.isfinite(X).all():
+            bad = [nm for nm, A_ in (("Q", Q), ("V", V), ("U", U)) if not np.isfinite(A_).all()]
+            raise ValueError(f"step_batch: {', '.join(bad)} not finite")
+        if modes is None or isinstance(modes, (Mode, str, dict)):
+            m = self.mode(modes)
+            mlist = [m] * N
+            groups = {m: np.arange(N)}
+        else:
+            if len(modes) != N:
+                raise ValueError(f"modes has {len(modes)} entries; expected {N}")
+            mlist = [self.mode(m) for m in modes]
+            gl: dict[Mode, list[int]] = {}
+            for i, m in enumerate(mlist):
+                gl.setdefault(m, []).append(i)
+            groups = {m: np.asarray(ix) for m, ix in gl.items()}
+        nc = self._nc
+        Q2 = np.empty((N, n))
+        V2 = np.empty((N, n))
+        F = np.zeros((N, nc, 2))
+        inc = np.zeros((N, nc), bool)
+        evs: list[list[ContactEvent]] = [[] for _ in range(N)]
+        fails: list[str | None] = [None] * N
+        modes2 = list(mlist)
+        for m, ix in groups.items():
+            ms = self._ms(m)
+            Y = ms.fn.batch(X[ix])
+            bad = ~np.isfinite(Y).all(axis=1) | (Y[:, ms.i_res] > _RES_TOL)
+            if ms.layout.n_events:
+                E = Y[:, ms.sl_e].reshape(len(ix), ms.substeps + 1, -1)
+                bad |= (E < -ms.tol).any(axis=(1, 2))
+            good = ~bad
+            gi = ix[good]
+            Q2[gi] = Y[good, : n]
+            V2[gi] = Y[good, n : 2 * n]
+            if ms.active:
+                F[gi[:, None], ms.contact_index] = Y[good, ms.sl_f].reshape(-1, len(ms.active), 2)
+                inc[gi[:, None], ms.contact_index] = True
+            for i in ix[bad]:
+                q, v, mode, t, y, msi, ev, fail = self._advance(Q[i], V[i], ms, U[i], 0.0)
+                Q2[i], V2[i], modes2[i], evs[i], fails[i] = q, v, mode, ev, fail
+                if y is not None and msi.active:
+                    F[i, msi.contact_index] = y[msi.sl_f].reshape(-1, 2)
+                    inc[i, msi.contact_index] = True
+        ratio = viol = None
+        if self.friction is not None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.where(inc, np.abs(F[..., 0]) / np.where(F[..., 1] > 0, F[..., 1], 0.0), np.nan)
+            ratio = np.where(inc & ~(F[..., 1] > 0), np.inf, ratio)
+            viol = inc & (ratio > self.friction)
+        return Q2, V2, modes2, BatchStepInfo(r.contacts, F, inc, ratio, viol, evs, fails)
