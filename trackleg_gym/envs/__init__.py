@@ -1,0 +1,47 @@
+"""Gymnasium environments of the TrackLeg robots, scalar and batched.
+
+``import trackleg_gym`` registers ``TrackLeg/<Name>-v0`` for the seven tasks
+(:data:`ENV_IDS`); ``gym.make(id)`` builds a :class:`TrackLegEnv`,
+``gym.make_vec(id, num_envs=N)`` the batched
+:class:`~trackleg_gym.envs.vector.TrackLegVectorEnv`, and
+:class:`~trackleg_gym.envs.sb3.SB3VecEnv` adapts the latter to
+stable-baselines3. Submodules load lazily.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from .registration import ENV_IDS, register_envs
+
+__all__ = [
+    "ENV_IDS",
+    "register_envs",
+    "TrackLegEnv",
+    "TrackLegVectorEnv",
+    "SB3VecEnv",
+    "Reference",
+    "ReferenceTable",
+    "Task",
+    "TASKS",
+    "GoalPD",
+    "make_sb3",
+]
+
+_LAZY = {
+    "TrackLegEnv": "base",
+    "Task": "base",
+    "TASKS": "tasks",
+    "TrackLegVectorEnv": "vector",
+    "SB3VecEnv": "sb3",
+    "make_sb3": "sb3",
+    "Reference": "tracking",
+    "ReferenceTable": "tracking",
+    "GoalPD": "controllers",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

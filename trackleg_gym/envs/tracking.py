@@ -1,0 +1,282 @@
+"""Reference tracking: a planned trajectory the environment rewards following.
+
+``gym.make("TrackLeg/<Name>-v0", reference=ref)`` (or ``tracking=True`` and
+``reset(options={"reference": ref})``) turns an environment into a tracking
+environment: the episode starts at the reference's first state (perturbed),
+the observation adds the reference at the current step and at
+``lookahead`` steps ahead, and the reward's progress term becomes a tracking
+term. This is the environment the learning layer trains in.
+
+A reference is resampled once onto the environment's control grid
+``t_k = k * dt`` (linear interpolation of q and v; the control of step k is
+the reference's control at the middle of the period) into a
+:class:`ReferenceTable`, so each step only indexes arrays.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .base import Core, EnvState, KinState, ObsEntry
+
+__all__ = ["Reference", "ReferenceTable", "tracking_entries", "tracking_obs", "tracking_reward",
+           "tracking_error"]
+
+_POS_SCALE = 0.25   # m
+_ANG_SCALE = 0.25   # rad
+_VEL_SCALE = 1.0    # m/s
+_VEL_WEIGHT = 0.1
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A planned trajectory, in the robot's coordinates and physical units.
+
+    Attributes:
+        t: times, s, (K,), strictly increasing (shifted to start at 0).
+        q: coordinates, (K, nq), ordered as ``robot.coordinates``.
+        v: velocities, (K, nq).
+        u: controls, N or N m, (K, nu) or (K - 1, nu) (one per interval).
+        mode: contact mode at the start (str or Mode; None = the robot's default).
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    u: np.ndarray
+    mode: Any = None
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def save(self, path) -> None:
+        """Write an ``.npz`` file that :meth:`coerce` reads back."""
+        np.savez(path, t=self.t, q=self.q, v=self.v, u=self.u,
+                 mode=np.array("" if self.mode is None else str(self.mode)))
+
+    @classmethod
+    def coerce(cls, obj, robot) -> "Reference":
+        """A :class:`Reference` from ``obj``: a Reference, an object with
+        ``t, q, v, u`` attributes, a mapping with those keys, a tuple
+        ``(t, q, v, u)`` or ``(t, (q, v), u)``, or an ``.npz`` path.
+
+        Raises:
+            ValueError: missing parts, wrong shapes, non-finite values or
+                times that do not increase.
+        """
+        mode = None
+        if isinstance(obj, (str, os.PathLike)):
+            try:
+                with np.load(obj, allow_pickle=False) as z:
+                    d = {k: z[k] for k in z.files}
+            except (OSError, ValueError) as e:
+                raise ValueError(f"reference file {str(obj)!r} could not be read: {e}") from e
+            obj = d
+            if "mode" in d:
+                m = str(d["mode"])
+                mode = m or None
+        if isinstance(obj, Reference):
+            t, q, v, u, mode = obj.t, obj.q, obj.v, obj.u, obj.mode
+        elif isinstance(obj, dict):
+            missing = [k for k in ("t", "q", "v", "u") if k not in obj]
+            if missing:
+                raise ValueError(f"reference dict lacks {missing}; need keys t, q, v, u")
+            t, q, v, u = obj["t"], obj["q"], obj["v"], obj["u"]
+            mode = obj.get("mode", mode) if not isinstance(obj.get("mode"), np.ndarray) else mode
+        elif isinstance(obj, (tuple, list)):
+            if len(obj) == 4:
+                t, q, v, u = obj
+            elif len(obj) == 3 and isinstance(obj[1], (tuple, list)) and len(obj[1]) == 2:
+                t, (q, v), u = obj
+            else:
+                raise ValueError("reference tuple must be (t, q, v, u) or (t, (q, v), u)")
+        elif all(hasattr(obj, k) for k in ("t", "q", "v", "u")):
+            t, q, v, u = obj.t, obj.q, obj.v, obj.u
+            m = getattr(obj, "mode", None)
+            if m is not None and not isinstance(m, str) and hasattr(m, "__len__") and not hasattr(m, "as_dict"):
+                m = m[0] if len(m) else None  # a mode per sample: take the first
+            mode = m
+        else:
+            raise ValueError(
+                f"reference {type(obj).__name__} is not accepted: need a Reference, an object or dict "
+                "with t, q, v, u, a tuple (t, q, v, u) or an .npz path"
+            )
+        t = np.asarray(t, float).ravel()
+        q = np.asarray(q, float)
+        v = np.asarray(v, float)
+        u = np.asarray(u, float)
+        K, nq, nu = t.size, robot.nq, robot.nu
+        if K < 2:
+            raise ValueError(f"reference has {K} sample(s); need at least 2")
+        if not np.all(np.diff(t) > 0):
+            raise ValueError("reference times must increase strictly")
+        if q.shape != (K, nq) or v.shape != (K, nq):
+            raise ValueError(
+                f"reference q {q.shape} and v {v.shape} must be ({K}, {nq}) for {robot.name} "
+                f"(coordinates {robot.coordinates})"
+            )
+        if u.ndim == 1 and nu == 1:
+            u = u[:, None]
+        if u.shape not in ((K, nu), (K - 1, nu)):
+            raise ValueError(f"reference u {u.shape} must be ({K}, {nu}) or ({K - 1}, {nu})")
+        for name, a in (("t", t), ("q", q), ("v", v), ("u", u)):
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"reference {name} is not finite")
+        if mode is not None:
+            mode = robot.mode(mode)
+        return cls(t=t - t[0], q=q, v=v, u=u, mode=mode)
+
+
+@dataclass(frozen=True)
+class ReferenceTable:
+    """A reference resampled on the env's control grid ``k * dt``, k = 0..n_steps.
+
+    Attributes:
+        reference: the source.
+        q, v: (n_steps + 1, nq).
+        u_norm: controls normalized by the effort limits, (n_steps + 1, nu).
+        pos: base position, m, (n_steps + 1, 2).
+        feat: reference features (sin/cos of link angles, rates, base velocity,
+            track speeds), (n_steps + 1, nf).
+        ang: link angles, (n_steps + 1, nl); vel: base velocity (n_steps + 1, 2).
+        goal: the task's goal at the reference's last state, (ng,).
+        mode: start mode.
+        n_steps: control steps the reference lasts.
+    """
+
+    reference: Reference
+    q: np.ndarray
+    v: np.ndarray
+    u_norm: np.ndarray
+    pos: np.ndarray
+    feat: np.ndarray
+    ang: np.ndarray
+    omega: np.ndarray
+    vel: np.ndarray
+    goal: np.ndarray
+    mode: Any
+    n_steps: int
+
+    @classmethod
+    def build(cls, core: Core, ref: Reference) -> "ReferenceTable":
+        dt = core.dt
+        n = max(1, int(np.ceil(ref.duration / dt - 1e-9)))
+        tk = np.minimum(np.arange(n + 1) * dt, ref.t[-1])
+        q = np.stack([np.interp(tk, ref.t, ref.q[:, j]) for j in range(core.nq)], axis=1)
+        v = np.stack([np.interp(tk, ref.t, ref.v[:, j]) for j in range(core.nq)], axis=1)
+        tm = np.minimum(tk + 0.5 * dt, ref.t[-1])
+        if ref.u.shape[0] == ref.t.size:
+            u = np.stack([np.interp(tm, ref.t, ref.u[:, j]) for j in range(core.nu)], axis=1)
+        else:  # one control per interval: zero-order hold
+            idx = np.clip(np.searchsorted(ref.t, tm, side="right") - 1, 0, ref.u.shape[0] - 1)
+            u = ref.u[idx]
+        u_norm = np.clip(u / core.limits, -1.0, 1.0) if core.nu else np.zeros((n + 1, 0))
+        kin = core.kin(q, v)
+        b = core.kin.base
+        feat = _features(kin)
+        mode = ref.mode if ref.mode is not None else core.default_mode
+        goal = core.task.achieved(core, core.kin(ref.q[-1:], ref.v[-1:]))[0]
+        return cls(reference=ref, q=q, v=v, u_norm=u_norm, pos=kin.pos[:, b, :].copy(), feat=feat,
+                   ang=kin.ang, omega=kin.omega, vel=kin.vel[:, b, :].copy(), goal=goal, mode=mode,
+                   n_steps=n)
+
+
+def _features(kin: KinState) -> np.ndarray:
+    """sin/cos of link angles (interleaved), link rates, track speeds: (N, 3 nl + nt)."""
+    N = kin.ang.shape[0]
+    sc = np.stack([np.sin(kin.ang), np.cos(kin.ang)], axis=2).reshape(N, -1)
+    return np.concatenate([sc, kin.omega, kin.track_speed], axis=1)
+
+
+def tracking_entries(core: Core) -> list[ObsEntry]:
+    """Observation entries added by tracking, in order."""
+    E: list[ObsEntry] = []
+    for k in (0,) + core.lookahead:
+        p = f"ref{k}_"
+        when = "now" if k == 0 else f"{k} step(s) ahead"
+        E.append(ObsEntry(p + "dx", "m", -100.0, 100.0, f"reference base x minus the base x, {when}"))
+        E.append(ObsEntry(p + "dy", "m", -100.0, 100.0, f"reference base y minus the base y, {when}"))
+        E.append(ObsEntry(p + "vx", "m/s", -50.0, 50.0, f"reference base velocity x, {when}"))
+        E.append(ObsEntry(p + "vy", "m/s", -50.0, 50.0, f"reference base velocity y, {when}"))
+        for ln in core.kin.link_names:
+            E.append(ObsEntry(p + f"sin_{ln}", "-", -1.0, 1.0, f"reference {ln} angle sine, {when}"))
+            E.append(ObsEntry(p + f"cos_{ln}", "-", -1.0, 1.0, f"reference {ln} angle cosine, {when}"))
+        for ln in core.kin.link_names:
+            E.append(ObsEntry(p + f"omega_{ln}", "rad/s", -100.0, 100.0, f"reference {ln} rate, {when}"))
+        for tn in core.kin.track_names:
+            E.append(ObsEntry(p + f"sdot_{tn}", "m/s", -50.0, 50.0, f"reference track {tn} speed, {when}"))
+    for a in core.robot.actuators:
+        E.append(ObsEntry(f"ref_u_{a}", "-", -1.0, 1.0, f"reference control {a} now, normalized"))
+    E.append(ObsEntry("ref_time_left", "s", 0.0, 1000.0, "time to the reference's end"))
+    return E
+
+
+def _gather(core: Core, state: EnvState, offset: int):
+    """Per env: (table rows at step + offset) as arrays (N, ...)."""
+    N = state.q.shape[0]
+    out_pos = np.zeros((N, 2))
+    out_vel = np.zeros((N, 2))
+    out_feat = None
+    out_ang = None
+    out_u = np.zeros((N, core.nu))
+    out_left = np.zeros(N)
+    for rid in np.unique(state.ref_ids):
+        m = state.ref_ids == rid
+        if rid < 0:
+            continue
+        tb = core.tables[int(rid)]
+        idx = np.minimum(state.steps[m] + offset, tb.n_steps)
+        if out_feat is None:
+            out_feat = np.zeros((N, tb.feat.shape[1]))
+            out_ang = np.zeros((N, tb.ang.shape[1]))
+        out_pos[m] = tb.pos[idx]
+        out_vel[m] = tb.vel[idx]
+        out_feat[m] = tb.feat[idx]
+        out_ang[m] = tb.ang[idx]
+        out_u[m] = tb.u_norm[np.minimum(state.steps[m], tb.n_steps)]
+        out_left[m] = np.maximum(tb.n_steps - state.steps[m], 0) * core.dt
+    if out_feat is None:
+        nl = len(core.kin.link_names)
+        out_feat = np.zeros((N, 3 * nl + len(core.kin.track_names)))
+        out_ang = np.zeros((N, nl))
+    return out_pos, out_vel, out_feat, out_ang, out_u, out_left
+
+
+def tracking_obs(core: Core, state: EnvState, kin: KinState) -> np.ndarray:
+    """The tracking part of the observation (N, len(tracking_entries))."""
+    b = core.kin.base
+    parts = []
+    u = left = None
+    for k in (0,) + core.lookahead:
+        pos, vel, feat, _, u_k, left_k = _gather(core, state, k)
+        if k == 0:
+            u, left = u_k, left_k
+        nl = len(core.kin.link_names)
+        parts += [pos - kin.pos[:, b, :], vel, feat[:, : 3 * nl], feat[:, 3 * nl:]]
+    parts += [u, left[:, None]]
+    return np.concatenate(parts, axis=1)
+
+
+def tracking_error(core: Core, state: EnvState, kin: KinState) -> np.ndarray:
+    """Squared, scaled tracking error E (N,) against the reference now."""
+    pos, vel, _, ang, _, _ = _gather(core, state, 0)
+    b = core.kin.base
+    ep = np.sum((kin.pos[:, b, :] - pos) ** 2, axis=1) / _POS_SCALE**2
+    keep = core.non_wheel_links
+    if keep.size:
+        da = (kin.ang[:, keep] - ang[:, keep] + np.pi) % (2 * np.pi) - np.pi
+        ea = np.mean(da**2, axis=1) / _ANG_SCALE**2
+    else:
+        ea = 0.0
+    ev = np.sum((kin.vel[:, b, :] - vel) ** 2, axis=1) / _VEL_SCALE**2
+    return ep + ea + _VEL_WEIGHT * ev
+
+
+def tracking_reward(core: Core, state: EnvState, kin: KinState) -> np.ndarray:
+    """``dt * exp(-E)`` (N,)."""
+    return core.dt * np.exp(-tracking_error(core, state, kin))
