@@ -58,6 +58,8 @@ class ContactEvent:
             released (lift-off).
         kind: ``"lift-off"``, ``"touch-down"`` or ``"feature-change"``.
         previous: the contact's feature before the change (None if free).
+        q, v: the state just after the change (after the impact for a
+            touch-down); not compared, not printed.
     """
 
     time: float
@@ -65,6 +67,8 @@ class ContactEvent:
     feature: str
     kind: str
     previous: str | None = None
+    q: np.ndarray | None = field(default=None, compare=False, repr=False)
+    v: np.ndarray | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)

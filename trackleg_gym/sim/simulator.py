@@ -13,6 +13,7 @@ touch-down).
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import weakref
@@ -170,7 +171,10 @@ class _ModeStep:
 
         lay = StepLayout(robot.nq, robot.nu, self.dyn.nc, self.events.n_forces, self.events.n_events, substeps)
         self.layout = lay
-        key = "|".join([_code_hash(), repr(robot.spec), str(self.mode), repr(terrain.points), str(substeps)])
+        # the spec's ``parameters`` are a record of the builder's arguments (some,
+        # like a start position, do not change the dynamics): leave them out
+        spec_key = repr(dataclasses.replace(robot.spec, parameters=()))
+        key = "|".join([_code_hash(), spec_key, str(self.mode), repr(terrain.points), str(substeps)])
         self.fn = _compiled.compile_function(key, build, lay.nx, lay.ny, backend)
         if "lay" in box and box["lay"] != lay:  # internal invariant
             raise RuntimeError(f"step layout mismatch {box['lay']} != {lay}")
@@ -181,6 +185,9 @@ class _ModeStep:
         self.sl_f = slice(lay.off_forces, lay.off_events)
         self.sl_e = slice(lay.off_events, lay.ny)
         self.contact_index = [robot.contacts.index(c) for c in self.active]
+        self.liftoff_col = {sp.contact: k for k, sp in enumerate(self.specs) if sp.kind == "lift-off"}
+        self.touch_col = {(sp.contact, sp.feature): k for k, sp in enumerate(self.specs)
+                          if sp.kind == "touch-down"}
 
 
 _STEP_CACHE: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
@@ -463,6 +470,7 @@ class Simulator:
         dt = self.dt
         remaining = dt
         evs: list[ContactEvent] = []
+        held: set[str] = set()
         x = self._pack(q, v, u, remaining)
         for _ in range(_MAX_EVENTS_PER_STEP):
             y = ms.fn(x)
@@ -472,6 +480,9 @@ class Simulator:
             if ms.layout.n_events:
                 E = y[ms.sl_e].reshape(ms.substeps + 1, -1)
                 trig = E < -ms.tol
+                if held:
+                    hc = [ms.liftoff_col[c] for c in held if c in ms.liftoff_col]
+                    trig[:, hc] = False
                 if trig.any():
                     j = int(np.argmax(trig.any(axis=1)))
                     cols = np.nonzero(trig[j])[0]
@@ -491,21 +502,41 @@ class Simulator:
                         tau, col, yb = best
                     n = self.robot.nq
                     qe, ve = (x[:n], x[n : 2 * n]) if yb is None else (yb[ms.sl_q], yb[ms.sl_v])
-                    te = t0 + (dt - remaining) + tau
+                    te = float(t0 + (dt - remaining) + tau)
                     out = self._apply(ms, col, qe, ve, te)
                     if isinstance(out, str):
                         xe = self._pack(qe, ve, u, 0.0)
                         return self._failed(xe, ms, te, evs, out)
                     qn, vn, mode_new, new_evs = out
-                    evs.extend(new_evs)
-                    ms = self._ms(mode_new)
+                    sp = ms.specs[col]
                     remaining = max(0.0, remaining - tau)
+                    if sp.kind == "lift-off" and not self._separates(mode_new, qn, vn, u, sp):
+                        # released, the contact would sink back at once (no-slip contacts
+                        # can do this, cf. Painleve): keep it, tensile, for this step
+                        held.add(sp.contact)
+                        x = self._pack(qe, ve, u, remaining)
+                        continue
+                    evs.extend(dataclasses.replace(e, q=qn.copy(), v=vn.copy()) for e in new_evs)
+                    ms = self._ms(mode_new)
                     x = self._pack(qn, vn, u, remaining)
                     continue
             n = self.robot.nq
             return y[:n].copy(), y[n : 2 * n].copy(), ms.mode, t0 + dt, y, ms, evs, None
         return self._failed(x, ms, t0 + dt - remaining, evs,
                             f"more than {_MAX_EVENTS_PER_STEP} contact events in one step (Zeno?)")
+
+    def _separates(self, mode: Mode, q, v, u, sp) -> bool:
+        """Whether a released contact moves away from its feature: probe the
+        free motion over 1 % of a control period."""
+        ms = self._ms(mode)
+        col = ms.touch_col.get((sp.contact, sp.feature))
+        if col is None:
+            return True
+        y = ms.fn(self._pack(q, v, u, 0.01 * self.dt))
+        if not np.isfinite(y).all():
+            return True
+        E = y[ms.sl_e].reshape(ms.substeps + 1, -1)
+        return bool(E[-1, col] >= E[0, col])
 
     def _check(self, y: np.ndarray, ms: _ModeStep) -> str | None:
         if not np.isfinite(y).all():
