@@ -1,0 +1,371 @@
+"""Expert demonstrations: seeded goal draws, planned, converted to what the env sees.
+
+For each seed: the environment's ``reset(seed=seed)`` draws the goal and the
+(perturbed) start state; the :class:`~training.experts.Expert` plans from that
+exact state to that goal (warm-started from the nearest goal this worker has
+solved, then from the default guess if that fails); the plan becomes
+
+* a :class:`~trackleg_gym.envs.tracking.Reference` (times, states, controls),
+* the tracking environment's observations along the plan at ``t_k = k dt``
+  (the plan's own interpolant for the robot state, the env's
+  :class:`~trackleg_gym.envs.tracking.ReferenceTable` for the reference part),
+  continued at the final state for ``reference_hold`` s (the env's episode
+  goes on that long after the reference ends),
+* normalized actions: the mean planned control over each control period
+  (the simulator holds an action for one period), divided by the effort limits.
+
+Episodes are stored as in :mod:`training.dataset` (one ``.npz`` per seed,
+written atomically by the worker that made it), so an interrupted run resumes
+without losing or duplicating an episode. Failed plans are stored with their
+status. ``generate(..., executor="ray")`` runs the same worker function on Ray.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .dataset import (DatasetMeta, Dataset, Episode, clean_stale, episode_path, existing_seeds,
+                      load_demos, write_episode, write_meta)
+from .experts import Expert, ExpertSettings, holding_control, mean_controls
+
+__all__ = ["DemoConfig", "GenerationReport", "generate", "make_episode", "reference_from_result",
+           "plan_observations", "load_demos", "Dataset", "Episode", "tracking_env_kwargs",
+           "replay_episode"]
+
+DEFAULT_LOOKAHEAD = (1, 5, 10)
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What a demonstration run makes (the same for every worker).
+
+    Attributes:
+        env_id: TrackLeg environment id.
+        expert: planner settings.
+        lookahead: tracking env look-ahead (control steps).
+        start_noise: start perturbation of the env's reset (None = the env's).
+        robot_kwargs: robot parameter overrides.
+        reference_hold: s the episode goes on after the reference (the env's
+            default, 1 s); the demo holds the final state and control.
+    """
+
+    env_id: str
+    expert: ExpertSettings = ExpertSettings()
+    lookahead: tuple[int, ...] = DEFAULT_LOOKAHEAD
+    start_noise: float | None = None
+    robot_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    reference_hold: float = 1.0
+
+    def env_kwargs(self) -> dict[str, Any]:
+        """``gym.make`` keyword arguments of the tracking env (without the reference)."""
+        return tracking_env_kwargs(self.lookahead, self.start_noise, self.robot_kwargs, self.reference_hold)
+
+    def key(self) -> tuple:
+        return (self.env_id, self.expert, tuple(self.lookahead), self.start_noise,
+                tuple(sorted(self.robot_kwargs.items())), self.reference_hold)
+
+
+def tracking_env_kwargs(lookahead=DEFAULT_LOOKAHEAD, start_noise=None, robot_kwargs=None,
+                        reference_hold: float = 1.0) -> dict[str, Any]:
+    kw: dict[str, Any] = {"tracking": True, "lookahead": [int(k) for k in lookahead],
+                          "reference_hold": float(reference_hold)}
+    if start_noise is not None:
+        kw["start_noise"] = float(start_noise)
+    if robot_kwargs:
+        kw["robot_kwargs"] = dict(robot_kwargs)
+    return kw
+
+
+@dataclass(frozen=True)
+class GenerationReport:
+    """What :func:`generate` did.
+
+    Attributes:
+        out: the dataset directory.
+        requested: seeds asked for.
+        skipped: seeds that already had an episode (resume).
+        written: seeds written in this run.
+        failed: (seed, status) of the plans that failed in this run.
+        seconds: wall time.
+    """
+
+    out: str
+    requested: int
+    skipped: int
+    written: int
+    failed: tuple[tuple[int, str], ...]
+    seconds: float
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# ------------------------------------------------------------------ conversion
+def reference_from_result(result):
+    """The env :class:`Reference` of a plan: node times made strictly
+    increasing (at a mode switch the repeated instant keeps the new phase's
+    node), controls at the nodes, the start mode."""
+    from trackleg_gym.envs.tracking import Reference
+
+    t = np.asarray(result.t, float)
+    keep = np.ones(t.size, bool)
+    keep[:-1] = np.diff(t) > 1e-12
+    return Reference(t=t[keep] - t[0], q=np.asarray(result.q)[keep], v=np.asarray(result.v)[keep],
+                     u=np.asarray(result.u)[keep], mode=result.modes[0])
+
+
+def _forces(core, robot, mode, q, v, u) -> np.ndarray:
+    dyn = robot.dynamics(mode)
+    if dyn.nc == 0:
+        return np.zeros((len(core.contacts), 2))
+    _, lam = dyn.forward(q, v, u)
+    return core.forces_row(dyn.contact_forces(q, lam))
+
+
+def plan_observations(core, result, reference, dt: float, hold_steps: int):
+    """Observations, actions and states of the tracking env along a plan.
+
+    Args:
+        core: the tracking env's ``Core`` (``env.unwrapped.core``).
+        result: the planner Result.
+        reference: its :class:`Reference` (as given to the env).
+        dt: control period.
+        hold_steps: extra steps at the final state after the plan's end.
+
+    Returns:
+        dict of t (T+1,), observations (T+1, O), actions (T, nu), ref_q,
+        ref_v (T+1, nq), ref_u (T, nu), modes (T+1,) str.
+    """
+    from trackleg_gym.envs.base import EnvState
+    from trackleg_gym.envs.tracking import ReferenceTable
+
+    robot = core.robot
+    table = ReferenceTable.build(core, reference)
+    n_plan = table.n_steps
+    T = n_plan + hold_steps
+    t_end = float(result.t[-1] - result.t[0])
+    tk = np.arange(T + 1) * dt
+    tp = np.minimum(tk, t_end) + float(result.t[0])
+    s = result.interpolate(tp)
+    q, v = np.array(s.q), np.array(s.v)
+    v[tk >= t_end - 1e-12] = result.v[-1]  # at rest after the end
+    modes = [robot.mode(result.modes[result.phase_at(float(x))]) for x in tp]
+    # after the plan: the control that holds the final state at rest (the
+    # plan's last node control need not; its acceleration there is free)
+    u_hold = holding_control(robot, modes[-1], q[-1])
+    u = mean_controls(result, tp[:-1], dt, after=u_hold)
+    u[tk[:-1] >= t_end - 1e-12] = u_hold
+    forces = np.zeros((T + 1, len(core.contacts), 2))
+    forces[0] = _forces(core, robot, modes[0], q[0], v[0], np.zeros(robot.nu))  # as at reset
+    for k in range(1, T + 1):
+        forces[k] = _forces(core, robot, modes[k], q[k], v[k], u[k - 1])
+    saved = list(core.tables)
+    try:
+        core.tables = [table]
+        st = EnvState(q=q, v=v, modes=modes, t=tk.copy(), steps=np.arange(T + 1),
+                      goal=np.repeat(table.goal[None], T + 1, axis=0), potential=np.zeros(T + 1),
+                      hold=np.zeros(T + 1, int), forces=forces, clipped=np.zeros(T + 1, int),
+                      ref_ids=np.zeros(T + 1, int))
+        obs = core.observe(st)
+    finally:
+        core.tables = saved
+    limits = np.asarray(robot.effort_limits, float)
+    actions = np.clip(u / limits, -1.0, 1.0).astype(np.float32)
+    return {"t": tk, "observations": obs, "actions": actions, "ref_q": q, "ref_v": v, "ref_u": u,
+            "modes": [str(m) for m in modes], "goal": table.goal}
+
+
+# ------------------------------------------------------------------ workers
+_WORKER: dict[tuple, Any] = {}
+
+
+def _worker_state(cfg: DemoConfig):
+    key = cfg.key()
+    st = _WORKER.get(key)
+    if st is None:
+        import gymnasium as gym
+
+        import trackleg_gym  # noqa: F401
+
+        kw = {}
+        if cfg.start_noise is not None:
+            kw["start_noise"] = cfg.start_noise
+        if cfg.robot_kwargs:
+            kw["robot_kwargs"] = dict(cfg.robot_kwargs)
+        env = gym.make(cfg.env_id, **kw)
+        tenv = gym.make(cfg.env_id, **cfg.env_kwargs())
+        expert = Expert(cfg.env_id, cfg.expert, robot=env.unwrapped.robot)
+        st = (env, tenv, expert)
+        _WORKER.clear()  # one config per worker at a time
+        _WORKER[key] = st
+    return st
+
+
+def make_episode(cfg: DemoConfig, seed: int) -> dict[str, Any]:
+    """Plan and convert one episode (the arrays of :mod:`training.dataset`)."""
+    env, tenv, expert = _worker_state(cfg)
+    _, _ = env.reset(seed=int(seed))
+    st = env.unwrapped.state
+    q0, v0, mode, goal = st["q"], st["v"], st["mode"], st["goal"]
+    data: dict[str, Any] = {"seed": int(seed), "goal": goal, "start_q": q0, "start_v": v0}
+    try:
+        res, attempts = expert.plan(goal, q0, v0, mode)
+    except ValueError as e:  # the task could not be built from this start (reported, not dropped)
+        data.update(status=f"task error: {e}", success=False, attempts=[])
+        return data
+    data.update(status=res.status, success=bool(res.success), attempts=attempts,
+                objective=float(res.objective))
+    data.update(plan_t=res.t, plan_q=res.q, plan_v=res.v, plan_u=res.u,
+                plan_mode=np.array([res.modes[int(p)] for p in res.phase]))
+    if not res.success:
+        if attempts:
+            attempts[-1]["violations"] = [str(v) for v in res.violations[:5]]
+        return data
+    core = tenv.unwrapped.core
+    ref = reference_from_result(res)
+    hold = int(round(cfg.reference_hold / core.dt))
+    conv = plan_observations(core, res, ref, core.dt, hold)
+    for k in ("t", "observations", "actions", "ref_q", "ref_v", "ref_u"):
+        data[k] = conv[k]
+    return data
+
+
+def _demo_worker(args) -> tuple[int, str, bool]:
+    """Module-level worker: make one episode and write it atomically."""
+    cfg, seed, out = args
+    t0 = time.perf_counter()
+    data = make_episode(cfg, seed)
+    data.setdefault("attempts", [])
+    data["attempts"] = list(data["attempts"]) + [{"wall_time": time.perf_counter() - t0}]
+    write_episode(out, data)
+    return int(seed), str(data["status"]), bool(data["success"])
+
+
+def _meta(cfg: DemoConfig) -> DatasetMeta:
+    import gymnasium as gym
+
+    import trackleg_gym  # noqa: F401
+
+    env = gym.make(cfg.env_id, **cfg.env_kwargs())
+    core = env.unwrapped.core
+    r = core.robot
+    meta = DatasetMeta(
+        env_id=cfg.env_id, dt=float(core.dt), obs_dim=int(env.observation_space.shape[0]),
+        act_dim=int(env.action_space.shape[0]), coordinates=tuple(r.coordinates),
+        actuators=tuple(r.actuators), effort_limits=tuple(float(x) for x in r.effort_limits),
+        env_kwargs=cfg.env_kwargs(), planner=cfg.expert.as_dict(),
+        extra={"obs_names": core.obs_names, "reference_hold": cfg.reference_hold},
+    )
+    env.close()
+    return meta
+
+
+def generate(
+    env_id: str,
+    episodes: int,
+    out: str | Path,
+    seed: int = 0,
+    workers: int = 1,
+    executor: str = "local",
+    progress: bool = True,
+    config: DemoConfig | None = None,
+) -> GenerationReport:
+    """Make (or complete) a demos dataset: seeds ``seed .. seed + episodes - 1``.
+
+    Seeds that already have an episode file are skipped (resume); stale
+    temporary files are removed first. Interrupting (Ctrl-C) keeps every
+    episode already written.
+
+    Args:
+        env_id: a TrackLeg id with a planner expert.
+        episodes: number of episodes (seeds).
+        out: dataset directory.
+        seed: first seed.
+        workers: processes (local pool, or Ray CPUs).
+        executor: "local" or "ray".
+        progress: show a tqdm bar.
+        config: demo settings (default: ``DemoConfig(env_id)``).
+
+    Raises:
+        ValueError: bad arguments, or ``out`` holds another env's dataset.
+    """
+    from . import executors
+
+    if int(episodes) < 1:
+        raise ValueError(f"episodes={episodes} must be >= 1")
+    if int(seed) < 0:
+        raise ValueError(f"seed={seed} must be >= 0")
+    if executor not in executors.EXECUTORS:
+        raise ValueError(f"executor {executor!r}: accepted {executors.EXECUTORS}")
+    cfg = config or DemoConfig(env_id)
+    if cfg.env_id != env_id:
+        raise ValueError(f"config is for {cfg.env_id!r}, not {env_id!r}")
+    from .experts import GOAL_TASKS
+
+    if env_id not in GOAL_TASKS:
+        raise ValueError(f"no planner expert for {env_id!r}; available: {sorted(GOAL_TASKS)}")
+    out = Path(out)
+    t0 = time.perf_counter()
+    write_meta(out, _meta(cfg))
+    clean_stale(out)
+    want = list(range(int(seed), int(seed) + int(episodes)))
+    have = set(existing_seeds(out))
+    todo = [s for s in want if s not in have]
+    written, failed = [], []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(want), initial=len(want) - len(todo), desc=f"demos {env_id}", unit="ep")
+    try:
+        for (_, s, _o), (sd, status, ok) in executors.run(_demo_worker, [(cfg, s, str(out)) for s in todo],
+                                                         workers, executor):
+            written.append(sd)
+            if not ok:
+                failed.append((sd, status))
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(failed=len(failed))
+    finally:
+        if bar is not None:
+            bar.close()
+    return GenerationReport(out=str(out), requested=len(want), skipped=len(want) - len(todo),
+                            written=len(written), failed=tuple(failed),
+                            seconds=time.perf_counter() - t0)
+
+
+def replay_episode(episode: Episode, env, steps: int | None = None):
+    """Step a tracking env with an episode's actions from its start.
+
+    ``env`` is a tracking env of the dataset's id and kwargs; it is reset with
+    the episode's reference and exact start state (no noise). Returns
+    (observations (k+1, O), infos) of the replay.
+    """
+    ref = {"t": _strict(episode.plan_t)[0], "q": episode.plan_q[_strict(episode.plan_t)[1]],
+           "v": episode.plan_v[_strict(episode.plan_t)[1]], "u": episode.plan_u[_strict(episode.plan_t)[1]],
+           "mode": str(episode.plan_mode[0])}
+    obs, info = env.reset(seed=episode.seed, options={
+        "reference": ref, "state": (episode.start_q, episode.start_v, str(episode.plan_mode[0])),
+        "noise": 0.0})
+    out, infos = [obs], [info]
+    n = episode.steps if steps is None else min(int(steps), episode.steps)
+    for k in range(n):
+        obs, _, term, trunc, info = env.step(episode.actions[k])
+        out.append(obs)
+        infos.append(info)
+        if term or trunc:
+            break
+    return np.array(out), infos
+
+
+def _strict(t):
+    t = np.asarray(t, float)
+    keep = np.ones(t.size, bool)
+    keep[:-1] = np.diff(t) > 1e-12
+    return t[keep] - t[0], keep

@@ -1,0 +1,305 @@
+"""Held-out evaluation of a policy or a baseline in the tracking environment.
+
+Episode ``i`` uses seed ``seed + i``: the env's ``reset(seed=...)`` draws the
+goal and the perturbed start, the expert plans from that start to that goal,
+and the controller tracks the plan in the tracking env (started at the same
+perturbed state). Use seeds disjoint from the training seeds (the defaults:
+demos from 0, evaluation from 100000) for held-out goals and perturbations.
+
+Reported per episode and aggregated:
+
+* ``success``: the env's ``info["is_success"]`` (goal reached and held at rest);
+* ``final_error``: ``|goal - achieved|`` (the env's goal coordinates) at the end, m;
+* ``tracking_rms``: RMS over the steps of the base-position error to the
+  reference (the reference's final state after its end), m;
+* ``effort``: ``sum_k |u_k|^2 dt`` in physical units (N^2 s or N^2 m^2 s);
+* ``failure``: the env's failure reason, if any.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from .baselines import BASELINES, PlanSamples
+from .demos import DEFAULT_LOOKAHEAD, plan_observations, reference_from_result, tracking_env_kwargs
+from .experts import Expert, ExpertSettings
+
+__all__ = ["EpisodeStats", "EvalReport", "evaluate", "resolve_controller", "HELD_OUT_SEED"]
+
+HELD_OUT_SEED = 100_000
+
+
+@dataclass(frozen=True)
+class EpisodeStats:
+    """One evaluation episode (see the module doc)."""
+
+    seed: int
+    planned: bool
+    plan_status: str
+    success: bool
+    failure: str | None
+    final_error: float
+    tracking_rms: float
+    effort: float
+    steps: int
+    goal: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class EvalReport:
+    """Aggregate of an evaluation.
+
+    Attributes:
+        env_id, controller: what was evaluated.
+        episodes, seed: the seeds ``seed .. seed + episodes - 1``.
+        success_rate: successes / planned episodes.
+        plan_failures: episodes whose plan failed (no reference to track).
+        final_error_mean, final_error_median: m.
+        tracking_rms_mean: m.
+        effort_mean: N^2 s (physical units).
+        seconds: wall time.
+        per_episode: the :class:`EpisodeStats`.
+        files: plot and GIF paths written.
+    """
+
+    env_id: str
+    controller: str
+    episodes: int
+    seed: int
+    success_rate: float
+    plan_failures: int
+    final_error_mean: float
+    final_error_median: float
+    tracking_rms_mean: float
+    effort_mean: float
+    seconds: float
+    per_episode: tuple[EpisodeStats, ...] = ()
+    files: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["per_episode"] = [dataclasses.asdict(e) for e in self.per_episode]
+        return d
+
+    def summary(self) -> str:
+        return (f"{self.env_id} {self.controller}: success {100 * self.success_rate:.1f}% over "
+                f"{self.episodes - self.plan_failures} planned episodes ({self.plan_failures} plan failures); "
+                f"final error mean {self.final_error_mean:.3f} (median {self.final_error_median:.3f}); "
+                f"tracking RMS {self.tracking_rms_mean:.3f} m; effort {self.effort_mean:.3g}")
+
+
+def resolve_controller(controller):
+    """A controller from a name ("open-loop", "tvlqr"), a policy path, or an object.
+
+    Returns (controller, name, policy-or-None)."""
+    from .policy import Policy, load_policy
+
+    if isinstance(controller, str):
+        if controller in BASELINES:
+            return BASELINES[controller](), controller, None
+        p = Path(controller)
+        if not p.is_file():
+            raise ValueError(f"controller {controller!r}: not a policy file, nor one of {sorted(BASELINES)}")
+        pol = load_policy(p)
+        return pol, p.name, pol
+    if isinstance(controller, Policy):
+        return controller, "policy", controller
+    if hasattr(controller, "act"):
+        return controller, type(controller).__name__, None
+    raise ValueError(f"controller {controller!r}: need a policy, a policy path, or one of {sorted(BASELINES)}")
+
+
+def _achieved(core, q, v) -> np.ndarray:
+    kin = core.kin(np.asarray(q, float)[None], np.asarray(v, float)[None])
+    return core.task.achieved(core, kin)[0]
+
+
+def _base_pos(core, Q, V) -> np.ndarray:
+    robot = core.robot
+    base = robot.spec.base
+    return np.array([robot.link_poses(q)[base][0] for q in np.asarray(Q, float)])
+
+
+def evaluate(
+    env_id: str,
+    controller,
+    episodes: int = 100,
+    seed: int = HELD_OUT_SEED,
+    expert: ExpertSettings = ExpertSettings(),
+    env_kwargs: dict | None = None,
+    plot: str | Path | None = None,
+    gif: str | Path | None = None,
+    plot_episodes: int = 5,
+    progress: bool = False,
+) -> EvalReport:
+    """Run held-out episodes (see the module doc).
+
+    Args:
+        env_id: TrackLeg id.
+        controller: a :class:`~training.policy.Policy`, a policy file,
+            "open-loop" or "tvlqr".
+        episodes: number of episodes.
+        seed: first seed.
+        expert: planner settings of the references.
+        env_kwargs: tracking env kwargs (default: the policy's, else the demos default).
+        plot: PNG of the first ``plot_episodes`` trajectories against their references.
+        gif: GIF of the first episode (reference as a ghost).
+        progress: a tqdm bar.
+
+    Raises:
+        ValueError: bad arguments (unknown controller, a policy of another env, ...).
+    """
+    import gymnasium as gym
+
+    import trackleg_gym  # noqa: F401
+
+    if int(episodes) < 1:
+        raise ValueError(f"episodes={episodes} must be >= 1")
+    ctrl, name, pol = resolve_controller(controller)
+    if pol is not None and pol.env_id and pol.env_id != env_id:
+        raise ValueError(f"the policy was trained on {pol.env_id!r}, not {env_id!r}")
+    kw = dict(env_kwargs) if env_kwargs is not None else (
+        dict(pol.env_kwargs) if pol is not None and pol.env_kwargs else tracking_env_kwargs(DEFAULT_LOOKAHEAD))
+    kw["tracking"] = True
+    base_kw = {k: kw[k] for k in ("start_noise", "robot_kwargs") if k in kw}
+    env = gym.make(env_id, **base_kw)
+    tenv = gym.make(env_id, **kw)
+    if pol is not None and tenv.observation_space.shape[0] != pol.config.obs_dim:
+        raise ValueError(f"the policy takes {pol.config.obs_dim} observations; {env_id} with {kw} gives "
+                         f"{tenv.observation_space.shape[0]}")
+    core = tenv.unwrapped.core
+    robot = core.robot
+    dt = core.dt
+    hold = int(round(kw.get("reference_hold", 1.0) / dt))
+    ex = Expert(env_id, expert, robot=env.unwrapped.robot)
+    stats: list[EpisodeStats] = []
+    traces = []
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=int(episodes), desc=f"evaluate {name}", unit="ep")
+    for i in range(int(episodes)):
+        s = int(seed) + i
+        env.reset(seed=s)
+        st = env.unwrapped.state
+        q0, v0, mode, goal = st["q"], st["v"], st["mode"], st["goal"]
+        res, _ = ex.plan(goal, q0, v0, mode)
+        if not res.success:
+            stats.append(EpisodeStats(s, False, res.status, False, "plan failed", float("nan"),
+                                      float("nan"), float("nan"), 0, tuple(float(g) for g in goal)))
+            if bar is not None:
+                bar.update(1)
+            continue
+        ref = reference_from_result(res)
+        conv = plan_observations(core, res, ref, dt, hold)
+        plan = PlanSamples(dt, conv["ref_q"], conv["ref_v"], conv["ref_u"], tuple(conv["modes"]))
+        obs, info = tenv.reset(seed=s, options={"reference": ref, "state": (q0, v0, mode)})
+        if hasattr(ctrl, "reset"):
+            ctrl.reset()
+        if hasattr(ctrl, "bind"):
+            ctrl.bind(tenv, plan)
+        Q, V, U = [q0.copy()], [v0.copy()], []
+        success, failure = False, None
+        while True:
+            a = ctrl.act(obs)
+            obs, _, term, trunc, info = tenv.step(a)
+            x = tenv.unwrapped.state
+            Q.append(x["q"])
+            V.append(x["v"])
+            U.append(np.clip(np.asarray(a, float), -1, 1) * robot.effort_limits)
+            if term or trunc:
+                success, failure = bool(info["is_success"]), info.get("failure")
+                break
+        Q, V, U = np.array(Q), np.array(V), np.array(U)
+        P = _base_pos(core, Q, V)
+        R = _base_pos(core, plan.q[np.minimum(np.arange(len(Q)), plan.steps)],
+                      plan.v[np.minimum(np.arange(len(Q)), plan.steps)])
+        rms = float(np.sqrt(np.mean(np.sum((P - R) ** 2, axis=1))))
+        err = float(np.linalg.norm(np.asarray(info["goal"]) - _achieved(core, Q[-1], V[-1])))
+        effort = float(np.sum(U ** 2) * dt)
+        stats.append(EpisodeStats(s, True, res.status, success, failure, err, rms, effort, len(U),
+                                  tuple(float(g) for g in goal)))
+        if len(traces) < max(plot_episodes, 1 if gif else 0):
+            traces.append({"seed": s, "t": np.arange(len(Q)) * dt, "Q": Q, "P": P, "R": R, "U": U,
+                           "ref_q": plan.q, "goal": np.asarray(info["goal"]), "success": success})
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(success=sum(e.success for e in stats))
+    if bar is not None:
+        bar.close()
+    planned = [e for e in stats if e.planned]
+    files = {}
+    if plot and traces:
+        files["plot"] = str(_plot(traces[:plot_episodes], Path(plot), env_id, name, robot))
+    if gif and traces:
+        files["gif"] = str(_gif(traces[0], Path(gif), core, dt))
+    fe = np.array([e.final_error for e in planned]) if planned else np.array([np.nan])
+    return EvalReport(
+        env_id=env_id, controller=name, episodes=int(episodes), seed=int(seed),
+        success_rate=float(np.mean([e.success for e in planned])) if planned else 0.0,
+        plan_failures=len(stats) - len(planned),
+        final_error_mean=float(np.mean(fe)), final_error_median=float(np.median(fe)),
+        tracking_rms_mean=float(np.mean([e.tracking_rms for e in planned])) if planned else float("nan"),
+        effort_mean=float(np.mean([e.effort for e in planned])) if planned else float("nan"),
+        seconds=time.perf_counter() - t0, per_episode=tuple(stats), files=files,
+    )
+
+
+def _plot(traces, path: Path, env_id: str, name: str, robot) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+    for k, tr in enumerate(traces):
+        c = f"C{k}"
+        t = tr["t"]
+        axes[0].plot(t, tr["P"][:, 0], color=c, label=f"seed {tr['seed']}" + (" ok" if tr["success"] else " fail"))
+        axes[0].plot(t, tr["R"][:, 0], color=c, ls="--", lw=1)
+        axes[1].plot(t, np.linalg.norm(tr["P"] - tr["R"], axis=1), color=c)
+        for j in range(tr["U"].shape[1]):
+            axes[2].step(t[:-1], tr["U"][:, j], where="post", color=c, lw=1, alpha=0.8 if j == 0 else 0.4)
+    axes[0].set_ylabel("base x (m); reference dashed")
+    axes[0].legend(fontsize=7)
+    axes[1].set_ylabel("base position error (m)")
+    axes[2].set_ylabel(f"controls ({', '.join(robot.actuators)})")
+    axes[2].set_xlabel("t (s)")
+    fig.suptitle(f"{env_id}: {name}")
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def _gif(tr, path: Path, core, dt: float) -> Path:
+    from trackleg_gym.render import save_gif
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Q = tr["Q"]
+    ghost = tr["ref_q"][np.minimum(np.arange(len(Q)), len(tr["ref_q"]) - 1)]
+    step = max(1, int(round(len(Q) / 150)))  # at most ~150 frames
+    goal = core.task.goal_marker(core, tr["goal"])
+    return save_gif(core.robot, Q[::step], path, fps=min(1.0 / (dt * step), 30.0), ghost_qs=ghost[::step],
+                    goal=goal, times=tr["t"][::step])
+
+
+def write_json(report: EvalReport, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(report.as_dict(), indent=2, default=str))
+    tmp.replace(path)
+    return path

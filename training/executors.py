@@ -1,0 +1,92 @@
+"""Run one function over many seeds: in this process, a local process pool, or Ray.
+
+``run(fn, items, workers, executor)`` yields ``(item, result)`` as each
+finishes (any order). ``fn`` must be a module-level function (picklable); it
+runs in long-lived worker processes, so a worker may keep caches (the
+planner's compiled NLP, solved neighbours for warm starts) in module globals.
+
+On ``KeyboardInterrupt`` the pending work is cancelled and the workers are
+stopped; what a worker had finished stays finished (demo episodes are written
+by the worker itself, atomically).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+from typing import Any, Callable, Iterable, Iterator
+
+__all__ = ["EXECUTORS", "run"]
+
+EXECUTORS = ("local", "ray")
+
+
+def _serial(fn, items) -> Iterator[tuple[Any, Any]]:
+    for it in items:
+        yield it, fn(it)
+
+
+def _pool(fn, items, workers: int) -> Iterator[tuple[Any, Any]]:
+    ctx = mp.get_context("spawn")  # no fork after torch/CasADi threads started
+    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    futs = {}
+    try:
+        futs = {ex.submit(fn, it): it for it in items}
+        for f in cf.as_completed(futs):
+            yield futs[f], f.result()
+    except BaseException:
+        for f in futs:
+            f.cancel()
+        ex.shutdown(wait=False, cancel_futures=True)
+        for p in list(getattr(ex, "_processes", {}).values()):
+            if p.is_alive():
+                p.terminate()
+        raise
+    ex.shutdown(wait=True)
+
+
+def _ray(fn, items, workers: int) -> Iterator[tuple[Any, Any]]:
+    try:
+        import ray
+    except ImportError as e:  # pragma: no cover - depends on the install
+        raise ValueError("executor 'ray' needs Ray: pip install 'trackleg-gym[ray]'") from e
+    if not ray.is_initialized():
+        ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=1)(fn)
+    refs = {remote.remote(it): it for it in items}
+    pending = list(refs)
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for r in done:
+                yield refs[r], ray.get(r)
+    except BaseException:
+        for r in pending:
+            ray.cancel(r, force=True)
+        raise
+
+
+def run(fn: Callable[[Any], Any], items: Iterable[Any], workers: int = 1,
+        executor: str = "local") -> Iterator[tuple[Any, Any]]:
+    """Apply ``fn`` to every item; yields ``(item, fn(item))`` as they finish.
+
+    Args:
+        fn: a module-level function.
+        items: picklable arguments.
+        workers: processes (``local``: 1 = this process, no pool; ``ray``:
+            the CPUs of a Ray started here when none is running).
+        executor: ``"local"`` or ``"ray"``.
+
+    Raises:
+        ValueError: unknown executor, or workers < 1.
+    """
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor {executor!r}: accepted {EXECUTORS}")
+    if int(workers) < 1:
+        raise ValueError(f"workers={workers} must be >= 1")
+    items = list(items)
+    if executor == "ray":
+        return _ray(fn, items, int(workers))
+    if int(workers) == 1 or len(items) <= 1:
+        return _serial(fn, items)
+    return _pool(fn, items, int(workers))

@@ -1,0 +1,472 @@
+"""The planner as expert: env goals to planner tasks, and re-planning from any state.
+
+An :class:`Expert` knows, for one environment id, how to turn the goal the
+env drew and a start state into a :class:`planners.Task` (the same kind of
+task as the paper's, with the env's goal as its final condition), how long a
+horizon that goal needs, and how to re-plan from a state the learner visited
+(DAgger), warm-started from the reference's remaining part.
+
+Start states are pinned exactly, at rest or not: the coordinates (and
+velocities) that the mode's position constraints ``phi(q) = 0`` (and velocity
+constraints ``A v = 0``) determine are left free, chosen by a pivoted QR of
+``phi_q`` (and ``A``) at the state, so the pinned values and the constraints
+at the first node are independent (no redundant equality rows for IPOPT),
+and by the implicit function theorem they fix the state uniquely.
+
+Plans use ``constraint_level="all"`` (``phi = 0`` and ``A v = 0`` at every
+node): the simulator follows them, and a re-plan from a point of a plan
+recovers the plan's own remainder (with ``"first"`` the drift off the
+manifold changes the optimum).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+__all__ = ["Expert", "ExpertSettings", "GOAL_TASKS", "expert_for", "pinned_start",
+           "result_tail", "mean_controls", "holding_control", "SpeedsOf", "AccelerationsOf", "ProjectedOn"]
+
+
+# ------------------------------------------------------------ expression helpers
+@dataclass(frozen=True)
+class SpeedsOf:
+    """The velocities of the coordinates ``indices`` (vector)."""
+
+    indices: tuple[int, ...]
+
+    def __call__(self, node):
+        return ca.vertcat(*[node.v[i] for i in self.indices])
+
+
+@dataclass(frozen=True)
+class AccelerationsOf:
+    """The accelerations of the coordinates ``indices`` (vector)."""
+
+    indices: tuple[int, ...]
+
+    def __call__(self, node):
+        return ca.vertcat(*[node.a[i] for i in self.indices])
+
+
+@dataclass(frozen=True)
+class ProjectedOn:
+    """``dot(point(link) - origin, direction)``: the position of a link's
+    origin along a direction (e.g. the distance along a ramp), m."""
+
+    link: str
+    origin: tuple[float, float]
+    direction: tuple[float, float]
+
+    def __call__(self, node):
+        p = node.point(self.link)
+        return (p[0] - self.origin[0]) * self.direction[0] + (p[1] - self.origin[1]) * self.direction[1]
+
+
+def _dependent(J: np.ndarray) -> list[int]:
+    """Columns a pivoted QR picks to be solved for (rank of J of them)."""
+    if J.size == 0 or J.shape[0] == 0:
+        return []
+    _, R, piv = scipy.linalg.qr(J, pivoting=True)
+    d = np.abs(np.diag(R))
+    rank = int(np.sum(d > 1e-9 * max(1.0, d[0]))) if d.size else 0
+    return sorted(int(i) for i in piv[:rank])
+
+
+def pinned_start(robot, mode, q, v) -> tuple[dict[str, float], tuple[int, ...], np.ndarray]:
+    """Which coordinates and velocities to pin so that a task starts at (q, v).
+
+    Returns:
+        (initial {coordinate: value} for the independent coordinates,
+        indices of the independent velocities, their values).
+    """
+    dyn = robot.dynamics(mode)
+    q = np.asarray(q, float)
+    v = np.asarray(v, float)
+    _, Jphi = dyn.functions["phi"](q)
+    Jphi = np.asarray(Jphi).reshape(-1, robot.nq)
+    dep_q = set(_dependent(Jphi))
+    dep_v = set(_dependent(dyn.A(q)))
+    initial = {c: float(q[i]) for i, c in enumerate(robot.coordinates) if i not in dep_q}
+    iv = tuple(i for i in range(robot.nq) if i not in dep_v)
+    return initial, iv, v[list(iv)]
+
+
+def holding_control(robot, mode, q) -> np.ndarray:
+    """The control that keeps the robot at rest at ``q`` (zero acceleration),
+    least squares: the KKT forward dynamics are affine in u, so with
+    ``qdd(u) = qdd(0) + D u`` it is ``-pinv(D) qdd(0)`` (N or N m)."""
+    from .linearize import continuous_jacobians
+
+    dyn = robot.dynamics(mode)
+    n = robot.nq
+    v0 = np.zeros(n)
+    u0 = np.zeros(robot.nu)
+    _, Bc, a0 = continuous_jacobians(dyn, q, v0, u0)
+    D = Bc[n:]
+    return -np.linalg.pinv(D) @ a0
+
+
+def mean_controls(result, times: np.ndarray, dt: float, samples: int = 8,
+                  after=None) -> np.ndarray:
+    """Mean planned control over each period ``[t, t + dt]`` (zero-order-hold
+    labels). Past the plan's end the control is ``after`` (e.g. the holding
+    control), or the final control when None. Returns (len(times), nu)."""
+    t0, t1 = float(result.t[0]), float(result.t[-1])
+    # midpoint rule on `samples` sub-intervals (exact for piecewise-linear u
+    # up to the node kinks)
+    off = (np.arange(samples) + 0.5) / samples * dt
+    raw = np.asarray(times, float)[:, None] + off[None, :]
+    ts = np.clip(raw, t0, t1)
+    u = result.interpolate(ts.ravel()).u.reshape(len(times), samples, -1)
+    if after is not None:
+        u[raw > t1] = np.asarray(after, float)
+    return u.mean(axis=1)
+
+
+def result_tail(result, t_from: float, nodes: int | None = None):
+    """The part of a single-phase (or last-phase) plan after ``t_from``,
+    re-timed to start at 0: a primal warm start for a re-plan (the solver
+    interpolates it onto the new nodes)."""
+    k = result.phase_at(t_from)
+    sl = result.phase_slice(k)
+    t_end = float(result.t[sl][-1])
+    n = nodes or max(2, sl.stop - sl.start)
+    ts = np.linspace(t_from, t_end, n)
+    ts[-1] = t_end
+    s = result.interpolate(ts)
+    lam = result.lam_phases[k]
+    tk = result.t[sl]
+    L = (np.array([np.interp(ts, tk, lam[:, i]) for i in range(lam.shape[1])]).T
+         if lam.size else np.zeros((n, 0)))
+    later = list(range(k + 1, len(result.modes)))
+    # keep later phases unchanged (shifted)
+    t_parts, q_parts, v_parts, a_parts, u_parts, ph, lams, ptimes = [ts - t_from], [s.q], [s.v], [s.a], [s.u], \
+        [np.zeros(n, int)], [L], [(0.0, t_end - t_from)]
+    for j, kk in enumerate(later, start=1):
+        sl2 = result.phase_slice(kk)
+        t_parts.append(result.t[sl2] - t_from)
+        q_parts.append(result.q[sl2])
+        v_parts.append(result.v[sl2])
+        a_parts.append(result.a[sl2])
+        u_parts.append(result.u[sl2])
+        ph.append(np.full(sl2.stop - sl2.start, j))
+        lams.append(result.lam_phases[kk])
+        a0, a1 = result.phase_times[kk]
+        ptimes.append((a0 - t_from, a1 - t_from))
+    ncmax = max(l.shape[1] for l in lams)
+    lam_all = np.vstack([np.hstack([l, np.full((l.shape[0], ncmax - l.shape[1]), np.nan)]) for l in lams])
+    return dataclasses.replace(
+        result, t=np.concatenate(t_parts), q=np.vstack(q_parts), v=np.vstack(v_parts),
+        a=np.vstack(a_parts), u=np.vstack(u_parts), lam=lam_all, lam_phases=tuple(lams),
+        phase=np.concatenate(ph), modes=tuple(result.modes[k:]), phase_times=tuple(ptimes),
+        transcription="trapezoid", mid=(), _raw={})
+
+
+# ------------------------------------------------------------ goal -> task
+@dataclass(frozen=True)
+class GoalTask:
+    """How one environment's goal becomes a planner task.
+
+    Attributes:
+        robot: catalog robot name.
+        build: ``build(robot, start_mode, goal, horizon, nodes) -> (phases,
+            constraints, clearances, bounds, final, objective)``; see the builders.
+        distance: ``distance(goal, q0, robot) -> float`` the size of the move (m).
+        horizon: ``horizon(distance) -> s``.
+        nodes: node count of a full plan.
+        node_spacing: target spacing of re-plan nodes (s).
+        min_replan_horizon: shortest re-plan horizon (s).
+    """
+
+    robot: str
+    build: Callable
+    distance: Callable
+    horizon: Callable
+    nodes: int
+    node_spacing: float = 0.1
+    min_replan_horizon: float = 1.0
+
+
+def _base_x(robot, q) -> float:
+    return float(robot.link_poses(q)[robot.spec.base][0][0])
+
+
+def _sqrt_horizon(T0: float, d0: float, lo: float) -> Callable[[float], float]:
+    # time of a rest-to-rest move grows like sqrt(distance) at bounded effort
+    return lambda d: max(lo, T0 * math.sqrt(max(d, 0.0) / d0))
+
+
+def _single(mode, nodes):
+    from planners import Phase
+
+    return (Phase(mode, nodes),)
+
+
+def _build_x_goal(robot, mode, goal, horizon, nodes, extra=(), clear=()):
+    from planners import Constraint
+    from planners.tasks import LinkPosition
+
+    base = robot.spec.base
+    cons = (Constraint("goal x", LinkPosition(base, 0), float(goal[0]), float(goal[0]), "end"),) + tuple(extra)
+    return _single(mode, nodes), cons, tuple(clear), {}, {}, "effort"
+
+
+def _build_wheel_ramp(robot, mode, goal, horizon, nodes):
+    from planners import Constraint
+
+    seg = robot.terrain.features["seg1"].segment
+    p0 = tuple(float(x) for x in seg.start)
+    t = tuple(float(x) for x in seg.tangent_vec)
+    cons = (Constraint("goal arc", ProjectedOn("wheel", p0, t), float(goal[0]), float(goal[0]), "end"),)
+    return _single(mode, nodes), cons, (), {}, {}, "effort"
+
+
+def _build_double_pendulum(robot, mode, goal, horizon, nodes):
+    from planners import Clearance, Constraint
+    from planners.tasks import LinkAngle
+
+    up = math.pi / 2
+    extra = (Constraint("final rod1 upright", LinkAngle("rod1"), up, up, "end"),
+             Constraint("final rod2 upright", LinkAngle("rod2"), up, up, "end"))
+    clear = (Clearance("rod1", ("seg0",)), Clearance("rod2", ("seg0",)))
+    return _build_x_goal(robot, mode, goal, horizon, nodes, extra, clear)
+
+
+def _build_tracked_bicycle(robot, mode, goal, horizon, nodes):
+    from planners import Clearance, Constraint
+    from planners.tasks import LinkAngle, LinkPosition
+
+    base = robot.spec.base
+    cons = (Constraint("goal x", LinkPosition(base, 0), float(goal[0]), float(goal[0]), "end"),
+            Constraint("goal y", LinkPosition(base, 1), float(goal[1]), float(goal[1]), "end"),
+            Constraint("level at the end", LinkAngle(base), 0.0, 0.0, "end"),
+            # the base kept near level throughout (the paper: exactly level; a
+            # perturbed start is not exactly level, so a band)
+            Constraint("base near level", LinkAngle(base), -0.05, 0.05, "all"))
+    clear = (Clearance("base", ("seg0",)), Clearance("rear_leg", ("seg0",)), Clearance("front_leg", ("seg0",)))
+    return _single(mode, nodes), cons, clear, {}, {}, "effort"
+
+
+def _build_wheeled_bicycle(robot, mode, goal, horizon, nodes):
+    from planners import Clearance, Constraint, Phase
+    from planners.tasks import LinkPosition
+
+    p = robot.parameters
+    half = p["base_length"] / 2
+    xr = p["ramp_x"]
+    schedule = ["rear@seg0,front@seg0", "rear@seg0,front@seg1", "rear@seg1,front@seg1"]
+    m = str(robot.mode(mode))
+    start = schedule.index(m) if m in schedule else 0
+    w = (35, 16, 50)[start:]
+    n = [max(4, int(round(nodes * wi / sum(w)))) for wi in w]
+    phases = tuple(Phase(md, ni, None, 0.2) for md, ni in zip(schedule[start:], n))
+    both = ("seg0", "seg1")
+    clear = []
+    for k, md in enumerate(schedule[start:]):
+        if md.endswith("front@seg0"):
+            clear.append(Clearance("front", ("seg1",), phases=(k,)))
+        if md.startswith("rear@seg0"):
+            clear.append(Clearance("rear", ("seg1",), phases=(k,)))
+    clear += [Clearance("base", both), Clearance("rear_leg", both), Clearance("front_leg", both)]
+    cons = (Constraint("goal x", LinkPosition(robot.spec.base, 0), float(goal[0]), float(goal[0]), "end"),)
+    return phases, cons, tuple(clear), {}, {}, "effort"
+
+
+def _x_distance(goal, q0, robot) -> float:
+    return abs(float(goal[0]) - _base_x(robot, q0))
+
+
+def _ramp_distance(goal, q0, robot) -> float:
+    seg = robot.terrain.features["seg1"].segment
+    c = robot.link_poses(q0)["wheel"][0]
+    return abs(float(goal[0]) - float((c - np.asarray(seg.start)) @ np.asarray(seg.tangent_vec)))
+
+
+GOAL_TASKS: dict[str, GoalTask] = {
+    "TrackLeg/WheelRamp-v0": GoalTask("wheel_ramp", _build_wheel_ramp, _ramp_distance,
+                                      _sqrt_horizon(3.0, 3.0, 1.5), 41),
+    "TrackLeg/RollingEllipse-v0": GoalTask("rolling_ellipse", _build_x_goal, _x_distance,
+                                           _sqrt_horizon(4.0, 3.0, 2.0), 51),
+    "TrackLeg/TrackedEllipse-v0": GoalTask("tracked_ellipse", _build_x_goal, _x_distance,
+                                           _sqrt_horizon(5.0, 7.0, 2.5), 61),
+    "TrackLeg/TrackedDoublePendulum-v0": GoalTask("tracked_double_pendulum", _build_double_pendulum,
+                                                  _x_distance, _sqrt_horizon(3.0, 2.0, 2.0), 51),
+    "TrackLeg/TrackedBicycle-v0": GoalTask("tracked_bicycle", _build_tracked_bicycle, _x_distance,
+                                           _sqrt_horizon(10.0, 10.0, 5.0), 61, 0.2, 2.0),
+    "TrackLeg/WheeledBicycle-v0": GoalTask("wheeled_bicycle", _build_wheeled_bicycle, _x_distance,
+                                           _sqrt_horizon(10.0, 10.0, 7.0), 101, 0.2, 2.0),
+}
+
+
+# ------------------------------------------------------------ the expert
+@dataclass(frozen=True)
+class ExpertSettings:
+    """Planner settings of an expert.
+
+    Attributes:
+        nodes: nodes of a full plan (None = the env's default).
+        transcription: "trapezoid" or "hermite-simpson".
+        constraint_level: "all" (default, see the module doc) or "first".
+        tol: IPOPT tolerance.
+        max_iter: IPOPT iteration limit.
+        horizon_scale: factor on the default horizon of a goal.
+        warm_start: warm-start from the nearest solved neighbour (falling
+            back to the default guess when that fails).
+    """
+
+    nodes: int | None = None
+    transcription: str = "trapezoid"
+    constraint_level: str = "all"
+    tol: float = 1e-8
+    max_iter: int = 500
+    horizon_scale: float = 1.0
+    warm_start: bool = True
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+class Expert:
+    """The planner as expert for one environment id.
+
+    Args:
+        env_id: a TrackLeg id with a goal-task mapping (:data:`GOAL_TASKS`).
+        settings: planner settings.
+        robot: the env's robot (so robot_kwargs match); None = the catalog default.
+
+    Raises:
+        ValueError: an env id without a mapping.
+    """
+
+    def __init__(self, env_id: str, settings: ExpertSettings = ExpertSettings(), robot=None):
+        if env_id not in GOAL_TASKS:
+            raise ValueError(f"no planner expert for {env_id!r}; available: {sorted(GOAL_TASKS)}")
+        self.env_id = env_id
+        self.spec = GOAL_TASKS[env_id]
+        self.settings = settings
+        if robot is None:
+            from trackleg_gym import robots
+
+            robot = robots.load(self.spec.robot)
+        self.robot = robot
+        self.nodes = settings.nodes or self.spec.nodes
+        self._solved: list[tuple[np.ndarray, Any]] = []  # (goal, result) for warm starts
+
+    # ------------------------------------------------------------------ tasks
+    def horizon(self, goal, q0) -> float:
+        d = self.spec.distance(np.asarray(goal, float), np.asarray(q0, float), self.robot)
+        return float(self.spec.horizon(d) * self.settings.horizon_scale)
+
+    def task(self, goal, q0, v0, mode=None, horizon: float | None = None, nodes: int | None = None):
+        """The planner task from (q0, v0) in ``mode`` to ``goal`` (env goal vector)."""
+        from planners import Task
+
+        robot = self.robot
+        mode = robot.mode(mode)
+        T = float(horizon if horizon is not None else self.horizon(goal, q0))
+        n = int(nodes or self.nodes)
+        phases, cons, clear, bounds, final, objective = self.spec.build(robot, mode, np.asarray(goal, float), T, n)
+        initial, iv, vals = pinned_start(robot, mode, q0, v0)
+        from planners import Constraint
+
+        cons = tuple(cons) + (Constraint("start velocity", SpeedsOf(iv), vals, vals, "start"),)
+        # end in static equilibrium (zero independent accelerations): "at rest"
+        # that lasts, and the final control holds it (an ellipse tilted at
+        # rest would roll back). The independent set is taken in the final
+        # phase's mode at the start pose (the pivot structure, not the values).
+        fdyn = robot.dynamics(phases[-1].mode)
+        qf = fdyn.init_contact_coordinates(np.asarray(q0, float))
+        dep = set(_dependent(fdyn.A(qf)))
+        ia = tuple(i for i in range(robot.nq) if i not in dep)
+        cons = cons + (Constraint("end in equilibrium", AccelerationsOf(ia), 0.0, 0.0, "end"),)
+        return Task(name=f"{self.spec.robot}-goal", robot=robot, phases=phases, horizon=T,
+                    initial=initial, start_at_rest=False, end_at_rest=True, bounds=bounds,
+                    final=final, constraints=cons, clearances=clear, objective=objective,
+                    params={"goal": [float(g) for g in np.atleast_1d(goal)]})
+
+    def _solve(self, task, warm):
+        from planners import solve
+
+        s = self.settings
+        return solve(task, transcription=s.transcription, warm_start=warm,
+                     constraint_level=s.constraint_level, tol=s.tol, max_iter=s.max_iter)
+
+    def _nearest(self, goal, modes) -> Any:
+        best, bd = None, np.inf
+        for g, r in self._solved:
+            if tuple(r.modes) != tuple(modes):
+                continue
+            d = float(np.sum((g - goal) ** 2))
+            if d < bd:
+                best, bd = r, d
+        return best
+
+    def plan(self, goal, q0, v0, mode=None, horizon: float | None = None):
+        """Plan from (q0, v0) to ``goal``: warm-started from the nearest solved
+        neighbour, then from the default guess if that fails.
+
+        Returns:
+            (result, attempts): the last result and a list of
+            ``{warm_start, status, iterations, solve_time, success}``.
+        """
+        goal = np.asarray(goal, float)
+        task = self.task(goal, q0, v0, mode, horizon)
+        attempts = []
+        tries = []
+        warm = self._nearest(goal, task.modes()) if self.settings.warm_start else None
+        if warm is not None:
+            tries.append(("neighbour", warm))
+        tries.append(("default", None))
+        res = None
+        for name, w in tries:
+            res = self._solve(task, w)
+            attempts.append({"warm_start": name, "status": res.status, "iterations": res.iterations,
+                             "solve_time": res.solve_time, "success": res.success})
+            if res.success:
+                self._solved.append((goal, res))
+                self._solved = self._solved[-50:]
+                break
+        return res, attempts
+
+    def replan(self, q, v, mode, t: float, goal, reference=None):
+        """Re-plan from a visited state at episode time ``t`` (DAgger relabelling).
+
+        The horizon is what remains of the reference (``reference`` a planner
+        Result starting at t = 0), at least ``min_replan_horizon``; the node
+        count keeps the spacing near ``node_spacing`` (rounded up to a
+        multiple of 10 plus 1, so few NLP structures are compiled). Warm start:
+        the reference's remaining part.
+
+        Returns:
+            A planner Result (check ``success``).
+        """
+        spec = self.spec
+        T_ref = float(reference.t[-1]) if reference is not None else 0.0
+        H = max(T_ref - t, spec.min_replan_horizon)
+        n = int(10 * math.ceil(H / spec.node_spacing / 10) + 1)
+        n = max(11, min(n, self.nodes))
+        task = self.task(goal, q, v, mode, horizon=H, nodes=n)
+        warm = None
+        if reference is not None and t < T_ref - 1e-6:
+            try:
+                tail = result_tail(reference, t)
+                if tuple(tail.modes) == tuple(task.modes()):
+                    warm = tail
+            except ValueError:
+                warm = None
+        res = self._solve(task, warm)
+        if not res.success and warm is not None:
+            res = self._solve(task, None)
+        return res
+
+
+def expert_for(env_id: str, settings: ExpertSettings = ExpertSettings(), robot=None) -> Expert:
+    """An :class:`Expert` for ``env_id``."""
+    return Expert(env_id, settings, robot)

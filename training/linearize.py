@@ -1,0 +1,140 @@
+"""Linearization of the constrained dynamics along a trajectory (for TVLQR).
+
+In one contact mode the forward dynamics ``qdd = f(q, v, u)`` are defined
+implicitly by the KKT system of eq. (1)-(3)::
+
+    r(q, v, u, a, lam) = [ M(q) a + h(q, v) - B u - A(q)^T lam ]  = 0
+                         [ A(q) a + Adot(q, v) v               ]
+
+so by the implicit function theorem, with ``K = dr/d(a, lam) =
+[[M, -A^T], [A, 0]]`` (regular in every mode, see the model docs),
+``d(a, lam)/d(q, v, u) = -K^{-1} dr/d(q, v, u)``. The partial derivatives
+come from CasADi (exact), built once per :class:`~trackleg_gym.model.Dynamics`.
+
+The continuous linearization of ``x = (q, v)``, ``xdot = (v, a)`` is then
+discretized with a zero-order hold on ``u`` over the control period ``dt``
+(matrix exponential of the augmented matrix), which matches an environment
+that holds each action for one period.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+__all__ = ["continuous_jacobians", "discrete_jacobians", "riccati_gains", "dare_iterate"]
+
+_CACHE: dict[int, tuple[object, ca.Function]] = {}
+
+
+def _jac_function(dyn) -> ca.Function:
+    key = id(dyn)
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is dyn:
+        return hit[1]
+    robot = dyn.robot
+    q, v = robot.symbols
+    n, nu, nc = robot.nq, robot.nu, dyn.nc
+    u = ca.SX.sym("u", nu)
+    a = ca.SX.sym("a", n)
+    lam = ca.SX.sym("lam", nc)
+    e = dyn.expr
+    M, h, A, bias = e["M"], e["h"], e["A"], e["bias"]
+    B = ca.DM(robot.B)
+    r1 = ca.mtimes(M, a) + h - ca.mtimes(B, u) - (ca.mtimes(A.T, lam) if nc else 0)
+    r2 = ca.mtimes(A, a) + bias if nc else ca.SX(0, 1)
+    r = ca.vertcat(r1, r2)
+    x = ca.vertcat(q, v, u)
+    z = ca.vertcat(a, lam)
+    f = ca.Function("kkt_jac", [q, v, u, a, lam], [ca.jacobian(r, x), ca.jacobian(r, z)])
+    _CACHE[key] = (dyn, f)
+    return f
+
+
+def continuous_jacobians(dyn, q, v, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous-time linearization of ``xdot = (v, qdd(q, v, u))`` in one mode.
+
+    Args:
+        dyn: a :class:`~trackleg_gym.model.Dynamics` (the contact mode).
+        q, v: state (nq,); u: control (nu,), N or N m.
+
+    Returns:
+        (Ac (2nq, 2nq), Bc (2nq, nu), qdd (nq,)).
+    """
+    robot = dyn.robot
+    n, nu = robot.nq, robot.nu
+    q = np.asarray(q, float).reshape(n)
+    v = np.asarray(v, float).reshape(n)
+    u = np.asarray(u, float).reshape(nu)
+    a, lam = dyn.forward(q, v, u)
+    Jx, Jz = _jac_function(dyn)(q, v, u, a, lam)
+    Jx, Jz = np.asarray(Jx), np.asarray(Jz)
+    d = -np.linalg.solve(Jz, Jx)  # d(a, lam)/d(q, v, u)
+    da = d[:n]
+    Ac = np.zeros((2 * n, 2 * n))
+    Ac[:n, n:] = np.eye(n)
+    Ac[n:, :] = da[:, : 2 * n]
+    Bc = np.zeros((2 * n, nu))
+    Bc[n:, :] = da[:, 2 * n:]
+    return Ac, Bc, a
+
+
+def discrete_jacobians(dyn, q, v, u, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretization (Ad, Bd) of :func:`continuous_jacobians` over ``dt``."""
+    if not dt > 0:
+        raise ValueError(f"dt = {dt} must be > 0")
+    Ac, Bc, _ = continuous_jacobians(dyn, q, v, u)
+    nx, nu = Bc.shape
+    Z = np.zeros((nx + nu, nx + nu))
+    Z[:nx, :nx] = Ac
+    Z[:nx, nx:] = Bc
+    E = scipy.linalg.expm(Z * dt)
+    return E[:nx, :nx], E[:nx, nx:]
+
+
+def riccati_gains(
+    Ad: Sequence[np.ndarray], Bd: Sequence[np.ndarray], Q: np.ndarray, R: np.ndarray, Qf: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Finite-horizon discrete LQR: gains K_k with ``du_k = -K_k dx_k``.
+
+    Minimizes ``sum_k dx_k^T Q dx_k + du_k^T R du_k + dx_N^T Qf dx_N`` for
+    ``dx_{k+1} = Ad_k dx_k + Bd_k du_k``.
+
+    Returns:
+        (K (N, nu, nx), P0 (nx, nx)): the gains and the cost-to-go at k = 0.
+    """
+    N = len(Ad)
+    P = np.array(Qf, float)
+    nu, nx = Bd[0].shape[1], Ad[0].shape[0]
+    K = np.zeros((N, nu, nx))
+    for k in range(N - 1, -1, -1):
+        A, B = Ad[k], Bd[k]
+        BtP = B.T @ P
+        Kk = np.linalg.solve(R + BtP @ B, BtP @ A)
+        P = Q + A.T @ P @ (A - B @ Kk)
+        P = 0.5 * (P + P.T)
+        K[k] = Kk
+    return K, P
+
+
+def dare_iterate(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray,
+                 iterations: int = 2000, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Time-invariant LQR by Riccati iteration (works when some directions
+    are uncontrollable but bounded, as the constraint directions of the
+    redundant coordinates are). Returns (K, P) after convergence or
+    ``iterations`` steps (a long finite horizon)."""
+    P = np.array(Q, float)
+    K = np.zeros((B.shape[1], A.shape[0]))
+    for _ in range(iterations):
+        BtP = B.T @ P
+        K = np.linalg.solve(R + BtP @ B, BtP @ A)
+        Pn = Q + A.T @ P @ (A - B @ K)
+        Pn = 0.5 * (Pn + Pn.T)
+        if np.max(np.abs(Pn - P)) <= tol * max(1.0, np.max(np.abs(P))):
+            P = Pn
+            break
+        P = Pn
+    return K, P
