@@ -456,8 +456,11 @@ class Simulator:
         u = self._control(u)
         ms = self._ms(state.mode)
         q, v, mode, t, y, ms, evs, fail = self._advance(state.q, state.v, ms, u, state.t)
-        f = y[ms.sl_f] if y is not None else ()
-        cf = {c: (float(f[2 * k]), float(f[2 * k + 1])) for k, c in enumerate(ms.active)}
+        if y is None:  # failed, and the forces at the last good state are not finite either
+            cf = {}
+        else:
+            f = y[ms.sl_f]
+            cf = {c: (float(f[2 * k]), float(f[2 * k + 1])) for k, c in enumerate(ms.active)}
         ratio, viol = None, ()
         if self.friction is not None:
             ratio = {c: (abs(ft) / fn if fn > 0 else math.inf) for c, (ft, fn) in cf.items()}
