@@ -76,119 +76,112 @@ class ObsEntry:
     doc: str
 
 
-@dataclass
 class KinState:
-    """World kinematics of N states (link order of ``robot.spec.links``).
+    """World kinematics of N states (links in ``robot.spec.links`` order); the
+    attributes are views into one (N, ny) array of the compiled function.
 
     Attributes:
-        ang: link frame angles, rad, (N, nl).
-        omega: link angular velocities, rad/s, (N, nl).
-        pos: link frame origins, m, (N, nl, 2).
-        vel: link frame origin velocities, m/s, (N, nl, 2).
-        com: whole-robot centre of mass, m, (N, 2).
-        com_vel: its velocity, m/s, (N, 2).
-        track_speed: track circulation speeds ds/dt, m/s, (N, n_tracks).
+        ang, omega: link frame angles (rad) and angular velocities (rad/s), (N, nl).
+        sincos: sin and cos of each link angle, interleaved, (N, 2 nl).
+        px, py, vx, vy: link frame origins (m) and their velocities (m/s), (N, nl).
+        com, com_vel: whole-robot centre of mass (m) and its velocity (m/s), (N, 2).
+        rx, ry: world positions of the rod sample points (m), (N, P).
+        track_speed: track circulation speeds ds/dt (m/s), (N, n_tracks).
     """
 
-    ang: np.ndarray
-    omega: np.ndarray
-    pos: np.ndarray
-    vel: np.ndarray
-    com: np.ndarray
-    com_vel: np.ndarray
-    track_speed: np.ndarray
+    __slots__ = ("Y", "ang", "omega", "sincos", "px", "py", "vx", "vy", "com", "com_vel", "rx", "ry",
+                 "track_speed", "memo")
+
+    def __init__(self, Y: np.ndarray, sl: dict, track_speed: np.ndarray):
+        self.Y = Y
+        self.memo: dict = {}  # per-state values a task computes more than once
+        for k, s in sl.items():
+            setattr(self, k, Y[:, s])
+        self.track_speed = track_speed
 
 
 class Kinematics:
-    """Batched numpy forward kinematics of a robot's planar tree.
+    """World kinematics of a robot, batched: one compiled function of (q, v).
 
-    World angles are the base angle plus the fixed and joint angles along the
-    chain; origins follow ``p_child = p_parent + R(angle_parent) origin`` and
-    their velocities ``v_child = v_parent + omega_parent x (R origin)``. The
-    tracked-ellipse base sits at ``x = beta - s`` (paper eq. 14). A test checks
-    it against the symbolic model's ``robot.link_poses`` and ``robot.com``.
+    Built from the model's own symbolic expressions (``robot.link_pose_expr``,
+    ``robot.com_expr``, ``robot.point_expr``; velocities by ``jtimes``) and
+    compiled with the simulator's :func:`trackleg_gym.sim.compiled.compile_function`
+    (generated C when a compiler is found), so an environment step pays a few
+    microseconds for all of it.
+
+    Args:
+        robot: the robot.
+        points: extra points fixed in links, ``[(link name, (x, y)), ...]``
+            (rod samples for the terrain-contact check).
     """
 
-    def __init__(self, robot):
+    def __init__(self, robot, points: Sequence[tuple[str, Any]] = ()):
+        import casadi as ca
+
+        from ..sim.compiled import compile_function
+
         spec = robot.spec
         self.link_names = [lk.name for lk in spec.links]
         self.index = {n: i for i, n in enumerate(self.link_names)}
         self.base = self.index[spec.base]
-        joint_of = {j.child: j for j in spec.joints}
-        order, frontier = [], [spec.base]
-        while frontier:
-            parent = frontier.pop(0)
-            for j in spec.joints:
-                if j.parent == parent:
-                    order.append(j.child)
-                    frontier.append(j.child)
-        self._plan = []
-        for child in order:
-            j = joint_of[child]
-            self._plan.append(
-                (self.index[child], self.index[j.parent], float(j.origin[0]), float(j.origin[1]),
-                 float(j.origin_angle), robot.index(j.name))
-            )
-        base_track = next((e for e in spec.ellipses if e.link == spec.base and e.tracked), None)
-        track_names = ["s"] if len(robot.tracks) == 1 else [f"s_{e.name}" for e in robot.tracks]
         self.track_names = [e.name for e in robot.tracks]
-        self.track_index = [robot.index(n) for n in track_names]
-        self._base_s = None
-        if base_track is not None:
-            self._base_s = self.track_index[[e.name for e in robot.tracks].index(base_track.name)]
-        self._com_off = np.array([lk.com for lk in spec.links], float)
-        m = np.array([lk.mass for lk in spec.links], float)
-        self._w = m / m.sum()
+        tn = ["s"] if len(robot.tracks) == 1 else [f"s_{e.name}" for e in robot.tracks]
+        self.track_index = np.array([robot.index(n) for n in tn], int)
+        self.points = [(str(ln), (float(p[0]), float(p[1]))) for ln, p in points]
+        nl, P, nq = len(self.link_names), len(self.points), robot.nq
+        sizes = [("ang", nl), ("omega", nl), ("sincos", 2 * nl), ("px", nl), ("py", nl), ("vx", nl),
+                 ("vy", nl), ("com", 2), ("com_vel", 2), ("rx", P), ("ry", P)]
+        self.slices, off = {}, 0
+        for k, n in sizes:
+            self.slices[k] = slice(off, off + n)
+            off += n
+        self.ny = off
+        self.nq = nq
+
+        def build():
+            q, v = robot.symbols
+            out = {k: [] for k, _ in sizes}
+            for ln in self.link_names:
+                p, th = robot.link_pose_expr(ln)
+                pd = ca.jtimes(p, q, v)
+                out["ang"].append(th)
+                out["omega"].append(ca.jtimes(th, q, v))
+                out["sincos"] += [ca.sin(th), ca.cos(th)]
+                out["px"].append(p[0])
+                out["py"].append(p[1])
+                out["vx"].append(pd[0])
+                out["vy"].append(pd[1])
+            c = robot.com_expr()
+            cd = ca.jtimes(c, q, v)
+            out["com"] += [c[0], c[1]]
+            out["com_vel"] += [cd[0], cd[1]]
+            for ln, pt in self.points:
+                w = robot.point_expr(ln, pt)
+                out["rx"].append(w[0])
+                out["ry"].append(w[1])
+            y = ca.vertcat(*[e for k, _ in sizes for e in out[k]])
+            return ca.Function("tl_env_kinematics", [ca.vertcat(q, v)], [y])
+
+        key = "|".join(["envs.kinematics.v1", repr(dataclasses.replace(spec, parameters=())),
+                        repr(self.points)])
+        self.fn = compile_function(key, build, 2 * nq, self.ny)
 
     def __call__(self, Q: np.ndarray, V: np.ndarray) -> KinState:
         """Kinematics of states ``Q``, ``V`` of shape (N, nq)."""
-        N, nl = Q.shape[0], len(self.link_names)
-        ang = np.empty((N, nl))
-        om = np.empty((N, nl))
-        px, py, vx, vy = (np.empty((N, nl)) for _ in range(4))
-        b = self.base
-        if self._base_s is None:
-            px[:, b], vx[:, b] = Q[:, 0], V[:, 0]
-        else:  # eq. 14: centre x = beta - s
-            px[:, b], vx[:, b] = Q[:, 0] - Q[:, self._base_s], V[:, 0] - V[:, self._base_s]
-        py[:, b], vy[:, b] = Q[:, 1], V[:, 1]
-        ang[:, b], om[:, b] = Q[:, 2], V[:, 2]
-        for k, p, ox, oy, oa, jq in self._plan:
-            c, s = np.cos(ang[:, p]), np.sin(ang[:, p])
-            rx, ry = c * ox - s * oy, s * ox + c * oy
-            px[:, k] = px[:, p] + rx
-            py[:, k] = py[:, p] + ry
-            vx[:, k] = vx[:, p] - om[:, p] * ry
-            vy[:, k] = vy[:, p] + om[:, p] * rx
-            ang[:, k] = ang[:, p] + oa + Q[:, jq]
-            om[:, k] = om[:, p] + V[:, jq]
-        c, s = np.cos(ang), np.sin(ang)
-        cx, cy = self._com_off[:, 0], self._com_off[:, 1]
-        lx, ly = c * cx - s * cy, s * cx + c * cy
-        com = np.stack([(px + lx) @ self._w, (py + ly) @ self._w], axis=1)
-        com_vel = np.stack([(vx - om * ly) @ self._w, (vy + om * lx) @ self._w], axis=1)
-        return KinState(
-            ang=ang,
-            omega=om,
-            pos=np.stack([px, py], axis=2),
-            vel=np.stack([vx, vy], axis=2),
-            com=com,
-            com_vel=com_vel,
-            track_speed=V[:, self.track_index] if self.track_index else np.zeros((N, 0)),
-        )
+        X = np.concatenate([Q, V], axis=1)
+        Y = self.fn(X[0])[None] if X.shape[0] == 1 else self.fn.batch(X)
+        return KinState(Y, self.slices, V[:, self.track_index])
 
-    def rod_points(self, kin: KinState, rods: Sequence[tuple[int, np.ndarray]]) -> np.ndarray:
-        """World positions (N, P, 2) of points fixed in links: ``rods`` is a
-        sequence of (link index, local point (2,))."""
-        if not rods:
-            return np.zeros((kin.ang.shape[0], 0, 2))
-        L = np.array([r[0] for r in rods])
-        P = np.array([r[1] for r in rods], float)
-        a = kin.ang[:, L]
-        c, s = np.cos(a), np.sin(a)
-        x = kin.pos[:, L, 0] + c * P[:, 0] - s * P[:, 1]
-        y = kin.pos[:, L, 1] + s * P[:, 0] + c * P[:, 1]
-        return np.stack([x, y], axis=2)
+
+_KIN_CACHE: dict = {}
+
+
+def _kinematics(robot, points) -> Kinematics:
+    key = (id(robot), points)
+    k = _KIN_CACHE.get(key)
+    if k is None or k[0] is not robot:
+        k = _KIN_CACHE[key] = (robot, Kinematics(robot, points))
+    return k[1]
 
 
 class TerrainProfile:
@@ -204,10 +197,15 @@ class TerrainProfile:
         self.flat = bool(np.all(self.ys == self.ys[0]))
 
     def height(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, float)
+        """Terrain height (m) at abscissae ``x`` (any shape)."""
+        if self.flat:
+            return np.full(np.shape(x), self.ys[0])
         y = np.interp(x, self.xs, self.ys)
-        y = np.where(x < self.xs[0], self.ys[0] + self._s0 * (x - self.xs[0]), y)
-        return np.where(x > self.xs[-1], self.ys[-1] + self._s1 * (x - self.xs[-1]), y)
+        if self._s0:
+            y += self._s0 * np.minimum(x - self.xs[0], 0.0)
+        if self._s1:
+            y += self._s1 * np.maximum(x - self.xs[-1], 0.0)
+        return y
 
 
 # ----------------------------------------------------------------------------- the task
@@ -262,7 +260,11 @@ class Task:
     failure_penalty: float = 1.0
     start_noise: float = 0.02
 
-    # --- per-task pieces (batched) -------------------------------------------------
+    # --- per-task pieces (batched; ``ach`` = ``self.achieved(core, kin)``) ------------
+    def setup(self, core: "Core") -> dict[str, Any]:
+        """Constants of the task for one core (stored as ``core.consts``)."""
+        return {}
+
     def achieved(self, core: "Core", kin: KinState) -> np.ndarray:
         """Achieved goal coordinates (N, ng)."""
         raise NotImplementedError
@@ -281,22 +283,23 @@ class Task:
             for n, u in zip(self.goal_names, self.goal_units)
         ]
 
-    def goal_obs(self, core: "Core", kin: KinState, goal: np.ndarray) -> np.ndarray:
+    def goal_obs(self, core: "Core", kin: KinState, goal: np.ndarray, ach: np.ndarray) -> np.ndarray:
         """Goal relative to the robot (N, len(goal_obs_entries))."""
-        return goal - self.achieved(core, kin)
+        return goal - ach
 
-    def potential(self, core: "Core", kin: KinState, goal: np.ndarray) -> np.ndarray:
+    def potential(self, core: "Core", kin: KinState, goal: np.ndarray, ach: np.ndarray) -> np.ndarray:
         """Progress potential (N,): the reward's progress term is its increase."""
-        return -np.abs(goal - self.achieved(core, kin)).sum(axis=1)
+        return -np.abs(goal - ach).sum(axis=1)
 
-    def at_goal(self, core: "Core", kin: KinState, goal: np.ndarray, features: np.ndarray) -> np.ndarray:
+    def at_goal(self, core: "Core", kin: KinState, goal: np.ndarray, ach: np.ndarray,
+                features: np.ndarray) -> np.ndarray:
         """Goal reached (N,) bool, before the at-rest test. ``features`` is
         (N, n_contacts): each contact's terrain feature index, -1 if free."""
-        return np.all(np.abs(goal - self.achieved(core, kin)) < self.tolerance, axis=1)
+        return np.all(np.abs(goal - ach) < self.tolerance, axis=1)
 
-    def fall(self, core: "Core", kin: KinState) -> tuple[np.ndarray, str]:
-        """(N,) bool "fallen", and the reason text."""
-        return np.zeros(kin.ang.shape[0], bool), ""
+    def fall(self, core: "Core", kin: KinState) -> tuple[np.ndarray | None, str]:
+        """(N,) bool "fallen" (or None: this task has no fall), and the reason."""
+        return None, ""
 
     def goal_marker(self, core: "Core", goal: np.ndarray):
         """What the renderer draws for one goal (ng,): an x (flag) or (x, y)."""
@@ -385,9 +388,17 @@ class EnvState:
             forces=cat("forces"), clipped=cat("clipped"), ref_ids=cat("ref_ids"), sim_states=ss,
         )
 
+    _ARRAYS = ("q", "v", "t", "steps", "goal", "potential", "hold", "forces", "clipped", "ref_ids")
+
+    def take(self, idx: np.ndarray) -> "EnvState":
+        """The rows ``idx`` (int array) as a new state."""
+        kw = {k: getattr(self, k)[idx] for k in self._ARRAYS}
+        ss = None if self.sim_states is None else [self.sim_states[i] for i in idx]
+        return EnvState(modes=[self.modes[i] for i in idx], sim_states=ss, **kw)
+
     def assign(self, mask: np.ndarray, other: "EnvState") -> None:
-        """Overwrite the rows in ``mask`` (bool (N,)) with ``other``'s rows."""
-        idx = np.flatnonzero(mask)
+        """Overwrite the rows in ``mask`` (bool (N,) or int indices) with ``other``'s rows."""
+        idx = np.flatnonzero(mask) if np.asarray(mask).dtype == bool else np.asarray(mask)
         for name in ("q", "v", "t", "steps", "goal", "potential", "hold", "forces", "clipped",
                      "ref_ids"):
             getattr(self, name)[idx] = getattr(other, name)
@@ -454,9 +465,18 @@ class Core:
         self.start_noise = float(noise)
         self.robot, self.sim = build_robot_and_sim(task.robot, robot_kwargs, self.dt, substeps, friction)
         r = self.robot
-        self.kin = Kinematics(r)
+        # sample points of the rods that must not touch the terrain
+        points, self._rod_links = [], []
+        for rod in r.spec.rods:
+            if rod.link in task.forbidden_rods:
+                a, b = np.asarray(rod.start, float), np.asarray(rod.end, float)
+                for f in np.linspace(0.0, 1.0, 5):
+                    points.append((rod.link, a + f * (b - a)))
+                    self._rod_links.append(rod.link)
+        self.kin = _kinematics(r, tuple((ln, tuple(p)) for ln, p in points))
         self.profile = TerrainProfile(r.terrain)
         self.contacts = list(r.contacts)
+        self.nc = len(self.contacts)
         self.feature_names = list(r.terrain.features)
         self._feature_index = {f: i for i, f in enumerate(self.feature_names)}
         self.weight = r.total_mass * G
@@ -465,20 +485,14 @@ class Core:
         self.ng = len(task.goal_names)
         self.hold_steps = max(1, int(round(task.hold_time / self.dt)))
         self.default_mode = r.default_mode()
+        self._default_state = r.default_state(self.default_mode)
         # body coordinates (not wheel contact coordinates) get the start perturbation
         contact_coords = {f"phi_{w.name}" for w in r.wheels} | {f"arc_{w.name}" for w in r.wheels}
         self.body_index = np.array([i for i, n in enumerate(r.coordinates) if n not in contact_coords])
         wheel_links = {w.link for w in r.wheels}
         self.non_wheel_links = np.array([i for i, n in enumerate(self.kin.link_names)
                                          if n not in wheel_links], int)
-        self._rods = []
-        self._rod_links = []
-        for rod in r.spec.rods:
-            if rod.link in task.forbidden_rods:
-                a, b = np.asarray(rod.start, float), np.asarray(rod.end, float)
-                for f in np.linspace(0.0, 1.0, 5):
-                    self._rods.append((self.kin.index[rod.link], a + f * (b - a)))
-                    self._rod_links.append(rod.link)
+        self.consts = task.setup(self)
         self._mode_rows: dict[Any, tuple[np.ndarray, str]] = {}
         # tracking
         self.tracking = bool(tracking)
@@ -494,6 +508,17 @@ class Core:
         self.obs_low = np.array([e.low for e in self.entries], np.float32)
         self.obs_high = np.array([e.high for e in self.entries], np.float32)
         self._lo64, self._hi64 = self.obs_low.astype(float), self.obs_high.astype(float)
+        self.n_obs = len(self.entries)
+        nl, nt = len(self.kin.link_names), len(self.kin.track_names)
+        ngo = len(task.goal_obs_entries(self))
+        o, self._osl = 0, {}
+        for k, n in (("goal", ngo), ("base", 3), ("sincos", 2 * nl), ("omega", nl), ("track", nt),
+                     ("contact", 2 * self.nc),
+                     ("scan", 0 if self.profile.flat else len(_SCAN_OFFSETS))):
+            self._osl[k] = slice(o, o + n)
+            o += n
+        self._osl["tracking"] = slice(o, self.n_obs)
+        self._scan = np.asarray(_SCAN_OFFSETS)
 
     # ------------------------------------------------------------------ layout
     def _layout(self) -> list[ObsEntry]:
@@ -542,7 +567,10 @@ class Core:
         return row
 
     def features(self, modes) -> np.ndarray:
-        return np.array([self.mode_row(m)[0] for m in modes]).reshape(len(modes), len(self.contacts))
+        """Feature index per contact (-1 = free), (N, n_contacts)."""
+        if len(modes) == 1:
+            return self.mode_row(modes[0])[0][None]
+        return np.array([self.mode_row(m)[0] for m in modes]).reshape(len(modes), self.nc)
 
     def forces_row(self, contact_forces: Mapping[str, Any]) -> np.ndarray:
         out = np.zeros((len(self.contacts), 2))
@@ -551,14 +579,6 @@ class Core:
             if f is not None:
                 out[k] = (float(f[0]), float(f[1]))
         return out
-
-    def static_forces(self, q, v, mode) -> np.ndarray:
-        """Contact forces with zero input (the observation at reset), N."""
-        dyn = self.robot.dynamics(mode)
-        if dyn.nc == 0:
-            return np.zeros((len(self.contacts), 2))
-        _, lam = dyn.forward(q, v, np.zeros(self.nu))
-        return self.forces_row(dyn.contact_forces(q, lam))
 
     # ------------------------------------------------------------------ actions
     def check_actions(self, action, n: int | None) -> tuple[np.ndarray, np.ndarray]:
@@ -692,12 +712,11 @@ class Core:
                 q, v, mode = table.q[0].copy(), table.v[0].copy(), table.mode
             else:
                 mode = self.default_mode
-                q, v = r.default_state(mode)
+                q, v = self._default_state[0].copy(), self._default_state[1].copy()
             if noise > 0:
                 bi = self.body_index
                 q[bi] += noise * rng.uniform(-1.0, 1.0, bi.size)
                 v[bi] += noise * rng.uniform(-1.0, 1.0, bi.size)
-                q = r.dynamics(mode).init_contact_coordinates(q)
                 q, v = _project(r, q, v, mode)
         try:
             s0 = self.sim.initial_state(q, v, mode)
@@ -711,11 +730,12 @@ class Core:
             goal = table.goal.copy()
         else:
             goal = self.task.sample_goal(self, rng, kin)
-        goal = np.asarray(goal, float)
+        goal = np.asarray(goal, float)[None]
+        pot = self.task.potential(self, kin, goal, self.task.achieved(self, kin))
+        forces = self.forces_row(self.sim.contact_forces(s0, np.zeros(self.nu)))[None]
         return EnvState(
             q=q[None].copy(), v=v[None].copy(), modes=[mode], t=np.zeros(1), steps=np.zeros(1, int),
-            goal=goal[None], potential=self.task.potential(self, kin, goal[None]),
-            hold=np.zeros(1, int), forces=self.static_forces(q, v, mode)[None],
+            goal=goal, potential=pot, hold=np.zeros(1, int), forces=forces,
             clipped=np.zeros(1, int), ref_ids=np.array([ref_id if table is not None else -1]),
             sim_states=[s0],
         )
@@ -793,38 +813,42 @@ class Core:
         return Q2, V2, modes2, forces, failures, events, None
 
     # ------------------------------------------------------------------ evaluation
-    def observe(self, state: EnvState, kin: KinState | None = None, features=None) -> np.ndarray:
+    def observe(self, state: EnvState, kin: KinState | None = None, features=None,
+                ach: np.ndarray | None = None) -> np.ndarray:
         """Observations (N, n_obs) float32, clipped to the space's bounds."""
         kin = self.kin(state.q, state.v) if kin is None else kin
         features = self.features(state.modes) if features is None else features
-        N = state.q.shape[0]
-        b = self.kin.base
-        bx = kin.pos[:, b, 0]
+        ach = self.task.achieved(self, kin) if ach is None else ach
+        N, b, o = state.q.shape[0], self.kin.base, self._osl
+        obs = np.empty((N, self.n_obs))
+        obs[:, o["goal"]] = self.task.goal_obs(self, kin, state.goal, ach)
+        bx = kin.px[:, b]
         hb = self.profile.height(bx)
-        parts = [
-            self.task.goal_obs(self, kin, state.goal),
-            (kin.pos[:, b, 1] - hb)[:, None],
-            kin.vel[:, b, :],
-            np.stack([np.sin(kin.ang), np.cos(kin.ang)], axis=2).reshape(N, -1),
-            kin.omega,
-            kin.track_speed,
-            np.stack([(features >= 0).astype(float), state.forces[:, :, 1] / self.weight],
-                     axis=2).reshape(N, -1),
-        ]
+        base = obs[:, o["base"]]
+        base[:, 0] = kin.py[:, b] - hb
+        base[:, 1] = kin.vx[:, b]
+        base[:, 2] = kin.vy[:, b]
+        obs[:, o["sincos"]] = kin.sincos
+        obs[:, o["omega"]] = kin.omega
+        obs[:, o["track"]] = kin.track_speed
+        con = obs[:, o["contact"]]
+        con[:, 0::2] = features >= 0
+        con[:, 1::2] = state.forces[:, :, 1] * (1.0 / self.weight)
         if not self.profile.flat:
-            parts.append(self.profile.height(bx[:, None] + np.asarray(_SCAN_OFFSETS)) - hb[:, None])
+            obs[:, o["scan"]] = self.profile.height(bx[:, None] + self._scan) - hb[:, None]
         if self.tracking:
             from .tracking import tracking_obs
 
-            parts.append(tracking_obs(self, state, kin))
-        obs = np.concatenate(parts, axis=1)
-        np.clip(obs, self._lo64, self._hi64, out=obs)
+            obs[:, o["tracking"]] = tracking_obs(self, state, kin)
+        np.minimum(np.maximum(obs, self._lo64, out=obs), self._hi64, out=obs)
         return obs.astype(np.float32)
 
     def rest(self, kin: KinState) -> np.ndarray:
+        """At rest (N,): centre-of-mass speed and every link's angular rate small."""
         t = self.task
-        speed = np.hypot(kin.com_vel[:, 0], kin.com_vel[:, 1])
-        return (speed < t.rest_speed) & (np.max(np.abs(kin.omega), axis=1) < t.rest_rate)
+        cv = kin.com_vel
+        slow = cv[:, 0] ** 2 + cv[:, 1] ** 2 < t.rest_speed**2
+        return slow & (np.abs(kin.omega).max(axis=1) < t.rest_rate)
 
     def evaluate(self, prev: EnvState, new: EnvState, a: np.ndarray, failures: list,
                  events: list) -> StepResult:
@@ -834,27 +858,32 @@ class Core:
         N = new.q.shape[0]
         kin = self.kin(new.q, new.v)
         features = self.features(new.modes)
-        pot = t.potential(self, kin, new.goal)
-        numeric = np.array([f is not None for f in failures])
+        ach = t.achieved(self, kin)
+        pot = t.potential(self, kin, new.goal, ach)
         failure = list(failures)
+        numeric = np.array([f is not None for f in failures]) if N > 1 else \
+            np.array([failures[0] is not None])
         # forbidden contact: a rod's centre line below the terrain
-        if self._rods:
-            P = self.kin.rod_points(kin, self._rods)
-            clear = P[:, :, 1] - self.profile.height(P[:, :, 0])
-            touch = clear < 0.0
-            for i in np.flatnonzero(touch.any(axis=1) & ~numeric):
-                k = int(np.argmax(touch[i]))
-                failure[i] = f"forbidden contact: the {self._rod_links[k]} rod touches the terrain"
+        if self._rod_links:
+            touch = kin.ry < self.profile.height(kin.rx)
+            if touch.any():
+                for i in np.flatnonzero(touch.any(axis=1)):
+                    if failure[i] is None:
+                        k = int(np.argmax(touch[i]))
+                        failure[i] = f"forbidden contact: the {self._rod_links[k]} rod touches the terrain"
         fallen, why = t.fall(self, kin)
-        for i in np.flatnonzero(fallen):
-            if failure[i] is None:
-                failure[i] = f"fall: {why}"
-        away = np.abs(kin.pos[:, self.kin.base, 0]) > _X_LIMIT
-        for i in np.flatnonzero(away):
-            if failure[i] is None:
-                failure[i] = f"left the terrain: |x| > {_X_LIMIT:g} m"
-        failed = np.array([f is not None for f in failure])
-        ok = t.at_goal(self, kin, new.goal, features) & self.rest(kin) & ~failed
+        if fallen is not None and fallen.any():
+            for i in np.flatnonzero(fallen):
+                if failure[i] is None:
+                    failure[i] = f"fall: {why}"
+        away = np.abs(kin.px[:, self.kin.base]) > _X_LIMIT
+        if away.any():
+            for i in np.flatnonzero(away):
+                if failure[i] is None:
+                    failure[i] = f"left the terrain: |x| > {_X_LIMIT:g} m"
+        failed = np.array([f is not None for f in failure]) if N > 1 else \
+            np.array([failure[0] is not None])
+        ok = t.at_goal(self, kin, new.goal, ach, features) & self.rest(kin) & ~failed
         new.hold = np.where(ok, prev.hold + 1, 0)
         success = new.hold >= self.hold_steps
         terms: dict[str, np.ndarray] = {}
@@ -864,19 +893,20 @@ class Core:
             terms["tracking"] = np.where(numeric, 0.0, tracking_reward(self, new, kin))
         else:
             terms["progress"] = np.where(numeric, 0.0, pot - prev.potential)
-        terms["effort"] = -t.effort_weight * self.dt * np.mean(a * a, axis=1)
+        terms["effort"] = (-t.effort_weight * self.dt / max(self.nu, 1)) * (a * a).sum(axis=1)
         terms["success"] = t.success_bonus * success
         terms["failure"] = -t.failure_penalty * failed
         new.potential = np.where(numeric, prev.potential, pot)
         reward = sum(terms.values())
-        truncated = np.zeros(N, bool)
+        terminated = success | failed
         if self.tracking:
             ends = np.array([self.tables[i].n_steps if i >= 0 else 0 for i in new.ref_ids])
-            truncated = new.steps >= ends + self.reference_hold_steps
-        obs = self.observe(new, kin, features)
-        return StepResult(obs=obs, reward=reward, terms=terms, terminated=success | failed,
-                          truncated=truncated & ~(success | failed), success=success,
-                          failure=failure, events=events)
+            truncated = (new.steps >= ends + self.reference_hold_steps) & ~terminated
+        else:
+            truncated = np.zeros(N, bool)
+        obs = self.observe(new, kin, features, ach)
+        return StepResult(obs=obs, reward=reward, terms=terms, terminated=terminated,
+                          truncated=truncated, success=success, failure=failure, events=events)
 
     def advance(self, prev: EnvState, a: np.ndarray, clipped: np.ndarray, batched: bool):
         """transition + evaluate. Returns (new state, StepResult)."""
@@ -886,6 +916,39 @@ class Core:
                        goal=prev.goal, potential=prev.potential, hold=prev.hold, forces=forces,
                        clipped=prev.clipped + clipped, ref_ids=prev.ref_ids, sim_states=sim_states)
         return new, self.evaluate(prev, new, a, failures, events)
+
+    # ------------------------------------------------------------------ rendering
+    def renderer(self, width: int, height: int):
+        """A :class:`trackleg_gym.render.Renderer` that follows the robot,
+        at least 5 m wide."""
+        try:
+            from ..render import Renderer
+        except ImportError as e:  # pragma: no cover - optional dependency
+            raise ImportError(
+                f"rendering needs the 'render' extra ({e}); install it with "
+                "pip install 'trackleg-gym[render]'"
+            ) from e
+        r = Renderer(self.robot, width=int(width), height=int(height), follow=True, supersample=1)
+        x0, x1, y0 = r.view
+        if x1 - x0 < 5.0:
+            c, w = 0.5 * (x0 + x1), 5.0
+            y0 -= 0.5 * (w - (x1 - x0)) * height / width
+            r.view = (c - w / 2, c + w / 2, y0)
+        return r
+
+    def frame(self, renderer, state: EnvState, i: int) -> np.ndarray:
+        """The picture of env ``i``: terrain, robot (tracks circulating with
+        ``s``), goal, the reference's ghost when tracking, time and mode."""
+        q = state.q[i]
+        ghost = None
+        if self.tracking and state.ref_ids[i] >= 0:
+            tb = self.tables[int(state.ref_ids[i])]
+            ghost = tb.q[min(int(state.steps[i]), tb.n_steps)]
+        kin = self.kin(state.q[i : i + 1], state.v[i : i + 1])
+        err = state.goal[i] - self.task.achieved(self, kin)[0]
+        text = (f"{self.task.name}  t = {state.t[i]:.2f} s\nmode {self.mode_row(state.modes[i])[1]}\n"
+                f"goal error {np.abs(err).max():.2f} m")
+        return renderer.frame(q, ghost_q=ghost, goal=self.task.goal_marker(self, state.goal[i]), text=text)
 
     # ------------------------------------------------------------------ info
     def info_one(self, state: EnvState, res: StepResult | None = None, clipped: int = 0) -> dict:
@@ -1011,32 +1074,9 @@ class TrackLegEnv(gym.Env):
 
     # ------------------------------------------------------------------ rendering
     def _frame(self) -> np.ndarray:
-        s = self._require_state()
         if self._renderer is None:
-            try:
-                from ..render import Renderer
-            except ImportError as e:  # pragma: no cover - optional dependency
-                raise ImportError(
-                    f"rendering needs the 'render' extra ({e}); install it with "
-                    "pip install 'trackleg-gym[render]'"
-                ) from e
-            W, H = self._size
-            r = Renderer(self.robot, width=W, height=H, follow=True, supersample=1)
-            x0, x1, y0 = r.view
-            if x1 - x0 < 5.0:  # at least 5 m wide
-                c, w = 0.5 * (x0 + x1), 5.0
-                y0 -= 0.5 * (w - (x1 - x0)) * H / W
-                r.view = (c - w / 2, c + w / 2, y0)
-            self._renderer = r
-        ghost = None
-        table = self.reference
-        if table is not None:
-            ghost = table.q[min(int(s.steps[0]), table.n_steps)]
-        err = s.goal[0] - self.task.achieved(self.core, self.core.kin(s.q, s.v))[0]
-        text = (f"{self.task.name}  t = {s.t[0]:.2f} s\nmode {self.core.mode_row(s.modes[0])[1]}\n"
-                f"goal error {np.abs(err).max():.2f}")
-        return self._renderer.frame(s.q[0], ghost_q=ghost, goal=self.task.goal_marker(self.core, s.goal[0]),
-                                    text=text)
+            self._renderer = self.core.renderer(*self._size)
+        return self.core.frame(self._renderer, self._require_state(), 0)
 
     def render(self):
         if self.render_mode is None:

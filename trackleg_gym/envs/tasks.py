@@ -36,6 +36,18 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- tasks
+def _xy(kin: KinState, i: int) -> np.ndarray:
+    return np.stack([kin.px[:, i], kin.py[:, i]], axis=1)
+
+
+def _tilt(core: Core, kin: KinState) -> np.ndarray:
+    """|base angle|, rad, (N,)."""
+    t = kin.memo.get("tilt")
+    if t is None:
+        t = kin.memo["tilt"] = np.abs(_wrap(kin.ang[:, core.kin.base]))
+    return t
+
+
 @dataclass(frozen=True)
 class WheelRampTask(Task):
     """Roll up the 20 deg ramp and stop 1-4 m further up (distance along the ramp)."""
@@ -50,22 +62,24 @@ class WheelRampTask(Task):
     goal_relative: tuple = (True,)
     goal_limits: tuple = ((-5.0, 100.0),)
 
-    def _ramp(self, core: Core):
+    def setup(self, core):
         seg = core.robot.terrain.features["seg1"].segment
-        return np.asarray(seg.start, float), np.asarray(seg.tangent_vec, float)
+        return {"p0": np.asarray(seg.start, float), "t": np.asarray(seg.tangent_vec, float),
+                "wheel": core.kin.index["wheel"]}
 
-    def achieved(self, core: Core, kin: KinState) -> np.ndarray:
-        p0, t = self._ramp(core)
-        c = kin.pos[:, core.kin.index["wheel"], :]
-        return ((c - p0) @ t)[:, None]  # arc length of the contact point from the ramp foot
+    def achieved(self, core, kin):
+        c = core.consts
+        i, p0, t = c["wheel"], c["p0"], c["t"]
+        # arc length of the contact point from the ramp foot = projection of the centre
+        return ((kin.px[:, i] - p0[0]) * t[0] + (kin.py[:, i] - p0[1]) * t[1])[:, None]
 
     def goal_obs_entries(self, core):
         return [ObsEntry("goal_arc", "m", -100.0, 100.0,
                          "goal distance along the ramp minus the wheel's")]
 
     def goal_marker(self, core, goal):
-        p0, t = self._ramp(core)
-        return float(p0[0] + t[0] * goal[0])
+        c = core.consts
+        return float(c["p0"][0] + c["t"][0] * goal[0])
 
 
 @dataclass(frozen=True)
@@ -79,7 +93,8 @@ class RollingEllipseTask(Task):
     goal_high: tuple = (5.0,)
 
     def achieved(self, core, kin):
-        return kin.pos[:, core.kin.base, :1]
+        b = core.kin.base
+        return kin.px[:, b : b + 1]
 
 
 @dataclass(frozen=True)
@@ -93,12 +108,11 @@ class TrackedEllipseTask(RollingEllipseTask):
 
 
 @dataclass(frozen=True)
-class TrackedDoublePendulumTask(Task):
+class TrackedDoublePendulumTask(RollingEllipseTask):
     """Carry two passive upright rods on the tracked ellipse to x in 1-3 m."""
 
     name: str = "TrackedDoublePendulum"
     robot: str = "tracked_double_pendulum"
-    max_episode_steps: int = 200
     goal_low: tuple = (1.0,)
     goal_high: tuple = (3.0,)
     forbidden_rods: tuple = ("rod1", "rod2")
@@ -106,23 +120,26 @@ class TrackedDoublePendulumTask(Task):
     fall_deg: float = 60.0
     upright_weight: float = 0.5  # m of potential per rad of rod deviation
 
-    def achieved(self, core, kin):
-        return kin.pos[:, core.kin.base, :1]
+    def setup(self, core):
+        return {"rods": [core.kin.index["rod1"], core.kin.index["rod2"]]}
 
     def deviation(self, core, kin) -> np.ndarray:
-        i = [core.kin.index["rod1"], core.kin.index["rod2"]]
-        return _wrap(kin.ang[:, i] - np.pi / 2)  # rad from upright, (N, 2)
+        """|angle from upright| of each rod, rad, (N, 2)."""
+        d = kin.memo.get("dev")
+        if d is None:
+            d = kin.memo["dev"] = np.abs(_wrap(kin.ang[:, core.consts["rods"]] - np.pi / 2))
+        return d
 
-    def potential(self, core, kin, goal):
-        dev = np.abs(self.deviation(core, kin)).sum(axis=1)
-        return -np.abs(goal[:, 0] - self.achieved(core, kin)[:, 0]) - self.upright_weight * dev
+    def potential(self, core, kin, goal, ach):
+        dev = self.deviation(core, kin).sum(axis=1)
+        return -np.abs(goal[:, 0] - ach[:, 0]) - self.upright_weight * dev
 
-    def at_goal(self, core, kin, goal, features):
-        up = np.all(np.abs(self.deviation(core, kin)) < math.radians(self.upright_tolerance_deg), axis=1)
-        return up & (np.abs(goal[:, 0] - self.achieved(core, kin)[:, 0]) < self.tolerance)
+    def at_goal(self, core, kin, goal, ach, features):
+        up = self.deviation(core, kin).max(axis=1) < math.radians(self.upright_tolerance_deg)
+        return up & (np.abs(goal[:, 0] - ach[:, 0]) < self.tolerance)
 
     def fall(self, core, kin):
-        fallen = np.any(np.abs(self.deviation(core, kin)) > math.radians(self.fall_deg), axis=1)
+        fallen = self.deviation(core, kin).max(axis=1) > math.radians(self.fall_deg)
         return fallen, f"a rod is more than {self.fall_deg:g} deg from upright"
 
 
@@ -145,18 +162,17 @@ class TrackedBicycleTask(Task):
     level_weight: float = 0.5
 
     def achieved(self, core, kin):
-        return kin.pos[:, core.kin.base, :]
+        return _xy(kin, core.kin.base)
 
-    def potential(self, core, kin, goal):
-        tilt = np.abs(_wrap(kin.ang[:, core.kin.base]))
-        return -np.abs(goal - self.achieved(core, kin)).sum(axis=1) - self.level_weight * tilt
+    def potential(self, core, kin, goal, ach):
+        return -np.abs(goal - ach).sum(axis=1) - self.level_weight * _tilt(core, kin)
 
-    def at_goal(self, core, kin, goal, features):
-        level = np.abs(_wrap(kin.ang[:, core.kin.base])) < math.radians(self.level_tolerance_deg)
-        return level & super().at_goal(core, kin, goal, features)
+    def at_goal(self, core, kin, goal, ach, features):
+        level = _tilt(core, kin) < math.radians(self.level_tolerance_deg)
+        return level & super().at_goal(core, kin, goal, ach, features)
 
     def fall(self, core, kin):
-        return (np.abs(_wrap(kin.ang[:, core.kin.base])) > math.radians(self.fall_deg),
+        return (_tilt(core, kin) > math.radians(self.fall_deg),
                 f"the base is tilted more than {self.fall_deg:g} deg")
 
     def goal_marker(self, core, goal):
@@ -176,16 +192,19 @@ class WheeledBicycleTask(Task):
     forbidden_rods: tuple = ("base", "rear_leg", "front_leg")
     fall_deg: float = 60.0
 
-    def achieved(self, core, kin):
-        return kin.pos[:, core.kin.base, :1]
+    def setup(self, core):
+        return {"ramp": core.feature_names.index("seg1")}
 
-    def at_goal(self, core, kin, goal, features):
-        ramp = core.feature_names.index("seg1")
-        on_ramp = np.all(features == ramp, axis=1)  # both wheels on the ramp
-        return on_ramp & super().at_goal(core, kin, goal, features)
+    def achieved(self, core, kin):
+        b = core.kin.base
+        return kin.px[:, b : b + 1]
+
+    def at_goal(self, core, kin, goal, ach, features):
+        on_ramp = np.all(features == core.consts["ramp"], axis=1)  # both wheels on the ramp
+        return on_ramp & super().at_goal(core, kin, goal, ach, features)
 
     def fall(self, core, kin):
-        return (np.abs(_wrap(kin.ang[:, core.kin.base])) > math.radians(self.fall_deg),
+        return (_tilt(core, kin) > math.radians(self.fall_deg),
                 f"the base is tilted more than {self.fall_deg:g} deg")
 
 
@@ -209,34 +228,37 @@ class ArticulatedUGVTask(Task):
     forbidden_rods: tuple = ("base", "thigh", "shank")
     fall_deg: float = 75.0
 
-    def _upper(self, core):
+    def setup(self, core):
         p = core.robot.parameters
-        return float(p["step_x"]), float(p["step_height"]) + float(p["wheel_radius"])
+        c = core.contacts
+        return {"step_x": float(p["step_x"]),
+                "axle_y": float(p["step_height"]) + float(p["wheel_radius"]),
+                "upper": core.feature_names.index("seg2"), "FW1": c.index("FW1"), "FW2": c.index("FW2"),
+                "fw1": core.kin.index["FW1_wheel"], "fw2": core.kin.index["FW2_wheel"]}
 
     def sample_goal(self, core, rng, kin):
-        sx, axle_y = self._upper(core)
+        c = core.consts
         u = rng.uniform(size=1)[0]
-        return np.array([sx + self.goal_low[0] + (self.goal_high[0] - self.goal_low[0]) * u, axle_y])
+        return np.array([c["step_x"] + self.goal_low[0] + (self.goal_high[0] - self.goal_low[0]) * u,
+                         c["axle_y"]])
 
     def achieved(self, core, kin):
-        return kin.pos[:, core.kin.index["FW2_wheel"], :]
+        return _xy(kin, core.consts["fw2"])
 
     def goal_obs_entries(self, core):
         return [ObsEntry("goal_x", "m", -100.0, 100.0, "goal x minus the FW2 axle x"),
                 ObsEntry("goal_y", "m", -100.0, 100.0, "goal y minus the FW2 axle y")]
 
-    def potential(self, core, kin, goal):
-        _, axle_y = self._upper(core)
-        fw1_y = kin.pos[:, core.kin.index["FW1_wheel"], 1]
-        return -np.abs(goal - self.achieved(core, kin)).sum(axis=1) - np.abs(axle_y - fw1_y)
+    def potential(self, core, kin, goal, ach):
+        c = core.consts
+        return -np.abs(goal - ach).sum(axis=1) - np.abs(c["axle_y"] - kin.py[:, c["fw1"]])
 
-    def at_goal(self, core, kin, goal, features):
-        upper = core.feature_names.index("seg2")
-        c = core.contacts
-        return (features[:, c.index("FW1")] == upper) & (features[:, c.index("FW2")] == upper)
+    def at_goal(self, core, kin, goal, ach, features):
+        c = core.consts
+        return (features[:, c["FW1"]] == c["upper"]) & (features[:, c["FW2"]] == c["upper"])
 
     def fall(self, core, kin):
-        return (np.abs(_wrap(kin.ang[:, core.kin.base])) > math.radians(self.fall_deg),
+        return (_tilt(core, kin) > math.radians(self.fall_deg),
                 f"the base is tilted more than {self.fall_deg:g} deg")
 
     def goal_marker(self, core, goal):

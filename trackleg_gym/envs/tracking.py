@@ -180,17 +180,17 @@ class ReferenceTable:
         b = core.kin.base
         feat = _features(kin)
         mode = ref.mode if ref.mode is not None else core.default_mode
-        goal = core.task.achieved(core, core.kin(ref.q[-1:], ref.v[-1:]))[0]
-        return cls(reference=ref, q=q, v=v, u_norm=u_norm, pos=kin.pos[:, b, :].copy(), feat=feat,
-                   ang=kin.ang, omega=kin.omega, vel=kin.vel[:, b, :].copy(), goal=goal, mode=mode,
+        goal = core.task.achieved(core, core.kin(ref.q[-1:], ref.v[-1:]))[0].copy()
+        return cls(reference=ref, q=q, v=v, u_norm=u_norm,
+                   pos=np.stack([kin.px[:, b], kin.py[:, b]], axis=1), feat=feat,
+                   ang=kin.ang.copy(), omega=kin.omega.copy(),
+                   vel=np.stack([kin.vx[:, b], kin.vy[:, b]], axis=1), goal=goal, mode=mode,
                    n_steps=n)
 
 
 def _features(kin: KinState) -> np.ndarray:
     """sin/cos of link angles (interleaved), link rates, track speeds: (N, 3 nl + nt)."""
-    N = kin.ang.shape[0]
-    sc = np.stack([np.sin(kin.ang), np.cos(kin.ang)], axis=2).reshape(N, -1)
-    return np.concatenate([sc, kin.omega, kin.track_speed], axis=1)
+    return np.concatenate([kin.sincos, kin.omega, kin.track_speed], axis=1)
 
 
 def tracking_entries(core: Core) -> list[ObsEntry]:
@@ -257,7 +257,7 @@ def tracking_obs(core: Core, state: EnvState, kin: KinState) -> np.ndarray:
         if k == 0:
             u, left = u_k, left_k
         nl = len(core.kin.link_names)
-        parts += [pos - kin.pos[:, b, :], vel, feat[:, : 3 * nl], feat[:, 3 * nl:]]
+        parts += [pos[:, 0:1] - kin.px[:, b : b + 1], pos[:, 1:2] - kin.py[:, b : b + 1], vel, feat]
     parts += [u, left[:, None]]
     return np.concatenate(parts, axis=1)
 
@@ -266,14 +266,14 @@ def tracking_error(core: Core, state: EnvState, kin: KinState) -> np.ndarray:
     """Squared, scaled tracking error E (N,) against the reference now."""
     pos, vel, _, ang, _, _ = _gather(core, state, 0)
     b = core.kin.base
-    ep = np.sum((kin.pos[:, b, :] - pos) ** 2, axis=1) / _POS_SCALE**2
+    ep = ((kin.px[:, b] - pos[:, 0]) ** 2 + (kin.py[:, b] - pos[:, 1]) ** 2) / _POS_SCALE**2
     keep = core.non_wheel_links
     if keep.size:
         da = (kin.ang[:, keep] - ang[:, keep] + np.pi) % (2 * np.pi) - np.pi
         ea = np.mean(da**2, axis=1) / _ANG_SCALE**2
     else:
         ea = 0.0
-    ev = np.sum((kin.vel[:, b, :] - vel) ** 2, axis=1) / _VEL_SCALE**2
+    ev = ((kin.vx[:, b] - vel[:, 0]) ** 2 + (kin.vy[:, b] - vel[:, 1]) ** 2) / _VEL_SCALE**2
     return ep + ea + _VEL_WEIGHT * ev
 
 
