@@ -403,7 +403,7 @@ class WheelRampEnv(TrackLegEnv):
     | 6 | omega_wheel | rad/s | wheel angular velocity |
     | 7 | contact_wheel | - | 1 if the wheel touches the terrain |
     | 8 | normal_wheel | weight | normal contact force on the wheel |
-    | 9-13 | terrain_-0.5 ... terrain_+2.0 | m | terrain height at x - 0.5, + 0.5, + 1.0, + 1.5, + 2.0 m from the wheel, minus that under it |
+    | 9-13 | terrain_-0.5, terrain_+0.5, terrain_+1.0, terrain_+1.5, terrain_+2.0 | m | terrain height 0.5 m behind and 0.5-2 m ahead of the wheel centre's x, minus that under it |
 """,
         " along the ramp",
         "The goal: the start's distance along the ramp (from its foot) plus 1-4 m.",
@@ -555,7 +555,7 @@ class WheeledBicycleEnv(TrackLegEnv):
     | 20 | normal_rear | weight | normal force on the rear wheel |
     | 21 | contact_front | - | 1 if the front wheel touches the terrain |
     | 22 | normal_front | weight | normal force on the front wheel |
-    | 23-27 | terrain_-0.5 ... terrain_+2.0 | m | terrain height at x - 0.5, + 0.5, + 1.0, + 1.5, + 2.0 m from the base, minus that under it |
+    | 23-27 | terrain_-0.5, terrain_+0.5, terrain_+1.0, terrain_+1.5, terrain_+2.0 | m | terrain height 0.5 m behind and 0.5-2 m ahead of the base centre's x, minus that under it |
 """,
         "",
         "The goal x is uniform in 6-10 m (on the ramp).",
@@ -586,11 +586,11 @@ class ArticulatedUGVEnv(TrackLegEnv):
     | 5-16 | sin_/cos_ of base, BW1_wheel, thigh, FW1_wheel, shank, FW2_wheel | - | link angles |
     | 17-22 | omega_ of the same links | rad/s | link angular velocities |
     | 23-28 | contact_/normal_ of BW1, FW1, FW2 | -, weight | contact flags and normal forces |
-    | 29-33 | terrain_-0.5 ... terrain_+2.0 | m | terrain height at x - 0.5, + 0.5, + 1.0, + 1.5, + 2.0 m from the base, minus that under it |
+    | 29-33 | terrain_-0.5, terrain_+0.5, terrain_+1.0, terrain_+1.5, terrain_+2.0 | m | terrain height 0.5 m behind and 0.5-2 m ahead of the base centre's x, minus that under it |
 """,
         " of FW2's axle to the goal point, minus FW1's axle height below the upper level",
-        "BW1 and FW2 on the lower ground, FW1 in the air, 0.5 m before the step "
-        "(hip 45 deg). The goal: a point for FW2's axle on the upper level, "
+        "BW1 and FW2 on the lower ground, FW1 in the air (hip 45 deg), FW2's axle "
+        "0.65 m before the step face. The goal: a point for FW2's axle on the upper level, "
         "0.5-1.0 m past the step edge (it shapes the progress reward; success "
         "is FW1 and FW2 in contact with the upper level, at rest).",
         "the base tilted more than 75 deg (a fall), the base, thigh or shank touching the terrain, ",

@@ -1,0 +1,141 @@
+"""``trackleg render ENV_ID --policy random|zero|pd|PATH --out FILE.gif``:
+an animation of one rollout of an environment.
+
+``--policy``: ``random`` (uniform actions from the env's action space, seeded),
+``zero``, ``pd`` (the scripted :class:`~trackleg_gym.envs.controllers.GoalPD`
+of the single-body tasks), or a path: an ``.npy``/``.npz`` file of actions
+(steps x actuators, normalized; key ``actions`` in an ``.npz``) replayed open
+loop, or a policy file that ``training.load_policy`` reads.
+``--reference FILE.npz`` makes it a tracking rollout (the ghost shows the
+reference).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["register", "run_render", "load_policy"]
+
+
+def register(subparsers) -> None:
+    """Add the ``render`` subcommand."""
+    p = subparsers.add_parser(
+        "render",
+        help="write a GIF of a rollout of a TrackLeg environment",
+        description="Roll out a policy in a TrackLeg environment and write an animated GIF.",
+    )
+    p.add_argument("env_id", help="environment id, e.g. TrackLeg/TrackedEllipse-v0")
+    p.add_argument("--policy", default="random",
+                   help="random | zero | pd | PATH (.npy/.npz actions, or a policy file)")
+    p.add_argument("--out", required=True, help="output GIF path")
+    p.add_argument("--seed", type=int, default=0, help="reset seed (default 0)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="at most this many steps (default: to the episode's end)")
+    p.add_argument("--fps", type=float, default=None, help="frames per second (default 1/dt)")
+    p.add_argument("--width", type=int, default=480)
+    p.add_argument("--height", type=int, default=270)
+    p.add_argument("--reference", default=None, help="reference trajectory .npz (tracking)")
+    p.set_defaults(func=_main)
+
+
+def load_policy(spec: str, env):
+    """A callable ``obs -> action`` from a ``--policy`` value."""
+    if spec == "random":
+        space = env.action_space
+        return lambda obs: space.sample()
+    if spec == "zero":
+        nu = env.action_space.shape[0]
+        return lambda obs: np.zeros(nu, np.float32)
+    if spec == "pd":
+        from .controllers import GoalPD
+
+        return GoalPD(env)
+    path = Path(spec)
+    if not path.exists():
+        raise ValueError(f"--policy {spec!r} is not random, zero, pd or an existing file")
+    if path.suffix in (".npy", ".npz"):
+        data = np.load(path)
+        acts = data["actions"] if path.suffix == ".npz" else data
+        acts = np.asarray(acts, np.float32)
+        nu = env.action_space.shape[0]
+        if acts.ndim != 2 or acts.shape[1] != nu:
+            raise ValueError(f"actions in {spec} have shape {acts.shape}; need (steps, {nu})")
+        it = iter(acts)
+        return lambda obs: next(it, np.zeros(nu, np.float32))
+    try:
+        import training
+    except ImportError as e:
+        raise ValueError(f"--policy {spec}: reading policy files needs the training layer ({e})") from e
+    pol = training.load_policy(str(path))
+    if hasattr(pol, "predict"):
+        return lambda obs: np.asarray(pol.predict(obs, deterministic=True)[0], np.float32)
+    if callable(pol):
+        return lambda obs: np.asarray(pol(obs), np.float32)
+    raise ValueError(f"{spec}: training.load_policy returned {type(pol).__name__}, not a policy")
+
+
+def run_render(env_id: str, policy: str, out, seed: int = 0, steps: int | None = None,
+               fps: float | None = None, width: int = 480, height: int = 270,
+               reference: str | None = None) -> dict:
+    """Roll out and write the GIF. Returns a summary dict."""
+    import gymnasium as gym
+
+    import trackleg_gym  # noqa: F401  (registers the ids)
+
+    if steps is not None and steps < 1:
+        raise ValueError(f"--steps {steps} is not accepted: need >= 1")
+    kw = {"render_mode": "rgb_array", "width": width, "height": height}
+    if reference is not None:
+        kw["reference"] = reference
+    try:
+        env = gym.make(env_id, **kw)
+    except gym.error.Error as e:
+        raise ValueError(f"unknown environment {env_id!r} ({e}); try one of "
+                         f"{list(trackleg_gym.envs.ENV_IDS)}") from e
+    act = load_policy(policy, env)
+    env.action_space.seed(seed)
+    obs, info = env.reset(seed=seed)
+    frames = [env.render()]
+    total, n, end = 0.0, 0, "running"
+    limit = steps if steps is not None else 10**9
+    while n < limit:
+        obs, r, term, trunc, info = env.step(act(obs))
+        total += float(r)
+        n += 1
+        frames.append(env.render())
+        if term or trunc:
+            end = "success" if info["is_success"] else (info["failure"] or "time limit")
+            break
+    fps = fps or env.metadata["render_fps"]
+    env.close()
+    out = Path(out)
+    if out.suffix.lower() != ".gif":
+        raise ValueError(f"--out {str(out)!r} is not accepted: need a .gif file name")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    from PIL import Image
+
+    ims = [Image.fromarray(f) for f in frames]
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".gif", dir=out.parent)
+    os.close(fd)
+    try:  # atomic: write a temporary file, then rename it
+        ims[0].save(tmp, format="GIF", save_all=True, append_images=ims[1:],
+                    duration=int(round(1000 / fps)), loop=0)
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return {"steps": n, "return": total, "end": end, "frames": len(frames), "out": str(out)}
+
+
+def _main(args: argparse.Namespace) -> int:
+    s = run_render(args.env_id, args.policy, args.out, seed=args.seed, steps=args.steps, fps=args.fps,
+                   width=args.width, height=args.height, reference=args.reference)
+    print(f"{args.env_id}: {s['steps']} steps, return {s['return']:.3f}, end: {s['end']}; "
+          f"wrote {s['out']} ({s['frames']} frames)")
+    return 0
