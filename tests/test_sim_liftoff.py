@@ -45,7 +45,8 @@ def test_wheeled_bicycle_front_wheel_lift_off():
     before = traj.t < first.time
     ref_fn = np.array([normal(sol.sol(t)) for t in traj.t[before]])
     i_front = r.contacts.index("front")
-    assert np.abs(traj.contact_forces[before, i_front, 1] - ref_fn).max() < 1e-6
+    weight = r.total_mass * 9.81
+    assert np.abs(traj.contact_forces[before, i_front, 1] - ref_fn).max() < 1e-6 * weight
     assert (traj.contact_forces[before, i_front, 1] > 0).all()
     # afterwards, until it touches down again, the wheel is free and clear of the ground
     back = [e.time for e in traj.events if e.contact == "front" and e.kind == "touch-down"]

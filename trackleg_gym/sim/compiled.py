@@ -7,7 +7,8 @@ Backends:
     library with a batch driver (OpenMP over rows), cached on disk under
     ``$TRACKLEG_CACHE_DIR`` (default ``$XDG_CACHE_HOME/trackleg_gym/sim`` or
     ``~/.cache/trackleg_gym/sim``) and keyed by a hash of everything the code
-    depends on; it is called through :mod:`ctypes` with preallocated buffers
+    depends on (compiler flags: ``$TRACKLEG_CFLAGS``, default ``-O1``, which
+    compiles about twice as fast as ``-O2`` for a few per cent of speed); it is called through :mod:`ctypes` with preallocated buffers
     (a few microseconds of overhead per call).
 ``"casadi"``
     the :class:`casadi.Function` itself (no compiler needed; slower per call);
@@ -108,15 +109,16 @@ class CompiledFunction:
             self._batch = lib.tl_batch
             self._batch.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
             self._batch.restype = ctypes.c_int
+            self._y = np.zeros(ny)
             self._xp = self._x.ctypes.data
+            self._yp = self._y.ctypes.data
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Evaluate at one input vector (float64, length nx); returns a new array."""
         if self._lib is not None:
-            x = np.ascontiguousarray(x, dtype=float)
-            y = np.empty(self.ny)
-            self._eval(x.ctypes.data, y.ctypes.data)
-            return y
+            self._x[:] = x
+            self._eval(self._xp, self._yp)
+            return self._y.copy()
         return np.asarray(self._fun(x)).ravel()
 
     def batch(self, X: np.ndarray) -> np.ndarray:
@@ -139,6 +141,7 @@ def _load(path: Path, nx: int, ny: int) -> CompiledFunction:
     lib = ctypes.CDLL(str(path))
     dims = (ctypes.c_longlong * 2)()
     lib.tl_dims(dims)
+    # (the step functions have dense outputs; a sparse one would be written compressed)
     if (dims[0], dims[1]) != (nx, ny):
         raise RuntimeError(f"{path}: dimensions {tuple(dims)} != expected {(nx, ny)}")
     return CompiledFunction(nx, ny, "c", lib=lib, path=path)
@@ -168,7 +171,8 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
         if backend == "c":
             raise RuntimeError("backend 'c' needs a C compiler (gcc or $CC); none found")
         return CompiledFunction(nx, ny, "casadi", fun=build())
-    h = hashlib.sha256((key + "|" + ca.__version__ + "|" + cc).encode()).hexdigest()[:24]
+    flags_key = os.environ.get("TRACKLEG_CFLAGS", "-O1")
+    h = hashlib.sha256((key + "|" + ca.__version__ + "|" + cc + "|" + flags_key).encode()).hexdigest()[:24]
     d = cache_dir()
     so = d / f"tl_{h}.so"
     with _LOCK:
@@ -178,6 +182,8 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
             except (OSError, RuntimeError):
                 pass
         fun = build()
+        if not fun.sparsity_out(0).is_dense():  # C code would write a compressed vector
+            raise RuntimeError(f"compile_function: the output of {fun.name()} must be dense")
         try:
             d.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=d) as tmp:
@@ -192,7 +198,8 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
                     fh.write(_DRIVER.format(nx=nx, ny=ny, sz_arg=fun.sz_arg(), sz_res=fun.sz_res(),
                                             sz_iw=fun.sz_iw(), sz_w=fun.sz_w(), name=fun.name()))
                 out = Path(tmp) / "tl_step.so"
-                cmd = [cc, "-O2", "-fPIC", "-shared", "-fopenmp", str(src), "-o", str(out), "-lm"]
+                flags = os.environ.get("TRACKLEG_CFLAGS", "-O1").split()
+                cmd = [cc, *flags, "-fPIC", "-shared", "-fopenmp", str(src), "-o", str(out), "-lm"]
                 p = subprocess.run(cmd, capture_output=True, text=True)
                 if p.returncode != 0:
                     raise RuntimeError(f"compiling the step failed: {' '.join(cmd)}\n{p.stderr[-2000:]}")

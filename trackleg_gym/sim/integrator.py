@@ -39,24 +39,18 @@ import casadi as ca
 from ..model.robot import Dynamics
 from . import events as _events
 
-__all__ = ["chol_solve", "kkt_solve", "StepLayout", "build_step_function"]
+__all__ = ["chol_factor", "chol_solve", "kkt_solve", "reduced_kkt_solve", "StepLayout", "build_step_function"]
 
 
-def chol_solve(H: ca.SX, B: ca.SX) -> ca.SX:
-    """Solve ``H X = B`` for a symmetric positive definite SX matrix ``H`` by
-    an explicit Cholesky factorization that skips structural zeros.
+def chol_factor(H: ca.SX) -> list[list]:
+    """Lower Cholesky factor of a symmetric positive definite SX matrix as a
+    nested list (None for structural zeros, which are skipped).
 
     A non positive definite ``H`` gives NaN (square root of a negative
     number), which the simulator reports as a numerical failure.
     """
     n = H.shape[0]
-    if n == 0:
-        return ca.SX(0, B.shape[1])
-    L: list[list[ca.SX | None]] = [[None] * n for _ in range(n)]
-
-    def nz(e) -> bool:
-        return not (isinstance(e, ca.SX) and e.is_zero())
-
+    L: list[list] = [[None] * n for _ in range(n)]
     for j in range(n):
         s = H[j, j]
         for k in range(j):
@@ -69,41 +63,151 @@ def chol_solve(H: ca.SX, B: ca.SX) -> ca.SX:
             for k in range(j):
                 if L[i][k] is not None and L[j][k] is not None:
                     s = s - L[i][k] * L[j][k]
-            L[i][j] = s / d if nz(s) else None
+            L[i][j] = s / d if _nz(s) else None
+    return L
+
+
+def _nz(e) -> bool:
+    return not (isinstance(e, ca.SX) and e.is_zero())
+
+
+def _forward(L: list[list], B: ca.SX) -> ca.SX:
+    """L^-1 B (forward substitution), skipping structural zeros."""
+    n = len(L)
     cols = []
     for c in range(B.shape[1]):
         y: list = [None] * n
         for i in range(n):
             s = B[i, c]
             for k in range(i):
-                if L[i][k] is not None and nz(y[k]):
+                if L[i][k] is not None and _nz(y[k]):
                     s = s - L[i][k] * y[k]
             y[i] = s / L[i][i]
+        cols.append(ca.vertcat(*y))
+    return ca.horzcat(*cols)
+
+
+def _backward(L: list[list], Y: ca.SX) -> ca.SX:
+    """L^-T Y (back substitution), skipping structural zeros."""
+    n = len(L)
+    cols = []
+    for c in range(Y.shape[1]):
         x: list = [None] * n
         for i in reversed(range(n)):
-            s = y[i]
+            s = Y[i, c]
             for k in range(i + 1, n):
-                if L[k][i] is not None and nz(x[k]):
+                if L[k][i] is not None and _nz(x[k]):
                     s = s - L[k][i] * x[k]
             x[i] = s / L[i][i]
         cols.append(ca.vertcat(*x))
     return ca.horzcat(*cols)
 
 
+def chol_solve(H: ca.SX, B: ca.SX) -> ca.SX:
+    """Solve ``H X = B`` for a symmetric positive definite SX matrix ``H``
+    (explicit Cholesky factorization, structural zeros skipped)."""
+    if H.shape[0] == 0:
+        return ca.SX(0, B.shape[1])
+    L = chol_factor(H)
+    return _backward(L, _forward(L, B))
+
+
 def kkt_solve(M: ca.SX, A: ca.SX, f: ca.SX, bias: ca.SX) -> tuple[ca.SX, ca.SX]:
     """Symbolic solution ``(qdd, lam)`` of ``M qdd - A^T lam = f``,
     ``A qdd = -bias`` (eq. 1-3) with a possibly singular ``M`` that is
-    positive definite on the null space of ``A`` (see the module docstring)."""
+    positive definite on the null space of ``A`` (see the module docstring).
+
+    With ``H = M + A^T A = L L^T``, ``W = L^-1 A^T`` and ``y = L^-1 f``:
+    ``(W^T W) mu = -bias - W^T y``, ``qdd = L^-T (y + W mu)``,
+    ``lam = mu + bias``.
+    """
     m = A.shape[0]
     if m == 0:
         return chol_solve(M, f), ca.SX(0, 1)
-    H = M + ca.mtimes(A.T, A)
-    X = chol_solve(H, ca.horzcat(f, A.T))
-    Hf, HA = X[:, 0], X[:, 1:]
-    S = ca.mtimes(A, HA)
-    S = 0.5 * (S + S.T)
-    mu = chol_solve(S, -bias - ca.mtimes(A, Hf))
-    return Hf + ca.mtimes(HA, mu), mu + bias
+    L = chol_factor(M + ca.mtimes(A.T, A))
+    YW = _forward(L, ca.horzcat(f, A.T))
+    y, W = YW[:, 0], YW[:, 1:]
+    S = ca.mtimes(W.T, W)
+    mu = chol_solve(S, -bias - ca.mtimes(W.T, y))
+    qdd = _backward(L, y + ca.mtimes(W, mu))
+    return qdd, mu + bias
+
+
+def reduced_kkt_solve(dyn: Dynamics, f: ca.SX) -> tuple[ca.SX, ca.SX]:
+    """``(qdd, lam)`` of eq. (1)-(3) with the massless wheel contact
+    coordinates eliminated first (same solution as :func:`kkt_solve`, fewer
+    operations).
+
+    The contact coordinates ``c`` carry no mass, force or input (their rows
+    of ``M``, ``h`` and ``B`` vanish), so their dynamics rows read
+    ``A_c^T lam = 0``: each active wheel's multipliers lie in the null space of
+    its ``A_c^T``, spanned by ``N = P[:, force_rows]`` with the projector
+    ``P = I - A_c (A_c^T A_c)^-1 A_c^T``. With ``lam = N mu`` the body
+    coordinates ``b`` solve a KKT system with the positive definite ``M_bb``
+    and the rows ``N^T (A_b qdd_b + bias) = 0``; then
+    ``qdd_c = -(A_c^T A_c)^-1 A_c^T (A_b qdd_b + bias)``. A free wheel's rows
+    (its contact coordinates frozen) give ``qdd_c = 0``, ``lam = 0``.
+    """
+    r = dyn.robot
+    e = dyn.expr
+    M, A, bias = e["M"], e["A"], e["bias"]
+    n, m = r.nq, dyn.nc
+    cidx = [r.index(f"{p}_{w.name}") for w in r.wheels for p in ("phi", "arc")]
+    bidx = [i for i in range(n) if i not in cidx]
+    rows_b, rows_bias, blocks = [], [], []
+    used_rows: set[int] = set()
+    for cr in dyn.contact_rows:
+        R = list(cr.rows)
+        used_rows |= set(R)
+        Ab = A[R, bidx]
+        br = bias[R]
+        if cr.kind == "ellipse_segment":
+            rows_b.append(Ab)
+            rows_bias.append(br)
+            blocks.append((cr, None, None, None, Ab, br))
+            continue
+        w = next(w for w in r.wheels if w.name == cr.contact)
+        C = [r.index(f"phi_{w.name}"), r.index(f"arc_{w.name}")]
+        Ac = A[R, C]
+        Ginv = ca.inv(ca.mtimes(Ac.T, Ac))  # 2 x 2, explicit
+        P = ca.SX.eye(len(R)) - ca.mtimes(ca.mtimes(Ac, Ginv), Ac.T)
+        N = P[:, [R.index(k) for k in cr.force_rows]]
+        rows_b.append(ca.mtimes(N.T, Ab))
+        rows_bias.append(ca.mtimes(N.T, br))
+        blocks.append((cr, N, C, (Ac, Ginv), Ab, br))
+    Mbb = M[bidx, bidx]
+    fb = f[bidx]
+    L = chol_factor(Mbb)
+    if rows_b:
+        At = ca.vertcat(*rows_b)
+        bt = ca.vertcat(*rows_bias)
+        YW = _forward(L, ca.horzcat(fb, At.T))
+        y, W = YW[:, 0], YW[:, 1:]
+        mu = chol_solve(ca.mtimes(W.T, W), -bt - ca.mtimes(W.T, y))
+        ab = _backward(L, y + ca.mtimes(W, mu))
+    else:
+        ab = _backward(L, _forward(L, fb))
+    qdd = [ca.SX(0)] * n
+    for k, i in enumerate(bidx):
+        qdd[i] = ab[k]
+    lam = [ca.SX(0)] * m
+    k0 = 0
+    for cr, N, C, G, Ab, br in blocks:
+        if N is None:
+            mu_c = mu[k0 : k0 + 2]
+            for j, row in enumerate(cr.rows):
+                lam[row] = mu_c[j]
+        else:
+            mu_c = mu[k0 : k0 + 2]
+            lw = ca.mtimes(N, mu_c)
+            for j, row in enumerate(cr.rows):
+                lam[row] = lw[j]
+            Ac, Ginv = G
+            ac = -ca.mtimes(Ginv, ca.mtimes(Ac.T, ca.mtimes(Ab, ab) + br))
+            qdd[C[0]], qdd[C[1]] = ac[0], ac[1]
+        k0 += 2
+    # rows not in any contact (free wheels: contact-coordinate rates frozen): lam = 0, qdd_c = 0
+    return ca.vertcat(*qdd), (ca.vertcat(*lam) if m else ca.SX(0, 1))
 
 
 def _stage_function(dyn: Dynamics) -> ca.Function:
@@ -112,8 +216,8 @@ def _stage_function(dyn: Dynamics) -> ca.Function:
     u = ca.SX.sym("u", r.nu)
     e = dyn.expr
     f = ca.mtimes(ca.DM(r.B), u) - e["h"] if r.nu else -e["h"]
-    qdd, lam = kkt_solve(e["M"], e["A"], f, e["bias"])
-    return ca.Function("tl_stage", [q, v, u], [qdd, lam])
+    qdd, lam = reduced_kkt_solve(dyn, f)
+    return ca.Function("tl_stage", [q, v, u], ca.cse([ca.densify(qdd), ca.densify(lam)]))
 
 
 def _projection_function(dyn: Dynamics, iterations: int = 2) -> ca.Function:
@@ -231,4 +335,5 @@ def build_step_function(dyn: Dynamics, substeps: int, ev: "_events.EventSet") ->
     if ev.n_events:
         rows.append(g_fun(q, v, lam))
         outs.extend(rows)
-    return ca.Function("tl_step", [x], [ca.vertcat(*outs)]), lay
+    # dense output: generated C writes only structural nonzeros
+    return ca.Function("tl_step", [x], [ca.densify(ca.vertcat(*outs))]), lay

@@ -17,9 +17,8 @@ import dataclasses
 import hashlib
 import math
 import weakref
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
@@ -40,7 +39,7 @@ __all__ = [
     "MAX_SUBSTEP",
 ]
 
-MAX_SUBSTEP = 0.005
+MAX_SUBSTEP = 0.01
 """Longest RK4 sub-step (s) when ``substeps`` is not given."""
 
 _MAX_EVENTS_PER_STEP = 32
@@ -50,9 +49,8 @@ _PENETRATION_TOL = 1e-6  # initial_state: accepted penetration (m)
 
 
 # ---------------------------------------------------------------- records
-@dataclass(frozen=True)
-class SimState:
-    """A simulator state.
+class SimState(NamedTuple):
+    """A simulator state (immutable; ``state._replace(...)`` makes a copy).
 
     Attributes:
         t: time (s).
@@ -67,25 +65,28 @@ class SimState:
     mode: Mode
 
 
-@dataclass(frozen=True)
-class StepInfo:
-    """What happened during one control step.
+class StepInfo(NamedTuple):
+    """What happened during one control step (immutable).
 
     Attributes:
         contact_forces: ``{contact: (tangential, normal)}`` (N) for the
             contacts active at the end of the step, at the end state under the
             step's input, in the contact frame (tangent along the terrain
-            feature, normal out of it; normal > 0 is compressive).
+            feature, normal out of it; normal > 0 is compressive). A normal
+            force < 0 means the contact was held although tensile, because
+            releasing it would have let it sink back at once (no-slip contacts
+            can be inconsistent that way, cf. Painleve's paradox); it is
+            released at the next step where release is consistent.
         events: contact changes during the step, in time order.
         failure: None, or why the step stopped (the returned state is then
             the last good one).
         cone_ratio: with a friction coefficient, ``|tangential| / normal`` per
-            active contact; else None.
+            active contact (inf if normal <= 0); else None.
         cone_violated: contacts whose ratio exceeds the friction coefficient.
     """
 
     contact_forces: dict[str, tuple[float, float]]
-    events: list[ContactEvent] = field(default_factory=list)
+    events: list[ContactEvent] = []
     failure: str | None = None
     cone_ratio: dict[str, float] | None = None
     cone_violated: tuple[str, ...] = ()
@@ -185,6 +186,7 @@ class _ModeStep:
         self.sl_f = slice(lay.off_forces, lay.off_events)
         self.sl_e = slice(lay.off_events, lay.ny)
         self.contact_index = [robot.contacts.index(c) for c in self.active]
+        self.tol_flat = -np.tile(self.tol, substeps + 1)
         self.liftoff_col = {sp.contact: k for k, sp in enumerate(self.specs) if sp.kind == "lift-off"}
         self.touch_col = {(sp.contact, sp.feature): k for k, sp in enumerate(self.specs)
                           if sp.kind == "touch-down"}
@@ -336,6 +338,7 @@ class Simulator:
         self.friction = friction
         self.backend = backend
         self._modes: dict[Any, Mode] = {}
+        self._ms_cache: dict[Mode, _ModeStep] = {}
         self._nc = len(robot.contacts)
 
     # ------------------------------------------------------------ helpers
@@ -353,7 +356,10 @@ class Simulator:
         return m
 
     def _ms(self, mode: Mode) -> _ModeStep:
-        return _mode_step(self.robot, self.terrain, mode, self.substeps, self.backend)
+        ms = self._ms_cache.get(mode)
+        if ms is None:
+            ms = self._ms_cache[mode] = _mode_step(self.robot, self.terrain, mode, self.substeps, self.backend)
+        return ms
 
     def compiled_backend(self, mode=None) -> str:
         """The backend actually used for a mode (``"c"`` or ``"casadi"``)."""
@@ -361,6 +367,8 @@ class Simulator:
 
     def _control(self, u) -> np.ndarray:
         nu = self.robot.nu
+        if type(u) is np.ndarray and u.shape == (nu,) and u.dtype == np.float64 and math.isfinite(u.sum()):
+            return u.copy()
         try:
             a = np.asarray(u, dtype=float)
         except (TypeError, ValueError):
@@ -480,7 +488,7 @@ class Simulator:
             fail = self._check(y, ms)
             if fail:
                 return self._failed(x, ms, t0 + dt - remaining, evs, fail)
-            if ms.layout.n_events:
+            if ms.layout.n_events and (held or (y[ms.sl_e] < ms.tol_flat).any()):
                 E = y[ms.sl_e].reshape(ms.substeps + 1, -1)
                 trig = E < -ms.tol
                 if held:
@@ -542,7 +550,7 @@ class Simulator:
         return bool(E[-1, col] >= E[0, col])
 
     def _check(self, y: np.ndarray, ms: _ModeStep) -> str | None:
-        if not np.isfinite(y).all():
+        if not math.isfinite(y.sum()) and not np.isfinite(y).all():
             return (f"non-finite state or force in mode {ms.mode} (singular or indefinite KKT "
                     f"system, or the state blew up)")
         if y[ms.i_res] > _RES_TOL:

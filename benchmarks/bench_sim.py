@@ -1,0 +1,188 @@
+"""Benchmark of the analytic simulator against MuJoCo and pymunk, same run.
+
+Measures simulated seconds per wall-clock second (higher is better):
+
+* ``trackleg``: every catalog robot, zero input from its default state (reset to
+  it after each simulated second, so contact events recur as they would in an
+  episode), at MuJoCo's control period (0.05 s, RK4 sub-steps of <= 10 ms: the
+  accuracy of the physics tests), single state (``Simulator.step``) and batched
+  (``Simulator.step_batch``, N = 1, 64, 1024); peak memory of the N = 1024
+  run (tracemalloc: Python and numpy allocations);
+* ``mujoco``: Gymnasium's ``InvertedDoublePendulum-v5`` environment
+  (``gym.make``, dt = 0.05 s = 5 x 0.01 s MuJoCo steps), zero action, reset on
+  termination; and its raw ``env.unwrapped.step``;
+* ``pymunk``: a wheel on a 20 degree ramp, 1 kHz steps (the rate at which it
+  reaches 5e-4 relative error on the closed form, see tests/test_sim_wheel.py).
+
+Ratios are printed against MuJoCo's environment. Run::
+
+    .venv/bin/python benchmarks/bench_sim.py [--seconds 1.0] [--robots wheel_ramp,...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import time
+import tracemalloc
+
+import numpy as np
+
+from trackleg_gym import robots, sim
+
+DT = 0.05
+
+
+def _timed(fn, seconds: float) -> tuple[int, float]:
+    fn()  # warm up (compiles on first use)
+    n, t0 = 0, time.perf_counter()
+    while True:
+        fn()
+        n += 1
+        el = time.perf_counter() - t0
+        if el >= seconds:
+            return n, el
+
+
+def bench_mujoco(seconds: float) -> dict[str, float]:
+    try:
+        import gymnasium as gym
+
+        env = gym.make("InvertedDoublePendulum-v5")
+    except Exception as e:  # noqa: BLE001 - report and go on
+        print(f"mujoco: unavailable ({e}); pip install mujoco")
+        return {}
+    env.reset(seed=0)
+    a = np.zeros(env.action_space.shape)
+    dt = env.unwrapped.dt
+
+    def step_env():
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+
+    raw = env.unwrapped
+
+    def step_raw():
+        _, _, term, _, _ = raw.step(a)
+        if term:
+            raw.reset()
+
+    n, el = _timed(step_env, seconds)
+    n2, el2 = _timed(step_raw, seconds)
+    env.close()
+    return {"env": n * dt / el, "raw": n2 * dt / el2, "dt": dt}
+
+
+def bench_pymunk(seconds: float) -> float | None:
+    try:
+        import pymunk
+    except ImportError:
+        print("pymunk: unavailable; pip install pymunk")
+        return None
+    alpha = math.radians(20)
+    space = pymunk.Space()
+    space.gravity = (0.0, -9.81)
+    space.iterations = 50
+    seg = pymunk.Segment(space.static_body, (-100 * math.cos(alpha), -100 * math.sin(alpha)),
+                         (100 * math.cos(alpha), 100 * math.sin(alpha)), 0.0)
+    seg.friction = 10.0
+    body = pymunk.Body(1.0, pymunk.moment_for_circle(1.0, 0, 0.25))
+    body.position = (6 * math.cos(alpha), 6 * math.sin(alpha) + 0.25)
+    c = pymunk.Circle(body, 0.25)
+    c.friction = 10.0
+    space.add(body, c, seg)
+    p0 = body.position
+    h = 1e-3
+
+    def step():
+        for _ in range(50):  # one 0.05 s control period
+            space.step(h)
+        if body.position.y < -20:
+            body.position, body.velocity, body.angular_velocity = p0, (0, 0), 0.0
+
+    n, el = _timed(step, seconds)
+    return n * 0.05 / el
+
+
+def bench_robot(name: str, seconds: float, batches=(1, 64, 1024)) -> dict:
+    r = robots.load(name)
+    s = sim.Simulator(r, dt=DT)
+    q0, v0 = r.default_state()
+    u0 = np.zeros(r.nu)
+    st0 = s.initial_state(q0, v0)
+    box = {"st": st0, "events": 0, "fail": 0}
+    per_episode = int(round(1.0 / DT))
+
+    def single():
+        st, info = s.step(box["st"], u0)
+        box["events"] += len(info.events)
+        if info.failure or round(st.t / DT) % per_episode == 0:
+            box["fail"] += bool(info.failure)
+            st = st0
+        box["st"] = st
+
+    n, el = _timed(single, seconds)
+    out = {"name": name, "nq": r.nq, "substeps": s.substeps, "backend": s.compiled_backend(),
+           "single": n * DT / el, "single_us": el / n * 1e6, "events_single": box["events"],
+           "fail_single": box["fail"]}
+    for N in batches:
+        Q0, V0 = np.tile(q0, (N, 1)), np.tile(v0, (N, 1))
+        U = np.zeros((N, r.nu))
+        m0 = [st0.mode] * N
+        bx = {"Q": Q0, "V": V0, "m": m0, "k": 0, "events": 0}
+
+        def batch():
+            Q, V, m, info = s.step_batch(bx["Q"], bx["V"], U, bx["m"])
+            bx["events"] += sum(len(e) for e in info.events)
+            bx["k"] += 1
+            if bx["k"] % per_episode == 0:
+                Q, V, m = Q0, V0, m0
+            bx["Q"], bx["V"], bx["m"] = Q, V, m
+
+        batch()
+        tracemalloc.start()
+        nb, elb = _timed(batch, seconds)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        out[f"batch{N}"] = nb * N * DT / elb
+        out[f"batch{N}_ms"] = elb / nb * 1e3
+        out[f"batch{N}_peak_mb"] = peak / 2**20
+        out[f"batch{N}_events"] = bx["events"]
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=1.0, help="wall time per measurement")
+    ap.add_argument("--robots", default=",".join(robots.names()), help="comma-separated catalog names")
+    args = ap.parse_args()
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
+          f"control period {DT} s")
+    mj = bench_mujoco(args.seconds)
+    pm = bench_pymunk(args.seconds)
+    ref = mj.get("env")
+    if mj:
+        print(f"mujoco InvertedDoublePendulum-v5: env.step {mj['env']:.0f} sim-s/s "
+              f"({mj['dt'] / mj['env'] * 1e6:.1f} us/step); raw unwrapped.step {mj['raw']:.0f} sim-s/s")
+    if pm:
+        print(f"pymunk wheel on ramp (1 kHz): {pm:.0f} sim-s/s"
+              + (f"  ({pm / ref:.2f}x mujoco env)" if ref else ""))
+    hdr = (f"{'robot':24s} {'nq':>3s} {'sub':>3s} {'single':>9s} {'us/step':>8s} {'xMJ':>6s} "
+           f"{'N=1':>9s} {'N=64':>9s} {'N=1024':>9s} {'xMJ1024':>8s} {'peakMB':>7s} {'events':>6s}")
+    print(hdr)
+    for name in args.robots.split(","):
+        o = bench_robot(name.strip(), args.seconds)
+        x = (lambda v: f"{v / ref:6.1f}") if ref else (lambda v: "   n/a")
+        print(f"{o['name']:24s} {o['nq']:3d} {o['substeps']:3d} {o['single']:9.0f} {o['single_us']:8.1f} "
+              f"{x(o['single'])} {o['batch1']:9.0f} {o['batch64']:9.0f} {o['batch1024']:9.0f} "
+              f"{x(o['batch1024']):>8s} {o['batch1024_peak_mb']:7.1f} "
+              f"{o['events_single'] + o['batch1024_events']:6d}", flush=True)
+    print("units: simulated seconds per wall-clock second; xMJ = ratio to MuJoCo's env.step; "
+          "events = contact events seen (single + N=1024 runs)")
+
+
+if __name__ == "__main__":
+    main()
