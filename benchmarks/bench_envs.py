@@ -1,0 +1,152 @@
+"""Benchmark of the TrackLeg environments beside MuJoCo's InvertedDoublePendulum-v5, same run.
+
+For every id it measures environment steps per second and simulated seconds
+per wall-clock second (= steps/s x dt; higher is better), with uniform random
+actions and a reset at every episode end (as training sees it):
+
+* ``scalar``: ``gym.make(id)`` (with Gymnasium's default wrappers);
+* ``subproc``: stable-baselines3 ``SubprocVecEnv`` of ``--workers`` scalar envs
+  (default 2 = the cores here);
+* ``batched N``: the native vector env ``gym.make_vec(id, num_envs=N)``
+  (one batched simulator call per step), N = 1, 64, 1024.
+
+The peer, measured the same way in the same process: Gymnasium's
+``InvertedDoublePendulum-v5`` (MuJoCo, dt = 0.05 s, ``gym.make``; and its
+``SyncVectorEnv`` for N = 64). Ratios are of simulated seconds per second
+against MuJoCo's scalar env; TrackLeg envs run at the same control period
+(dt = 0.05 s). Run::
+
+    .venv/bin/python benchmarks/bench_envs.py [--seconds 1.0] [--ids TrackedEllipse,...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import trackleg_gym
+from trackleg_gym.envs import ENV_IDS
+
+BATCH_SIZES = (1, 64, 1024)
+
+
+def _time_loop(step, seconds: float, min_iters: int = 2) -> tuple[int, float]:
+    step()  # warm up (compiles contact modes on first use)
+    step()
+    n, t0 = 0, time.perf_counter()
+    while True:
+        step()
+        n += 1
+        el = time.perf_counter() - t0
+        if el >= seconds and n >= min_iters:
+            return n, el
+
+
+def bench_scalar(make, seconds: float, seed: int = 0) -> tuple[float, float]:
+    env = make()
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    state = {"env": env}
+
+    def step():
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            env.reset()
+
+    n, el = _time_loop(step, seconds)
+    dt = env.unwrapped.dt
+    env.close()
+    del state
+    return n / el, n / el * dt
+
+
+def bench_subproc(env_id: str, workers: int, seconds: float) -> tuple[float, float]:
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    venv = SubprocVecEnv([lambda: gym.make(env_id) for _ in range(workers)])
+    venv.seed(0)
+    venv.reset()
+    rng = np.random.default_rng(0)
+    shape = (workers,) + venv.action_space.shape
+    dt = venv.get_attr("dt")[0]
+
+    def step():
+        venv.step(rng.uniform(-1, 1, shape).astype(np.float32))  # SB3 resets ended envs itself
+
+    n, el = _time_loop(step, seconds)
+    venv.close()
+    return n * workers / el, n * workers / el * dt
+
+
+def bench_batched(env_id: str, N: int, seconds: float) -> tuple[float, float]:
+    venv = gym.make_vec(env_id, num_envs=N, vectorization_mode="vector_entry_point")
+    venv.reset(seed=0)
+    rng = np.random.default_rng(0)
+    shape = venv.action_space.shape
+
+    def step():
+        venv.step(rng.uniform(-1, 1, shape).astype(np.float32))  # autoreset inside
+
+    n, el = _time_loop(step, seconds)
+    dt = venv.unwrapped.dt
+    venv.close()
+    return n * N / el, n * N / el * dt
+
+
+def bench_mujoco_sync(N: int, seconds: float) -> tuple[float, float]:
+    venv = gym.make_vec("InvertedDoublePendulum-v5", num_envs=N, vectorization_mode="sync")
+    venv.reset(seed=0)
+    rng = np.random.default_rng(0)
+
+    def step():
+        venv.step(rng.uniform(-1, 1, venv.action_space.shape))
+
+    n, el = _time_loop(step, seconds)
+    return n * N / el, n * N / el * 0.05
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=1.0, help="wall time per measurement (s)")
+    ap.add_argument("--ids", default=",".join(i.split("/")[1][:-3] for i in ENV_IDS),
+                    help="comma-separated env names (without TrackLeg/ and -v0)")
+    ap.add_argument("--workers", type=int, default=2, help="SubprocVecEnv workers")
+    ap.add_argument("--batch", default=",".join(map(str, BATCH_SIZES)), help="batched sizes N")
+    args, _ = ap.parse_known_args(argv)  # run_all.py passes every benchmark the same flags
+    sizes = [int(x) for x in args.batch.split(",") if x]
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"python {platform.python_version()}, trackleg-gym {trackleg_gym.__version__}, "
+          f"{args.seconds:g} s per measurement")
+    try:
+        mj_steps, mj_sim = bench_scalar(lambda: gym.make("InvertedDoublePendulum-v5"), args.seconds)
+        mj64_steps, mj64_sim = bench_mujoco_sync(64, args.seconds)
+    except Exception as e:  # noqa: BLE001 - report and go on
+        print(f"mujoco: unavailable ({e}); pip install 'trackleg-gym[bench]'")
+        mj_steps = mj_sim = None
+    if mj_sim:
+        print(f"\npeer  InvertedDoublePendulum-v5 (MuJoCo, dt 0.05 s): gym.make {mj_steps:9.0f} steps/s "
+              f"{mj_sim:8.1f} sim-s/s | SyncVectorEnv N=64 {mj64_steps:9.0f} steps/s {mj64_sim:8.1f} sim-s/s")
+    cols = ["scalar", f"subproc x{args.workers}"] + [f"batched {n}" for n in sizes]
+    print(f"\n{'env':24s} " + " ".join(f"{c:>22s}" for c in cols))
+    print(f"{'':24s} " + " ".join(f"{'steps/s  sim-s/s (x mj)':>22s}" for _ in cols))
+    for name in args.ids.split(","):
+        env_id = f"TrackLeg/{name}-v0"
+        row = [bench_scalar(lambda: gym.make(env_id), args.seconds)]
+        row.append(bench_subproc(env_id, args.workers, args.seconds))
+        for n in sizes:
+            row.append(bench_batched(env_id, n, args.seconds))
+        cells = []
+        for steps, simss in row:
+            ratio = f"{simss / mj_sim:5.2f}x" if mj_sim else "  -  "
+            cells.append(f"{steps:8.0f} {simss:7.1f} {ratio}")
+        print(f"{name:24s} " + " ".join(f"{c:>22s}" for c in cells), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
