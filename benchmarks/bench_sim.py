@@ -7,7 +7,8 @@ Measures simulated seconds per wall-clock second (higher is better):
   episode), at MuJoCo's control period (0.05 s, RK4 sub-steps of <= 10 ms: the
   accuracy of the physics tests), single state (``Simulator.step``) and batched
   (``Simulator.step_batch``, N = 1, 64, 1024); peak memory of the N = 1024
-  run (tracemalloc: Python and numpy allocations);
+  run (tracemalloc over three batched steps, measured apart from the timing:
+  Python and numpy allocations);
 * ``mujoco``: Gymnasium's ``InvertedDoublePendulum-v5`` environment
   (``gym.make``, dt = 0.05 s = 5 x 0.01 s MuJoCo steps), zero action, reset on
   termination; and its raw ``env.unwrapped.step``;
@@ -35,8 +36,9 @@ from trackleg_gym import robots, sim
 DT = 0.05
 
 
-def _timed(fn, seconds: float) -> tuple[int, float]:
-    fn()  # warm up (compiles on first use)
+def _timed(fn, seconds: float, warmup: int = 1) -> tuple[int, float]:
+    for _ in range(warmup):  # warm up (compiles each contact mode on first use)
+        fn()
     n, t0 = 0, time.perf_counter()
     while True:
         fn()
@@ -124,7 +126,7 @@ def bench_robot(name: str, seconds: float, batches=(1, 64, 1024)) -> dict:
             st = st0
         box["st"] = st
 
-    n, el = _timed(single, seconds)
+    n, el = _timed(single, seconds, warmup=2 * per_episode)
     out = {"name": name, "nq": r.nq, "substeps": s.substeps, "backend": s.compiled_backend(),
            "single": n * DT / el, "single_us": el / n * 1e6, "events_single": box["events"],
            "fail_single": box["fail"]}
@@ -142,9 +144,12 @@ def bench_robot(name: str, seconds: float, batches=(1, 64, 1024)) -> dict:
                 Q, V, m = Q0, V0, m0
             bx["Q"], bx["V"], bx["m"] = Q, V, m
 
-        batch()
-        tracemalloc.start()
+        for _ in range(per_episode if N <= 64 else 1):
+            batch()
         nb, elb = _timed(batch, seconds)
+        tracemalloc.start()  # separately: tracing slows allocations down
+        for _ in range(3):
+            batch()
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         out[f"batch{N}"] = nb * N * DT / elb

@@ -14,6 +14,9 @@ Backends:
     the :class:`casadi.Function` itself (no compiler needed; slower per call);
     the batch uses ``Function.map``.
 
+Batches of at least :data:`PARALLEL_MIN_ROWS` rows are split over OpenMP
+threads (``$TRACKLEG_THREADS``, default the number of cores, at most 8).
+
 ``"auto"`` picks ``"c"`` when a C compiler is found and compiling succeeds,
 else ``"casadi"``.
 """
@@ -36,6 +39,13 @@ import numpy as np
 __all__ = ["CompiledFunction", "cache_dir", "compile_function", "BACKENDS"]
 
 BACKENDS = ("auto", "c", "casadi")
+PARALLEL_MIN_ROWS = 256
+"""Batches of at least this many rows run on several OpenMP threads."""
+
+# idle OpenMP workers sleep instead of spinning: spinning threads on a busy
+# machine (other processes, or a vector env in several processes) can slow a
+# batch down a hundredfold. Read when the first compiled library loads libgomp.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 _LOCK = threading.Lock()
 _DRIVER = r"""
 /* ---- trackleg batch driver ---- */
@@ -55,7 +65,7 @@ CASADI_SYMBOL_EXPORT int tl_eval(const double* x, double* y) {{
 CASADI_SYMBOL_EXPORT int tl_batch(long long n, const double* X, double* Y, int nthreads) {{
   int fail = 0;
   long long i;
-#pragma omp parallel for num_threads(nthreads) schedule(static) reduction(|:fail) if(n >= 16 && nthreads > 1)
+#pragma omp parallel for num_threads(nthreads) schedule(static) reduction(|:fail) if(n >= {pmin} && nthreads > 1)
   for (i = 0; i < n; ++i) {{
     const casadi_real* arg[TL_SZ_ARG + 1]; casadi_real* res[TL_SZ_RES + 1];
     casadi_int iw[TL_SZ_IW + 1]; casadi_real w[TL_SZ_W + 1];
@@ -81,6 +91,12 @@ def _compiler() -> str | None:
 
 
 def _default_threads() -> int:
+    env = os.environ.get("TRACKLEG_THREADS")
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise ValueError(f"TRACKLEG_THREADS = {env!r} is not accepted: need an integer >= 1") from None
     return max(1, min(os.cpu_count() or 1, 8))
 
 
@@ -196,7 +212,8 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
                     os.chdir(cwd)
                 with open(src, "a") as fh:
                     fh.write(_DRIVER.format(nx=nx, ny=ny, sz_arg=fun.sz_arg(), sz_res=fun.sz_res(),
-                                            sz_iw=fun.sz_iw(), sz_w=fun.sz_w(), name=fun.name()))
+                                            sz_iw=fun.sz_iw(), sz_w=fun.sz_w(), name=fun.name(),
+                                            pmin=PARALLEL_MIN_ROWS))
                 out = Path(tmp) / "tl_step.so"
                 flags = os.environ.get("TRACKLEG_CFLAGS", "-O1").split()
                 cmd = [cc, *flags, "-fPIC", "-shared", "-fopenmp", str(src), "-o", str(out), "-lm"]

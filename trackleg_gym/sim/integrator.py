@@ -35,11 +35,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
 from ..model.robot import Dynamics
 from . import events as _events
 
-__all__ = ["chol_factor", "chol_solve", "kkt_solve", "reduced_kkt_solve", "StepLayout", "build_step_function"]
+__all__ = ["chol_factor", "chol_solve", "kkt_solve", "reduced_kkt_solve", "StepLayout", "build_step_function", "build_enter_function"]
 
 
 def chol_factor(H: ca.SX) -> list[list]:
@@ -133,7 +134,7 @@ def kkt_solve(M: ca.SX, A: ca.SX, f: ca.SX, bias: ca.SX) -> tuple[ca.SX, ca.SX]:
     return qdd, mu + bias
 
 
-def reduced_kkt_solve(dyn: Dynamics, f: ca.SX) -> tuple[ca.SX, ca.SX]:
+def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
     """``(qdd, lam)`` of eq. (1)-(3) with the massless wheel contact
     coordinates eliminated first (same solution as :func:`kkt_solve`, fewer
     operations).
@@ -150,7 +151,8 @@ def reduced_kkt_solve(dyn: Dynamics, f: ca.SX) -> tuple[ca.SX, ca.SX]:
     """
     r = dyn.robot
     e = dyn.expr
-    M, A, bias = e["M"], e["A"], e["bias"]
+    M, A = e["M"], e["A"]
+    bias = e["bias"] if bias is None else bias
     n, m = r.nq, dyn.nc
     cidx = [r.index(f"{p}_{w.name}") for w in r.wheels for p in ("phi", "arc")]
     bidx = [i for i in range(n) if i not in cidx]
@@ -337,3 +339,61 @@ def build_step_function(dyn: Dynamics, substeps: int, ev: "_events.EventSet") ->
         outs.extend(rows)
     # dense output: generated C writes only structural nonzeros
     return ca.Function("tl_step", [x], [ca.densify(ca.vertcat(*outs))]), lay
+
+
+def build_enter_function(dyn: Dynamics, ev: "_events.EventSet", iterations: int = 3) -> ca.Function:
+    """Entering ``dyn``'s mode at a contact event, one compiled call:
+    ``enter([q; v]) -> [q1; v1; impulses (2 n_active); res]``.
+
+    Sets each wheel's contact coordinates for its feature (the angle kept
+    within pi of its previous value), projects ``q`` onto ``phi(q) = 0``
+    (``iterations`` Gauss-Newton steps; ``res`` = remaining ``max |phi|``) and
+    applies the plastic impact ``[[M, -A^T], [A, 0]] [v1; Lambda] = [M v; 0]``
+    (the KKT system of eq. 1-3 with ``f = M v`` and no bias, solved by
+    :func:`reduced_kkt_solve`); ``impulses`` are the (tangential, normal)
+    impulses per active contact (N s).
+    """
+    r = dyn.robot
+    n = r.nq
+    q, v = r.symbols
+    x = ca.SX.sym("x", 2 * n)
+    qi, vi = x[:n], x[n:]
+    md = dyn.mode.as_dict()
+    feats = dyn.terrain.features
+    qs = [qi[k] for k in range(n)]
+    for w in r.wheels:
+        f = md.get(w.name)
+        if f is None:
+            continue
+        c, th = r.link_pose_expr(w.link)
+        cf = ca.Function("c", [q], [c, th])
+        cq, thq = cf(qi)
+        iphi, iarc = r.index(f"phi_{w.name}"), r.index(f"arc_{w.name}")
+        feat = feats[f]
+        if feat.kind == "segment":
+            nv, tv = feat.segment.normal_vec, feat.segment.tangent_vec
+            phi_new = float(np.arctan2(-nv[1], -nv[0])) - thq
+            st = feat.segment.start
+            qs[iarc] = tv[0] * (cq[0] - st[0]) + tv[1] * (cq[1] - st[1])
+        else:
+            p = feat.point
+            phi_new = ca.atan2(p[1] - cq[1], p[0] - cq[0]) - thq
+        # keep the angle within pi of its previous value
+        qs[iphi] = phi_new + 2 * np.pi * ca.floor((qi[iphi] - phi_new) / (2 * np.pi) + 0.5)
+    qk = ca.vertcat(*qs)
+    phi_f = ca.Function("tl_phi", [q], [dyn.expr["phi"], dyn.expr["phi_q"]])
+    npos = dyn.expr["phi"].shape[0]
+    if npos:
+        for _ in range(iterations):
+            ph, J = phi_f(qk)
+            qk = qk - ca.mtimes(J.T, chol_solve(ca.mtimes(J, J.T), ph))
+        res = ca.mmax(ca.fabs(phi_f(qk)[0]))
+    else:
+        res = ca.SX(0)
+    # plastic impact at qk: reduced KKT with f = M v, bias = 0
+    kk = ca.Function("kk", [q, v], list(reduced_kkt_solve(dyn, ca.mtimes(dyn.expr["M"], v),
+                                                            ca.SX.zeros(dyn.nc, 1))))
+    v1, lam = kk(qk, vi)
+    lam_s = ca.SX.sym("lam", dyn.nc)
+    imp = ca.Function("imp", [q, lam_s], [ev.forces(q, lam_s)])(qk, lam) if ev.n_forces else ca.SX(0, 1)
+    return ca.Function("tl_enter", [x], [ca.densify(ca.vertcat(qk, v1, imp, res))])

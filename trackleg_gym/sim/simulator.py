@@ -27,7 +27,7 @@ from ..terrain import Terrain
 from . import compiled as _compiled
 from . import events as _events
 from .events import ContactEvent
-from .integrator import StepLayout, build_step_function
+from .integrator import StepLayout, build_enter_function, build_step_function
 
 __all__ = [
     "Simulator",
@@ -133,6 +133,18 @@ class BatchStepInfo(Sequence):
         return StepInfo(cf, list(self.events[i]), self.failure[i], ratio, viol)
 
 
+class _Advanced(NamedTuple):
+    """Per-row results of Simulator._advance_many."""
+
+    Q: np.ndarray
+    V: np.ndarray
+    T: np.ndarray
+    ms: list
+    Y: list
+    events: list
+    failure: list
+
+
 # ------------------------------------------------------------ mode steps
 _CODE_HASH: str | None = None
 
@@ -190,6 +202,21 @@ class _ModeStep:
         self.liftoff_col = {sp.contact: k for k, sp in enumerate(self.specs) if sp.kind == "lift-off"}
         self.touch_col = {(sp.contact, sp.feature): k for k, sp in enumerate(self.specs)
                           if sp.kind == "touch-down"}
+        self._enter = None
+        self._key = key
+        self._backend = backend
+
+    def enter(self, q, v):
+        """Compiled mode entry (integrator.build_enter_function): returns
+        (q1, v1, impulses (n_active, 2), res)."""
+        if self._enter is None:
+            n = self.dyn.robot.nq
+            self._enter = _compiled.compile_function(
+                self._key + "|enter", lambda: build_enter_function(self.dyn, self.events),
+                2 * n, 2 * n + self.events.n_forces + 1, self._backend)
+        n = self.dyn.robot.nq
+        y = self._enter(np.concatenate([q, v]))
+        return y[:n], y[n : 2 * n], y[2 * n : -1].reshape(-1, 2), float(y[-1])
 
 
 _STEP_CACHE: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
@@ -236,10 +263,49 @@ def _wrap_like(robot: Robot, q_new: np.ndarray, q_old: np.ndarray) -> np.ndarray
     return q_new
 
 
+_FEATURES: dict[Terrain, dict] = {}
+
+
+def _features(terrain: Terrain) -> dict:
+    f = _FEATURES.get(terrain)
+    if f is None:
+        f = _FEATURES[terrain] = {
+            k: (ft, None if ft.segment is None else
+                (np.asarray(ft.segment.start, float), ft.segment.tangent_vec, ft.segment.normal_vec))
+            for k, ft in terrain.features.items()}
+    return f
+
+
+def _init_contact_coordinates(robot: Robot, terrain: Terrain, mode: Mode, q) -> np.ndarray:
+    """``Dynamics.init_contact_coordinates`` with the terrain's features cached:
+    each wheel in contact gets the contact angle of its feature and, on a
+    segment, the arc length of its foot point."""
+    q = np.array(q, float)
+    md = mode.as_dict()
+    if not any(w.name in md for w in robot.wheels):
+        return q
+    poses = robot.link_poses(q)
+    feats = _features(terrain)
+    for w in robot.wheels:
+        f = md.get(w.name)
+        if f is None:
+            continue
+        c, th = poses[w.link]
+        feat, seg = feats[f]
+        if seg is not None:
+            start, t_, n_ = seg
+            q[robot.index(f"phi_{w.name}")] = math.atan2(-n_[1], -n_[0]) - th
+            q[robot.index(f"arc_{w.name}")] = float(t_ @ (c - start))
+        else:
+            d = np.asarray(feat.point) - c
+            q[robot.index(f"phi_{w.name}")] = math.atan2(d[1], d[0]) - th
+    return q
+
+
 def _enter_mode(robot: Robot, terrain: Terrain, mode: Mode, q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray, Dynamics]:
     """Contact coordinates, position projection and plastic impact into ``mode``."""
     dyn = robot.dynamics(mode, terrain)
-    q1 = _wrap_like(robot, dyn.init_contact_coordinates(q), np.asarray(q, float))
+    q1 = _wrap_like(robot, _init_contact_coordinates(robot, terrain, mode, q), np.asarray(q, float))
     q1, _ = dyn.project(q1, np.zeros(robot.nq))
     v1, lam = impact(dyn, q1, np.asarray(v, float))
     return q1, v1, lam, dyn
@@ -463,7 +529,17 @@ class Simulator:
         """
         u = self._control(u)
         ms = self._ms(state.mode)
-        q, v, mode, t, y, ms, evs, fail = self._advance(state.q, state.v, ms, u, state.t)
+        n = self.robot.nq
+        x = self._pack(state.q, state.v, u, self.dt)
+        y = ms.fn(x)
+        if (self._check(y, ms) is None
+                and not (ms.layout.n_events and (y[ms.sl_e] < ms.tol_flat).any())):
+            q, v, mode, t, evs, fail = y[:n].copy(), y[n : 2 * n].copy(), ms.mode, state.t + self.dt, [], None
+        else:  # an event or a failure: the general path
+            out = self._advance_many(x[None, :], [ms], np.array([float(state.t)]))
+            q, v, t = out.Q[0], out.V[0], float(out.T[0])
+            ms, y, evs, fail = out.ms[0], out.Y[0], out.events[0], out.failure[0]
+            mode = ms.mode
         if y is None:  # failed, and the forces at the last good state are not finite either
             cf = {}
         else:
@@ -475,66 +551,186 @@ class Simulator:
             viol = tuple(c for c, rr in ratio.items() if rr > self.friction)
         return SimState(t, q, v, mode), StepInfo(cf, evs, fail, ratio, viol)
 
-    def _advance(self, q, v, ms: _ModeStep, u, t0):
-        """Integrate one control period with events. Returns (q, v, mode, t,
-        y_end, mode_step, events, failure)."""
-        dt = self.dt
-        remaining = dt
-        evs: list[ContactEvent] = []
-        held: set[str] = set()
-        x = self._pack(q, v, u, remaining)
+    def _advance_many(self, X: np.ndarray, mss: list, T0: np.ndarray) -> "_Advanced":
+        """Integrate K states (rows of X = [q, v, u, dt]) over their dt with
+        contact events, in batched compiled calls: per round, one call per
+        mode; rows whose event functions trigger get their earliest crossing
+        (first triggering sub-step, then the event crossing first by linear
+        interpolation there) located by a lock-step Illinois search; the
+        event is applied and the rest of the interval goes to the next round.
+        """
+        K = X.shape[0]
+        n = self.robot.nq
+        X = X.copy()
+        T = np.array(T0, float)
+        out = _Advanced(np.empty((K, n)), np.empty((K, n)), T, list(mss), [None] * K,
+                        [[] for _ in range(K)], [None] * K)
+        held: list[set[str]] = [set() for _ in range(K)]
+        pending = np.arange(K)
         for _ in range(_MAX_EVENTS_PER_STEP):
-            y = ms.fn(x)
-            fail = self._check(y, ms)
-            if fail:
-                return self._failed(x, ms, t0 + dt - remaining, evs, fail)
-            if ms.layout.n_events and (held or (y[ms.sl_e] < ms.tol_flat).any()):
-                E = y[ms.sl_e].reshape(ms.substeps + 1, -1)
-                trig = E < -ms.tol
-                if held:
-                    hc = [ms.liftoff_col[c] for c in held if c in ms.liftoff_col]
-                    trig[:, hc] = False
-                if trig.any():
-                    j = int(np.argmax(trig.any(axis=1)))
-                    cols = np.nonzero(trig[j])[0]
+            if pending.size == 0:
+                return out
+            groups: dict[int, tuple[_ModeStep, list[int]]] = {}
+            for i in pending:
+                groups.setdefault(id(out.ms[i]), (out.ms[i], []))[1].append(int(i))
+            nxt: list[int] = []
+            for ms, idx in groups.values():
+                idx = np.asarray(idx)
+                Y = ms.fn.batch(X[idx])
+                ns, ne = ms.substeps, ms.layout.n_events
+                ok = np.isfinite(Y.sum(axis=1)) & (Y[:, ms.i_res] <= _RES_TOL)
+                for r in np.nonzero(~ok)[0]:
+                    i = idx[r]
+                    self._fail_row(out, i, X[i], ms, self._check(Y[r], ms) or "non-finite values")
+                if ne:
+                    E = Y[:, ms.sl_e].reshape(len(idx), ns + 1, ne)
+                    trig = E < -ms.tol
+                    for r, i in enumerate(idx):
+                        if held[i]:
+                            trig[r][:, [ms.liftoff_col[c] for c in held[i] if c in ms.liftoff_col]] = False
+                    hit = ok & trig.any(axis=(1, 2))
+                else:
+                    hit = np.zeros(len(idx), bool)
+                for r in np.nonzero(ok & ~hit)[0]:
+                    i = idx[r]
+                    out.Q[i], out.V[i] = Y[r, :n], Y[r, n : 2 * n]
+                    out.T[i] += X[i, -1]
+                    out.ms[i], out.Y[i] = ms, Y[r]
+                rows = np.nonzero(hit)[0]
+                if rows.size == 0:
+                    continue
+                # first triggering boundary and the event crossing first there
+                jj = np.argmax(trig[rows].any(axis=2), axis=1)
+                cols = np.empty(rows.size, int)
+                for k, (r, j) in enumerate(zip(rows, jj)):
+                    c = np.nonzero(trig[r, j])[0]
                     if j == 0:
-                        tau, col = 0.0, int(cols[np.argmin(E[0, cols] / ms.tol[cols])])
-                        yb = None
+                        cols[k] = c[np.argmin(E[r, 0, c] / ms.tol[c])]
                     else:
-                        h = remaining / ms.substeps
-                        best = None
-                        for c in cols:
-                            tc, yc = self._root(ms, x, int(c), (j - 1) * h, j * h, E[j - 1, c], E[j, c])
-                            if yc is None:
-                                fail = f"numerical failure while locating a {ms.specs[c].kind} event"
-                                return self._failed(x, ms, t0 + dt - remaining, evs, fail)
-                            if best is None or tc < best[0]:
-                                best = (tc, int(c), yc)
-                        tau, col, yb = best
-                    n = self.robot.nq
-                    qe, ve = (x[:n], x[n : 2 * n]) if yb is None else (yb[ms.sl_q], yb[ms.sl_v])
-                    te = float(t0 + (dt - remaining) + tau)
-                    out = self._apply(ms, col, qe, ve, te)
-                    if isinstance(out, str):
-                        xe = self._pack(qe, ve, u, 0.0)
-                        return self._failed(xe, ms, te, evs, out)
-                    qn, vn, mode_new, new_evs = out
+                        g0, g1 = E[r, j - 1, c], E[r, j, c]
+                        frac = np.where(g0 > 0, g0 / np.maximum(g0 - g1, 1e-300), 0.0)
+                        cols[k] = c[np.argmin(frac)]
+                tau, Yb = self._roots(ms, X[idx[rows]], cols, jj, E[rows])
+                for k, r in enumerate(rows):
+                    i = int(idx[r])
+                    col = int(cols[k])
+                    if Yb[k] is None:
+                        self._fail_row(out, i, X[i], ms,
+                                       f"numerical failure while locating a {ms.specs[col].kind} event")
+                        continue
+                    xq = X[i]
+                    qe, ve = Yb[k][:n].copy(), Yb[k][n : 2 * n].copy()
+                    te = float(out.T[i] + tau[k])
+                    res = self._apply(ms, col, qe, ve, te)
+                    if isinstance(res, str):
+                        xe = xq.copy()
+                        xe[:n], xe[n : 2 * n] = qe, ve
+                        out.T[i] = te
+                        self._fail_row(out, i, xe, ms, res)
+                        continue
+                    qn, vn, mode_new, new_evs = res
                     sp = ms.specs[col]
-                    remaining = max(0.0, remaining - tau)
-                    if sp.kind == "lift-off" and not self._separates(mode_new, qn, vn, u, sp):
+                    rem = max(0.0, xq[-1] - tau[k])
+                    out.T[i] = te
+                    if sp.kind == "lift-off" and not self._separates(mode_new, qn, vn, xq[2 * n : -1], sp):
                         # released, the contact would sink back at once (no-slip contacts
                         # can do this, cf. Painleve): keep it, tensile, for this step
-                        held.add(sp.contact)
-                        x = self._pack(qe, ve, u, remaining)
-                        continue
-                    evs.extend(dataclasses.replace(e, q=qn.copy(), v=vn.copy()) for e in new_evs)
-                    ms = self._ms(mode_new)
-                    x = self._pack(qn, vn, u, remaining)
+                        held[i].add(sp.contact)
+                        X[i, :n], X[i, n : 2 * n], X[i, -1] = qe, ve, rem
+                    else:
+                        out.events[i].extend(dataclasses.replace(e, q=qn.copy(), v=vn.copy()) for e in new_evs)
+                        out.ms[i] = self._ms(mode_new)
+                        X[i, :n], X[i, n : 2 * n], X[i, -1] = qn, vn, rem
+                    nxt.append(i)
+            pending = np.asarray(nxt, int)
+        for i in pending:
+            self._fail_row(out, int(i), X[i], out.ms[i],
+                           f"more than {_MAX_EVENTS_PER_STEP} contact events in one step (Zeno?)")
+        return out
+
+    def _fail_row(self, out: "_Advanced", i: int, x: np.ndarray, ms: _ModeStep, msg: str) -> None:
+        """Record a failure: keep the state at the start of the failed call."""
+        n = self.robot.nq
+        out.Q[i], out.V[i] = x[:n], x[n : 2 * n]
+        out.ms[i], out.failure[i] = ms, msg
+        xx = x.copy()
+        xx[-1] = 0.0
+        y = ms.fn(xx)
+        out.Y[i] = y if np.isfinite(y).all() else None
+
+    def _roots(self, ms: _ModeStep, X: np.ndarray, cols: np.ndarray, jj: np.ndarray, E: np.ndarray):
+        """Lock-step Illinois (modified regula falsi) search, one event
+        function per row, between the sub-step boundaries ``jj - 1`` and
+        ``jj`` of each row's interval. Returns (tau, y at tau on the crossed
+        side, None if non-finite) per row."""
+        R = X.shape[0]
+        h = X[:, -1] / ms.substeps
+        i_last = ms.layout.off_events + ms.substeps * ms.layout.n_events
+        a = np.maximum(jj - 1, 0) * h
+        b = jj * h
+        ar = np.arange(R)
+        fa = np.where(jj > 0, E[ar, np.maximum(jj - 1, 0), cols], 0.0)
+        fb = E[ar, jj, cols]
+        Yb: list = [None] * R
+        tau = np.zeros(R)
+        todo = jj > 0
+        done0 = ~todo  # immediate (at the interval start)
+        tol_t = 1e-12 * np.maximum(1.0, X[:, -1])
+        gtol = 0.1 * ms.tol[cols]
+        side = np.zeros(R, int)
+        # already crossed at the bracket start (within tolerance): take it
+        at_a = todo & (fa <= 0)
+        todo &= ~at_a
+        tau[at_a] = a[at_a]
+        fresh_b = np.zeros(R, bool)
+        XX = X.copy()
+        for _ in range(100):
+            act = np.nonzero(todo)[0]
+            if act.size == 0:
+                break
+            c = (a[act] * fb[act] - b[act] * fa[act]) / (fb[act] - fa[act])
+            bad = ~((a[act] < c) & (c < b[act]))
+            c[bad] = 0.5 * (a[act][bad] + b[act][bad])
+            XX[act, -1] = c
+            Yc = ms.fn.batch(XX[act]) if act.size > 1 else ms.fn(XX[act[0]])[None, :]
+            fc = Yc[np.arange(act.size), i_last + cols[act]]
+            fin = np.isfinite(Yc.sum(axis=1))
+            for k, i in enumerate(act):
+                if not fin[k]:
+                    todo[i], tau[i], Yb[i] = False, c[k], None
+                    fresh_b[i] = True  # marks the failure
                     continue
-            n = self.robot.nq
-            return y[:n].copy(), y[n : 2 * n].copy(), ms.mode, t0 + dt, y, ms, evs, None
-        return self._failed(x, ms, t0 + dt - remaining, evs,
-                            f"more than {_MAX_EVENTS_PER_STEP} contact events in one step (Zeno?)")
+                if fc[k] < 0:
+                    b[i], fb[i], Yb[i], fresh_b[i] = c[k], fc[k], Yc[k], True
+                    if side[i] == -1:
+                        fa[i] *= 0.5
+                    side[i] = -1
+                    if -fc[k] <= gtol[i]:
+                        todo[i] = False
+                elif fc[k] <= gtol[i]:  # at the zero within tolerance, not yet crossed: take it
+                    b[i], fb[i], Yb[i], fresh_b[i] = c[k], fc[k], Yc[k], True
+                    todo[i] = False
+                else:
+                    a[i], fa[i] = c[k], fc[k]
+                    if side[i] == 1:
+                        fb[i] *= 0.5
+                    side[i] = 1
+                if todo[i] and b[i] - a[i] <= tol_t[i]:
+                    todo[i] = False
+        # rows whose b side was never evaluated afresh (and at_a / immediate rows)
+        need = [i for i in range(R) if (not fresh_b[i]) and (jj[i] > 0) and not at_a[i]]
+        for i in need:
+            tau[i] = b[i]
+        ev_rows = need + [i for i in np.nonzero(at_a | done0)[0]]
+        if ev_rows:
+            XX[ev_rows, -1] = tau[ev_rows]
+            Ye = ms.fn.batch(XX[ev_rows])
+            for k, i in enumerate(ev_rows):
+                Yb[i] = Ye[k] if np.isfinite(Ye[k]).all() else None
+        for i in range(R):
+            if fresh_b[i] and Yb[i] is not None:
+                tau[i] = b[i]
+        return tau, Yb
 
     def _separates(self, mode: Mode, q, v, u, sp) -> bool:
         """Whether a released contact moves away from its feature: probe the
@@ -557,66 +753,6 @@ class Simulator:
             return f"constraint projection did not converge in mode {ms.mode}: |phi| = {y[ms.i_res]:.3e}"
         return None
 
-    def _failed(self, x, ms, t, evs, msg):
-        n = self.robot.nq
-        y = ms.fn(self._pack(x[:n], x[n : 2 * n], x[2 * n : -1], 0.0))
-        if not np.isfinite(y).all():
-            y = None
-        return x[:n].copy(), x[n : 2 * n].copy(), ms.mode, t, y, ms, evs, msg
-
-    def _root(self, ms: _ModeStep, x, col: int, a: float, b: float, ga: float, gb: float):
-        """Illinois (modified regula falsi) search for the zero of event
-        function ``col`` on [a, b] (times from the start of x's interval).
-        Returns (tau, y at tau) on the crossed side."""
-        i_e = ms.layout.off_events + ms.substeps * ms.layout.n_events + col
-        xx = x.copy()
-
-        def ev(tau):
-            xx[-1] = tau
-            yy = ms.fn(xx)
-            return (float(yy[i_e]) if np.isfinite(yy).all() else math.nan), yy
-
-        fb, yb = ev(b)
-        if not math.isfinite(fb):
-            return b, None
-        if fb >= 0:  # the re-integrated end did not cross: take the sub-step end
-            fb = min(gb, -1e-300)
-        if a > 0:
-            fa, _ = ev(a)
-        else:
-            fa = ga
-        if not math.isfinite(fa):
-            return a, None
-        if fa <= 0:  # already crossed at the bracket's start
-            return a, ev(a)[1]
-        tol_t = 1e-13 * max(1.0, x[-1])
-        gtol = 1e-3 * ms.tol[col]
-        side = 0
-        for _ in range(200):
-            if b - a <= tol_t:
-                break
-            c = (a * fb - b * fa) / (fb - fa)
-            if not (a < c < b):
-                c = 0.5 * (a + b)
-            fc, yc = ev(c)
-            if not math.isfinite(fc):
-                return c, None
-            if fc < 0:
-                b, fb, yb = c, fc, yc
-                if side == -1:
-                    fa *= 0.5
-                side = -1
-                if -fc <= gtol:
-                    break
-            else:
-                a, fa = c, fc
-                if side == 1:
-                    fb *= 0.5
-                side = 1
-                if fc <= gtol and b - a <= 1e-9 * max(1.0, x[-1]):
-                    break
-        return b, yb
-
     def _apply(self, ms: _ModeStep, col: int, q, v, te: float):
         """Apply event ``col`` of ``ms`` at (q, v). Returns (q, v, mode,
         events) or a failure message."""
@@ -633,17 +769,23 @@ class Simulator:
         else:
             md[sp.contact] = sp.feature
             evs.append(ContactEvent(te, sp.contact, sp.feature, sp.kind, prev))
-        for _ in range(len(self.robot.contacts) + 1):
-            mode = self.robot.mode(md, self.terrain)
-            try:
-                qn, vn, lam, dyn = _enter_mode(self.robot, self.terrain, mode, q, v)
-            except (ValueError, np.linalg.LinAlgError) as e:
-                return f"could not switch to mode {mode} at t = {te:.6g} s ({sp.kind} of {sp.contact!r}): {e}"
-            if sp.kind != "touch-down" or not lam.size:
+        contacts = self.robot.contacts
+        for _ in range(len(contacts) + 1):
+            mode = Mode(tuple((c, md[c]) for c in contacts if c in md))  # valid by construction
+            target = self._ms(mode)
+            qn, vn, imp_a, res = target.enter(q, v)
+            if res > _RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
+                try:  # far from the new constraints: the iterative numeric path
+                    qn, vn, lam, dyn = _enter_mode(self.robot, self.terrain, mode, q, v)
+                except (ValueError, np.linalg.LinAlgError) as e:
+                    return f"could not switch to mode {mode} at t = {te:.6g} s ({sp.kind} of {sp.contact!r}): {e}"
+                imp = dyn.contact_forces(qn, lam)
+            else:
+                imp = {c: (float(imp_a[k, 0]), float(imp_a[k, 1])) for k, c in enumerate(target.active)}
+            if sp.kind != "touch-down" or not imp:
                 return qn, vn, mode, evs
             # active set: an impact may not pull on another contact
-            imp = dyn.contact_forces(qn, lam)
-            tol = 1e-9 * (1.0 + float(np.abs(lam).max()))
+            tol = 1e-9 * (1.0 + max(abs(b) for _, b in imp.values()))
             pulling = [c for c, (_, fn) in imp.items() if fn < -tol and c != sp.contact]
             if not pulling:
                 return qn, vn, mode, evs
@@ -718,10 +860,9 @@ class Simulator:
         for m, ix in groups.items():
             ms = self._ms(m)
             Y = ms.fn.batch(X[ix])
-            bad = ~np.isfinite(Y).all(axis=1) | (Y[:, ms.i_res] > _RES_TOL)
+            bad = ~np.isfinite(Y.sum(axis=1)) | (Y[:, ms.i_res] > _RES_TOL)
             if ms.layout.n_events:
-                E = Y[:, ms.sl_e].reshape(len(ix), ms.substeps + 1, -1)
-                bad |= (E < -ms.tol).any(axis=(1, 2))
+                bad |= (Y[:, ms.sl_e] < ms.tol_flat).any(axis=1)
             good = ~bad
             gi = ix[good]
             Q2[gi] = Y[good, : n]
@@ -729,12 +870,16 @@ class Simulator:
             if ms.active:
                 F[gi[:, None], ms.contact_index] = Y[good, ms.sl_f].reshape(-1, len(ms.active), 2)
                 inc[gi[:, None], ms.contact_index] = True
-            for i in ix[bad]:
-                q, v, mode, t, y, msi, ev, fail = self._advance(Q[i], V[i], ms, U[i], 0.0)
-                Q2[i], V2[i], modes2[i], evs[i], fails[i] = q, v, mode, ev, fail
-                if y is not None and msi.active:
-                    F[i, msi.contact_index] = y[msi.sl_f].reshape(-1, 2)
-                    inc[i, msi.contact_index] = True
+            bi = ix[bad]
+            if bi.size:
+                out = self._advance_many(X[bi], [ms] * bi.size, np.zeros(bi.size))
+                Q2[bi], V2[bi] = out.Q, out.V
+                for k, i in enumerate(bi):
+                    msi, y = out.ms[k], out.Y[k]
+                    modes2[i], evs[i], fails[i] = msi.mode, out.events[k], out.failure[k]
+                    if y is not None and msi.active:
+                        F[i, msi.contact_index] = y[msi.sl_f].reshape(-1, 2)
+                        inc[i, msi.contact_index] = True
         ratio = viol = None
         if self.friction is not None:
             with np.errstate(divide="ignore", invalid="ignore"):
