@@ -216,3 +216,43 @@ def test_pivot_over_edge_lifts_off_where_normal_force_vanishes():
     print(f"edge lift-off: cos(phi*) sim {cos_sim:.10f}, closed form {cos_ref:.10f}")
     assert cos_sim == pytest.approx(cos_ref, abs=1e-7)  # RK4, 10 ms sub-steps
     assert_constraints_held(r, traj, terr)
+
+
+def test_wheel_wedged_in_the_ramp_foot_statics():
+    """Pushed into the concave foot of the ramp with a torque below m g r sin(alpha), the
+    wheel comes to rest wedged in the corner with the closed-form statics of the wedge model
+    (no-slip on one segment, frictionless normal contact on the other). Above that torque
+    it climbs out."""
+    r = robots.load("wheel_ramp")
+    rad, m = 0.25, 1.0
+    x_c = -rad * math.tan(ALPHA / 2)  # centre x when touching both segments
+    q0, v0 = sim.project_state(r, [x_c - 0.001, rad, 0, 0, 0], [0.0, 0, 0, 0, 0], "wheel@seg0")
+    tau = -0.5
+    assert abs(tau) < m * G * rad * math.sin(ALPHA)
+    traj = sim.rollout(r, q0, v0, [tau], dt=0.02, duration=3.0, mode="wheel@seg0")
+    assert traj.failure is None
+    kinds = {(e.kind, e.feature) for e in traj.events}
+    assert ("touch-down", "seg1") in kinds
+    last = slice(-10, None)
+    assert np.abs(traj.v[last]).max() < 1e-9
+    assert np.abs(traj.q[last, 0] - x_c).max() < 1e-9 and np.abs(traj.q[last, 1] - rad).max() < 1e-12
+    # statics: the no-slip segment A carries the friction T = -tau / r; the other, B, is
+    # frictionless in the wedge model (the split is indeterminate with friction on both)
+    T = -tau / rad
+    ft, fn = traj.contact_forces[-1, 0]
+    if traj.mode[-1] == "wheel@seg0":  # rolling contact on the flat, the ramp pushes normally
+        fn_ref = m * G - T / math.tan(ALPHA)
+    else:  # rolling contact on the ramp, the flat pushes up
+        assert traj.mode[-1] == "wheel@seg1"
+        fn_ref = T / math.tan(ALPHA)
+    print(f"wedged ({traj.mode[-1]}): friction {ft:.9f} N (closed form {T:.9f}), normal {fn:.9f} N "
+          f"(closed form {fn_ref:.9f})")
+    assert ft == pytest.approx(T, abs=1e-8)
+    assert fn == pytest.approx(fn_ref, abs=1e-8)
+    assert_constraints_held(r, traj)
+    # a torque above m g r sin(alpha) drives it out of the corner and up the ramp
+    st = sim.Simulator(r, dt=0.02)
+    s0 = st.initial_state(traj.q[-1], traj.v[-1], traj.mode[-1])
+    out = sim.rollout(r, s0.q, s0.v, [-1.2], simulator=st, duration=1.0, mode=s0.mode)
+    assert out.failure is None and out.mode[-1] == "wheel@seg1"
+    assert out.q[-1, 0] > 0.2 and out.v[-1, 0] > 0

@@ -199,7 +199,8 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
                 pass
         fun = build()
         if not fun.sparsity_out(0).is_dense():  # C code would write a compressed vector
-            raise RuntimeError(f"compile_function: the output of {fun.name()} must be dense")
+            xs = ca.MX.sym("x", fun.size1_in(0))
+            fun = ca.Function(fun.name(), [xs], [ca.densify(fun(xs))])
         try:
             d.mkdir(parents=True, exist_ok=True)
             with tempfile.TemporaryDirectory(dir=d) as tmp:

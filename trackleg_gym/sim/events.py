@@ -19,6 +19,10 @@ sub-steps) and applies the event's action:
     ``g = L - arc``) onto the convex vertex at that end, or a wheel pivoting on
     a convex vertex ``p`` reaches the normal of a neighbouring segment
     (``g = t_prev . (c - p)`` or ``g = -t_next . (c - p)``).
+``wedge-release``, ``wedge-slide`` (internal, see :mod:`trackleg_gym.sim.wedge`)
+    a wheel wedged in a concave corner leaves the second segment B (recorded
+    as a ``lift-off`` from B) or the first one A (recorded as a
+    ``feature-change`` to B).
 ``terrain-end``
     a contact runs off the modelled terrain (the first or last segment's far
     end, or an ellipse reaching a convex corner, which the model cannot
@@ -164,7 +168,9 @@ def build_event_set(dyn: Dynamics) -> EventSet:
         p0, n_ = np.asarray(s.start), s.normal_vec
         return n_[0] * (c[0] - p0[0]) + n_[1] * (c[1] - p0[1])
 
-    rows = {cr.contact: cr for cr in dyn.contact_rows}
+    crs = [cr for cr in dyn.contact_rows if cr.kind != "wedge"]
+    wedges = [cr for cr in dyn.contact_rows if cr.kind == "wedge"]
+    rows = {cr.contact: cr for cr in crs}
 
     # ---- wheels
     for w in robot.wheels:
@@ -250,9 +256,18 @@ def build_event_set(dyn: Dynamics) -> EventSet:
             g = ca.fmax(gap, ca.fmax(-e, e - s.length))
             add("touch-down", el.name, name, g, _GAP_TOL)
 
+    # a wedged wheel (sim.wedge): held in its corner, it has two events only:
+    # B's normal force turning tensile (back to rolling on A) and A's (on to B)
+    for cr in wedges:
+        keep = [k for k, sp in enumerate(es.specs) if sp.contact != cr.contact or sp.kind == "lift-off"]
+        es.specs = [es.specs[k] if es.specs[k].contact != cr.contact else
+                    EventSpec("wedge-slide", cr.contact, cr.feature, es.specs[k].tol) for k in keep]
+        exprs = [exprs[k] for k in keep]
+        es.specs.append(EventSpec("wedge-release", cr.contact, cr.feature, ftol))
+        exprs.append(lam[cr.rows[0]])
     es._exprs = exprs
     # active contacts in robot.contacts order (dyn.contact_rows order)
-    order = [cr.contact for cr in dyn.contact_rows]
+    order = [cr.contact for cr in crs]
     assert es.active == order or sorted(es.active) == sorted(order)
     if es.active != order:  # reorder force expressions to contact_rows order
         pairs = {c: es._force_exprs[2 * k : 2 * k + 2] for k, c in enumerate(es.active)}

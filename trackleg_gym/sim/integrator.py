@@ -163,7 +163,7 @@ def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None) -> tup
         used_rows |= set(R)
         Ab = A[R, bidx]
         br = bias[R]
-        if cr.kind == "ellipse_segment":
+        if cr.kind not in ("wheel_segment", "wheel_vertex"):  # no contact coordinates involved
             rows_b.append(Ab)
             rows_bias.append(br)
             blocks.append((cr, None, None, None, Ab, br))
@@ -196,18 +196,20 @@ def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None) -> tup
     k0 = 0
     for cr, N, C, G, Ab, br in blocks:
         if N is None:
-            mu_c = mu[k0 : k0 + 2]
+            nb = len(cr.rows)
+            mu_c = mu[k0 : k0 + nb]
             for j, row in enumerate(cr.rows):
                 lam[row] = mu_c[j]
         else:
-            mu_c = mu[k0 : k0 + 2]
+            nb = N.shape[1]
+            mu_c = mu[k0 : k0 + nb]
             lw = ca.mtimes(N, mu_c)
             for j, row in enumerate(cr.rows):
                 lam[row] = lw[j]
             Ac, Ginv = G
             ac = -ca.mtimes(Ginv, ca.mtimes(Ac.T, ca.mtimes(Ab, ab) + br))
             qdd[C[0]], qdd[C[1]] = ac[0], ac[1]
-        k0 += 2
+        k0 += nb
     # rows not in any contact (free wheels: contact-coordinate rates frozen): lam = 0, qdd_c = 0
     return ca.vertcat(*qdd), (ca.vertcat(*lam) if m else ca.SX(0, 1))
 

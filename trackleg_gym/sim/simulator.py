@@ -28,6 +28,7 @@ from . import compiled as _compiled
 from . import events as _events
 from .events import ContactEvent
 from .integrator import StepLayout, build_enter_function, build_step_function
+from .wedge import WedgeDynamics, concave_neighbours
 
 __all__ = [
     "Simulator",
@@ -167,9 +168,12 @@ def _code_hash() -> str:
 class _ModeStep:
     """The compiled step of one (robot, terrain, mode, substeps)."""
 
-    def __init__(self, robot: Robot, terrain: Terrain, mode: Mode, substeps: int, backend: str):
-        self.dyn: Dynamics = robot.dynamics(mode, terrain)
-        self.mode = self.dyn.mode
+    def __init__(self, robot: Robot, terrain: Terrain, mode: Mode, substeps: int, backend: str,
+                 wedge: tuple[str, str] | None = None):
+        base = robot.dynamics(mode, terrain)
+        self.dyn = WedgeDynamics(base, *wedge) if wedge else base
+        self.wedge = wedge
+        self.mode = base.mode
         self.events = _events.build_event_set(self.dyn)
         self.specs = self.events.specs
         self.tol = self.events.tolerances
@@ -187,7 +191,8 @@ class _ModeStep:
         # the spec's ``parameters`` are a record of the builder's arguments (some,
         # like a start position, do not change the dynamics): leave them out
         spec_key = repr(dataclasses.replace(robot.spec, parameters=()))
-        key = "|".join([_code_hash(), spec_key, str(self.mode), repr(terrain.points), str(substeps)])
+        key = "|".join([_code_hash(), spec_key, str(self.mode), repr(terrain.points), str(substeps)]
+                       + ([f"wedge:{wedge[0]}@{wedge[1]}"] if wedge else []))
         self.fn = _compiled.compile_function(key, build, lay.nx, lay.ny, backend)
         if "lay" in box and box["lay"] != lay:  # internal invariant
             raise RuntimeError(f"step layout mismatch {box['lay']} != {lay}")
@@ -199,7 +204,8 @@ class _ModeStep:
         self.sl_e = slice(lay.off_events, lay.ny)
         self.contact_index = [robot.contacts.index(c) for c in self.active]
         self.tol_flat = -np.tile(self.tol, substeps + 1)
-        self.liftoff_col = {sp.contact: k for k, sp in enumerate(self.specs) if sp.kind == "lift-off"}
+        self.hold_col = {(sp.contact, sp.kind): k for k, sp in enumerate(self.specs)
+                         if sp.kind in ("lift-off", "wedge-release", "wedge-slide")}
         self.touch_col = {(sp.contact, sp.feature): k for k, sp in enumerate(self.specs)
                           if sp.kind == "touch-down"}
         self._enter = None
@@ -222,12 +228,13 @@ class _ModeStep:
 _STEP_CACHE: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
 
 
-def _mode_step(robot: Robot, terrain: Terrain, mode: Mode, substeps: int, backend: str) -> _ModeStep:
+def _mode_step(robot: Robot, terrain: Terrain, mode: Mode, substeps: int, backend: str,
+               wedge: tuple[str, str] | None = None) -> _ModeStep:
     d = _STEP_CACHE.setdefault(robot, {})
-    key = (terrain, mode, substeps, backend)
+    key = (terrain, mode, substeps, backend, wedge)
     ms = d.get(key)
     if ms is None:
-        ms = d[key] = _ModeStep(robot, terrain, mode, substeps, backend)
+        ms = d[key] = _ModeStep(robot, terrain, mode, substeps, backend, wedge)
     return ms
 
 
@@ -502,8 +509,8 @@ class Simulator:
             for g, sp in zip(E, ms.specs):
                 if sp.kind == "touch-down" and g < -_PENETRATION_TOL:
                     raise ValueError(
-                        f"contact {sp.contact!r} penetrates terrain feature {sp.feature!r} by "
-                        f"{-g:.3e} m in mode {m}; put it in contact (mode) or lift it")
+                        f"contact {sp.contact!r} penetrates terrain feature {sp.feature!r} (gap "
+                        f"function {g:.3e} m) in mode {m}; put it in contact (mode) or lift it")
         return SimState(float(t), q, v, m)
 
     def contact_forces(self, state: SimState, u) -> dict[str, tuple[float, float]]:
@@ -565,7 +572,7 @@ class Simulator:
         T = np.array(T0, float)
         out = _Advanced(np.empty((K, n)), np.empty((K, n)), T, list(mss), [None] * K,
                         [[] for _ in range(K)], [None] * K)
-        held: list[set[str]] = [set() for _ in range(K)]
+        held: list[set[tuple[str, str]]] = [set() for _ in range(K)]
         pending = np.arange(K)
         for _ in range(_MAX_EVENTS_PER_STEP):
             if pending.size == 0:
@@ -587,7 +594,7 @@ class Simulator:
                     trig = E < -ms.tol
                     for r, i in enumerate(idx):
                         if held[i]:
-                            trig[r][:, [ms.liftoff_col[c] for c in held[i] if c in ms.liftoff_col]] = False
+                            trig[r][:, [ms.hold_col[h] for h in held[i] if h in ms.hold_col]] = False
                     hit = ok & trig.any(axis=(1, 2))
                 else:
                     hit = np.zeros(len(idx), bool)
@@ -628,25 +635,38 @@ class Simulator:
                         out.T[i] = te
                         self._fail_row(out, i, xe, ms, res)
                         continue
-                    qn, vn, mode_new, new_evs = res
+                    qn, vn, target, new_evs, probe = res
                     sp = ms.specs[col]
                     rem = max(0.0, xq[-1] - tau[k])
                     out.T[i] = te
-                    if sp.kind == "lift-off" and not self._separates(mode_new, qn, vn, xq[2 * n : -1], sp):
+                    if probe is not None and not self._separates(target, qn, vn, xq[2 * n : -1], *probe):
                         # released, the contact would sink back at once (no-slip contacts
                         # can do this, cf. Painleve): keep it, tensile, for this step
-                        held[i].add(sp.contact)
+                        held[i].add((sp.contact, sp.kind))
                         X[i, :n], X[i, n : 2 * n], X[i, -1] = qe, ve, rem
                     else:
                         out.events[i].extend(dataclasses.replace(e, q=qn.copy(), v=vn.copy()) for e in new_evs)
-                        out.ms[i] = self._ms(mode_new)
+                        out.ms[i] = target
                         X[i, :n], X[i, n : 2 * n], X[i, -1] = qn, vn, rem
                     nxt.append(i)
             pending = np.asarray(nxt, int)
         for i in pending:
-            self._fail_row(out, int(i), X[i], out.ms[i],
-                           f"more than {_MAX_EVENTS_PER_STEP} contact events in one step (Zeno?)")
+            self._fail_row(out, int(i), X[i], out.ms[i], self._zeno_message(out.events[int(i)]))
         return out
+
+    def _zeno_message(self, evs: list) -> str:
+        msg = f"more than {_MAX_EVENTS_PER_STEP} contact events in one step (Zeno)"
+        last = [e for e in evs[-6:] if e.kind == "touch-down"]
+        pair = {e.feature for e in last}
+        if len(last) >= 4 and len({e.contact for e in last}) == 1 and len(pair) == 2:
+            feats = _features(self.terrain)
+            for name, (f, _) in feats.items():
+                if f.kind == "vertex" and not f.convex and pair == {f"seg{f.index - 1}", f"seg{f.index}"}:
+                    return (f"{msg}: contact {last[0].contact!r} is wedged in the concave corner {name} "
+                            f"between {sorted(pair)[0]} and {sorted(pair)[1]}; a contact touches one "
+                            f"terrain feature at a time in this model, so a wheel pressed into a corner "
+                            f"cannot rest there")
+        return msg
 
     def _fail_row(self, out: "_Advanced", i: int, x: np.ndarray, ms: _ModeStep, msg: str) -> None:
         """Record a failure: keep the state at the start of the failed call."""
@@ -732,11 +752,10 @@ class Simulator:
                 tau[i] = b[i]
         return tau, Yb
 
-    def _separates(self, mode: Mode, q, v, u, sp) -> bool:
+    def _separates(self, ms: _ModeStep, q, v, u, contact: str, feature: str) -> bool:
         """Whether a released contact moves away from its feature: probe the
-        free motion over 1 % of a control period."""
-        ms = self._ms(mode)
-        col = ms.touch_col.get((sp.contact, sp.feature))
+        motion in the new mode over 1 % of a control period."""
+        col = ms.touch_col.get((contact, feature))
         if col is None:
             return True
         y = ms.fn(self._pack(q, v, u, 0.01 * self.dt))
@@ -754,14 +773,31 @@ class Simulator:
         return None
 
     def _apply(self, ms: _ModeStep, col: int, q, v, te: float):
-        """Apply event ``col`` of ``ms`` at (q, v). Returns (q, v, mode,
-        events) or a failure message."""
+        """Apply event ``col`` of ``ms`` at (q, v). Returns (q, v, target
+        mode step, events, probe) or a failure message; ``probe`` is None or
+        the (contact, feature) just released, to check that it separates."""
         sp = ms.specs[col]
         md = ms.mode.as_dict()
         prev = md.get(sp.contact)
+        contacts = self.robot.contacts
         if sp.kind == "terrain-end":
             return (f"contact {sp.contact!r} ran off the modelled terrain at the end of feature "
                     f"{sp.feature!r} at t = {te:.6g} s")
+        if sp.kind == "wedge-release":  # B lets go: roll on A
+            target = self._ms(ms.mode)
+            qn, vn, _, _ = target.enter(q, v)
+            return qn, vn, target, [ContactEvent(te, sp.contact, sp.feature, "lift-off", sp.feature)], \
+                (sp.contact, sp.feature)
+        if sp.kind == "wedge-slide":  # A lets go: roll on B
+            md[sp.contact] = sp.feature
+            target = self._ms(Mode(tuple((c, md[c]) for c in contacts if c in md)))
+            qn, vn, _, _ = target.enter(q, v)
+            return qn, vn, target, [ContactEvent(te, sp.contact, sp.feature, "feature-change", prev)], \
+                (sp.contact, prev)
+        if sp.kind == "touch-down" and prev is not None and concave_neighbours(self.terrain, prev, sp.feature):
+            out = self._try_wedge(ms, sp, q, v, te, prev)
+            if out is not None:
+                return out
         evs = []
         if sp.kind == "lift-off":
             md.pop(sp.contact, None)
@@ -769,7 +805,7 @@ class Simulator:
         else:
             md[sp.contact] = sp.feature
             evs.append(ContactEvent(te, sp.contact, sp.feature, sp.kind, prev))
-        contacts = self.robot.contacts
+        probe = (sp.contact, sp.feature) if sp.kind == "lift-off" else None
         for _ in range(len(contacts) + 1):
             mode = Mode(tuple((c, md[c]) for c in contacts if c in md))  # valid by construction
             target = self._ms(mode)
@@ -783,16 +819,34 @@ class Simulator:
             else:
                 imp = {c: (float(imp_a[k, 0]), float(imp_a[k, 1])) for k, c in enumerate(target.active)}
             if sp.kind != "touch-down" or not imp:
-                return qn, vn, mode, evs
+                return qn, vn, target, evs, probe
             # active set: an impact may not pull on another contact
             tol = 1e-9 * (1.0 + max(abs(b) for _, b in imp.values()))
             pulling = [c for c, (_, fn) in imp.items() if fn < -tol and c != sp.contact]
             if not pulling:
-                return qn, vn, mode, evs
+                return qn, vn, target, evs, probe
             for c in pulling:
                 evs.append(ContactEvent(te, c, md[c], "lift-off", md[c]))
                 md.pop(c)
         return f"impact active set did not settle at t = {te:.6g} s"
+
+    def _try_wedge(self, ms: _ModeStep, sp, q, v, te: float, prev: str):
+        """A wheel rolling on segment A touches its concave neighbour B: the
+        plastic impact into the wedge (A no-slip, B normal; sim.wedge). Taken
+        if no contact's normal impulse comes out tensile; else None (then A
+        is released as for any touch-down)."""
+        target = _mode_step(self.robot, self.terrain, ms.mode, self.substeps, self.backend,
+                            (sp.contact, sp.feature))
+        qn, vn, imp_a, res = target.enter(q, v)
+        if res > _RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
+            return None
+        tol = 1e-9 * (1.0 + float(np.abs(imp_a).max(initial=0.0)))
+        if (imp_a[:, 1] < -tol).any():
+            return None
+        # a new contact only if the impact changed the velocity (else: re-entered at a step start)
+        jolt = float(np.abs(vn - v).max(initial=0.0)) > 1e-9 * (1.0 + float(np.abs(v).max(initial=0.0)))
+        evs = [ContactEvent(te, sp.contact, sp.feature, "touch-down", prev)] if jolt else []
+        return qn, vn, target, evs, None
 
     # -------------------------------------------------------------- batch
     def step_batch(self, Q, V, U, modes=None):
