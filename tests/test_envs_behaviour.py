@@ -34,7 +34,7 @@ from gymnasium.vector import AutoresetMode
 
 import trackleg_gym  # noqa: F401  (registers the ids)
 from trackleg_gym import robots
-from trackleg_gym.envs.base import Kinematics
+from trackleg_gym.envs.compiled import Kinematics
 from trackleg_gym.envs.controllers import GoalPD
 from trackleg_gym.envs.tracking import Reference
 from trackleg_gym.envs.vector import TrackLegVectorEnv
@@ -49,8 +49,7 @@ TB = "TrackLeg/TrackedBicycle-v0"
 @pytest.mark.parametrize("name", robots.names())
 def test_kinematics_agree_with_the_model(name):
     r = robots.load(name)
-    pts = [(rod.link, rod.end) for rod in r.spec.rods]
-    kin = Kinematics(r, pts)
+    kin = Kinematics(r)
     rng = np.random.default_rng(0)
     q0, _ = r.default_state()
     Q = q0 + rng.uniform(-0.5, 0.5, (4, r.nq))
@@ -73,11 +72,38 @@ def test_kinematics_agree_with_the_model(name):
         np.testing.assert_allclose(k.com[i], r.com(Q[i]), atol=1e-12)
         cv = (r.com(Q[i] + eps * V[i]) - r.com(Q[i] - eps * V[i])) / (2 * eps)
         np.testing.assert_allclose(k.com_vel[i], cv, atol=1e-6)
-        for m, (ln, end) in enumerate(pts):  # rod tips: R(theta) end + origin
+
+
+@pytest.mark.parametrize("env_id", ["TrackLeg/ArticulatedUGV-v0", "TrackLeg/WheeledBicycle-v0", TB])
+def test_compiled_terrain_and_rod_checks(env_id):
+    from trackleg_gym.envs.compiled import TerrainHeight
+
+    core = gym.make(env_id).unwrapped.core
+    terr = core.robot.terrain
+    h = TerrainHeight(terr)
+    xs = np.linspace(-3, 12, 301)
+    xs = xs[np.abs(xs - 2.0) > 1e-9]  # the step face itself is ambiguous
+    np.testing.assert_allclose(h(xs), [terr.height(x) for x in xs], atol=1e-12)
+    import casadi as ca
+
+    x = ca.SX.sym("x")
+    f = ca.Function("h", [x], [h.sym(x)])
+    np.testing.assert_allclose([float(f(v)) for v in xs[::10]], h(xs[::10]), atol=1e-12)
+    # the evaluator's "rod below the terrain" flags against the link poses
+    rng = np.random.default_rng(1)
+    q0, v0 = core.robot.default_state()
+    for _ in range(20):
+        q = q0 + rng.uniform(-1.0, 1.0, q0.size) * 0.8
+        Y = core.evaluator(q[None], v0[None], np.zeros((1, core.ng)), -np.ones((1, core.nc)),
+                           np.zeros((1, core.nc)), np.zeros((1, core.nu)))[0]
+        poses = core.robot.link_poses(q)
+        want = []
+        for ln, pt in core.rod_points:
             (p, th) = poses[ln]
             c, s = np.cos(th), np.sin(th)
-            tip = p + np.array([c * end[0] - s * end[1], s * end[0] + c * end[1]])
-            assert (k.rx[i, m], k.ry[i, m]) == pytest.approx(tuple(tip), abs=1e-12)
+            w = p + np.array([c * pt[0] - s * pt[1], s * pt[0] + c * pt[1]])
+            want.append(w[1] < terr.height(w[0]))
+        np.testing.assert_array_equal(Y[core.evaluator.sl["below"]] > 0.5, want)
 
 
 # ----------------------------------------------------------------------------- batched
@@ -295,8 +321,8 @@ def test_scripted_controller_reaches_the_goal(env_id):
     for seed in (100, 101):
         ret, info = _episode(env, pd, seed)
         assert info["is_success"] and info["failure"] is None, info
-        ach = env.unwrapped.core.task.achieved(env.unwrapped.core, env.unwrapped.core.kin(
-            env.unwrapped.state["q"][None], env.unwrapped.state["v"][None]))[0]
+        st = env.unwrapped.state
+        ach = env.unwrapped.core.current(st["q"], st["v"]).ach[0]
         assert np.all(np.abs(info["goal"] - ach) < 0.05)
         zero, _ = _episode(env, lambda o: np.zeros(1, np.float32), seed)
         rand, _ = _episode(env, lambda o: rng.uniform(-1, 1, 1).astype(np.float32), seed)

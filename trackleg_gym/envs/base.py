@@ -9,15 +9,17 @@ in numpy arrays:
 * :meth:`Core.transition_one` / :meth:`Core.transition_batch` - one control
   period of the simulator (:mod:`trackleg_gym.sim`);
 * :meth:`Core.evaluate` - observation, reward terms, success and failure of
-  the new states.
+  the new states, from one compiled function of the state
+  (:class:`~trackleg_gym.envs.compiled.Evaluator`).
 
 The scalar :class:`TrackLegEnv` runs them with N = 1 (and the simulator's
 single-state step), :class:`~trackleg_gym.envs.vector.TrackLegVectorEnv`
 with N environments in one call of the simulator's batched step, so the two
 cannot drift apart (a test checks that they produce the same trajectories).
 
-A :class:`Task` says what one environment asks of its robot: the goal drawn
-per episode, success, failure and the progress potential. The seven tasks of
+A :class:`Task` says what one environment asks of its robot, symbolically (so
+it compiles into the evaluator): the goal drawn per episode, the achieved
+goal, the progress potential, success and fall. The seven tasks of
 ``shared/design/robots-and-tasks.md`` are in :mod:`trackleg_gym.envs.tasks`.
 """
 
@@ -32,17 +34,17 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any, Mapping, Sequence
 
+import casadi as ca
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
+from .compiled import Evaluator, Kinematics, Projector, SymKin, TerrainHeight
 
 __all__ = [
     "G",
     "Task",
     "ObsEntry",
-    "Kinematics",
-    "KinState",
-    "TerrainProfile",
     "EnvState",
     "StepResult",
     "Core",
@@ -53,8 +55,16 @@ __all__ = [
 G = 9.81  # m/s^2
 
 _OPTION_KEYS = ("goal", "state", "noise", "reference")
-_SCAN_OFFSETS = (-0.5, 0.5, 1.0, 1.5, 2.0)  # m, terrain height scan ahead of the base
+_ZERO_CLIPPED = np.zeros(1, int)  # never written to
+_SCAN_OFFSETS = (-0.5, 0.5, 1.0, 1.5, 2.0)  # m, terrain height scan around the base
 _X_LIMIT = 500.0  # m, |x| beyond this ends an episode ("left the terrain")
+
+
+def wrap(a):
+    """Angle wrapped to (-pi, pi], numeric or symbolic."""
+    if isinstance(a, (ca.SX, ca.MX)):
+        return ca.atan2(ca.sin(a), ca.cos(a))
+    return np.arctan2(np.sin(a), np.cos(a))
 
 
 # ----------------------------------------------------------------------------- records
@@ -76,145 +86,15 @@ class ObsEntry:
     doc: str
 
 
-class KinState:
-    """World kinematics of N states (links in ``robot.spec.links`` order); the
-    attributes are views into one (N, ny) array of the compiled function.
-
-    Attributes:
-        ang, omega: link frame angles (rad) and angular velocities (rad/s), (N, nl).
-        sincos: sin and cos of each link angle, interleaved, (N, 2 nl).
-        px, py, vx, vy: link frame origins (m) and their velocities (m/s), (N, nl).
-        com, com_vel: whole-robot centre of mass (m) and its velocity (m/s), (N, 2).
-        rx, ry: world positions of the rod sample points (m), (N, P).
-        track_speed: track circulation speeds ds/dt (m/s), (N, n_tracks).
-    """
-
-    __slots__ = ("Y", "ang", "omega", "sincos", "px", "py", "vx", "vy", "com", "com_vel", "rx", "ry",
-                 "track_speed", "memo")
-
-    def __init__(self, Y: np.ndarray, sl: dict, track_speed: np.ndarray):
-        self.Y = Y
-        self.memo: dict = {}  # per-state values a task computes more than once
-        for k, s in sl.items():
-            setattr(self, k, Y[:, s])
-        self.track_speed = track_speed
-
-
-class Kinematics:
-    """World kinematics of a robot, batched: one compiled function of (q, v).
-
-    Built from the model's own symbolic expressions (``robot.link_pose_expr``,
-    ``robot.com_expr``, ``robot.point_expr``; velocities by ``jtimes``) and
-    compiled with the simulator's :func:`trackleg_gym.sim.compiled.compile_function`
-    (generated C when a compiler is found), so an environment step pays a few
-    microseconds for all of it.
-
-    Args:
-        robot: the robot.
-        points: extra points fixed in links, ``[(link name, (x, y)), ...]``
-            (rod samples for the terrain-contact check).
-    """
-
-    def __init__(self, robot, points: Sequence[tuple[str, Any]] = ()):
-        import casadi as ca
-
-        from ..sim.compiled import compile_function
-
-        spec = robot.spec
-        self.link_names = [lk.name for lk in spec.links]
-        self.index = {n: i for i, n in enumerate(self.link_names)}
-        self.base = self.index[spec.base]
-        self.track_names = [e.name for e in robot.tracks]
-        tn = ["s"] if len(robot.tracks) == 1 else [f"s_{e.name}" for e in robot.tracks]
-        self.track_index = np.array([robot.index(n) for n in tn], int)
-        self.points = [(str(ln), (float(p[0]), float(p[1]))) for ln, p in points]
-        nl, P, nq = len(self.link_names), len(self.points), robot.nq
-        sizes = [("ang", nl), ("omega", nl), ("sincos", 2 * nl), ("px", nl), ("py", nl), ("vx", nl),
-                 ("vy", nl), ("com", 2), ("com_vel", 2), ("rx", P), ("ry", P)]
-        self.slices, off = {}, 0
-        for k, n in sizes:
-            self.slices[k] = slice(off, off + n)
-            off += n
-        self.ny = off
-        self.nq = nq
-
-        def build():
-            q, v = robot.symbols
-            out = {k: [] for k, _ in sizes}
-            for ln in self.link_names:
-                p, th = robot.link_pose_expr(ln)
-                pd = ca.jtimes(p, q, v)
-                out["ang"].append(th)
-                out["omega"].append(ca.jtimes(th, q, v))
-                out["sincos"] += [ca.sin(th), ca.cos(th)]
-                out["px"].append(p[0])
-                out["py"].append(p[1])
-                out["vx"].append(pd[0])
-                out["vy"].append(pd[1])
-            c = robot.com_expr()
-            cd = ca.jtimes(c, q, v)
-            out["com"] += [c[0], c[1]]
-            out["com_vel"] += [cd[0], cd[1]]
-            for ln, pt in self.points:
-                w = robot.point_expr(ln, pt)
-                out["rx"].append(w[0])
-                out["ry"].append(w[1])
-            y = ca.vertcat(*[e for k, _ in sizes for e in out[k]])
-            return ca.Function("tl_env_kinematics", [ca.vertcat(q, v)], [y])
-
-        key = "|".join(["envs.kinematics.v1", repr(dataclasses.replace(spec, parameters=())),
-                        repr(self.points)])
-        self.fn = compile_function(key, build, 2 * nq, self.ny)
-
-    def __call__(self, Q: np.ndarray, V: np.ndarray) -> KinState:
-        """Kinematics of states ``Q``, ``V`` of shape (N, nq)."""
-        X = np.concatenate([Q, V], axis=1)
-        Y = self.fn(X[0])[None] if X.shape[0] == 1 else self.fn.batch(X)
-        return KinState(Y, self.slices, V[:, self.track_index])
-
-
-_KIN_CACHE: dict = {}
-
-
-def _kinematics(robot, points) -> Kinematics:
-    key = (id(robot), points)
-    k = _KIN_CACHE.get(key)
-    if k is None or k[0] is not robot:
-        k = _KIN_CACHE[key] = (robot, Kinematics(robot, points))
-    return k[1]
-
-
-class TerrainProfile:
-    """Vectorized height ``y = f(x)`` of a polyline terrain (its first and last
-    segments extended, as :class:`~trackleg_gym.terrain.Terrain` does)."""
-
-    def __init__(self, terrain):
-        pts = np.asarray(terrain.points, float)
-        self.xs, self.ys = pts[:, 0].copy(), pts[:, 1].copy()
-        d0, d1 = pts[1] - pts[0], pts[-1] - pts[-2]
-        self._s0 = d0[1] / d0[0] if d0[0] > 0 else 0.0
-        self._s1 = d1[1] / d1[0] if d1[0] > 0 else 0.0
-        self.flat = bool(np.all(self.ys == self.ys[0]))
-
-    def height(self, x: np.ndarray) -> np.ndarray:
-        """Terrain height (m) at abscissae ``x`` (any shape)."""
-        if self.flat:
-            return np.full(np.shape(x), self.ys[0])
-        y = np.interp(x, self.xs, self.ys)
-        if self._s0:
-            y += self._s0 * np.minimum(x - self.xs[0], 0.0)
-        if self._s1:
-            y += self._s1 * np.maximum(x - self.xs[-1], 0.0)
-        return y
-
-
 # ----------------------------------------------------------------------------- the task
 @dataclass(frozen=True)
 class Task:
     """What an environment asks of its robot (a row of the task table).
 
-    Subclasses override the goal, progress, success and fall methods; the
-    methods work on a batch (N rows) of :class:`KinState`.
+    Subclasses override the symbolic methods ``sym_*`` (CasADi SX in the
+    robot's symbols, compiled into the env's evaluator; ``k`` is the
+    :class:`~trackleg_gym.envs.compiled.SymKin` world kinematics) and, where
+    needed, the numeric goal draw.
 
     Attributes:
         name: environment name (the id is ``TrackLeg/<name>-v0``).
@@ -260,21 +140,17 @@ class Task:
     failure_penalty: float = 1.0
     start_noise: float = 0.02
 
-    # --- per-task pieces (batched; ``ach`` = ``self.achieved(core, kin)``) ------------
+    # --- constants and the goal draw (numeric) ----------------------------------------
     def setup(self, core: "Core") -> dict[str, Any]:
         """Constants of the task for one core (stored as ``core.consts``)."""
         return {}
 
-    def achieved(self, core: "Core", kin: KinState) -> np.ndarray:
-        """Achieved goal coordinates (N, ng)."""
-        raise NotImplementedError
-
-    def sample_goal(self, core: "Core", rng: np.random.Generator, kin: KinState) -> np.ndarray:
+    def sample_goal(self, core: "Core", rng: np.random.Generator, ach: np.ndarray) -> np.ndarray:
         """The goal of one episode (ng,), uniform in [goal_low, goal_high],
-        plus the start's achieved value where ``goal_relative``."""
+        plus the start's achieved goal ``ach`` where ``goal_relative``."""
         lo, hi = np.asarray(self.goal_low, float), np.asarray(self.goal_high, float)
         goal = lo + (hi - lo) * rng.uniform(size=lo.size)
-        return goal + np.where(self.goal_relative, self.achieved(core, kin)[0], 0.0)
+        return goal + np.where(self.goal_relative, ach, 0.0)
 
     def goal_obs_entries(self, core: "Core") -> list[ObsEntry]:
         """Observation entries of the goal, relative to the robot."""
@@ -283,30 +159,37 @@ class Task:
             for n, u in zip(self.goal_names, self.goal_units)
         ]
 
-    def goal_obs(self, core: "Core", kin: KinState, goal: np.ndarray, ach: np.ndarray) -> np.ndarray:
-        """Goal relative to the robot (N, len(goal_obs_entries))."""
-        return goal - ach
-
-    def potential(self, core: "Core", kin: KinState, goal: np.ndarray, ach: np.ndarray) -> np.ndarray:
-        """Progress potential (N,): the reward's progress term is its increase."""
-        return -np.abs(goal - ach).sum(axis=1)
-
-    def at_goal(self, core: "Core", kin: KinState, goal: np.ndarray, ach: np.ndarray,
-                features: np.ndarray) -> np.ndarray:
-        """Goal reached (N,) bool, before the at-rest test. ``features`` is
-        (N, n_contacts): each contact's terrain feature index, -1 if free."""
-        return np.all(np.abs(goal - ach) < self.tolerance, axis=1)
-
-    def fall(self, core: "Core", kin: KinState) -> tuple[np.ndarray | None, str]:
-        """(N,) bool "fallen" (or None: this task has no fall), and the reason."""
-        return None, ""
-
     def goal_marker(self, core: "Core", goal: np.ndarray):
         """What the renderer draws for one goal (ng,): an x (flag) or (x, y)."""
         return float(goal[0])
 
     def describe_goal(self, goal: np.ndarray) -> dict[str, float]:
         return {n: float(g) for n, g in zip(self.goal_names, goal)}
+
+    # --- symbolic pieces (compiled) -----------------------------------------------------
+    def sym_achieved(self, core: "Core", k: SymKin):
+        """Achieved goal coordinates, SX (ng,)."""
+        raise NotImplementedError
+
+    def sym_goal_obs(self, core: "Core", k: SymKin, goal, ach):
+        """Goal relative to the robot, SX (len(goal_obs_entries),)."""
+        return goal - ach
+
+    def sym_potential(self, core: "Core", k: SymKin, goal, ach):
+        """Progress potential (the progress reward is its increase): minus
+        the L1 goal distance by default."""
+        return -ca.sum1(ca.fabs(goal - ach))
+
+    def sym_at_goal(self, core: "Core", k: SymKin, goal, ach, feat):
+        """1 when the goal is reached (before the at-rest test); ``feat`` is
+        each contact's terrain feature index (-1 = free), SX (n_contacts,)."""
+        return ca.mmax(ca.fabs(goal - ach)) < self.tolerance
+
+    def sym_fall(self, core: "Core", k: SymKin):
+        """1 when the robot has fallen (see :attr:`fall_reason`)."""
+        return ca.SX(0)
+
+    fall_reason: str = ""
 
 
 # ----------------------------------------------------------------------------- building
@@ -331,16 +214,22 @@ def build_robot_and_sim(robot_name: str, robot_kwargs: Mapping[str, Any] | None,
     return _cached_robot_and_sim(robot_name, items, float(dt), substeps, friction)
 
 
-def _project(robot, q, v, mode):
-    """Project a near-consistent state onto the mode's constraints."""
-    from .. import sim
+_SHARED: dict = {}
 
-    proj = getattr(sim, "project_state", None)
-    if proj is not None:
-        out = proj(robot, q, v, mode)
-        return np.asarray(out[0], float), np.asarray(out[1], float)
-    dyn = robot.dynamics(mode)
-    return dyn.project(dyn.init_contact_coordinates(q), v)
+
+def _shared(kind: str, robot, *key):
+    """Compiled helpers shared by every core of one robot object."""
+    k = (kind, id(robot)) + key
+    hit = _SHARED.get(k)
+    if hit is None or hit[0] is not robot:
+        if kind == "kin":
+            obj = Kinematics(robot)
+        elif kind == "proj":
+            obj = Projector(robot, key[0])
+        else:
+            raise KeyError(kind)
+        hit = _SHARED[k] = (robot, obj)
+    return hit[1]
 
 
 # ----------------------------------------------------------------------------- state
@@ -432,6 +321,20 @@ class StepResult:
     events: list = field(default_factory=list)
 
 
+@dataclass
+class Current:
+    """Numeric quantities of N current states from the evaluator (views).
+
+    Attributes:
+        ach: achieved goal (N, ng); base: base x, y, vx, vy (N, 4);
+        ang: link angles (N, nl).
+    """
+
+    ach: np.ndarray
+    base: np.ndarray
+    ang: np.ndarray
+
+
 # ----------------------------------------------------------------------------- core
 class Core:
     """The environment's pure pieces for one task, robot and control period.
@@ -451,6 +354,8 @@ class Core:
         ValueError: bad arguments.
     """
 
+    x_limit = _X_LIMIT
+
     def __init__(self, task: Task, *, dt: float | None = None, robot_kwargs=None, substeps=None,
                  friction=None, tracking: bool = False, lookahead: Sequence[int] = (1, 5, 10),
                  start_noise: float | None = None, reference_hold: float = 1.0):
@@ -465,18 +370,15 @@ class Core:
         self.start_noise = float(noise)
         self.robot, self.sim = build_robot_and_sim(task.robot, robot_kwargs, self.dt, substeps, friction)
         r = self.robot
-        # sample points of the rods that must not touch the terrain
-        points, self._rod_links = [], []
-        for rod in r.spec.rods:
-            if rod.link in task.forbidden_rods:
-                a, b = np.asarray(rod.start, float), np.asarray(rod.end, float)
-                for f in np.linspace(0.0, 1.0, 5):
-                    points.append((rod.link, a + f * (b - a)))
-                    self._rod_links.append(rod.link)
-        self.kin = _kinematics(r, tuple((ln, tuple(p)) for ln, p in points))
-        self.profile = TerrainProfile(r.terrain)
+        self.kin = _shared("kin", r)
+        self.link_names = self.kin.link_names
+        self.link_index = self.kin.index
+        self.base_index = self.kin.base
+        self.track_names = self.kin.track_names
+        self.height = TerrainHeight(r.terrain)
         self.contacts = list(r.contacts)
         self.nc = len(self.contacts)
+        self._contact_index = {c: i for i, c in enumerate(self.contacts)}
         self.feature_names = list(r.terrain.features)
         self._feature_index = {f: i for i, f in enumerate(self.feature_names)}
         self.weight = r.total_mass * G
@@ -490,10 +392,20 @@ class Core:
         contact_coords = {f"phi_{w.name}" for w in r.wheels} | {f"arc_{w.name}" for w in r.wheels}
         self.body_index = np.array([i for i, n in enumerate(r.coordinates) if n not in contact_coords])
         wheel_links = {w.link for w in r.wheels}
-        self.non_wheel_links = np.array([i for i, n in enumerate(self.kin.link_names)
+        self.non_wheel_links = np.array([i for i, n in enumerate(self.link_names)
                                          if n not in wheel_links], int)
+        # sample points of the rods that must not touch the terrain
+        self.rod_points, self._rod_links = [], []
+        for rod in r.spec.rods:
+            if rod.link in task.forbidden_rods:
+                a, b = np.asarray(rod.start, float), np.asarray(rod.end, float)
+                for f in np.linspace(0.0, 1.0, 5):
+                    p = a + f * (b - a)
+                    self.rod_points.append((rod.link, (float(p[0]), float(p[1]))))
+                    self._rod_links.append(rod.link)
         self.consts = task.setup(self)
         self._mode_rows: dict[Any, tuple[np.ndarray, str]] = {}
+        self._mode_ids: dict[int, tuple[Any, tuple[np.ndarray, str]]] = {}
         # tracking
         self.tracking = bool(tracking)
         la = tuple(int(k) for k in lookahead)
@@ -504,52 +416,66 @@ class Core:
             raise ValueError(f"reference_hold = {reference_hold!r} is not accepted: need >= 0 s")
         self.reference_hold_steps = int(round(reference_hold / self.dt))
         self.tables: list = []  # reference tables (tracking)
-        self.entries = self._layout()
+        # observation layout and the compiled evaluator
+        base_entries = self._base_layout()
+        self.n_base_obs = len(base_entries)
+        self.layout_key = tuple(e.name for e in base_entries)
+        self.entries = list(base_entries)
+        if self.tracking:
+            from .tracking import tracking_entries
+
+            self.entries += tracking_entries(self)
+        names = [e.name for e in self.entries]
+        assert len(set(names)) == len(names), names
         self.obs_low = np.array([e.low for e in self.entries], np.float32)
         self.obs_high = np.array([e.high for e in self.entries], np.float32)
         self._lo64, self._hi64 = self.obs_low.astype(float), self.obs_high.astype(float)
         self.n_obs = len(self.entries)
-        nl, nt = len(self.kin.link_names), len(self.kin.track_names)
-        ngo = len(task.goal_obs_entries(self))
-        o, self._osl = 0, {}
-        for k, n in (("goal", ngo), ("base", 3), ("sincos", 2 * nl), ("omega", nl), ("track", nt),
-                     ("contact", 2 * self.nc),
-                     ("scan", 0 if self.profile.flat else len(_SCAN_OFFSETS))):
-            self._osl[k] = slice(o, o + n)
-            o += n
-        self._osl["tracking"] = slice(o, self.n_obs)
-        self._scan = np.asarray(_SCAN_OFFSETS)
+        lo, hi = self._lo64[: self.n_base_obs], self._hi64[: self.n_base_obs]
+        self.evaluator = _evaluator(self, lo, hi)
+        self._esl = self.evaluator.sl
 
     # ------------------------------------------------------------------ layout
-    def _layout(self) -> list[ObsEntry]:
+    def _base_layout(self) -> list[ObsEntry]:
         r, t = self.robot, self.task
         E = list(t.goal_obs_entries(self))
         E.append(ObsEntry("base_height", "m", -20.0, 20.0,
                           f"height of the base link ({r.spec.base}) origin above the terrain under it"))
         E.append(ObsEntry("base_vx", "m/s", -50.0, 50.0, "base origin velocity, x"))
         E.append(ObsEntry("base_vy", "m/s", -50.0, 50.0, "base origin velocity, y"))
-        for ln in self.kin.link_names:
+        for ln in self.link_names:
             E.append(ObsEntry(f"sin_{ln}", "-", -1.0, 1.0, f"sine of the {ln} world angle"))
             E.append(ObsEntry(f"cos_{ln}", "-", -1.0, 1.0, f"cosine of the {ln} world angle"))
-        for ln in self.kin.link_names:
+        for ln in self.link_names:
             E.append(ObsEntry(f"omega_{ln}", "rad/s", -100.0, 100.0, f"{ln} angular velocity"))
-        for tn in self.kin.track_names:
+        for tn in self.track_names:
             E.append(ObsEntry(f"sdot_{tn}", "m/s", -50.0, 50.0, f"track {tn} circulation speed ds/dt"))
         for c in self.contacts:
             E.append(ObsEntry(f"contact_{c}", "-", 0.0, 1.0, f"1 if {c} touches the terrain"))
             E.append(ObsEntry(f"normal_{c}", "weight", -100.0, 100.0,
                               f"normal contact force on {c}, in robot weights (m g)"))
-        if not self.profile.flat:
+        if not self.height.flat:
             for d in _SCAN_OFFSETS:
                 E.append(ObsEntry(f"terrain_{d:+.1f}", "m", -20.0, 20.0,
                                   f"terrain height {d:+.1f} m from the base x, minus that under the base"))
-        if self.tracking:
-            from .tracking import tracking_entries
-
-            E += tracking_entries(self)
-        names = [e.name for e in E]
-        assert len(set(names)) == len(names), names
         return E
+
+    @staticmethod
+    def _sym_obs(core: "Core", k: SymKin, inp, ach) -> list:
+        """The non-tracking observation, symbolically, in :meth:`_base_layout` order."""
+        b = core.base_index
+        hb = core.height.sym(k.px[b])
+        g = core.task.sym_goal_obs(core, k, inp.goal, ach)
+        out = [g[i] for i in range(g.numel())]
+        out += [k.py[b] - hb, k.vx[b], k.vy[b]]
+        for th in k.ang:
+            out += [ca.sin(th), ca.cos(th)]
+        out += list(k.omega) + list(k.track_speed)
+        for j in range(core.nc):
+            out += [inp.feat[j] >= 0, inp.normal[j] / core.weight]
+        if not core.height.flat:
+            out += [core.height.sym(k.px[b] + d) - hb for d in _SCAN_OFFSETS]
+        return out
 
     @property
     def obs_names(self) -> list[str]:
@@ -558,27 +484,42 @@ class Core:
     # ------------------------------------------------------------------ modes
     def mode_row(self, mode) -> tuple[np.ndarray, str]:
         """(feature index per contact, -1 = free) and the mode's text."""
+        hit = self._mode_ids.get(id(mode))  # by identity first: hashing a Mode costs more
+        if hit is not None and hit[0] is mode:
+            return hit[1]
         row = self._mode_rows.get(mode)
         if row is None:
             d = mode.as_dict()
-            row = (np.array([self._feature_index[d[c]] if c in d else -1 for c in self.contacts]),
+            row = (np.array([self._feature_index[d[c]] if c in d else -1 for c in self.contacts], float),
                    str(mode))
             self._mode_rows[mode] = row
+        if len(self._mode_ids) < 4096:
+            self._mode_ids[id(mode)] = (mode, row)  # keeps the mode alive, so its id stays unique
         return row
 
     def features(self, modes) -> np.ndarray:
-        """Feature index per contact (-1 = free), (N, n_contacts)."""
+        """Feature index per contact (-1 = free), (N, n_contacts), float."""
         if len(modes) == 1:
             return self.mode_row(modes[0])[0][None]
         return np.array([self.mode_row(m)[0] for m in modes]).reshape(len(modes), self.nc)
 
     def forces_row(self, contact_forces: Mapping[str, Any]) -> np.ndarray:
-        out = np.zeros((len(self.contacts), 2))
-        for k, c in enumerate(self.contacts):
-            f = contact_forces.get(c)
-            if f is not None:
-                out[k] = (float(f[0]), float(f[1]))
+        """(n_contacts, 2) tangential and normal forces from ``{contact: (t, n)}``."""
+        out = np.zeros((self.nc, 2))
+        idx = self._contact_index
+        for c, f in contact_forces.items():
+            out[idx[c]] = f
         return out
+
+    def current(self, q, v, goal=None, modes=None) -> Current:
+        """Achieved goal, base motion and link angles of states (N rows)."""
+        q, v = np.atleast_2d(q), np.atleast_2d(v)
+        N = q.shape[0]
+        goal = np.zeros((N, self.ng)) if goal is None else np.atleast_2d(goal)
+        feat = -np.ones((N, self.nc)) if modes is None else self.features(modes)
+        Y = self.evaluator(q, v, goal, feat, np.zeros((N, self.nc)), np.zeros((N, self.nu)))
+        s = self._esl
+        return Current(Y[:, s["ach"]], Y[:, s["base"]], Y[:, s["ang"]])
 
     # ------------------------------------------------------------------ actions
     def check_actions(self, action, n: int | None) -> tuple[np.ndarray, np.ndarray]:
@@ -593,6 +534,13 @@ class Core:
         except (TypeError, ValueError) as e:
             raise ValueError(f"action {action!r} is not a numeric array: {e}") from e
         want = (self.nu,) if n is None else (n, self.nu)
+        if n is None and a.shape == want:  # one env: the common case, kept cheap
+            lo, hi = float(a.min()), float(a.max()) if self.nu else (0.0, 0.0)
+            if -1.0 <= lo and hi <= 1.0:
+                return a[None], _ZERO_CLIPPED
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                raise ValueError(f"action {a} is not finite: NaN/inf actions are not accepted")
+            return np.clip(a, -1.0, 1.0)[None], np.array([np.count_nonzero((a < -1.0) | (a > 1.0))])
         if a.shape != want:
             raise ValueError(
                 f"action has shape {a.shape}; {self.task.name} expects {want} "
@@ -682,63 +630,91 @@ class Core:
         return arrs[0], arrs[1], m
 
     def initial(self, rng: np.random.Generator, options=None, ref_id: int = -1) -> EnvState:
-        """A start state for one environment (N = 1) from ``rng`` and ``options``.
+        """A start state for one environment (N = 1): :meth:`initial_batch` of one."""
+        return self.initial_batch([rng], [options], [ref_id], sim_states=True)
 
-        Keys of ``options``: ``goal`` (absolute goal coordinates), ``state``
-        (start ``(q, v[, mode])``, used as given; it must satisfy the mode's
-        constraints), ``noise`` (start perturbation half-width for this reset),
-        ``reference`` (tracking only: the reference of this episode).
+    def initial_batch(self, rngs: Sequence[np.random.Generator], options: Sequence, ref_ids: Sequence[int],
+                      sim_states: bool = False) -> EnvState:
+        """Start states of N environments, env i from its own generator ``rngs[i]``.
+
+        Keys of each ``options[i]``: ``goal`` (absolute goal coordinates),
+        ``state`` (start ``(q, v[, mode])``, used as given; it must satisfy the
+        mode's constraints), ``noise`` (start perturbation half-width for this
+        reset), ``reference`` (tracking only: the reference of this episode).
+        Each generator is drawn in the same order as for a single env (start
+        perturbation of q, then of v, then the goal), so a batch of resets
+        equals the same resets one by one.
 
         Raises:
             ValueError: bad options or an inconsistent start state.
         """
-        opts = self.check_options(options)
-        r = self.robot
-        table = None
+        from ..sim import SimState
+
+        N = len(rngs)
+        opts = [self.check_options(o) for o in options]
+        ref_ids = list(ref_ids)
+        tables: list = [None] * N
         if self.tracking:
-            if opts.get("reference") is not None:
-                ref_id = self.add_reference(opts["reference"])
-            if ref_id < 0:
-                raise ValueError(
-                    "this tracking environment has no reference: pass gym.make(id, reference=...) "
-                    "or reset(options={'reference': ...})"
-                )
-            table = self.tables[ref_id]
-        noise = float(opts.get("noise", self.start_noise))
-        if opts.get("state") is not None:
-            q, v, mode = opts["state"]
-        else:
-            if table is not None:
-                q, v, mode = table.q[0].copy(), table.v[0].copy(), table.mode
+            for i, o in enumerate(opts):
+                if o.get("reference") is not None:
+                    ref_ids[i] = self.add_reference(o["reference"])
+                if ref_ids[i] < 0:
+                    raise ValueError(
+                        "this tracking environment has no reference: pass gym.make(id, reference=...) "
+                        "or reset(options={'reference': ...})"
+                    )
+                tables[i] = self.tables[ref_ids[i]]
+        Q, V = np.empty((N, self.nq)), np.empty((N, self.nq))
+        modes: list = [None] * N
+        project: dict = {}  # mode -> env indices to project
+        bi = self.body_index
+        for i, o in enumerate(opts):
+            if o.get("state") is not None:
+                q, v, mode = o["state"]
+                try:
+                    s0 = self.sim.initial_state(q, v, mode)
+                except ValueError as e:
+                    raise ValueError(f"options['state'] rejected by the simulator: {e}") from e
+                Q[i], V[i], modes[i] = s0.q, s0.v, s0.mode
+                continue
+            if tables[i] is not None:
+                Q[i], V[i], modes[i] = tables[i].q[0], tables[i].v[0], tables[i].mode
             else:
-                mode = self.default_mode
-                q, v = self._default_state[0].copy(), self._default_state[1].copy()
+                Q[i], V[i], modes[i] = self._default_state[0], self._default_state[1], self.default_mode
+            noise = float(o.get("noise", self.start_noise))
             if noise > 0:
-                bi = self.body_index
-                q[bi] += noise * rng.uniform(-1.0, 1.0, bi.size)
-                v[bi] += noise * rng.uniform(-1.0, 1.0, bi.size)
-                q, v = _project(r, q, v, mode)
-        try:
-            s0 = self.sim.initial_state(q, v, mode)
-        except ValueError as e:
-            raise ValueError(f"start state rejected by the simulator: {e}") from e
-        q, v, mode = np.asarray(s0.q, float), np.asarray(s0.v, float), s0.mode
-        kin = self.kin(q[None], v[None])
-        if opts.get("goal") is not None:
-            goal = opts["goal"]
-        elif table is not None:
-            goal = table.goal.copy()
-        else:
-            goal = self.task.sample_goal(self, rng, kin)
-        goal = np.asarray(goal, float)[None]
-        pot = self.task.potential(self, kin, goal, self.task.achieved(self, kin))
-        forces = self.forces_row(self.sim.contact_forces(s0, np.zeros(self.nu)))[None]
-        return EnvState(
-            q=q[None].copy(), v=v[None].copy(), modes=[mode], t=np.zeros(1), steps=np.zeros(1, int),
-            goal=goal, potential=pot, hold=np.zeros(1, int), forces=forces,
-            clipped=np.zeros(1, int), ref_ids=np.array([ref_id if table is not None else -1]),
-            sim_states=[s0],
+                Q[i, bi] += noise * rngs[i].uniform(-1.0, 1.0, bi.size)
+                V[i, bi] += noise * rngs[i].uniform(-1.0, 1.0, bi.size)
+            if noise > 0 or tables[i] is not None:
+                project.setdefault(modes[i], []).append(i)
+        for mode, idx in project.items():  # onto the constraints (a test checks the simulator accepts it)
+            idx = np.asarray(idx)
+            Q[idx], V[idx] = _shared("proj", self.robot, mode)(Q[idx], V[idx])
+        ach = self.current(Q, V).ach
+        goal = np.empty((N, self.ng))
+        for i, o in enumerate(opts):
+            if o.get("goal") is not None:
+                goal[i] = o["goal"]
+            elif tables[i] is not None:
+                goal[i] = tables[i].goal
+            else:
+                goal[i] = self.task.sample_goal(self, rngs[i], ach[i])
+        forces = np.zeros((N, self.nc, 2))
+        states = []
+        zero_u = np.zeros(self.nu)
+        for i in range(N):
+            s0 = SimState(0.0, Q[i].copy(), V[i].copy(), modes[i])
+            forces[i] = self.forces_row(self.sim.contact_forces(s0, zero_u))
+            states.append(s0)
+        state = EnvState(
+            q=Q, v=V, modes=modes, t=np.zeros(N), steps=np.zeros(N, int), goal=goal,
+            potential=np.zeros(N), hold=np.zeros(N, int), forces=forces, clipped=np.zeros(N, int),
+            ref_ids=np.array([r if tables[i] is not None else -1 for i, r in enumerate(ref_ids)]),
+            sim_states=states if sim_states else None,
         )
+        Y = self._eval(state, np.zeros((N, self.nu)))
+        state.potential = Y[:, self._esl["pot"]][:, 0].copy()
+        return state
 
     def add_reference(self, reference) -> int:
         """Register a reference trajectory; returns its table index."""
@@ -762,6 +738,7 @@ class Core:
         return np.array([remap.get(int(i), -1) for i in in_use])
 
     # ------------------------------------------------------------------ transition
+    # ------------------------------------------------------------------ transition
     def _scaled(self, a: np.ndarray) -> np.ndarray:
         return a * self.limits  # actions in [-1, 1] -> N or N m
 
@@ -775,10 +752,11 @@ class Core:
         except (np.linalg.LinAlgError, FloatingPointError) as e:  # reported, not swallowed
             return (state.q.copy(), state.v.copy(), list(state.modes), state.forces.copy(),
                     [f"numerical failure: {type(e).__name__}: {e}"], [[]], [s])
-        fail = getattr(info, "failure", None)
-        q2, v2 = np.asarray(s2.q, float)[None], np.asarray(s2.v, float)[None]
-        if fail is None and not (np.all(np.isfinite(q2)) and np.all(np.isfinite(v2))):
-            fail = "numerical failure: non-finite state"
+        fail = info.failure
+        q2, v2 = s2.q[None], s2.v[None]
+        if fail is None and not math.isfinite(float(q2.sum()) + float(v2.sum())):
+            if not (np.all(np.isfinite(q2)) and np.all(np.isfinite(v2))):
+                fail = "numerical failure: non-finite state"
         if fail is not None:
             return (state.q.copy(), state.v.copy(), list(state.modes), state.forces.copy(),
                     [_numerical(fail)],
@@ -813,42 +791,24 @@ class Core:
         return Q2, V2, modes2, forces, failures, events, None
 
     # ------------------------------------------------------------------ evaluation
-    def observe(self, state: EnvState, kin: KinState | None = None, features=None,
-                ach: np.ndarray | None = None) -> np.ndarray:
+    def _eval(self, state: EnvState, a: np.ndarray, features=None) -> np.ndarray:
+        feats = self.features(state.modes) if features is None else features
+        return self.evaluator(state.q, state.v, state.goal, feats, state.forces[:, :, 1], a)
+
+    def observe(self, state: EnvState, Y: np.ndarray | None = None) -> np.ndarray:
         """Observations (N, n_obs) float32, clipped to the space's bounds."""
-        kin = self.kin(state.q, state.v) if kin is None else kin
-        features = self.features(state.modes) if features is None else features
-        ach = self.task.achieved(self, kin) if ach is None else ach
-        N, b, o = state.q.shape[0], self.kin.base, self._osl
-        obs = np.empty((N, self.n_obs))
-        obs[:, o["goal"]] = self.task.goal_obs(self, kin, state.goal, ach)
-        bx = kin.px[:, b]
-        hb = self.profile.height(bx)
-        base = obs[:, o["base"]]
-        base[:, 0] = kin.py[:, b] - hb
-        base[:, 1] = kin.vx[:, b]
-        base[:, 2] = kin.vy[:, b]
-        obs[:, o["sincos"]] = kin.sincos
-        obs[:, o["omega"]] = kin.omega
-        obs[:, o["track"]] = kin.track_speed
-        con = obs[:, o["contact"]]
-        con[:, 0::2] = features >= 0
-        con[:, 1::2] = state.forces[:, :, 1] * (1.0 / self.weight)
-        if not self.profile.flat:
-            obs[:, o["scan"]] = self.profile.height(bx[:, None] + self._scan) - hb[:, None]
-        if self.tracking:
-            from .tracking import tracking_obs
+        if Y is None:
+            Y = self._eval(state, np.zeros((state.q.shape[0], self.nu)))
+        s = self._esl
+        if not self.tracking:
+            return Y[:, s["obs"]].astype(np.float32)
+        from .tracking import tracking_obs
 
-            obs[:, o["tracking"]] = tracking_obs(self, state, kin)
-        np.minimum(np.maximum(obs, self._lo64, out=obs), self._hi64, out=obs)
-        return obs.astype(np.float32)
-
-    def rest(self, kin: KinState) -> np.ndarray:
-        """At rest (N,): centre-of-mass speed and every link's angular rate small."""
-        t = self.task
-        cv = kin.com_vel
-        slow = cv[:, 0] ** 2 + cv[:, 1] ** 2 < t.rest_speed**2
-        return slow & (np.abs(kin.omega).max(axis=1) < t.rest_rate)
+        cur = Current(Y[:, s["ach"]], Y[:, s["base"]], Y[:, s["ang"]])
+        extra = tracking_obs(self, state, cur)
+        np.minimum(np.maximum(extra, self._lo64[self.n_base_obs:], out=extra),
+                   self._hi64[self.n_base_obs:], out=extra)
+        return np.concatenate([Y[:, s["obs"]], extra], axis=1).astype(np.float32)
 
     def evaluate(self, prev: EnvState, new: EnvState, a: np.ndarray, failures: list,
                  events: list) -> StepResult:
@@ -856,57 +816,87 @@ class Core:
         ``prev -> new`` driven by the clipped actions ``a`` (N, nu)."""
         t = self.task
         N = new.q.shape[0]
-        kin = self.kin(new.q, new.v)
-        features = self.features(new.modes)
-        ach = t.achieved(self, kin)
-        pot = t.potential(self, kin, new.goal, ach)
+        Y = self._eval(new, a)
+        if N == 1 and not self.tracking:
+            return self._evaluate_one(prev, new, Y, failures, events)
+        s = self._esl
+        pot = Y[:, s["pot"]][:, 0]
         failure = list(failures)
-        numeric = np.array([f is not None for f in failures]) if N > 1 else \
-            np.array([failures[0] is not None])
-        # forbidden contact: a rod's centre line below the terrain
+        numeric = np.fromiter((f is not None for f in failures), bool, N)
+        # forbidden contact (a rod's centre line below the terrain), fall, leaving the terrain
         if self._rod_links:
-            touch = kin.ry < self.profile.height(kin.rx)
-            if touch.any():
-                for i in np.flatnonzero(touch.any(axis=1)):
-                    if failure[i] is None:
-                        k = int(np.argmax(touch[i]))
-                        failure[i] = f"forbidden contact: the {self._rod_links[k]} rod touches the terrain"
-        fallen, why = t.fall(self, kin)
-        if fallen is not None and fallen.any():
-            for i in np.flatnonzero(fallen):
+            below = Y[:, s["below"]] > 0.5
+            for i in np.flatnonzero(below.any(axis=1)):
                 if failure[i] is None:
-                    failure[i] = f"fall: {why}"
-        away = np.abs(kin.px[:, self.kin.base]) > _X_LIMIT
-        if away.any():
-            for i in np.flatnonzero(away):
+                    k = int(np.argmax(below[i]))
+                    failure[i] = f"forbidden contact: the {self._rod_links[k]} rod touches the terrain"
+        flags = Y[:, s["fall"].start : s["away"].stop] > 0.5
+        if flags.any():
+            for i in np.flatnonzero(flags[:, 0]):
+                if failure[i] is None:
+                    failure[i] = f"fall: {t.fall_reason}"
+            for i in np.flatnonzero(flags[:, 1]):
                 if failure[i] is None:
                     failure[i] = f"left the terrain: |x| > {_X_LIMIT:g} m"
-        failed = np.array([f is not None for f in failure]) if N > 1 else \
-            np.array([failure[0] is not None])
-        ok = t.at_goal(self, kin, new.goal, ach, features) & self.rest(kin) & ~failed
+        failed = np.fromiter((f is not None for f in failure), bool, N)
+        ok = (Y[:, s["at_goal"]][:, 0] > 0.5) & (Y[:, s["rest"]][:, 0] > 0.5) & ~failed
         new.hold = np.where(ok, prev.hold + 1, 0)
         success = new.hold >= self.hold_steps
         terms: dict[str, np.ndarray] = {}
         if self.tracking:
             from .tracking import tracking_reward
 
-            terms["tracking"] = np.where(numeric, 0.0, tracking_reward(self, new, kin))
+            cur = Current(Y[:, s["ach"]], Y[:, s["base"]], Y[:, s["ang"]])
+            terms["tracking"] = np.where(numeric, 0.0, tracking_reward(self, new, cur))
         else:
             terms["progress"] = np.where(numeric, 0.0, pot - prev.potential)
-        terms["effort"] = (-t.effort_weight * self.dt / max(self.nu, 1)) * (a * a).sum(axis=1)
+        terms["effort"] = (-t.effort_weight * self.dt) * Y[:, s["effort"]][:, 0]
         terms["success"] = t.success_bonus * success
         terms["failure"] = -t.failure_penalty * failed
         new.potential = np.where(numeric, prev.potential, pot)
-        reward = sum(terms.values())
+        reward = terms["tracking" if self.tracking else "progress"] + terms["effort"] \
+            + terms["success"] + terms["failure"]
         terminated = success | failed
         if self.tracking:
             ends = np.array([self.tables[i].n_steps if i >= 0 else 0 for i in new.ref_ids])
             truncated = (new.steps >= ends + self.reference_hold_steps) & ~terminated
         else:
             truncated = np.zeros(N, bool)
-        obs = self.observe(new, kin, features, ach)
-        return StepResult(obs=obs, reward=reward, terms=terms, terminated=terminated,
+        return StepResult(obs=self.observe(new, Y), reward=reward, terms=terms, terminated=terminated,
                           truncated=truncated, success=success, failure=failure, events=events)
+
+    def _evaluate_one(self, prev: EnvState, new: EnvState, Y: np.ndarray, failures: list,
+                      events: list) -> StepResult:
+        """:meth:`evaluate` for one env in Python scalars (the same arithmetic,
+        in the same order, as the batched path: a test compares them)."""
+        t, s, y = self.task, self._esl, Y[0]
+        pot = float(y[s["pot"].start])
+        failure = failures[0]
+        numeric = failure is not None
+        if failure is None and self._rod_links:
+            below = y[s["below"]]
+            if below.max() > 0.5:
+                failure = f"forbidden contact: the {self._rod_links[int(np.argmax(below > 0.5))]} rod touches the terrain"
+        if failure is None and y[s["fall"].start] > 0.5:
+            failure = f"fall: {t.fall_reason}"
+        if failure is None and y[s["away"].start] > 0.5:
+            failure = f"left the terrain: |x| > {_X_LIMIT:g} m"
+        failed = failure is not None
+        ok = y[s["at_goal"].start] > 0.5 and y[s["rest"].start] > 0.5 and not failed
+        hold = int(prev.hold[0]) + 1 if ok else 0
+        new.hold = np.array([hold])
+        success = hold >= self.hold_steps
+        progress = 0.0 if numeric else pot - float(prev.potential[0])
+        effort = (-t.effort_weight * self.dt) * float(y[s["effort"].start])
+        r_success = t.success_bonus * success
+        r_failure = -t.failure_penalty * failed
+        new.potential = np.array([float(prev.potential[0]) if numeric else pot])
+        reward = progress + effort + r_success + r_failure
+        terms = {"progress": np.array([progress]), "effort": np.array([effort]),
+                 "success": np.array([float(r_success)]), "failure": np.array([float(r_failure)])}
+        return StepResult(obs=y[None, s["obs"]].astype(np.float32), reward=np.array([reward]), terms=terms,
+                          terminated=np.array([success or failed]), truncated=np.zeros(1, bool),
+                          success=np.array([success]), failure=[failure], events=events)
 
     def advance(self, prev: EnvState, a: np.ndarray, clipped: np.ndarray, batched: bool):
         """transition + evaluate. Returns (new state, StepResult)."""
@@ -944,8 +934,7 @@ class Core:
         if self.tracking and state.ref_ids[i] >= 0:
             tb = self.tables[int(state.ref_ids[i])]
             ghost = tb.q[min(int(state.steps[i]), tb.n_steps)]
-        kin = self.kin(state.q[i : i + 1], state.v[i : i + 1])
-        err = state.goal[i] - self.task.achieved(self, kin)[0]
+        err = state.goal[i] - self.current(state.q[i], state.v[i]).ach[0]
         text = (f"{self.task.name}  t = {state.t[i]:.2f} s\nmode {self.mode_row(state.modes[i])[1]}\n"
                 f"goal error {np.abs(err).max():.2f} m")
         return renderer.frame(q, ghost_q=ghost, goal=self.task.goal_marker(self, state.goal[i]), text=text)
@@ -955,10 +944,11 @@ class Core:
         """The info dict of one env (row 0)."""
         mode = state.modes[0]
         feat, mode_text = self.mode_row(mode)
+        f = state.forces[0]
         info: dict[str, Any] = {
             "t": float(state.t[0]),
             "mode": mode_text,
-            "contact_forces": {c: (float(state.forces[0, k, 0]), float(state.forces[0, k, 1]))
+            "contact_forces": {c: (float(f[k, 0]), float(f[k, 1]))
                                for k, c in enumerate(self.contacts) if feat[k] >= 0},
             "events": list(res.events[0]) if res is not None else [],
             "is_success": bool(res.success[0]) if res is not None else False,
@@ -970,7 +960,21 @@ class Core:
         if res is not None:
             for k, val in res.terms.items():
                 info[f"reward_{k}"] = float(val[0])
+        else:
+            for k in (("tracking" if self.tracking else "progress"), "effort", "success", "failure"):
+                info[f"reward_{k}"] = 0.0
         return info
+
+
+_EVALUATORS: dict = {}
+
+
+def _evaluator(core: Core, lo: np.ndarray, hi: np.ndarray) -> Evaluator:
+    key = (id(core.robot), core.task, tuple(core.rod_points), core.layout_key)
+    hit = _EVALUATORS.get(key)
+    if hit is None or hit[0] is not core.robot:
+        hit = _EVALUATORS[key] = (core.robot, Evaluator(core, Core._sym_obs, lo, hi))
+    return hit[1]
 
 
 def _numerical(msg) -> str:

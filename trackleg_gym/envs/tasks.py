@@ -8,9 +8,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
-from .base import Core, KinState, ObsEntry, Task, TrackLegEnv
+from .base import Core, ObsEntry, Task, TrackLegEnv, wrap
+from .compiled import SymKin
 
 __all__ = [
     "TASKS",
@@ -31,21 +33,14 @@ __all__ = [
 ]
 
 
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
-
-
 # ----------------------------------------------------------------------------- tasks
-def _xy(kin: KinState, i: int) -> np.ndarray:
-    return np.stack([kin.px[:, i], kin.py[:, i]], axis=1)
+# The sym_* methods build CasADi expressions of the world kinematics ``k``
+# (compiled into the env's evaluator); comparisons give 0/1, products are "and".
 
 
-def _tilt(core: Core, kin: KinState) -> np.ndarray:
-    """|base angle|, rad, (N,)."""
-    t = kin.memo.get("tilt")
-    if t is None:
-        t = kin.memo["tilt"] = np.abs(_wrap(kin.ang[:, core.kin.base]))
-    return t
+def _tilt(core: Core, k: SymKin):
+    """|base angle|, rad."""
+    return ca.fabs(wrap(k.ang[core.base_index]))
 
 
 @dataclass(frozen=True)
@@ -64,14 +59,14 @@ class WheelRampTask(Task):
 
     def setup(self, core):
         seg = core.robot.terrain.features["seg1"].segment
-        return {"p0": np.asarray(seg.start, float), "t": np.asarray(seg.tangent_vec, float),
-                "wheel": core.kin.index["wheel"]}
+        return {"p0": tuple(map(float, seg.start)), "t": tuple(map(float, seg.tangent_vec)),
+                "wheel": core.link_index["wheel"]}
 
-    def achieved(self, core, kin):
+    def sym_achieved(self, core, k):
         c = core.consts
-        i, p0, t = c["wheel"], c["p0"], c["t"]
+        i, (x0, y0), (tx, ty) = c["wheel"], c["p0"], c["t"]
         # arc length of the contact point from the ramp foot = projection of the centre
-        return ((kin.px[:, i] - p0[0]) * t[0] + (kin.py[:, i] - p0[1]) * t[1])[:, None]
+        return ca.vertcat((k.px[i] - x0) * tx + (k.py[i] - y0) * ty)
 
     def goal_obs_entries(self, core):
         return [ObsEntry("goal_arc", "m", -100.0, 100.0,
@@ -92,9 +87,8 @@ class RollingEllipseTask(Task):
     goal_low: tuple = (1.0,)
     goal_high: tuple = (5.0,)
 
-    def achieved(self, core, kin):
-        b = core.kin.base
-        return kin.px[:, b : b + 1]
+    def sym_achieved(self, core, k):
+        return ca.vertcat(k.px[core.base_index])
 
 
 @dataclass(frozen=True)
@@ -119,28 +113,24 @@ class TrackedDoublePendulumTask(RollingEllipseTask):
     upright_tolerance_deg: float = 5.0
     fall_deg: float = 60.0
     upright_weight: float = 0.5  # m of potential per rad of rod deviation
+    fall_reason: str = "a rod is more than 60 deg from upright"
 
-    def setup(self, core):
-        return {"rods": [core.kin.index["rod1"], core.kin.index["rod2"]]}
+    def _dev(self, core, k):
+        """|angle from upright| of rod 1 and rod 2, rad."""
+        return [ca.fabs(wrap(k.ang[core.link_index[r]] - math.pi / 2)) for r in ("rod1", "rod2")]
 
-    def deviation(self, core, kin) -> np.ndarray:
-        """|angle from upright| of each rod, rad, (N, 2)."""
-        d = kin.memo.get("dev")
-        if d is None:
-            d = kin.memo["dev"] = np.abs(_wrap(kin.ang[:, core.consts["rods"]] - np.pi / 2))
-        return d
+    def sym_potential(self, core, k, goal, ach):
+        d1, d2 = self._dev(core, k)
+        return -ca.fabs(goal[0] - ach[0]) - self.upright_weight * (d1 + d2)
 
-    def potential(self, core, kin, goal, ach):
-        dev = self.deviation(core, kin).sum(axis=1)
-        return -np.abs(goal[:, 0] - ach[:, 0]) - self.upright_weight * dev
+    def sym_at_goal(self, core, k, goal, ach, feat):
+        d1, d2 = self._dev(core, k)
+        up = ca.fmax(d1, d2) < math.radians(self.upright_tolerance_deg)
+        return up * (ca.fabs(goal[0] - ach[0]) < self.tolerance)
 
-    def at_goal(self, core, kin, goal, ach, features):
-        up = self.deviation(core, kin).max(axis=1) < math.radians(self.upright_tolerance_deg)
-        return up & (np.abs(goal[:, 0] - ach[:, 0]) < self.tolerance)
-
-    def fall(self, core, kin):
-        fallen = self.deviation(core, kin).max(axis=1) > math.radians(self.fall_deg)
-        return fallen, f"a rod is more than {self.fall_deg:g} deg from upright"
+    def sym_fall(self, core, k):
+        d1, d2 = self._dev(core, k)
+        return ca.fmax(d1, d2) > math.radians(self.fall_deg)
 
 
 @dataclass(frozen=True)
@@ -160,20 +150,21 @@ class TrackedBicycleTask(Task):
     level_tolerance_deg: float = 3.0
     fall_deg: float = 60.0
     level_weight: float = 0.5
+    fall_reason: str = "the base is tilted more than 60 deg"
 
-    def achieved(self, core, kin):
-        return _xy(kin, core.kin.base)
+    def sym_achieved(self, core, k):
+        b = core.base_index
+        return ca.vertcat(k.px[b], k.py[b])
 
-    def potential(self, core, kin, goal, ach):
-        return -np.abs(goal - ach).sum(axis=1) - self.level_weight * _tilt(core, kin)
+    def sym_potential(self, core, k, goal, ach):
+        return -ca.sum1(ca.fabs(goal - ach)) - self.level_weight * _tilt(core, k)
 
-    def at_goal(self, core, kin, goal, ach, features):
-        level = _tilt(core, kin) < math.radians(self.level_tolerance_deg)
-        return level & super().at_goal(core, kin, goal, ach, features)
+    def sym_at_goal(self, core, k, goal, ach, feat):
+        level = _tilt(core, k) < math.radians(self.level_tolerance_deg)
+        return level * super().sym_at_goal(core, k, goal, ach, feat)
 
-    def fall(self, core, kin):
-        return (_tilt(core, kin) > math.radians(self.fall_deg),
-                f"the base is tilted more than {self.fall_deg:g} deg")
+    def sym_fall(self, core, k):
+        return _tilt(core, k) > math.radians(self.fall_deg)
 
     def goal_marker(self, core, goal):
         return (float(goal[0]), float(goal[1]))
@@ -191,21 +182,21 @@ class WheeledBicycleTask(Task):
     tolerance: float = 0.10
     forbidden_rods: tuple = ("base", "rear_leg", "front_leg")
     fall_deg: float = 60.0
+    fall_reason: str = "the base is tilted more than 60 deg"
 
     def setup(self, core):
         return {"ramp": core.feature_names.index("seg1")}
 
-    def achieved(self, core, kin):
-        b = core.kin.base
-        return kin.px[:, b : b + 1]
+    def sym_achieved(self, core, k):
+        return ca.vertcat(k.px[core.base_index])
 
-    def at_goal(self, core, kin, goal, ach, features):
-        on_ramp = np.all(features == core.consts["ramp"], axis=1)  # both wheels on the ramp
-        return on_ramp & super().at_goal(core, kin, goal, ach, features)
+    def sym_at_goal(self, core, k, goal, ach, feat):
+        ramp = core.consts["ramp"]
+        on_ramp = (feat[0] == ramp) * (feat[1] == ramp)  # both wheels on the ramp
+        return on_ramp * super().sym_at_goal(core, k, goal, ach, feat)
 
-    def fall(self, core, kin):
-        return (_tilt(core, kin) > math.radians(self.fall_deg),
-                f"the base is tilted more than {self.fall_deg:g} deg")
+    def sym_fall(self, core, k):
+        return _tilt(core, k) > math.radians(self.fall_deg)
 
 
 @dataclass(frozen=True)
@@ -227,6 +218,7 @@ class ArticulatedUGVTask(Task):
     goal_limits: tuple = ((-100.0, 100.0), (-10.0, 10.0))
     forbidden_rods: tuple = ("base", "thigh", "shank")
     fall_deg: float = 75.0
+    fall_reason: str = "the base is tilted more than 75 deg"
 
     def setup(self, core):
         p = core.robot.parameters
@@ -234,32 +226,32 @@ class ArticulatedUGVTask(Task):
         return {"step_x": float(p["step_x"]),
                 "axle_y": float(p["step_height"]) + float(p["wheel_radius"]),
                 "upper": core.feature_names.index("seg2"), "FW1": c.index("FW1"), "FW2": c.index("FW2"),
-                "fw1": core.kin.index["FW1_wheel"], "fw2": core.kin.index["FW2_wheel"]}
+                "fw1": core.link_index["FW1_wheel"], "fw2": core.link_index["FW2_wheel"]}
 
-    def sample_goal(self, core, rng, kin):
+    def sample_goal(self, core, rng, ach):
         c = core.consts
         u = rng.uniform(size=1)[0]
         return np.array([c["step_x"] + self.goal_low[0] + (self.goal_high[0] - self.goal_low[0]) * u,
                          c["axle_y"]])
 
-    def achieved(self, core, kin):
-        return _xy(kin, core.consts["fw2"])
+    def sym_achieved(self, core, k):
+        i = core.consts["fw2"]
+        return ca.vertcat(k.px[i], k.py[i])
 
     def goal_obs_entries(self, core):
         return [ObsEntry("goal_x", "m", -100.0, 100.0, "goal x minus the FW2 axle x"),
                 ObsEntry("goal_y", "m", -100.0, 100.0, "goal y minus the FW2 axle y")]
 
-    def potential(self, core, kin, goal, ach):
+    def sym_potential(self, core, k, goal, ach):
         c = core.consts
-        return -np.abs(goal - ach).sum(axis=1) - np.abs(c["axle_y"] - kin.py[:, c["fw1"]])
+        return -ca.sum1(ca.fabs(goal - ach)) - ca.fabs(c["axle_y"] - k.py[c["fw1"]])
 
-    def at_goal(self, core, kin, goal, ach, features):
+    def sym_at_goal(self, core, k, goal, ach, feat):
         c = core.consts
-        return (features[:, c["FW1"]] == c["upper"]) & (features[:, c["FW2"]] == c["upper"])
+        return (feat[c["FW1"]] == c["upper"]) * (feat[c["FW2"]] == c["upper"])
 
-    def fall(self, core, kin):
-        return (_tilt(core, kin) > math.radians(self.fall_deg),
-                f"the base is tilted more than {self.fall_deg:g} deg")
+    def sym_fall(self, core, k):
+        return _tilt(core, k) > math.radians(self.fall_deg)
 
     def goal_marker(self, core, goal):
         return (float(goal[0]), float(goal[1]))

@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from .base import Core, EnvState, KinState, ObsEntry
+from .base import Core, Current, EnvState, ObsEntry
+from .compiled import KinState
 
 __all__ = ["Reference", "ReferenceTable", "tracking_entries", "tracking_obs", "tracking_reward",
            "tracking_error"]
@@ -177,10 +178,10 @@ class ReferenceTable:
             u = ref.u[idx]
         u_norm = np.clip(u / core.limits, -1.0, 1.0) if core.nu else np.zeros((n + 1, 0))
         kin = core.kin(q, v)
-        b = core.kin.base
+        b = core.base_index
         feat = _features(kin)
         mode = ref.mode if ref.mode is not None else core.default_mode
-        goal = core.task.achieved(core, core.kin(ref.q[-1:], ref.v[-1:]))[0].copy()
+        goal = core.current(ref.q[-1], ref.v[-1]).ach[0].copy()
         return cls(reference=ref, q=q, v=v, u_norm=u_norm,
                    pos=np.stack([kin.px[:, b], kin.py[:, b]], axis=1), feat=feat,
                    ang=kin.ang.copy(), omega=kin.omega.copy(),
@@ -203,12 +204,12 @@ def tracking_entries(core: Core) -> list[ObsEntry]:
         E.append(ObsEntry(p + "dy", "m", -100.0, 100.0, f"reference base y minus the base y, {when}"))
         E.append(ObsEntry(p + "vx", "m/s", -50.0, 50.0, f"reference base velocity x, {when}"))
         E.append(ObsEntry(p + "vy", "m/s", -50.0, 50.0, f"reference base velocity y, {when}"))
-        for ln in core.kin.link_names:
+        for ln in core.link_names:
             E.append(ObsEntry(p + f"sin_{ln}", "-", -1.0, 1.0, f"reference {ln} angle sine, {when}"))
             E.append(ObsEntry(p + f"cos_{ln}", "-", -1.0, 1.0, f"reference {ln} angle cosine, {when}"))
-        for ln in core.kin.link_names:
+        for ln in core.link_names:
             E.append(ObsEntry(p + f"omega_{ln}", "rad/s", -100.0, 100.0, f"reference {ln} rate, {when}"))
-        for tn in core.kin.track_names:
+        for tn in core.track_names:
             E.append(ObsEntry(p + f"sdot_{tn}", "m/s", -50.0, 50.0, f"reference track {tn} speed, {when}"))
     for a in core.robot.actuators:
         E.append(ObsEntry(f"ref_u_{a}", "-", -1.0, 1.0, f"reference control {a} now, normalized"))
@@ -241,42 +242,39 @@ def _gather(core: Core, state: EnvState, offset: int):
         out_u[m] = tb.u_norm[np.minimum(state.steps[m], tb.n_steps)]
         out_left[m] = np.maximum(tb.n_steps - state.steps[m], 0) * core.dt
     if out_feat is None:
-        nl = len(core.kin.link_names)
-        out_feat = np.zeros((N, 3 * nl + len(core.kin.track_names)))
+        nl = len(core.link_names)
+        out_feat = np.zeros((N, 3 * nl + len(core.track_names)))
         out_ang = np.zeros((N, nl))
     return out_pos, out_vel, out_feat, out_ang, out_u, out_left
 
 
-def tracking_obs(core: Core, state: EnvState, kin: KinState) -> np.ndarray:
-    """The tracking part of the observation (N, len(tracking_entries))."""
-    b = core.kin.base
+def tracking_obs(core: Core, state: EnvState, cur: Current) -> np.ndarray:
+    """The tracking part of the observation (N, len(tracking_entries)), unclipped."""
     parts = []
     u = left = None
     for k in (0,) + core.lookahead:
         pos, vel, feat, _, u_k, left_k = _gather(core, state, k)
         if k == 0:
             u, left = u_k, left_k
-        nl = len(core.kin.link_names)
-        parts += [pos[:, 0:1] - kin.px[:, b : b + 1], pos[:, 1:2] - kin.py[:, b : b + 1], vel, feat]
+        parts += [pos - cur.base[:, :2], vel, feat]
     parts += [u, left[:, None]]
     return np.concatenate(parts, axis=1)
 
 
-def tracking_error(core: Core, state: EnvState, kin: KinState) -> np.ndarray:
+def tracking_error(core: Core, state: EnvState, cur: Current) -> np.ndarray:
     """Squared, scaled tracking error E (N,) against the reference now."""
     pos, vel, _, ang, _, _ = _gather(core, state, 0)
-    b = core.kin.base
-    ep = ((kin.px[:, b] - pos[:, 0]) ** 2 + (kin.py[:, b] - pos[:, 1]) ** 2) / _POS_SCALE**2
+    ep = np.sum((cur.base[:, :2] - pos) ** 2, axis=1) / _POS_SCALE**2
     keep = core.non_wheel_links
     if keep.size:
-        da = (kin.ang[:, keep] - ang[:, keep] + np.pi) % (2 * np.pi) - np.pi
+        da = (cur.ang[:, keep] - ang[:, keep] + np.pi) % (2 * np.pi) - np.pi
         ea = np.mean(da**2, axis=1) / _ANG_SCALE**2
     else:
         ea = 0.0
-    ev = ((kin.vx[:, b] - vel[:, 0]) ** 2 + (kin.vy[:, b] - vel[:, 1]) ** 2) / _VEL_SCALE**2
+    ev = np.sum((cur.base[:, 2:] - vel) ** 2, axis=1) / _VEL_SCALE**2
     return ep + ea + _VEL_WEIGHT * ev
 
 
-def tracking_reward(core: Core, state: EnvState, kin: KinState) -> np.ndarray:
+def tracking_reward(core: Core, state: EnvState, cur: Current) -> np.ndarray:
     """``dt * exp(-E)`` (N,)."""
-    return core.dt * np.exp(-tracking_error(core, state, kin))
+    return core.dt * np.exp(-tracking_error(core, state, cur))

@@ -150,15 +150,12 @@ class TrackLegVectorEnv(VectorEnv):
         return self._rngs[i]
 
     def _initial(self, idx: np.ndarray, seeds: list, opts: list) -> EnvState:
-        parts = []
+        rngs, rids = [], []
         for k, i in enumerate(idx):
             rid = int(self._state.ref_ids[i]) if self._state is not None else self._default_ref
-            if rid < 0:
-                rid = self._default_ref
-            parts.append(self.core.initial(self._rng(int(i), seeds[k]), opts[k], rid))
-        st = EnvState.concat(parts)
-        st.sim_states = None
-        return st
+            rids.append(rid if rid >= 0 else self._default_ref)
+            rngs.append(self._rng(int(i), seeds[k]))
+        return self.core.initial_batch(rngs, opts, rids)
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
               options: dict[str, Any] | None = None):

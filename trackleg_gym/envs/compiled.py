@@ -1,0 +1,378 @@
+"""Compiled pieces of the environments' functional core.
+
+Everything an environment computes from a state each step - world
+kinematics, the task's achieved goal, progress potential, success and failure
+tests, and the observation - is one symbolic CasADi function of
+``(q, v, goal, contact features, normal forces, action)``, built from the
+model's own expressions (``robot.link_pose_expr``, ``robot.com_expr``) and the
+task's symbolic definitions, and compiled with the simulator's
+:func:`trackleg_gym.sim.compiled.compile_function` (generated C, cached on
+disk; CasADi's virtual machine without a compiler). The scalar env evaluates it
+at one state, the vector env at N states in one call, so both run the same
+code.
+
+Also here: :class:`Kinematics` (numeric world kinematics, for reference
+tables and tests), :class:`TerrainHeight` (the polyline terrain height,
+numeric and symbolic alike) and :class:`Projector` (the compiled projection of
+a perturbed start state onto a contact mode's constraints).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["SymKin", "sym_kinematics", "Kinematics", "KinState", "TerrainHeight", "Evaluator",
+           "Projector"]
+
+_VERSION = "envs.compiled.v2"  # part of every cache key: bump when the generated code changes
+
+
+def _key(robot, *parts) -> str:
+    return "|".join([_VERSION, repr(dataclasses.replace(robot.spec, parameters=()))] + [repr(p) for p in parts])
+
+
+def _compile(key: str, build, nx: int, ny: int):
+    from ..sim.compiled import compile_function
+
+    return compile_function(key, build, nx, ny)
+
+
+# ----------------------------------------------------------------------------- kinematics
+@dataclass
+class SymKin:
+    """Symbolic world kinematics (SX scalars, links in ``robot.spec.links`` order).
+
+    Attributes:
+        ang, omega: link angles (rad) and angular velocities (rad/s).
+        px, py, vx, vy: link frame origins (m) and their velocities (m/s).
+        com, com_vel: whole-robot centre of mass (m) and its velocity (m/s), SX (2,).
+        track_speed: track circulation speeds (m/s).
+        rx, ry: world positions of the extra points (m).
+    """
+
+    ang: list
+    omega: list
+    px: list
+    py: list
+    vx: list
+    vy: list
+    com: Any
+    com_vel: Any
+    track_speed: list
+    rx: list
+    ry: list
+
+
+def sym_kinematics(robot, points: Sequence[tuple[str, tuple[float, float]]] = ()) -> SymKin:
+    """World kinematics of ``robot`` as SX in ``robot.symbols`` (velocities by ``jtimes``)."""
+    q, v = robot.symbols
+    k = SymKin([], [], [], [], [], [], None, None, [], [], [])
+    for lk in robot.spec.links:
+        p, th = robot.link_pose_expr(lk.name)
+        pd = ca.jtimes(p, q, v)
+        k.ang.append(th)
+        k.omega.append(ca.jtimes(th, q, v))
+        k.px.append(p[0])
+        k.py.append(p[1])
+        k.vx.append(pd[0])
+        k.vy.append(pd[1])
+    c = robot.com_expr()
+    k.com, k.com_vel = c, ca.jtimes(c, q, v)
+    names = ["s"] if len(robot.tracks) == 1 else [f"s_{e.name}" for e in robot.tracks]
+    k.track_speed = [v[robot.index(n)] for n in names]
+    for ln, pt in points:
+        w = robot.point_expr(ln, pt)
+        k.rx.append(w[0])
+        k.ry.append(w[1])
+    return k
+
+
+class KinState:
+    """Numeric world kinematics of N states; attributes are (N, ...) views.
+
+    Attributes:
+        ang, omega, sincos (interleaved sin/cos, (N, 2 nl)), px, py, vx, vy:
+            per link; com, com_vel: (N, 2); track_speed: (N, n_tracks).
+    """
+
+    __slots__ = ("ang", "omega", "sincos", "px", "py", "vx", "vy", "com", "com_vel", "track_speed")
+
+    def __init__(self, Y: np.ndarray, sl: dict):
+        for k, s in sl.items():
+            setattr(self, k, Y[:, s])
+
+
+class Kinematics:
+    """Numeric world kinematics of a robot, batched, one compiled call."""
+
+    def __init__(self, robot):
+        self.link_names = [lk.name for lk in robot.spec.links]
+        self.index = {n: i for i, n in enumerate(self.link_names)}
+        self.base = self.index[robot.spec.base]
+        self.track_names = [e.name for e in robot.tracks]
+        nl, nt = len(self.link_names), len(self.track_names)
+        sizes = [("ang", nl), ("omega", nl), ("sincos", 2 * nl), ("px", nl), ("py", nl), ("vx", nl),
+                 ("vy", nl), ("com", 2), ("com_vel", 2), ("track_speed", nt)]
+        self.slices, off = {}, 0
+        for name, n in sizes:
+            self.slices[name] = slice(off, off + n)
+            off += n
+        self.ny, self.nq = off, robot.nq
+
+        def build():
+            q, v = robot.symbols
+            k = sym_kinematics(robot)
+            sc = [f for th in k.ang for f in (ca.sin(th), ca.cos(th))]
+            y = ca.vertcat(*k.ang, *k.omega, *sc, *k.px, *k.py, *k.vx, *k.vy, k.com, k.com_vel,
+                           *k.track_speed)
+            return ca.Function("tl_env_kinematics", [ca.vertcat(q, v)], [ca.densify(y)])
+
+        self.fn = _compile(_key(robot, "kinematics"), build, 2 * robot.nq, self.ny)
+
+    def __call__(self, Q: np.ndarray, V: np.ndarray) -> KinState:
+        """Kinematics of states ``Q``, ``V`` of shape (N, nq)."""
+        X = np.concatenate([np.atleast_2d(Q), np.atleast_2d(V)], axis=1)
+        Y = self.fn(X[0])[None] if X.shape[0] == 1 else self.fn.batch(X)
+        return KinState(Y, self.slices)
+
+
+# ----------------------------------------------------------------------------- terrain
+class TerrainHeight:
+    """Height ``y = f(x)`` of a polyline terrain, with its first and last
+    segments extended (as :class:`~trackleg_gym.terrain.Terrain` does) and
+    vertical segments as steps: ``f(x) = y0 + s0 (x - x0) + sum_k ds_k
+    max(x - x_k, 0) + sum_j dy_j [x >= x_j]``. :meth:`__call__` is numeric
+    (numpy), :meth:`sym` symbolic (CasADi); both use the same breakpoints."""
+
+    def __init__(self, terrain):
+        pts = np.asarray(terrain.points, float)
+        self.x0, self.y0 = float(pts[0, 0]), float(pts[0, 1])
+        d = np.diff(pts, axis=0)
+        slopes = [dy / dx if dx > 0 else None for dx, dy in d]
+        if slopes[0] is None or slopes[-1] is None:
+            raise ValueError(f"terrain {terrain.name!r}: the first and last segments must not be vertical")
+        self.s0 = slopes[0]
+        self.kinks: list[tuple[float, float]] = []  # (x, slope change)
+        self.jumps: list[tuple[float, float]] = []  # (x, height change)
+        cur = self.s0
+        for i in range(1, len(pts) - 1):
+            s = slopes[i]
+            if s is None:
+                self.jumps.append((float(pts[i, 0]), float(d[i, 1])))
+            elif s != cur:
+                self.kinks.append((float(pts[i, 0]), s - cur))
+                cur = s
+        self.flat = self.s0 == 0 and not self.kinks and not self.jumps
+
+    def __call__(self, x):
+        x = np.asarray(x, float)
+        y = self.y0 + self.s0 * (x - self.x0)
+        for xk, ds in self.kinks:
+            y = y + ds * np.maximum(x - xk, 0.0)
+        for xj, dy in self.jumps:
+            y = y + dy * (x >= xj)
+        return y
+
+    def sym(self, x):
+        y = self.y0 + self.s0 * (x - self.x0)
+        for xk, ds in self.kinks:
+            y = y + ds * ca.fmax(x - xk, 0.0)
+        for xj, dy in self.jumps:
+            y = y + dy * (x >= xj)
+        return y
+
+
+# ----------------------------------------------------------------------------- evaluator
+@dataclass(frozen=True)
+class EvalInputs:
+    """Symbols of the evaluator's inputs (SX column vectors)."""
+
+    q: Any
+    v: Any
+    goal: Any
+    feat: Any
+    normal: Any
+    action: Any
+
+
+class Evaluator:
+    """One compiled function ``y = f(q, v, goal, feat, normal, a)`` per env kind.
+
+    Outputs (slices in :attr:`sl`): ``obs`` (the non-tracking observation,
+    clipped to its bounds), ``ach`` (achieved goal), ``pot`` (progress
+    potential), ``at_goal``, ``rest``, ``fall``, ``away`` (0/1 flags),
+    ``effort`` (mean squared normalized action), ``below`` (0/1 per forbidden
+    rod sample point: below the terrain), ``base`` (base x, y, vx, vy) and
+    ``ang`` (link angles).
+
+    Args:
+        core: the :class:`~trackleg_gym.envs.base.Core` (robot, task, layout).
+        build_obs: ``f(core, kin, inputs, ach) -> list of SX`` (the observation
+            before clipping, in layout order).
+        lo, hi: observation bounds.
+    """
+
+    def __init__(self, core, build_obs, lo: np.ndarray, hi: np.ndarray):
+        r, task = core.robot, core.task
+        nq, ng, nc, nu = r.nq, core.ng, core.nc, r.nu
+        points = core.rod_points
+        P, nl = len(points), len(core.link_names)
+        sizes = [("obs", lo.size), ("ach", ng), ("pot", 1), ("at_goal", 1), ("rest", 1), ("fall", 1),
+                 ("away", 1), ("effort", 1), ("below", P), ("base", 4), ("ang", nl)]
+        self.sl, off = {}, 0
+        for name, n in sizes:
+            self.sl[name] = slice(off, off + n)
+            off += n
+        self.ny = off
+        self.nx = 2 * nq + ng + 2 * nc + nu
+        self.off = np.cumsum([0, nq, nq, ng, nc, nc, nu])
+
+        def build():
+            q, v = r.symbols
+            goal, feat = ca.SX.sym("goal", ng), ca.SX.sym("feat", nc)
+            normal, act = ca.SX.sym("normal", nc), ca.SX.sym("a", nu)
+            inp = EvalInputs(q, v, goal, feat, normal, act)
+            k = sym_kinematics(r, points)
+            ach = task.sym_achieved(core, k)
+            pot = task.sym_potential(core, k, goal, ach)
+            at_goal = task.sym_at_goal(core, k, goal, ach, feat)
+            fall = task.sym_fall(core, k)
+            speed2 = k.com_vel[0] ** 2 + k.com_vel[1] ** 2
+            rate = ca.mmax(ca.fabs(ca.vertcat(*k.omega)))
+            rest = (speed2 < task.rest_speed**2) * (rate < task.rest_rate)
+            b = core.base_index
+            away = ca.fabs(k.px[b]) > core.x_limit
+            effort = ca.sumsqr(act) / max(nu, 1)
+            below = [ry < core.height.sym(rx) for rx, ry in zip(k.rx, k.ry)]
+            obs = ca.vertcat(*build_obs(core, k, inp, ach))
+            obs = ca.fmin(ca.fmax(obs, ca.DM(lo)), ca.DM(hi))
+            y = ca.vertcat(obs, ach, pot, at_goal, rest, fall, away, effort, *below,
+                           k.px[b], k.py[b], k.vx[b], k.vy[b], *k.ang)
+            x = ca.vertcat(q, v, goal, feat, normal, act)
+            return ca.Function("tl_env_eval", [x], [ca.densify(y)])
+
+        key = _key(r, "evaluator", task, tuple(points), core.layout_key, lo.tolist(), hi.tolist())
+        self.fn = _compile(key, build, self.nx, self.ny)
+
+    def __call__(self, Q, V, goal, feat, normal, A) -> np.ndarray:
+        """(N, ny) outputs at N states (arguments with N rows)."""
+        N = Q.shape[0]
+        o = self.off
+        X = np.empty((N, self.nx))
+        X[:, o[0]:o[1]] = Q
+        X[:, o[1]:o[2]] = V
+        X[:, o[2]:o[3]] = goal
+        X[:, o[3]:o[4]] = feat
+        X[:, o[4]:o[5]] = normal
+        X[:, o[5]:o[6]] = A
+        return self.fn(X[0])[None] if N == 1 else self.fn.batch(X)
+
+
+# ----------------------------------------------------------------------------- projection
+class Projector:
+    """Projection of near-consistent states onto one contact mode's constraints, batched.
+
+    Sets the wheel contact coordinates from the wheel poses (as
+    ``Dynamics.init_contact_coordinates``), then minimum-norm Gauss-Newton on
+    the closed-form position constraints ``phi(q) = 0``, then the M-weighted
+    projection of ``v`` onto ``A(q) v = 0`` (the plastic-impact velocity, as
+    :func:`trackleg_gym.sim.project_state`), with one compiled call per
+    iteration for all states.
+
+    Raises:
+        ValueError: when Gauss-Newton does not converge.
+    """
+
+    def __init__(self, robot, mode):
+        self.robot, self.mode = robot, mode
+        dyn = robot.dynamics(mode)
+        self.dyn = dyn
+        n, m, nc = robot.nq, dyn.expr["phi"].numel(), dyn.nc
+        self.n, self.m, self.nc = n, m, nc
+
+        def build_phi():
+            q, _ = robot.symbols
+            y = ca.vertcat(dyn.expr["phi"], ca.vec(ca.densify(dyn.expr["phi_q"])))
+            return ca.Function("tl_env_phi", [q], [ca.densify(y)])
+
+        def build_am():
+            q, _ = robot.symbols
+            y = ca.vertcat(ca.vec(ca.densify(dyn.expr["A"])), ca.vec(ca.densify(dyn.expr["M"])))
+            return ca.Function("tl_env_am", [q], [ca.densify(y)])
+
+        self.f_phi = _compile(_key(robot, "phi", str(mode)), build_phi, n, m + m * n) if m else None
+        self.f_am = _compile(_key(robot, "am", str(mode)), build_am, n, nc * n + n * n)
+        # wheel contact coordinates (phi_W, arc_W) per wheel in touch
+        self._wheels = []
+        md = mode.as_dict()
+        names = [lk.name for lk in robot.spec.links]
+        for w in robot.wheels:
+            f = md.get(w.name)
+            if f is None:
+                continue
+            feat = dyn.terrain.features[f]
+            iphi, iarc = robot.index(f"phi_{w.name}"), robot.index(f"arc_{w.name}")
+            li = names.index(w.link)
+            if feat.kind == "segment":
+                seg = feat.segment
+                self._wheels.append(("segment", li, iphi, iarc, np.asarray(seg.normal_vec, float),
+                                     np.asarray(seg.tangent_vec, float), np.asarray(seg.start, float)))
+            else:
+                self._wheels.append(("vertex", li, iphi, iarc, None, None, np.asarray(feat.point, float)))
+        self._kin = Kinematics(robot) if self._wheels else None
+
+    @staticmethod
+    def _call(fn, X):
+        return fn(X[0])[None] if X.shape[0] == 1 else fn.batch(X)
+
+    def __call__(self, Q, V, tol: float = 1e-12, max_iter: int = 30):
+        """Project states ``Q``, ``V`` (N, nq); returns new (N, nq) arrays."""
+        Q = np.array(np.atleast_2d(Q), float)
+        V = np.array(np.atleast_2d(V), float)
+        N, n, m = Q.shape[0], self.n, self.m
+        if self._wheels:
+            k = self._kin(Q, V)
+            for kind, li, iphi, iarc, nvec, tvec, p0 in self._wheels:
+                cx, cy, th = k.px[:, li], k.py[:, li], k.ang[:, li]
+                if kind == "segment":
+                    Q[:, iphi] = np.arctan2(-nvec[1], -nvec[0]) - th
+                    Q[:, iarc] = tvec[0] * (cx - p0[0]) + tvec[1] * (cy - p0[1])
+                else:
+                    Q[:, iphi] = np.arctan2(p0[1] - cy, p0[0] - cx) - th
+        if m:
+            todo = np.arange(N)
+            for _ in range(max_iter):
+                Y = self._call(self.f_phi, Q[todo])
+                ph = Y[:, :m]
+                big = np.max(np.abs(ph), axis=1) >= tol
+                if not big.any():
+                    break
+                todo, ph = todo[big], ph[big]
+                J = Y[big, m:].reshape(-1, n, m).transpose(0, 2, 1)  # column-major blocks
+                JJt = J @ J.transpose(0, 2, 1)
+                try:  # minimum-norm Gauss-Newton step
+                    lam = np.linalg.solve(JJt, -ph[:, :, None])
+                    Q[todo] += (J.transpose(0, 2, 1) @ lam)[:, :, 0]
+                except np.linalg.LinAlgError:  # rank-deficient: least squares, one by one
+                    for r, i in enumerate(todo):
+                        Q[i] += np.linalg.lstsq(J[r], -ph[r], rcond=None)[0]
+            else:
+                raise ValueError(
+                    f"could not project the start state onto mode {self.mode}: |phi| = "
+                    f"{np.max(np.abs(ph)):.3e}"
+                )
+        nc = self.nc
+        if nc:
+            Y = self._call(self.f_am, Q)
+            A = Y[:, : nc * n].reshape(N, n, nc).transpose(0, 2, 1)
+            M = Y[:, nc * n:].reshape(N, n, n).transpose(0, 2, 1)
+            K = np.zeros((N, n + nc, n + nc))
+            K[:, :n, :n], K[:, :n, n:], K[:, n:, :n] = M, -A.transpose(0, 2, 1), A
+            rhs = np.concatenate([(M @ V[:, :, None])[:, :, 0], np.zeros((N, nc))], axis=1)
+            V = np.linalg.solve(K, rhs[:, :, None])[:, :n, 0]
+        return Q, V
