@@ -109,6 +109,25 @@ def bench_pymunk(seconds: float) -> float | None:
     return n * 0.05 / el
 
 
+def _batch_runner(s, q0, v0, mode, N: int, per_episode: int):
+    """A closure that steps N copies of (q0, v0) with zero input, resetting
+    them every ``per_episode`` steps; and its counters."""
+    Q0, V0 = np.tile(q0, (N, 1)), np.tile(v0, (N, 1))
+    U = np.zeros((N, s.robot.nu))
+    m0 = [mode] * N
+    bx = {"Q": Q0, "V": V0, "m": m0, "k": 0, "events": 0}
+
+    def batch():
+        Q, V, m, info = s.step_batch(bx["Q"], bx["V"], U, bx["m"])
+        bx["events"] += sum(len(e) for e in info.events)
+        bx["k"] += 1
+        if bx["k"] % per_episode == 0:
+            Q, V, m = Q0, V0, m0
+        bx["Q"], bx["V"], bx["m"] = Q, V, m
+
+    return batch, bx
+
+
 def bench_robot(name: str, seconds: float, batches=(1, 64, 1024)) -> dict:
     r = robots.load(name)
     s = sim.Simulator(r, dt=DT)
@@ -116,7 +135,7 @@ def bench_robot(name: str, seconds: float, batches=(1, 64, 1024)) -> dict:
     u0 = np.zeros(r.nu)
     st0 = s.initial_state(q0, v0)
     box = {"st": st0, "events": 0, "fail": 0}
-    per_episode = int(round(1.0 / DT))
+    per_episode = round(1.0 / DT)
 
     def single():
         st, info = s.step(box["st"], u0)
@@ -131,18 +150,7 @@ def bench_robot(name: str, seconds: float, batches=(1, 64, 1024)) -> dict:
            "single": n * DT / el, "single_us": el / n * 1e6, "events_single": box["events"],
            "fail_single": box["fail"]}
     for N in batches:
-        Q0, V0 = np.tile(q0, (N, 1)), np.tile(v0, (N, 1))
-        U = np.zeros((N, r.nu))
-        m0 = [st0.mode] * N
-        bx = {"Q": Q0, "V": V0, "m": m0, "k": 0, "events": 0}
-
-        def batch():
-            Q, V, m, info = s.step_batch(bx["Q"], bx["V"], U, bx["m"])
-            bx["events"] += sum(len(e) for e in info.events)
-            bx["k"] += 1
-            if bx["k"] % per_episode == 0:
-                Q, V, m = Q0, V0, m0
-            bx["Q"], bx["V"], bx["m"] = Q, V, m
+        batch, bx = _batch_runner(s, q0, v0, st0.mode, N, per_episode)
 
         for _ in range(per_episode if N <= 64 else 1):
             batch()

@@ -94,7 +94,7 @@ def test_numerical_failure_stops_without_raising(wheel, wheel_sim):
     traj = sim.rollout(wheel, *wheel.default_state(), u, dt=0.02, duration=1.0)
     assert traj.failure and "non-finite" in traj.failure
     assert len(traj.t) == 11 and len(traj.u) == 10 and np.isfinite(traj.q).all()
-    Q2, V2, m2, infos = wheel_sim.step_batch(np.tile(st.q, (2, 1)), np.tile(st.v, (2, 1)),
+    Q2, _, _, infos = wheel_sim.step_batch(np.tile(st.q, (2, 1)), np.tile(st.v, (2, 1)),
                                              np.array([[0.0], [1e308]]))
     assert infos.failure[0] is None and "non-finite" in infos.failure[1]
     assert np.array_equal(Q2[1], st.q) and infos[1].failure == infos.failure[1]
@@ -152,7 +152,7 @@ def test_casadi_backend_matches_c(wheel):
 # ------------------------------------------------------------------ rollouts
 def test_rollout_arrays_controls_and_friction(wheel, tmp_path):
     q0, v0 = wheel.default_state()
-    f = lambda t, q, v: [-2.0 * math.cos(t)]  # noqa: E731
+    f = lambda t, q, v: [-2.0 * math.cos(t)]
     traj = sim.rollout(wheel, q0, v0, f, dt=0.02, duration=0.5, friction=0.05)
     T = 25
     assert traj.t.shape == (T + 1,) and traj.q.shape == (T + 1, wheel.nq) and traj.u.shape == (T, 1)

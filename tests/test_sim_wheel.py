@@ -72,7 +72,7 @@ def _pymunk_ramp_distance(duration, hz=1000, iterations=50):
     wheel.friction = 10.0
     space.add(body, wheel, ramp)
     p0 = body.position
-    for _ in range(int(round(duration * hz))):
+    for _ in range(round(duration * hz)):
         space.step(1.0 / hz)
     return (body.position - p0).length
 

@@ -20,24 +20,24 @@ from .rollout import Trajectory, rollout
 from .simulator import (
     MAX_SUBSTEP,
     BatchStepInfo,
-    Simulator,
     SimState,
+    Simulator,
     StepInfo,
     impact,
     project_state,
 )
 
 __all__ = [
-    "Simulator",
-    "SimState",
-    "StepInfo",
+    "EVENT_KINDS",
+    "MAX_SUBSTEP",
     "BatchStepInfo",
     "ContactEvent",
-    "EVENT_KINDS",
+    "SimState",
+    "Simulator",
+    "StepInfo",
     "Trajectory",
-    "rollout",
-    "project_state",
-    "impact",
     "cache_dir",
-    "MAX_SUBSTEP",
+    "impact",
+    "project_state",
+    "rollout",
 ]

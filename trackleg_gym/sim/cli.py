@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-__all__ = ["register", "parse_control"]
+__all__ = ["parse_control", "register"]
 
 _CONTROL_HELP = (
     "input: 'zero' (default), 'const:U1,U2,...' (N, N m; one value for all actuators or one "

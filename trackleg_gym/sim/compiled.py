@@ -30,13 +30,13 @@ import shutil
 import subprocess
 import tempfile
 import threading
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["CompiledFunction", "cache_dir", "compile_function", "BACKENDS"]
+__all__ = ["BACKENDS", "CompiledFunction", "cache_dir", "compile_function"]
 
 BACKENDS = ("auto", "c", "casadi")
 PARALLEL_MIN_ROWS = 256
@@ -218,7 +218,7 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
                 out = Path(tmp) / "tl_step.so"
                 flags = os.environ.get("TRACKLEG_CFLAGS", "-O1").split()
                 cmd = [cc, *flags, "-fPIC", "-shared", "-fopenmp", str(src), "-o", str(out), "-lm"]
-                p = subprocess.run(cmd, capture_output=True, text=True)
+                p = subprocess.run(cmd, capture_output=True, text=True, check=False)
                 if p.returncode != 0:
                     raise RuntimeError(f"compiling the step failed: {' '.join(cmd)}\n{p.stderr[-2000:]}")
                 os.replace(out, so)  # atomic: concurrent processes see a whole file

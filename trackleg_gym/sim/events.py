@@ -41,9 +41,9 @@ import casadi as ca
 import numpy as np
 
 from ..geometry import ellipse_support
-from ..model.robot import G, Dynamics
+from ..model.robot import Dynamics, G
 
-__all__ = ["ContactEvent", "EventSpec", "EventSet", "build_event_set", "EVENT_KINDS"]
+__all__ = ["EVENT_KINDS", "ContactEvent", "EventSet", "EventSpec", "build_event_set"]
 
 EVENT_KINDS = ("lift-off", "touch-down", "feature-change")
 
@@ -138,7 +138,7 @@ class EventSet:
 def build_event_set(dyn: Dynamics) -> EventSet:
     """Event functions and contact-force expressions of ``dyn``'s mode."""
     robot, terrain, mode = dyn.robot, dyn.terrain, dyn.mode
-    q, v = robot.symbols
+    q, _ = robot.symbols
     lam = ca.SX.sym("lam", dyn.nc)
     feats = terrain.features
     segs = terrain.segments

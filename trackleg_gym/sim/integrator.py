@@ -40,7 +40,7 @@ import numpy as np
 from ..model.robot import Dynamics
 from . import events as _events
 
-__all__ = ["chol_factor", "chol_solve", "kkt_solve", "reduced_kkt_solve", "StepLayout", "build_step_function", "build_enter_function"]
+__all__ = ["StepLayout", "build_enter_function", "build_step_function", "chol_factor", "chol_solve", "kkt_solve", "reduced_kkt_solve"]
 
 
 def chol_factor(H: ca.SX) -> list[list]:
@@ -226,7 +226,7 @@ def _stage_function(dyn: Dynamics) -> ca.Function:
 
 def _projection_function(dyn: Dynamics, iterations: int = 2) -> ca.Function:
     r = dyn.robot
-    q, v = r.symbols
+    q, _ = r.symbols
     phi_f = ca.Function("tl_phi", [q], [dyn.expr["phi"], dyn.expr["phi_q"]])
     A_f = ca.Function("tl_A", [q], [dyn.expr["A"]])
     qi = ca.SX.sym("qi", r.nq)
@@ -291,7 +291,7 @@ class StepLayout:
         return self.off_forces + self.n_forces
 
 
-def build_step_function(dyn: Dynamics, substeps: int, ev: "_events.EventSet") -> tuple[ca.Function, StepLayout]:
+def build_step_function(dyn: Dynamics, substeps: int, ev: _events.EventSet) -> tuple[ca.Function, StepLayout]:
     """The compiled control step of one contact mode (module docstring).
 
     Args:
@@ -343,7 +343,7 @@ def build_step_function(dyn: Dynamics, substeps: int, ev: "_events.EventSet") ->
     return ca.Function("tl_step", [x], [ca.densify(ca.vertcat(*outs))]), lay
 
 
-def build_enter_function(dyn: Dynamics, ev: "_events.EventSet", iterations: int = 3) -> ca.Function:
+def build_enter_function(dyn: Dynamics, ev: _events.EventSet, iterations: int = 3) -> ca.Function:
     """Entering ``dyn``'s mode at a contact event, one compiled call:
     ``enter([q; v]) -> [q1; v1; impulses (2 n_active); res]``.
 

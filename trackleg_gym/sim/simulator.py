@@ -8,7 +8,11 @@ onto the closed-form position constraints and onto ``A(q) v = 0``, all in one
 compiled call per contact mode (:mod:`trackleg_gym.sim.integrator`). Contact
 events (:mod:`trackleg_gym.sim.events`) are located in time by root finding on
 re-integrated sub-steps and handled by a mode switch (with a plastic impact on
-touch-down).
+touch-down). Two situations the one-feature-per-contact modes cannot express
+are handled inside a step: a lift-off after which the contact would sink back
+at once (no-slip contacts can be inconsistent, cf. Painleve) keeps the contact,
+tensile, until release is consistent; a wheel pressed into a concave corner is
+held there by :mod:`trackleg_gym.sim.wedge`.
 """
 
 from __future__ import annotations
@@ -17,8 +21,9 @@ import dataclasses
 import hashlib
 import math
 import weakref
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -31,13 +36,13 @@ from .integrator import StepLayout, build_enter_function, build_step_function
 from .wedge import WedgeDynamics, concave_neighbours
 
 __all__ = [
-    "Simulator",
-    "SimState",
-    "StepInfo",
-    "BatchStepInfo",
-    "project_state",
-    "impact",
     "MAX_SUBSTEP",
+    "BatchStepInfo",
+    "SimState",
+    "Simulator",
+    "StepInfo",
+    "impact",
+    "project_state",
 ]
 
 MAX_SUBSTEP = 0.01
@@ -87,7 +92,7 @@ class StepInfo(NamedTuple):
     """
 
     contact_forces: dict[str, tuple[float, float]]
-    events: list[ContactEvent] = []
+    events: list[ContactEvent] | tuple = ()
     failure: str | None = None
     cone_ratio: dict[str, float] | None = None
     cone_violated: tuple[str, ...] = ()
@@ -225,7 +230,7 @@ class _ModeStep:
         return y[:n], y[n : 2 * n], y[2 * n : -1].reshape(-1, 2), float(y[-1])
 
 
-_STEP_CACHE: "weakref.WeakKeyDictionary[Robot, dict]" = weakref.WeakKeyDictionary()
+_STEP_CACHE: weakref.WeakKeyDictionary[Robot, dict] = weakref.WeakKeyDictionary()
 
 
 def _mode_step(robot: Robot, terrain: Terrain, mode: Mode, substeps: int, backend: str,
@@ -385,7 +390,7 @@ class Simulator:
     def __init__(self, robot: Robot, terrain: Terrain | None = None, dt: float = 0.02,
                  substeps: int | None = None, friction: float | None = None, backend: str = "auto"):
         if not isinstance(robot, Robot):
-            raise ValueError(f"robot {robot!r} is not a trackleg_gym Robot (use robots.load(name))")
+            raise ValueError(f"robot {robot!r} is not a trackleg_gym Robot (use robots.load(name))")  # noqa: TRY004
         try:
             dt = float(dt)
         except (TypeError, ValueError):
@@ -558,7 +563,7 @@ class Simulator:
             viol = tuple(c for c, rr in ratio.items() if rr > self.friction)
         return SimState(t, q, v, mode), StepInfo(cf, evs, fail, ratio, viol)
 
-    def _advance_many(self, X: np.ndarray, mss: list, T0: np.ndarray) -> "_Advanced":
+    def _advance_many(self, X: np.ndarray, mss: list, T0: np.ndarray) -> _Advanced:
         """Integrate K states (rows of X = [q, v, u, dt]) over their dt with
         contact events, in batched compiled calls: per round, one call per
         mode; rows whose event functions trigger get their earliest crossing
@@ -663,12 +668,12 @@ class Simulator:
             for name, (f, _) in feats.items():
                 if f.kind == "vertex" and not f.convex and pair == {f"seg{f.index - 1}", f"seg{f.index}"}:
                     return (f"{msg}: contact {last[0].contact!r} is wedged in the concave corner {name} "
-                            f"between {sorted(pair)[0]} and {sorted(pair)[1]}; a contact touches one "
+                            f"between {min(pair)} and {max(pair)}; a contact touches one "
                             f"terrain feature at a time in this model, so a wheel pressed into a corner "
                             f"cannot rest there")
         return msg
 
-    def _fail_row(self, out: "_Advanced", i: int, x: np.ndarray, ms: _ModeStep, msg: str) -> None:
+    def _fail_row(self, out: _Advanced, i: int, x: np.ndarray, ms: _ModeStep, msg: str) -> None:
         """Record a failure: keep the state at the start of the failed call."""
         n = self.robot.nq
         out.Q[i], out.V[i] = x[:n], x[n : 2 * n]
