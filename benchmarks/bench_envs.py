@@ -16,7 +16,10 @@ The peer, measured the same way in the same process: Gymnasium's
 against MuJoCo's scalar env; TrackLeg envs run at the same control period
 (dt = 0.05 s). Run::
 
-    .venv/bin/python benchmarks/bench_envs.py [--seconds 1.0] [--ids TrackedEllipse,...]
+    .venv/bin/python benchmarks/bench_envs.py [--seconds 2] [--warmup 1] [--ids TrackedEllipse,...]
+
+The machine here has 2 cores and is shared: compare the ratios of one run, not
+absolute figures across runs.
 """
 
 from __future__ import annotations
@@ -35,9 +38,16 @@ from trackleg_gym.envs import ENV_IDS
 BATCH_SIZES = (1, 64, 1024)
 
 
+WARMUP = 1.0  # s of stepping before each measurement (set by --warmup)
+
+
 def _time_loop(step, seconds: float, min_iters: int = 2) -> tuple[int, float]:
-    step()  # warm up (compiles contact modes on first use)
+    # warm up: the first visits of contact modes build and compile their steps (cached on
+    # disk, but a fresh subprocess still derives each mode's equations once)
+    t0 = time.perf_counter()
     step()
+    while time.perf_counter() - t0 < WARMUP:
+        step()
     n, t0 = 0, time.perf_counter()
     while True:
         step()
@@ -112,12 +122,15 @@ def bench_mujoco_sync(N: int, seconds: float) -> tuple[float, float]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=1.0, help="wall time per measurement (s)")
+    ap.add_argument("--seconds", type=float, default=2.0, help="wall time per measurement (s)")
     ap.add_argument("--ids", default=",".join(i.split("/")[1][:-3] for i in ENV_IDS),
                     help="comma-separated env names (without TrackLeg/ and -v0)")
     ap.add_argument("--workers", type=int, default=2, help="SubprocVecEnv workers")
     ap.add_argument("--batch", default=",".join(map(str, BATCH_SIZES)), help="batched sizes N")
+    ap.add_argument("--warmup", type=float, default=1.0, help="s of stepping before each measurement")
     args, _ = ap.parse_known_args(argv)  # run_all.py passes every benchmark the same flags
+    global WARMUP
+    WARMUP = args.warmup
     sizes = [int(x) for x in args.batch.split(",") if x]
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}, trackleg-gym {trackleg_gym.__version__}, "
@@ -136,7 +149,7 @@ def main(argv=None) -> int:
     print(f"{'':24s} " + " ".join(f"{'steps/s  sim-s/s (x mj)':>22s}" for _ in cols))
     for name in args.ids.split(","):
         env_id = f"TrackLeg/{name}-v0"
-        row = [bench_scalar(lambda: gym.make(env_id), args.seconds)]
+        row = [bench_scalar(lambda env_id=env_id: gym.make(env_id), args.seconds)]
         row.append(bench_subproc(env_id, args.workers, args.seconds))
         for n in sizes:
             row.append(bench_batched(env_id, n, args.seconds))

@@ -16,16 +16,16 @@ from .registration import ENV_IDS, register_envs
 
 __all__ = [
     "ENV_IDS",
-    "register_envs",
-    "TrackLegEnv",
-    "TrackLegVectorEnv",
-    "SB3VecEnv",
-    "Reference",
-    "ReferenceTable",
-    "Task",
     "TASKS",
     "GoalPD",
+    "Reference",
+    "ReferenceTable",
+    "SB3VecEnv",
+    "Task",
+    "TrackLegEnv",
+    "TrackLegVectorEnv",
     "make_sb3",
+    "register_envs",
 ]
 
 _LAZY = {

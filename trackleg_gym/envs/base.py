@@ -30,9 +30,10 @@ import math
 import os
 import sys
 from collections import deque
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import casadi as ca
 import gymnasium as gym
@@ -42,12 +43,12 @@ from gymnasium import spaces
 from .compiled import Evaluator, Kinematics, Projector, SymKin, TerrainHeight
 
 __all__ = [
-    "G",
-    "Task",
-    "ObsEntry",
-    "EnvState",
-    "StepResult",
     "Core",
+    "EnvState",
+    "G",
+    "ObsEntry",
+    "StepResult",
+    "Task",
     "TrackLegEnv",
     "build_robot_and_sim",
 ]
@@ -141,25 +142,25 @@ class Task:
     start_noise: float = 0.02
 
     # --- constants and the goal draw (numeric) ----------------------------------------
-    def setup(self, core: "Core") -> dict[str, Any]:
+    def setup(self, core: Core) -> dict[str, Any]:
         """Constants of the task for one core (stored as ``core.consts``)."""
         return {}
 
-    def sample_goal(self, core: "Core", rng: np.random.Generator, ach: np.ndarray) -> np.ndarray:
-        """The goal of one episode (ng,), uniform in [goal_low, goal_high],
-        plus the start's achieved goal ``ach`` where ``goal_relative``."""
+    def sample_goal(self, core: Core, u: np.ndarray, ach: np.ndarray) -> np.ndarray:
+        """Goals of N episodes (N, ng) from uniform draws ``u`` in [0, 1) (N, ng),
+        each env's from its own generator: uniform in [goal_low, goal_high],
+        plus the start's achieved goal ``ach`` (N, ng) where ``goal_relative``."""
         lo, hi = np.asarray(self.goal_low, float), np.asarray(self.goal_high, float)
-        goal = lo + (hi - lo) * rng.uniform(size=lo.size)
-        return goal + np.where(self.goal_relative, ach, 0.0)
+        return lo + (hi - lo) * u + np.where(self.goal_relative, ach, 0.0)
 
-    def goal_obs_entries(self, core: "Core") -> list[ObsEntry]:
+    def goal_obs_entries(self, core: Core) -> list[ObsEntry]:
         """Observation entries of the goal, relative to the robot."""
         return [
             ObsEntry(f"goal_{n}", u, -100.0, 100.0, f"goal {n} minus the robot's {n}")
             for n, u in zip(self.goal_names, self.goal_units)
         ]
 
-    def goal_marker(self, core: "Core", goal: np.ndarray):
+    def goal_marker(self, core: Core, goal: np.ndarray):
         """What the renderer draws for one goal (ng,): an x (flag) or (x, y)."""
         return float(goal[0])
 
@@ -167,25 +168,25 @@ class Task:
         return {n: float(g) for n, g in zip(self.goal_names, goal)}
 
     # --- symbolic pieces (compiled) -----------------------------------------------------
-    def sym_achieved(self, core: "Core", k: SymKin):
+    def sym_achieved(self, core: Core, k: SymKin):
         """Achieved goal coordinates, SX (ng,)."""
         raise NotImplementedError
 
-    def sym_goal_obs(self, core: "Core", k: SymKin, goal, ach):
+    def sym_goal_obs(self, core: Core, k: SymKin, goal, ach):
         """Goal relative to the robot, SX (len(goal_obs_entries),)."""
         return goal - ach
 
-    def sym_potential(self, core: "Core", k: SymKin, goal, ach):
+    def sym_potential(self, core: Core, k: SymKin, goal, ach):
         """Progress potential (the progress reward is its increase): minus
         the L1 goal distance by default."""
         return -ca.sum1(ca.fabs(goal - ach))
 
-    def sym_at_goal(self, core: "Core", k: SymKin, goal, ach, feat):
+    def sym_at_goal(self, core: Core, k: SymKin, goal, ach, feat):
         """1 when the goal is reached (before the at-rest test); ``feat`` is
         each contact's terrain feature index (-1 = free), SX (n_contacts,)."""
         return ca.mmax(ca.fabs(goal - ach)) < self.tolerance
 
-    def sym_fall(self, core: "Core", k: SymKin):
+    def sym_fall(self, core: Core, k: SymKin):
         """1 when the robot has fallen (see :attr:`fall_reason`)."""
         return ca.SX(0)
 
@@ -249,6 +250,8 @@ class EnvState:
             zero for contacts not in touch.
         clipped: action components clipped since reset, (N,).
         ref_ids: index of each env's reference table (tracking), (N,).
+        feat: each contact's terrain feature index in its mode (-1 = free),
+            (N, n_contacts), float (see :meth:`Core.features`).
         sim_states: the simulator's own state objects (scalar env only).
     """
 
@@ -263,33 +266,22 @@ class EnvState:
     forces: np.ndarray
     clipped: np.ndarray
     ref_ids: np.ndarray
+    feat: np.ndarray
     sim_states: list | None = None
 
-    @staticmethod
-    def concat(parts: Sequence["EnvState"]) -> "EnvState":
-        def cat(name):
-            return np.concatenate([getattr(p, name) for p in parts], axis=0)
+    _ARRAYS = ("q", "v", "t", "steps", "goal", "potential", "hold", "forces", "clipped", "ref_ids",
+               "feat")
 
-        ss = [s for p in parts for s in (p.sim_states or [None] * len(p.modes))]
-        return EnvState(
-            q=cat("q"), v=cat("v"), modes=[m for p in parts for m in p.modes], t=cat("t"),
-            steps=cat("steps"), goal=cat("goal"), potential=cat("potential"), hold=cat("hold"),
-            forces=cat("forces"), clipped=cat("clipped"), ref_ids=cat("ref_ids"), sim_states=ss,
-        )
-
-    _ARRAYS = ("q", "v", "t", "steps", "goal", "potential", "hold", "forces", "clipped", "ref_ids")
-
-    def take(self, idx: np.ndarray) -> "EnvState":
+    def take(self, idx: np.ndarray) -> EnvState:
         """The rows ``idx`` (int array) as a new state."""
         kw = {k: getattr(self, k)[idx] for k in self._ARRAYS}
         ss = None if self.sim_states is None else [self.sim_states[i] for i in idx]
         return EnvState(modes=[self.modes[i] for i in idx], sim_states=ss, **kw)
 
-    def assign(self, mask: np.ndarray, other: "EnvState") -> None:
+    def assign(self, mask: np.ndarray, other: EnvState) -> None:
         """Overwrite the rows in ``mask`` (bool (N,) or int indices) with ``other``'s rows."""
         idx = np.flatnonzero(mask) if np.asarray(mask).dtype == bool else np.asarray(mask)
-        for name in ("q", "v", "t", "steps", "goal", "potential", "hold", "forces", "clipped",
-                     "ref_ids"):
+        for name in self._ARRAYS:
             getattr(self, name)[idx] = getattr(other, name)
         for k, i in enumerate(idx):
             self.modes[i] = other.modes[k]
@@ -461,7 +453,7 @@ class Core:
         return E
 
     @staticmethod
-    def _sym_obs(core: "Core", k: SymKin, inp, ach) -> list:
+    def _sym_obs(core: Core, k: SymKin, inp, ach) -> list:
         """The non-tracking observation, symbolically, in :meth:`_base_layout` order."""
         b = core.base_index
         hb = core.height.sym(k.px[b])
@@ -497,11 +489,19 @@ class Core:
             self._mode_ids[id(mode)] = (mode, row)  # keeps the mode alive, so its id stays unique
         return row
 
-    def features(self, modes) -> np.ndarray:
-        """Feature index per contact (-1 = free), (N, n_contacts), float."""
+    def features(self, modes, prev_modes=None, prev_feat=None) -> np.ndarray:
+        """Feature index per contact (-1 = free), (N, n_contacts), float; rows
+        whose mode object is unchanged from ``prev_modes`` are copied from
+        ``prev_feat``."""
         if len(modes) == 1:
             return self.mode_row(modes[0])[0][None]
-        return np.array([self.mode_row(m)[0] for m in modes]).reshape(len(modes), self.nc)
+        if prev_modes is None:
+            return np.array([self.mode_row(m)[0] for m in modes]).reshape(len(modes), self.nc)
+        out = prev_feat.copy()
+        for i, (m, pm) in enumerate(zip(modes, prev_modes)):
+            if m is not pm:
+                out[i] = self.mode_row(m)[0]
+        return out
 
     def forces_row(self, contact_forces: Mapping[str, Any]) -> np.ndarray:
         """(n_contacts, 2) tangential and normal forces from ``{contact: (t, n)}``."""
@@ -516,7 +516,7 @@ class Core:
         q, v = np.atleast_2d(q), np.atleast_2d(v)
         N = q.shape[0]
         goal = np.zeros((N, self.ng)) if goal is None else np.atleast_2d(goal)
-        feat = -np.ones((N, self.nc)) if modes is None else self.features(modes)
+        feat = -np.ones((N, self.nc)) if modes is None else self.features(list(modes))
         Y = self.evaluator(q, v, goal, feat, np.zeros((N, self.nc)), np.zeros((N, self.nu)))
         s = self._esl
         return Current(Y[:, s["ach"]], Y[:, s["base"]], Y[:, s["ang"]])
@@ -651,7 +651,7 @@ class Core:
         from ..sim import SimState
 
         N = len(rngs)
-        opts = [self.check_options(o) for o in options]
+        opts = [self.check_options(o) if o else {} for o in options]
         ref_ids = list(ref_ids)
         tables: list = [None] * N
         if self.tracking:
@@ -664,12 +664,15 @@ class Core:
                         "or reset(options={'reference': ...})"
                     )
                 tables[i] = self.tables[ref_ids[i]]
-        Q, V = np.empty((N, self.nq)), np.empty((N, self.nq))
-        modes: list = [None] * N
+        Q = np.repeat(self._default_state[0][None], N, axis=0)
+        V = np.repeat(self._default_state[1][None], N, axis=0)
+        modes: list = [self.default_mode] * N
         project: dict = {}  # mode -> env indices to project
         bi = self.body_index
+        nb = bi.size
+        DQ, DV = np.zeros((N, nb)), np.zeros((N, nb))
         for i, o in enumerate(opts):
-            if o.get("state") is not None:
+            if o and o.get("state") is not None:
                 q, v, mode = o["state"]
                 try:
                     s0 = self.sim.initial_state(q, v, mode)
@@ -679,38 +682,42 @@ class Core:
                 continue
             if tables[i] is not None:
                 Q[i], V[i], modes[i] = tables[i].q[0], tables[i].v[0], tables[i].mode
-            else:
-                Q[i], V[i], modes[i] = self._default_state[0], self._default_state[1], self.default_mode
-            noise = float(o.get("noise", self.start_noise))
-            if noise > 0:
-                Q[i, bi] += noise * rngs[i].uniform(-1.0, 1.0, bi.size)
-                V[i, bi] += noise * rngs[i].uniform(-1.0, 1.0, bi.size)
+            noise = float(o.get("noise", self.start_noise)) if o else self.start_noise
+            if noise > 0:  # drawn in this order for every env: q, then v, then the goal
+                rng = rngs[i]
+                DQ[i] = noise * rng.uniform(-1.0, 1.0, nb)
+                DV[i] = noise * rng.uniform(-1.0, 1.0, nb)
             if noise > 0 or tables[i] is not None:
                 project.setdefault(modes[i], []).append(i)
+        Q[:, bi] += DQ
+        V[:, bi] += DV
         for mode, idx in project.items():  # onto the constraints (a test checks the simulator accepts it)
             idx = np.asarray(idx)
             Q[idx], V[idx] = _shared("proj", self.robot, mode)(Q[idx], V[idx])
         ach = self.current(Q, V).ach
-        goal = np.empty((N, self.ng))
+        U = np.zeros((N, self.ng))
         for i, o in enumerate(opts):
-            if o.get("goal") is not None:
+            if (not o or o.get("goal") is None) and tables[i] is None:
+                U[i] = rngs[i].uniform(size=self.ng)
+        goal = self.task.sample_goal(self, U, ach)  # rows with a fixed goal are set below
+        for i, o in enumerate(opts):
+            if o and o.get("goal") is not None:
                 goal[i] = o["goal"]
             elif tables[i] is not None:
                 goal[i] = tables[i].goal
-            else:
-                goal[i] = self.task.sample_goal(self, rngs[i], ach[i])
         forces = np.zeros((N, self.nc, 2))
         states = []
         zero_u = np.zeros(self.nu)
-        for i in range(N):
+        cf = self.sim.contact_forces
+        for i in range(N):  # the contact forces at rest input, for the first observation
             s0 = SimState(0.0, Q[i].copy(), V[i].copy(), modes[i])
-            forces[i] = self.forces_row(self.sim.contact_forces(s0, zero_u))
+            forces[i] = self.forces_row(cf(s0, zero_u))
             states.append(s0)
         state = EnvState(
             q=Q, v=V, modes=modes, t=np.zeros(N), steps=np.zeros(N, int), goal=goal,
             potential=np.zeros(N), hold=np.zeros(N, int), forces=forces, clipped=np.zeros(N, int),
             ref_ids=np.array([r if tables[i] is not None else -1 for i, r in enumerate(ref_ids)]),
-            sim_states=states if sim_states else None,
+            feat=self.features(modes), sim_states=states if sim_states else None,
         )
         Y = self._eval(state, np.zeros((N, self.nu)))
         state.potential = Y[:, self._esl["pot"]][:, 0].copy()
@@ -791,9 +798,8 @@ class Core:
         return Q2, V2, modes2, forces, failures, events, None
 
     # ------------------------------------------------------------------ evaluation
-    def _eval(self, state: EnvState, a: np.ndarray, features=None) -> np.ndarray:
-        feats = self.features(state.modes) if features is None else features
-        return self.evaluator(state.q, state.v, state.goal, feats, state.forces[:, :, 1], a)
+    def _eval(self, state: EnvState, a: np.ndarray) -> np.ndarray:
+        return self.evaluator(state.q, state.v, state.goal, state.feat, state.forces[:, :, 1], a)
 
     def observe(self, state: EnvState, Y: np.ndarray | None = None) -> np.ndarray:
         """Observations (N, n_obs) float32, clipped to the space's bounds."""
@@ -902,9 +908,11 @@ class Core:
         """transition + evaluate. Returns (new state, StepResult)."""
         fn = self.transition_batch if batched else self.transition_one
         q2, v2, modes2, forces, failures, events, sim_states = fn(prev, a)
+        feat = self.features(modes2, prev.modes, prev.feat)
         new = EnvState(q=q2, v=v2, modes=modes2, t=prev.t + self.dt, steps=prev.steps + 1,
                        goal=prev.goal, potential=prev.potential, hold=prev.hold, forces=forces,
-                       clipped=prev.clipped + clipped, ref_ids=prev.ref_ids, sim_states=sim_states)
+                       clipped=prev.clipped + clipped, ref_ids=prev.ref_ids, feat=feat,
+                       sim_states=sim_states)
         return new, self.evaluate(prev, new, a, failures, events)
 
     # ------------------------------------------------------------------ rendering
@@ -1130,8 +1138,7 @@ class TrackLegEnv(gym.Env):
         s = self._state
         snap = None
         if s is not None:
-            snap = {k: getattr(s, k) for k in ("q", "v", "t", "steps", "goal", "potential", "hold",
-                                                "forces", "clipped", "ref_ids")}
+            snap = {k: getattr(s, k) for k in EnvState._ARRAYS}
             snap["modes"] = [str(m) for m in s.modes]
             snap["sim_states"] = list(s.sim_states)
         tables = self.core.tables if self.core.tracking else []

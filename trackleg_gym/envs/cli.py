@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["register", "run_render", "load_policy"]
+__all__ = ["load_policy", "register", "run_render"]
 
 
 def register(subparsers) -> None:
@@ -85,7 +85,7 @@ def run_render(env_id: str, policy: str, out, seed: int = 0, steps: int | None =
     """Roll out and write the GIF. Returns a summary dict."""
     import gymnasium as gym
 
-    import trackleg_gym  # noqa: F401  (registers the ids)
+    import trackleg_gym
 
     if steps is not None and steps < 1:
         raise ValueError(f"--steps {steps} is not accepted: need >= 1")

@@ -20,14 +20,22 @@ a perturbed start state onto a contact mode's constraints).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["SymKin", "sym_kinematics", "Kinematics", "KinState", "TerrainHeight", "Evaluator",
-           "Projector"]
+__all__ = [
+    "Evaluator",
+    "KinState",
+    "Kinematics",
+    "Projector",
+    "SymKin",
+    "TerrainHeight",
+    "sym_kinematics",
+]
 
 _VERSION = "envs.compiled.v2"  # part of every cache key: bump when the generated code changes
 
@@ -100,7 +108,7 @@ class KinState:
             per link; com, com_vel: (N, 2); track_speed: (N, n_tracks).
     """
 
-    __slots__ = ("ang", "omega", "sincos", "px", "py", "vx", "vy", "com", "com_vel", "track_speed")
+    __slots__ = ("ang", "com", "com_vel", "omega", "px", "py", "sincos", "track_speed", "vx", "vy")
 
     def __init__(self, Y: np.ndarray, sl: dict):
         for k, s in sl.items():

@@ -18,7 +18,8 @@ costs a little, so the default is short).
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 

@@ -16,20 +16,20 @@ from .compiled import SymKin
 
 __all__ = [
     "TASKS",
-    "WheelRampTask",
-    "RollingEllipseTask",
-    "TrackedEllipseTask",
-    "TrackedDoublePendulumTask",
-    "TrackedBicycleTask",
-    "WheeledBicycleTask",
-    "ArticulatedUGVTask",
-    "WheelRampEnv",
-    "RollingEllipseEnv",
-    "TrackedEllipseEnv",
-    "TrackedDoublePendulumEnv",
-    "TrackedBicycleEnv",
-    "WheeledBicycleEnv",
     "ArticulatedUGVEnv",
+    "ArticulatedUGVTask",
+    "RollingEllipseEnv",
+    "RollingEllipseTask",
+    "TrackedBicycleEnv",
+    "TrackedBicycleTask",
+    "TrackedDoublePendulumEnv",
+    "TrackedDoublePendulumTask",
+    "TrackedEllipseEnv",
+    "TrackedEllipseTask",
+    "WheelRampEnv",
+    "WheelRampTask",
+    "WheeledBicycleEnv",
+    "WheeledBicycleTask",
 ]
 
 
@@ -228,11 +228,10 @@ class ArticulatedUGVTask(Task):
                 "upper": core.feature_names.index("seg2"), "FW1": c.index("FW1"), "FW2": c.index("FW2"),
                 "fw1": core.link_index["FW1_wheel"], "fw2": core.link_index["FW2_wheel"]}
 
-    def sample_goal(self, core, rng, ach):
+    def sample_goal(self, core, u, ach):
         c = core.consts
-        u = rng.uniform(size=1)[0]
-        return np.array([c["step_x"] + self.goal_low[0] + (self.goal_high[0] - self.goal_low[0]) * u,
-                         c["axle_y"]])
+        x = c["step_x"] + self.goal_low[0] + (self.goal_high[0] - self.goal_low[0]) * u[:, 0]
+        return np.stack([x, np.full_like(x, c["axle_y"])], axis=1)
 
     def sym_achieved(self, core, k):
         i = core.consts["fw2"]

@@ -24,8 +24,14 @@ import numpy as np
 from .base import Core, Current, EnvState, ObsEntry
 from .compiled import KinState
 
-__all__ = ["Reference", "ReferenceTable", "tracking_entries", "tracking_obs", "tracking_reward",
-           "tracking_error"]
+__all__ = [
+    "Reference",
+    "ReferenceTable",
+    "tracking_entries",
+    "tracking_error",
+    "tracking_obs",
+    "tracking_reward",
+]
 
 _POS_SCALE = 0.25   # m
 _ANG_SCALE = 0.25   # rad
@@ -61,7 +67,7 @@ class Reference:
                  mode=np.array("" if self.mode is None else str(self.mode)))
 
     @classmethod
-    def coerce(cls, obj, robot) -> "Reference":
+    def coerce(cls, obj, robot) -> Reference:
         """A :class:`Reference` from ``obj``: a Reference, an object with
         ``t, q, v, u`` attributes, a mapping with those keys, a tuple
         ``(t, q, v, u)`` or ``(t, (q, v), u)``, or an ``.npz`` path.
@@ -164,7 +170,7 @@ class ReferenceTable:
     n_steps: int
 
     @classmethod
-    def build(cls, core: Core, ref: Reference) -> "ReferenceTable":
+    def build(cls, core: Core, ref: Reference) -> ReferenceTable:
         dt = core.dt
         n = max(1, int(np.ceil(ref.duration / dt - 1e-9)))
         tk = np.minimum(np.arange(n + 1) * dt, ref.t[-1])

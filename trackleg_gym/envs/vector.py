@@ -24,7 +24,8 @@ contact).
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -36,14 +37,14 @@ from .base import Core, EnvState, StepResult, Task
 from .tasks import TASKS
 
 __all__ = [
-    "TrackLegVectorEnv",
-    "WheelRampVectorEnv",
-    "RollingEllipseVectorEnv",
-    "TrackedEllipseVectorEnv",
-    "TrackedDoublePendulumVectorEnv",
-    "TrackedBicycleVectorEnv",
-    "WheeledBicycleVectorEnv",
     "ArticulatedUGVVectorEnv",
+    "RollingEllipseVectorEnv",
+    "TrackLegVectorEnv",
+    "TrackedBicycleVectorEnv",
+    "TrackedDoublePendulumVectorEnv",
+    "TrackedEllipseVectorEnv",
+    "WheelRampVectorEnv",
+    "WheeledBicycleVectorEnv",
 ]
 
 _MODES = {
@@ -206,8 +207,7 @@ class TrackLegVectorEnv(VectorEnv):
         if len(self.core.tables) > 2 * self.num_envs + 8:
             keep = (self._default_ref,) if self._default_ref >= 0 else ()
             self._state.ref_ids = self.core.prune_references(self._state.ref_ids, keep)
-            if self._default_ref >= 0:
-                self._default_ref = 0
+            self._default_ref = min(0, self._default_ref)
 
     # ------------------------------------------------------------------ step
     def step(self, actions):
@@ -284,7 +284,7 @@ class TrackLegVectorEnv(VectorEnv):
     def _infos(self, S: EnvState, res: StepResult | None, clipped: np.ndarray) -> dict[str, Any]:
         core = self.core
         N = S.q.shape[0]
-        feats = core.features(S.modes)
+        feats = S.feat
         mode = np.empty(N, dtype=object)
         mode[:] = [core.mode_row(m)[1] for m in S.modes]
         failure = np.full(N, None, dtype=object)
