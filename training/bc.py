@@ -37,12 +37,17 @@ class BCConfig:
         val_fraction: fraction of samples held out for validation (0 = none).
         log_every: steps between loss records.
         seed: torch and shuffling seed.
-        min_std: floor of the normalization std.
+        min_std: floor of the observation normalization std.
+        min_act_std: floor of the action normalization std (normalized
+            action units): demos of small actions must not make the
+            corrections DAgger adds look enormous.
+        threads: torch CPU threads (small MLPs gain nothing from more, and
+            lose a lot when the cores are shared).
     """
 
-    hidden: tuple[int, ...] = (256, 256)
+    hidden: tuple[int, ...] = (128, 128)
     activation: str = "tanh"
-    steps: int = 20000
+    steps: int = 10000
     batch_size: int = 256
     lr: float = 1e-3
     weight_decay: float = 0.0
@@ -50,6 +55,8 @@ class BCConfig:
     log_every: int = 500
     seed: int = 0
     min_std: float = 1e-3
+    min_act_std: float = 0.05
+    threads: int = 1
 
     def __post_init__(self):
         if self.steps < 1 or self.batch_size < 1 or self.log_every < 1:
@@ -127,6 +134,8 @@ def train_bc(
         (policy, history).
     """
     obs, actions = _check_arrays(obs, actions)
+    if config.threads > 0:
+        torch.set_num_threads(config.threads)
     g = torch.Generator().manual_seed(config.seed)
     torch.manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
@@ -137,7 +146,7 @@ def train_bc(
     val_idx, tr_idx = idx[:n_val], idx[n_val:]
     if policy is None:
         om, os_ = fit_normalization(obs[tr_idx], config.min_std)
-        am, as_ = fit_normalization(actions[tr_idx], config.min_std)
+        am, as_ = fit_normalization(actions[tr_idx], config.min_act_std)
         policy = Policy(
             MLPConfig(obs.shape[1], actions.shape[1], config.hidden, config.activation, "clip"),
             env_id=env_id, env_kwargs=env_kwargs, obs_mean=om, obs_std=os_, act_mean=am,

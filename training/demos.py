@@ -168,10 +168,14 @@ def plan_observations(core, result, reference, dt: float, hold_steps: int):
     saved = list(core.tables)
     try:
         core.tables = [table]
-        st = EnvState(q=q, v=v, modes=modes, t=tk.copy(), steps=np.arange(T + 1),
-                      goal=np.repeat(table.goal[None], T + 1, axis=0), potential=np.zeros(T + 1),
-                      hold=np.zeros(T + 1, int), forces=forces, clipped=np.zeros(T + 1, int),
-                      ref_ids=np.zeros(T + 1, int))
+        vals = dict(q=q, v=v, modes=modes, t=tk.copy(), steps=np.arange(T + 1),
+                    goal=np.repeat(table.goal[None], T + 1, axis=0), potential=np.zeros(T + 1),
+                    hold=np.zeros(T + 1, int), forces=forces, clipped=np.zeros(T + 1, int),
+                    ref_ids=np.zeros(T + 1, int))
+        names = {f.name for f in dataclasses.fields(EnvState)}
+        if "feat" in names:  # contact feature index per contact (newer envs cache it)
+            vals["feat"] = core.features(modes)
+        st = EnvState(**{k: val for k, val in vals.items() if k in names})
         obs = core.observe(st)
     finally:
         core.tables = saved

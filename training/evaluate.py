@@ -117,8 +117,8 @@ def resolve_controller(controller):
 
 
 def _achieved(core, q, v) -> np.ndarray:
-    kin = core.kin(np.asarray(q, float)[None], np.asarray(v, float)[None])
-    return core.task.achieved(core, kin)[0]
+    """The env's achieved goal coordinates at (q, v)."""
+    return np.asarray(core.current(np.asarray(q, float), np.asarray(v, float)).ach, float).reshape(-1)
 
 
 def _base_pos(core, Q, V) -> np.ndarray:

@@ -35,10 +35,11 @@ def _pool(fn, items, workers: int) -> Iterator[tuple[Any, Any]]:
         for f in cf.as_completed(futs):
             yield futs[f], f.result()
     except BaseException:
+        procs = list((getattr(ex, "_processes", None) or {}).values())
         for f in futs:
             f.cancel()
         ex.shutdown(wait=False, cancel_futures=True)
-        for p in list(getattr(ex, "_processes", {}).values()):
+        for p in procs:  # stop the running episodes too (files are atomic)
             if p.is_alive():
                 p.terminate()
         raise

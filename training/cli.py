@@ -1,0 +1,196 @@
+"""``trackleg demos``, ``trackleg train bc|dagger|ppo|sac`` and ``trackleg evaluate``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["register"]
+
+
+def _expert(args):
+    from .experts import ExpertSettings
+
+    return ExpertSettings(nodes=getattr(args, "nodes", None),
+                          transcription=getattr(args, "transcription", "trapezoid"))
+
+
+def _demos(args) -> int:
+    from .demos import DemoConfig, generate
+
+    cfg = DemoConfig(args.env_id, expert=_expert(args), lookahead=tuple(args.lookahead))
+    try:
+        rep = generate(args.env_id, args.episodes, args.out, seed=args.seed, workers=args.workers,
+                       executor=args.executor, progress=not args.no_progress, config=cfg)
+    except KeyboardInterrupt:
+        print(f"interrupted: the episodes written so far are in {args.out}; run the same command "
+              f"again to resume", file=sys.stderr)
+        return 130
+    print(f"{rep.out}: {rep.written} written, {rep.skipped} already there, {len(rep.failed)} failed plans "
+          f"in {rep.seconds:.1f} s")
+    for s, st in rep.failed[:10]:
+        print(f"  seed {s}: {st}")
+    return 0
+
+
+def _bc_config(args):
+    from .bc import BCConfig
+    from .policy import parse_hidden
+
+    return BCConfig(hidden=parse_hidden(args.hidden), steps=args.steps, batch_size=args.batch_size,
+                    lr=args.lr, seed=args.seed)
+
+
+def _check_env(args, ds) -> None:
+    if ds.meta.env_id != args.env_id:
+        raise ValueError(f"--demos {args.demos} holds {ds.meta.env_id} demos, not {args.env_id}")
+
+
+def _train_bc(args) -> int:
+    from .bc import train_bc_on_demos
+    from .dataset import load_demos
+
+    ds = load_demos(args.demos)
+    _check_env(args, ds)
+    pol, h = train_bc_on_demos(ds, _bc_config(args), progress=not args.no_progress)
+    pol.save(args.out)
+    print(f"{args.out}: {pol}; train loss {h.train_loss[0]:.3g} -> {h.train_loss[-1]:.3g}, "
+          f"validation {h.val_loss[-1]:.3g}")
+    return 0
+
+
+def _train_dagger(args) -> int:
+    from .dagger import DaggerConfig, train_dagger
+    from .dataset import load_demos
+    from .policy import load_policy
+
+    ds = load_demos(args.demos)
+    _check_env(args, ds)
+    cfg = DaggerConfig(iterations=args.iterations, rollouts=args.rollouts, relabel_every=args.relabel_every,
+                       beta0=args.beta0, noise=args.noise, mode="dart" if args.dart else "dagger",
+                       bc=_bc_config(args), retrain_steps=args.retrain_steps, workers=args.workers,
+                       expert=_expert(args))
+    init = load_policy(args.init) if args.init else None
+    pol, h = train_dagger(ds, cfg, policy=init, progress=not args.no_progress)
+    pol.save(args.out)
+    for r in h.rounds:
+        print("  " + ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in r.items()))
+    print(f"{args.out}: {pol}")
+    return 0
+
+
+def _train_rl(args) -> int:
+    from .rl import RLConfig, train_rl
+
+    cfg = RLConfig(algo=args.algo, timesteps=args.timesteps, num_envs=args.num_envs, init=args.init,
+                   residual_scale=args.residual_scale, seed=args.seed, learning_rate=args.lr)
+    pol, info = train_rl(args.env_id, args.demos, cfg, bc_policy=args.bc, progress=not args.no_progress)
+    pol.save(args.out)
+    print(f"{args.out}: {pol}; {json.dumps(info)}")
+    return 0
+
+
+def _evaluate(args) -> int:
+    from .evaluate import evaluate, write_json
+
+    rep = evaluate(args.env_id, args.controller, episodes=args.episodes, seed=args.seed,
+                   expert=_expert(args), plot=args.plot, gif=args.gif, progress=not args.no_progress)
+    print(rep.summary())
+    for k, v in rep.files.items():
+        print(f"  {k}: {v}")
+    if args.json:
+        write_json(rep, args.json)
+        print(f"  json: {args.json}")
+    return 0
+
+
+def _common(p, seed_default=0):
+    p.add_argument("--seed", type=int, default=seed_default, help="first seed (default %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _planner_args(p):
+    p.add_argument("--nodes", type=int, default=None, help="planner nodes of a full plan (default: per env)")
+    p.add_argument("--transcription", default="trapezoid", choices=("trapezoid", "hermite-simpson"))
+
+
+def _bc_args(p):
+    p.add_argument("--steps", type=int, default=10000, help="gradient steps (default %(default)s)")
+    p.add_argument("--hidden", default="128,128", help="hidden widths (default %(default)s)")
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--lr", type=float, default=1e-3)
+
+
+def register(subparsers) -> None:
+    """Add ``demos``, ``train`` and ``evaluate`` to the ``trackleg`` command."""
+    from .evaluate import HELD_OUT_SEED
+
+    p = subparsers.add_parser("demos", help="plan expert demonstrations into a dataset",
+                              description="Draw N goals from ENV_ID (seeds S..S+N-1), plan each with the "
+                                          "collocation planner and store observations, normalized actions "
+                                          "and the reference, one .npz per seed (resumable).")
+    p.add_argument("env_id")
+    p.add_argument("--episodes", type=int, required=True)
+    p.add_argument("--out", required=True, help="dataset directory")
+    p.add_argument("--workers", type=int, default=1, help="processes (default %(default)s)")
+    p.add_argument("--executor", default="local", choices=("local", "ray"))
+    p.add_argument("--lookahead", type=int, nargs="+", default=[1, 5, 10],
+                   help="tracking look-ahead steps (default 1 5 10)")
+    _planner_args(p)
+    _common(p)
+    p.set_defaults(func=_demos)
+
+    t = subparsers.add_parser("train", help="train a policy (bc, dagger, ppo, sac)")
+    ts = t.add_subparsers(dest="algo", metavar="ALGO")
+    b = ts.add_parser("bc", help="behaviour cloning on demos")
+    b.add_argument("env_id")
+    b.add_argument("--demos", required=True)
+    b.add_argument("--out", required=True, help="policy file to write")
+    _bc_args(b)
+    _common(b)
+    b.set_defaults(func=_train_bc)
+
+    d = ts.add_parser("dagger", help="DAgger with the planner as expert (or --dart)")
+    d.add_argument("env_id")
+    d.add_argument("--demos", required=True)
+    d.add_argument("--out", required=True)
+    d.add_argument("--init", default=None, help="start from this policy instead of BC on the demos")
+    d.add_argument("--iterations", type=int, default=4)
+    d.add_argument("--rollouts", type=int, default=16, help="episodes per iteration")
+    d.add_argument("--relabel-every", type=int, default=1)
+    d.add_argument("--beta0", type=float, default=0.5)
+    d.add_argument("--noise", type=float, default=0.0, help="std of action noise (normalized units)")
+    d.add_argument("--dart", action="store_true", help="roll out the expert with noise (DART)")
+    d.add_argument("--retrain-steps", type=int, default=None)
+    d.add_argument("--workers", type=int, default=2)
+    _bc_args(d)
+    _planner_args(d)
+    _common(d)
+    d.set_defaults(func=_train_dagger)
+
+    for algo in ("ppo", "sac"):
+        r = ts.add_parser(algo, help=f"stable-baselines3 {algo.upper()} on the batched tracking env")
+        r.add_argument("env_id")
+        r.add_argument("--demos", required=True, help="references to track (and BC data)")
+        r.add_argument("--out", required=True)
+        r.add_argument("--bc", default=None, help="a BC/DAgger policy to start from (init bc/residual)")
+        r.add_argument("--init", default="bc", choices=("bc", "residual", "none"))
+        r.add_argument("--residual-scale", type=float, default=0.2)
+        r.add_argument("--timesteps", type=int, default=50000)
+        r.add_argument("--num-envs", type=int, default=16)
+        r.add_argument("--lr", type=float, default=3e-4)
+        _common(r)
+        r.set_defaults(func=_train_rl, algo=algo)
+
+    e = subparsers.add_parser("evaluate", help="evaluate a policy or a baseline on held-out episodes")
+    e.add_argument("env_id")
+    e.add_argument("controller", help="a policy file, 'open-loop' or 'tvlqr'")
+    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--json", default=None, help="write the report here")
+    e.add_argument("--plot", default=None, help="PNG of trajectories against their references")
+    e.add_argument("--gif", default=None, help="GIF of the first episode")
+    _planner_args(e)
+    _common(e, HELD_OUT_SEED)
+    e.set_defaults(func=_evaluate)

@@ -1,0 +1,275 @@
+"""DAgger with the planner as expert (and DART noise injection).
+
+Each iteration rolls out episodes in the tracking env, on the references of
+the demos dataset (its training seeds, the start re-drawn by the env's
+``start_noise``), and relabels every ``relabel_every``-th visited state with
+the expert's action there: a re-plan from that exact state to the episode's
+goal over the rest of the reference's horizon (at least
+``min_replan_horizon``), warm-started from the reference's remaining part
+(:meth:`training.experts.Expert.replan`); the label is the re-plan's mean
+control over the first control period. The labelled states join the
+aggregate dataset and the policy is trained further on all of it.
+
+Who acts during a rollout:
+
+* ``mode="dagger"`` (default): the learner, except with probability
+  ``beta0 ** i`` in iteration ``i`` (i >= 1) the expert's label is executed;
+* ``mode="dart"``: the expert (its label), as in DART: the data stays on
+  the expert's distribution, widened by the noise.
+
+Either way Gaussian noise of std ``noise`` (in normalized action units) can be
+added to the executed action (DART's noise injection); labels are clean.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .bc import BCConfig, train_bc
+from .dataset import Dataset, load_demos
+from .experts import Expert, ExpertSettings, holding_control, mean_controls
+from .policy import Policy
+
+__all__ = ["DaggerConfig", "DaggerHistory", "train_dagger", "collect_rollout"]
+
+
+@dataclass(frozen=True)
+class DaggerConfig:
+    """DAgger settings.
+
+    Attributes:
+        iterations: aggregation rounds.
+        rollouts: episodes per round.
+        relabel_every: relabel every k-th visited state.
+        beta0: expert-execution probability base (dagger mode).
+        noise: std of Gaussian noise on executed actions (normalized units).
+        mode: "dagger" or "dart".
+        bc: the initial behaviour cloning (on the demos).
+        retrain_steps: gradient steps per round (continuing from the current
+            policy; None = ``bc.steps // 2``).
+        rollout_seed: first env seed of the rollouts (kept apart from
+            evaluation seeds).
+        workers: processes for the rollouts (re-planning dominates).
+        expert: planner settings for the re-plans.
+    """
+
+    iterations: int = 4
+    rollouts: int = 16
+    relabel_every: int = 1
+    beta0: float = 0.5
+    noise: float = 0.0
+    mode: str = "dagger"
+    bc: BCConfig = BCConfig()
+    retrain_steps: int | None = None
+    rollout_seed: int = 50_000
+    workers: int = 1
+    expert: ExpertSettings = ExpertSettings()
+
+    def __post_init__(self):
+        if self.mode not in ("dagger", "dart"):
+            raise ValueError(f"mode={self.mode!r}: accepted 'dagger', 'dart'")
+        if self.iterations < 0 or self.rollouts < 1 or self.relabel_every < 1:
+            raise ValueError(f"iterations={self.iterations}, rollouts={self.rollouts}, relabel_every="
+                             f"{self.relabel_every}: need >= 0, >= 1, >= 1")
+        if not 0 <= self.beta0 <= 1 or self.noise < 0:
+            raise ValueError(f"beta0={self.beta0} must be in [0, 1] and noise={self.noise} >= 0")
+
+
+@dataclass(frozen=True)
+class DaggerHistory:
+    """Per round: samples aggregated, relabel failures, rollout successes, losses."""
+
+    rounds: tuple[dict, ...]
+
+    def as_dict(self) -> dict:
+        return {"rounds": list(self.rounds)}
+
+
+_WORKER: dict = {}
+
+
+def _rollout_state(env_id: str, env_kwargs: dict, expert: ExpertSettings):
+    key = (env_id, repr(sorted(env_kwargs.items())), expert)
+    st = _WORKER.get(key)
+    if st is None:
+        import gymnasium as gym
+
+        import trackleg_gym  # noqa: F401
+
+        env = gym.make(env_id, **env_kwargs)
+        st = (env, Expert(env_id, expert, robot=env.unwrapped.robot))
+        _WORKER.clear()
+        _WORKER[key] = st
+    return st
+
+
+def _plan_result_from_episode(ep, robot):
+    """A planner-Result-like object of a stored plan (for warm starts and the
+    reference length): only the attributes ``result_tail``/``interpolate`` use."""
+    from planners.result import Result
+
+    t = np.asarray(ep.plan_t, float)
+    modes, phase = [], []
+    for m in ep.plan_mode:
+        m = str(m)
+        if not modes or modes[-1] != m:
+            modes.append(m)
+        phase.append(len(modes) - 1)
+    phase = np.array(phase)
+    ptimes = tuple((float(t[phase == k][0]), float(t[phase == k][-1])) for k in range(len(modes)))
+    # accelerations and multipliers from the forward dynamics at the stored
+    # nodes (a consistent primal guess for the re-plans)
+    q, v, u = np.asarray(ep.plan_q), np.asarray(ep.plan_v), np.asarray(ep.plan_u)
+    a = np.zeros_like(q)
+    lam_phases = []
+    for k in range(len(modes)):
+        dyn = robot.dynamics(modes[k])
+        idx = np.flatnonzero(phase == k)
+        L = np.zeros((idx.size, dyn.nc))
+        for j, i in enumerate(idx):
+            a[i], L[j] = dyn.forward(q[i], v[i], u[i])
+        lam_phases.append(L)
+    lam_phases = tuple(lam_phases)
+    ncmax = max(l.shape[1] for l in lam_phases)
+    lam = np.vstack([np.hstack([l, np.full((l.shape[0], ncmax - l.shape[1]), np.nan)]) for l in lam_phases])
+    return Result(task="stored", success=True, status="stored", objective=float(ep.objective), iterations=0,
+                  solve_time=0.0, setup_time=0.0, cache_hit=False, transcription="trapezoid",
+                  constraint_level="all", t=t, q=q, v=v, a=a, u=u, lam=lam, lam_phases=lam_phases,
+                  phase=phase, modes=tuple(modes), phase_times=ptimes, coordinates=tuple(robot.coordinates),
+                  actuators=tuple(robot.actuators), violations=(), max_violation=0.0, robot=robot)
+
+
+def expert_label(expert: Expert, env, reference_result, goal, dt: float):
+    """The expert's normalized action at the env's current state, or None if
+    the re-plan failed. Returns (action or None, plan result)."""
+    st = env.unwrapped.state
+    res = expert.replan(st["q"], st["v"], st["mode"], st["t"], goal, reference_result)
+    if not res.success:
+        return None, res
+    robot = env.unwrapped.robot
+    hold = holding_control(robot, res.modes[-1], res.q[-1])
+    u = mean_controls(res, np.array([float(res.t[0])]), dt, after=hold)[0]
+    return np.clip(u / robot.effort_limits, -1.0, 1.0).astype(np.float32), res
+
+
+def collect_rollout(args) -> dict[str, Any]:
+    """One rollout (module-level, for worker processes).
+
+    ``args = (env_id, env_kwargs, expert_settings, policy_payload or None,
+    episode (dataset Episode), seed, beta, noise, mode, relabel_every)``.
+    Returns {"obs", "labels", "relabel_failures", "success", "steps"}.
+    """
+    (env_id, env_kwargs, expert_settings, payload, ep, seed, beta, noise, mode, every) = args
+    env, expert = _rollout_state(env_id, env_kwargs, expert_settings)
+    import torch
+
+    torch.set_num_threads(1)
+    policy = Policy.from_payload(payload) if payload is not None else None
+    robot = env.unwrapped.robot
+    dt = env.unwrapped.dt
+    ref_res = _plan_result_from_episode(ep, robot)
+    from .demos import reference_from_result
+
+    ref = reference_from_result(ref_res)
+    rng = np.random.default_rng(seed)
+    obs, info = env.reset(seed=int(seed), options={"reference": ref})
+    goal = np.asarray(info["goal"], float)
+    O, L = [], []
+    fails = 0
+    k = 0
+    success = False
+    while True:
+        label = None
+        if k % every == 0 or mode == "dart":
+            label, _ = expert_label(expert, env, ref_res, goal, dt)
+            if label is None:
+                fails += 1
+            elif k % every == 0:
+                O.append(obs.copy())
+                L.append(label)
+        if mode == "dart" or policy is None:
+            a = label if label is not None else (policy.act(obs) if policy is not None else np.zeros(robot.nu))
+        else:
+            use_expert = label is not None and rng.uniform() < beta
+            a = label if use_expert else policy.act(obs)
+        a = np.asarray(a, np.float32)
+        if noise > 0:
+            a = np.clip(a + rng.normal(0.0, noise, a.shape), -1.0, 1.0).astype(np.float32)
+        obs, _, term, trunc, info = env.step(a)
+        k += 1
+        if term or trunc:
+            success = bool(info["is_success"])
+            break
+    return {"obs": np.array(O, np.float32).reshape(-1, env.observation_space.shape[0]),
+            "labels": np.array(L, np.float32).reshape(-1, robot.nu), "relabel_failures": fails,
+            "success": success, "steps": k}
+
+
+def train_dagger(demos, config: DaggerConfig = DaggerConfig(), policy: Policy | None = None,
+                 progress: bool = False) -> tuple[Policy, DaggerHistory]:
+    """DAgger (or DART) on a demos dataset; returns the final policy and history.
+
+    Args:
+        demos: a dataset directory or :class:`~training.dataset.Dataset`.
+        config: settings.
+        policy: start from this policy (else behaviour cloning on the demos).
+        progress: tqdm bars.
+    """
+    from . import executors
+
+    ds = demos if isinstance(demos, Dataset) else load_demos(demos)
+    eps = list(ds.episodes())
+    if not eps:
+        raise ValueError(f"{ds.root}: no successful episodes ({ds.summary()})")
+    X, Y = ds.arrays()
+    if policy is None:
+        policy, h = train_bc(X, Y, ds.meta.env_id, ds.meta.env_kwargs, config.bc, progress=progress,
+                             metadata={"dataset": str(ds.root)})
+        rounds = [{"round": 0, "samples": int(len(X)), "train_loss": h.train_loss[-1]}]
+    else:
+        rounds = []
+    steps = config.retrain_steps if config.retrain_steps is not None else max(1, config.bc.steps // 2)
+    aggO, aggL = [X], [Y]
+    rng = np.random.default_rng(config.bc.seed)
+    seed = config.rollout_seed
+    for it in range(1, config.iterations + 1):
+        t0 = time.perf_counter()
+        beta = config.beta0 ** it if config.mode == "dagger" else 1.0
+        payload = policy.to_payload()
+        picks = rng.integers(0, len(eps), size=config.rollouts)
+        jobs = []
+        for r, j in enumerate(picks):
+            jobs.append((ds.meta.env_id, dict(ds.meta.env_kwargs), config.expert, payload, eps[int(j)],
+                         seed, beta, config.noise, config.mode, config.relabel_every))
+            seed += 1
+        outs = []
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=len(jobs), desc=f"dagger round {it}", unit="rollout")
+        for _, out in executors.run(collect_rollout, jobs, config.workers, "local"):
+            outs.append(out)
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        newO = np.concatenate([o["obs"] for o in outs])
+        newL = np.concatenate([o["labels"] for o in outs])
+        aggO.append(newO)
+        aggL.append(newL)
+        cfg = dataclasses.replace(config.bc, steps=steps, seed=config.bc.seed + it)
+        policy, h = train_bc(np.concatenate(aggO), np.concatenate(aggL), config=cfg, policy=policy,
+                             progress=progress)
+        rounds.append({"round": it, "beta": beta, "new_samples": int(len(newO)),
+                       "samples": int(sum(len(o) for o in aggO)),
+                       "relabel_failures": int(sum(o["relabel_failures"] for o in outs)),
+                       "rollout_success": float(np.mean([o["success"] for o in outs])),
+                       "train_loss": h.train_loss[-1], "seconds": time.perf_counter() - t0})
+    policy.metadata.setdefault("training", []).append({"algo": config.mode, "rounds": rounds})
+    return policy, DaggerHistory(tuple(rounds))
