@@ -9,7 +9,7 @@ A :class:`Policy` maps an environment observation to a normalized action in
   applied after it (targets are standardized for training),
 * the output squashing (``"clip"``: clip to [-1, 1]; ``"tanh"``: tanh),
 * optionally a *base* policy: then the network is a residual on it,
-  ``a = squash(base_raw(obs) + residual_scale * net(obs))``,
+  ``a = clip(base(obs) + residual_scale * squash(net(obs)), -1, 1)``,
 * the env id and the keyword arguments of the tracking environment it was
   trained in, and free-form metadata (training command, dataset, figures).
 
@@ -158,17 +158,21 @@ class Policy(nn.Module):
         return (obs - self.obs_mean) / self.obs_std
 
     def raw(self, obs: torch.Tensor) -> torch.Tensor:
-        """Pre-squash action for a batch of raw observations (torch, differentiable)."""
-        y = self.net(self.normalize_obs(obs))
-        a = self.act_mean + self.act_std * y
-        if self.base is not None:
-            a = self.base.raw(obs) + self.residual_scale * a
-        return a
+        """This network's de-normalized output for raw observations (before
+        the squash and any base policy; differentiable)."""
+        return self.act_mean + self.act_std * self.net(self.normalize_obs(obs))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """Action in [-1, 1] for a batch of raw observations."""
-        a = self.raw(obs)
-        return torch.tanh(a) if self.config.squash == "tanh" else torch.clamp(a, -1.0, 1.0)
+        """Action in [-1, 1] for a batch of raw observations.
+
+        Without a base: ``squash(raw)``. With a base (residual):
+        ``clip(base(obs) + residual_scale * squash(raw), -1, 1)``.
+        """
+        y = self.raw(obs)
+        own = torch.tanh(y) if self.config.squash == "tanh" else torch.clamp(y, -1.0, 1.0)
+        if self.base is not None:
+            return torch.clamp(self.base(obs) + self.residual_scale * own, -1.0, 1.0)
+        return own
 
     # ------------------------------------------------------------------ numpy
     def _obs(self, obs) -> tuple[torch.Tensor, bool]:
