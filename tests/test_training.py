@@ -1,0 +1,339 @@
+"""The learning layer (issue 6): demos, datasets, BC, DAgger, RL, baselines, policies.
+
+Truth used here: the simulator (an independent integration of the same
+model) must follow a converged plan; finite differences of the KKT forward
+dynamics check the TVLQR linearization; a dataset written, interrupted and
+resumed must hold each seed exactly once with the bytes of the first run;
+a deterministic planner gives the same episode on Ray and locally.
+Budgets are small (4 demo episodes, tiny networks, a few thousand RL steps).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import trackleg_gym  # noqa: F401
+from training import demos, load_policy
+from training.bc import BCConfig, train_bc, train_bc_on_demos
+from training.dataset import episode_path, write_episode
+from training.experts import ExpertSettings
+
+ENV = "TrackLeg/TrackedEllipse-v0"
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demos") / "te"
+    rep = demos.generate(ENV, 4, out, seed=0, workers=1, progress=False)
+    assert rep.written == 4 and not rep.failed
+    return demos.load_demos(out)
+
+
+@pytest.fixture(scope="module")
+def bc_policy(dataset):
+    pol, hist = train_bc_on_demos(dataset, BCConfig(hidden=(32, 32), steps=1500, log_every=250, lr=3e-3))
+    return pol, hist
+
+
+def _sha(p: Path) -> str:
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+# ------------------------------------------------------------------ demos
+def test_dataset_loads_back_with_consistent_shapes(dataset):
+    env = gym.make(ENV, **dataset.meta.env_kwargs)
+    O, A = env.observation_space.shape[0], env.action_space.shape[0]
+    assert (dataset.meta.obs_dim, dataset.meta.act_dim) == (O, A)
+    assert dataset.seeds == [0, 1, 2, 3]
+    for ep in dataset.episodes():
+        T = ep.steps
+        assert T > 20
+        assert ep.observations.shape == (T + 1, O) and ep.observations.dtype == np.float32
+        assert ep.actions.shape == (T, A) and np.all(np.abs(ep.actions) <= 1)
+        assert ep.t.shape == (T + 1,) and np.allclose(np.diff(ep.t), dataset.meta.dt)
+        assert ep.ref_q.shape == (T + 1, len(dataset.meta.coordinates))
+        assert ep.plan_q.shape[0] == ep.plan_t.shape[0] == ep.plan_mode.shape[0]
+        assert ep.success and ep.status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+        # each observation lies in the env's space
+        assert all(env.observation_space.contains(o) for o in ep.observations[::10])
+    X, Y = dataset.arrays()
+    assert X.shape == (sum(e.steps for e in dataset.episodes()), O) and Y.shape[0] == X.shape[0]
+    s = dataset.summary()
+    assert s["episodes"] == 4 and s["successful"] == 4
+
+
+def test_dataset_replays_in_the_env(dataset):
+    """The simulator, stepped with the stored actions from the stored start,
+    reproduces the stored observations (the plan is dynamically consistent)
+    and reaches the goal at rest."""
+    env = gym.make(ENV, **dataset.meta.env_kwargs)
+    for ep in list(dataset.episodes())[:2]:
+        obs, infos = demos.replay_episode(ep, env)
+        n = min(40, len(obs))
+        assert np.max(np.abs(obs[:n] - ep.observations[:n])) < 0.05
+        assert infos[-1]["is_success"], infos[-1]
+        # x of the robot against the plan over the whole replay (m)
+        assert abs(obs[-1][0]) < 0.05  # goal_x entry: goal minus achieved
+
+
+def test_failed_plans_are_recorded_not_dropped(tmp_path):
+    cfg = demos.DemoConfig(ENV, expert=ExpertSettings(max_iter=1, warm_start=False))
+    rep = demos.generate(ENV, 2, tmp_path, seed=10, config=cfg, progress=False)
+    assert rep.written == 2 and len(rep.failed) == 2
+    ds = demos.load_demos(tmp_path)
+    assert ds.seeds == [10, 11]
+    assert list(ds.episodes()) == []
+    fails = ds.failures()
+    assert [s for s, _ in fails] == [10, 11]
+    assert all("Maximum_Iterations" in st for _, st in fails)
+    ep = ds.episode(10)
+    assert ep.attempts and ep.attempts[0]["status"] == ep.status and "violations" in ep.attempts[0]
+
+
+def test_generate_rejects_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="executor"):
+        demos.generate(ENV, 1, tmp_path, executor="dask")
+    with pytest.raises(ValueError, match="episodes"):
+        demos.generate(ENV, 0, tmp_path)
+    with pytest.raises(ValueError, match="no planner expert"):
+        demos.generate("TrackLeg/ArticulatedUGV-v0", 1, tmp_path)
+
+
+def test_a_directory_of_another_env_is_refused(dataset, tmp_path):
+    with pytest.raises(ValueError, match="already holds"):
+        demos.generate("TrackLeg/WheelRamp-v0", 1, dataset.root, progress=False)
+
+
+def test_resume_after_interrupt_loses_and_duplicates_nothing(tmp_path):
+    out = tmp_path / "d"
+    n = 30  # finer plans (201 nodes) so that the interrupt lands mid-run
+    cmd = [sys.executable, "-m", "trackleg_gym.cli", "demos", ENV, "--episodes", str(n), "--out", str(out),
+           "--nodes", "201", "--no-progress"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    t0 = time.time()
+    while time.time() - t0 < 120:
+        done = list(out.glob("ep-*.npz")) if out.exists() else []
+        if len(done) >= 2 or p.poll() is not None:
+            break
+        time.sleep(0.01)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err.decode()[-2000:]
+    first = {f.name: _sha(f) for f in out.glob("ep-*.npz")}
+    assert 2 <= len(first) < n, f"interrupt came too late or too early: {sorted(first)}"
+    for f in out.glob("ep-*.npz"):  # every file there is complete
+        demos.load_demos(out).episode(int(f.stem.split("-")[1]))
+    # a stale partial file from a killed writer must not count nor survive
+    (out / "ep-00000029.npz.999.tmp").write_bytes(b"partial")
+    cfg = demos.DemoConfig(ENV, expert=ExpertSettings(nodes=201))
+    rep = demos.generate(ENV, n, out, seed=0, progress=False, config=cfg)
+    assert rep.skipped == len(first) and rep.written == n - len(first)
+    ds = demos.load_demos(out)
+    assert ds.seeds == list(range(n))
+    assert not list(out.glob("*.tmp"))
+    for name, h in first.items():
+        assert _sha(out / name) == h  # the episodes of the first run are untouched
+    again = demos.generate(ENV, n, out, seed=0, progress=False, config=cfg)
+    assert again.written == 0 and again.skipped == n
+
+
+def test_ray_executor_makes_the_same_episodes(dataset, tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        rep = demos.generate(ENV, 2, tmp_path, seed=0, workers=2, executor="ray", progress=False)
+    finally:
+        ray.shutdown()
+    assert rep.written == 2
+    ds = demos.load_demos(tmp_path)
+    for s in (0, 1):
+        a, b = ds.episode(s), dataset.episode(s)
+        assert a.actions.shape == b.actions.shape
+        np.testing.assert_allclose(a.actions, b.actions, atol=1e-5)
+
+
+def test_episode_writer_refuses_inconsistent_shapes(tmp_path):
+    with pytest.raises(ValueError, match="rows"):
+        write_episode(tmp_path, {"seed": 1, "status": "x", "success": True, "t": np.zeros(3),
+                                 "observations": np.zeros((3, 2)), "actions": np.zeros((3, 1)),
+                                 "ref_q": np.zeros((3, 4)), "ref_v": np.zeros((3, 4)), "ref_u": np.zeros((2, 1))})
+    assert not episode_path(tmp_path, 1).exists()
+
+
+# ------------------------------------------------------------------ learning
+def test_bc_training_loss_falls_tenfold(bc_policy):
+    _, hist = bc_policy
+    assert hist.train_loss[-1] < hist.train_loss[0] / 10, hist.train_loss
+
+
+def test_policy_save_load_gives_the_same_actions(bc_policy, dataset, tmp_path):
+    pol, _ = bc_policy
+    path = pol.save(tmp_path / "p.pt")
+    back = load_policy(path)
+    X, _ = dataset.arrays()
+    np.testing.assert_array_equal(back.act(X), pol.act(X))
+    a, state = back.predict(X[0], deterministic=True)
+    assert a.shape == (1,) and state is None and np.all(np.abs(a) <= 1)
+    assert back.env_id == ENV and back.env_kwargs == dict(dataset.meta.env_kwargs)
+    # it acts in a gym.make env of its id
+    ep = next(dataset.episodes())
+    env = back.make_env(reference=ep.reference())
+    obs, _ = env.reset(seed=0)
+    for _ in range(5):
+        obs, *_ = env.step(back.act(obs))
+    with pytest.raises(ValueError, match="observation"):
+        back.act(np.zeros(3))
+
+
+def test_load_policy_rejects_other_files(tmp_path):
+    p = tmp_path / "x.pt"
+    torch.save({"format": "something-else"}, p)
+    with pytest.raises(ValueError, match="not a trackleg-policy"):
+        load_policy(p)
+    (tmp_path / "y.pt").write_text("hello")
+    with pytest.raises(ValueError):
+        load_policy(tmp_path / "y.pt")
+    with pytest.raises(FileNotFoundError):
+        load_policy(tmp_path / "none.pt")
+
+
+def test_bc_rejects_bad_data():
+    with pytest.raises(ValueError, match="expected"):
+        train_bc(np.zeros((10, 3)), np.zeros((9, 1)))
+    with pytest.raises(ValueError, match="NaN"):
+        train_bc(np.full((10, 3), np.nan), np.zeros((10, 1)))
+
+
+def test_one_dagger_iteration_runs(bc_policy, dataset):
+    from training.dagger import DaggerConfig, train_dagger
+
+    pol, _ = bc_policy
+    cfg = DaggerConfig(iterations=1, rollouts=1, relabel_every=10, bc=BCConfig(hidden=(32, 32), steps=200),
+                       retrain_steps=200, workers=1)
+    new, hist = train_dagger(dataset, cfg, policy=pol.clone())
+    (r,) = hist.rounds
+    assert r["new_samples"] >= 5 and r["samples"] > len(dataset.arrays()[0])
+    assert r["relabel_failures"] <= r["new_samples"] // 2
+    assert new.metadata["training"][-1]["algo"] == "dagger"
+
+
+def test_dart_noise_rolls_out_the_expert(bc_policy, dataset):
+    from training.dagger import collect_rollout
+
+    ep = next(dataset.episodes())
+    out = collect_rollout((ENV, dict(dataset.meta.env_kwargs), ExpertSettings(), None, ep, 3, 1.0, 0.02,
+                           "dart", 10))
+    assert out["labels"].shape[0] == out["obs"].shape[0] >= 5
+    assert np.all(np.abs(out["labels"]) <= 1)
+
+
+@pytest.mark.parametrize("init", ["bc", "residual"])
+def test_ppo_runs_a_few_thousand_steps_on_the_batched_vecenv(bc_policy, dataset, init, tmp_path):
+    from training.rl import RLConfig, make_tracking_vecenv, train_rl
+
+    pol, _ = bc_policy
+    pol.save(tmp_path / "bc.pt")
+    # the env RL trains in is the batched SB3 adapter
+    refs = [e.reference() for e in dataset.episodes()]
+    venv = make_tracking_vecenv(ENV, 4, [{k: r[k] for k in ("t", "q", "v", "u")} for r in refs],
+                                dataset.meta.env_kwargs)
+    from trackleg_gym.envs.sb3 import SB3VecEnv
+
+    assert isinstance(venv.venv, SB3VecEnv)
+    venv.close()
+    cfg = RLConfig(algo="ppo", init=init, timesteps=2048, num_envs=8, n_steps=64, batch_size=128)
+    new, info = train_rl(ENV, dataset, cfg, bc_policy=tmp_path / "bc.pt")
+    assert info["timesteps"] >= 2048 and info["episodes"] >= 1
+    X, _ = dataset.arrays()
+    a = new.act(X[:50])
+    assert a.shape == (50, 1) and np.all(np.isfinite(a))
+    if init == "residual":
+        assert new.base is not None
+    back = load_policy(new.save(tmp_path / "rl.pt"))
+    np.testing.assert_array_equal(back.act(X[:50]), a)
+
+
+def test_ppo_bc_init_starts_at_the_bc_policy(bc_policy, dataset):
+    """The copied weights give the BC actions before any RL update."""
+    from stable_baselines3 import PPO
+
+    from training.rl import FixedNormalize, _copy_bc_into_ppo, export_sb3_policy, make_tracking_vecenv
+
+    pol, _ = bc_policy
+    refs = [{k: e.reference()[k] for k in ("t", "q", "v", "u")} for e in dataset.episodes()]
+    venv = FixedNormalize(make_tracking_vecenv(ENV, 2, refs, dataset.meta.env_kwargs),
+                          pol.obs_mean.numpy(), pol.obs_std.numpy())
+    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=8,
+                policy_kwargs=dict(net_arch=dict(pi=[32, 32], vf=[32, 32]), activation_fn=torch.nn.Tanh))
+    _copy_bc_into_ppo(model, pol)
+    X, _ = dataset.arrays()
+    Xn = (X[:20] - pol.obs_mean.numpy()) / pol.obs_std.numpy()
+    a, _ = model.predict(Xn, deterministic=True)
+    np.testing.assert_allclose(a, pol.act(X[:20]), atol=1e-5)
+    ex = export_sb3_policy(model, "ppo", pol.obs_mean.numpy(), pol.obs_std.numpy(), ENV, {}, "tanh")
+    np.testing.assert_allclose(ex.act(X[:20]), pol.act(X[:20]), atol=1e-5)
+    venv.close()
+
+
+# ------------------------------------------------------------------ baselines
+def test_tvlqr_linearization_matches_finite_differences():
+    from trackleg_gym import robots
+    from training.linearize import continuous_jacobians
+
+    for name in ("tracked_ellipse", "wheel_ramp", "wheeled_bicycle"):
+        r = robots.load(name)
+        dyn = r.dynamics()
+        q, _ = r.default_state()
+        rng = np.random.default_rng(1)
+        v = dyn.project(q, 0.3 * rng.normal(size=r.nq))[1]
+        u = rng.normal(size=r.nu)
+        Ac, Bc, _ = continuous_jacobians(dyn, q, v, u)
+        n, h = r.nq, 1e-6
+        for i in range(n):
+            e = np.zeros(n)
+            e[i] = h
+            fd_q = (dyn.forward(q + e, v, u)[0] - dyn.forward(q - e, v, u)[0]) / (2 * h)
+            fd_v = (dyn.forward(q, v + e, u)[0] - dyn.forward(q, v - e, u)[0]) / (2 * h)
+            np.testing.assert_allclose(Ac[n:, i], fd_q, atol=1e-5)
+            np.testing.assert_allclose(Ac[n:, n + i], fd_v, atol=1e-5)
+        for j in range(r.nu):
+            e = np.zeros(r.nu)
+            e[j] = h
+            fd_u = (dyn.forward(q, v, u + e)[0] - dyn.forward(q, v, u - e)[0]) / (2 * h)
+            np.testing.assert_allclose(Bc[n:, j], fd_u, atol=1e-5)
+
+
+def test_evaluate_baselines_and_policy_write_reports(bc_policy, tmp_path):
+    from training.evaluate import evaluate, write_json
+
+    for c in ("open-loop", "tvlqr"):
+        rep = evaluate(ENV, c, episodes=2, seed=123, plot=tmp_path / f"{c}.png",
+                       gif=tmp_path / f"{c}.gif" if c == "tvlqr" else None)
+        assert rep.success_rate == 1.0 and rep.plan_failures == 0
+        assert rep.final_error_mean < 0.05 and rep.tracking_rms_mean < 0.05
+        assert Path(rep.files["plot"]).stat().st_size > 1000
+    assert (tmp_path / "tvlqr.gif").read_bytes()[:3] == b"GIF"
+    write_json(rep, tmp_path / "r.json")
+    d = json.loads((tmp_path / "r.json").read_text())
+    assert d["success_rate"] == 1.0 and len(d["per_episode"]) == 2
+    pol, _ = bc_policy
+    rep = evaluate(ENV, pol, episodes=1, seed=123)
+    assert rep.episodes == 1 and np.isfinite(rep.tracking_rms_mean)
+    with pytest.raises(ValueError, match="trained on"):
+        evaluate("TrackLeg/WheelRamp-v0", pol, episodes=1)
+    with pytest.raises(ValueError, match="not a policy file"):
+        evaluate(ENV, "nonsense", episodes=1)
