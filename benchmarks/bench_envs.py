@@ -135,8 +135,11 @@ def main(argv=None) -> int:
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"python {platform.python_version()}, trackleg-gym {trackleg_gym.__version__}, "
           f"{args.seconds:g} s per measurement")
+    def mj_make():
+        return gym.make("InvertedDoublePendulum-v5")
+
     try:
-        mj_steps, mj_sim = bench_scalar(lambda: gym.make("InvertedDoublePendulum-v5"), args.seconds)
+        mj_steps, mj_sim = bench_scalar(mj_make, args.seconds)
         mj64_steps, mj64_sim = bench_mujoco_sync(64, args.seconds)
     except Exception as e:  # noqa: BLE001 - report and go on
         print(f"mujoco: unavailable ({e}); pip install 'trackleg-gym[bench]'")
@@ -144,20 +147,26 @@ def main(argv=None) -> int:
     if mj_sim:
         print(f"\npeer  InvertedDoublePendulum-v5 (MuJoCo, dt 0.05 s): gym.make {mj_steps:9.0f} steps/s "
               f"{mj_sim:8.1f} sim-s/s | SyncVectorEnv N=64 {mj64_steps:9.0f} steps/s {mj64_sim:8.1f} sim-s/s")
+        print("(the peer is measured again before and after each row; the row's ratios use their mean, "
+              "so load from other processes affects both sides alike)")
     cols = ["scalar", f"subproc x{args.workers}"] + [f"batched {n}" for n in sizes]
-    print(f"\n{'env':24s} " + " ".join(f"{c:>22s}" for c in cols))
-    print(f"{'':24s} " + " ".join(f"{'steps/s  sim-s/s (x mj)':>22s}" for _ in cols))
+    print(f"\n{'env':24s} {'peer sim-s/s':>12s} " + " ".join(f"{c:>22s}" for c in cols))
+    print(f"{'':24s} {'':>12s} " + " ".join(f"{'steps/s  sim-s/s (x mj)':>22s}" for _ in cols))
     for name in args.ids.split(","):
         env_id = f"TrackLeg/{name}-v0"
+        peer = [bench_scalar(mj_make, args.seconds)[1]] if mj_sim else []
         row = [bench_scalar(lambda env_id=env_id: gym.make(env_id), args.seconds)]
         row.append(bench_subproc(env_id, args.workers, args.seconds))
         for n in sizes:
             row.append(bench_batched(env_id, n, args.seconds))
+        if mj_sim:
+            peer.append(bench_scalar(mj_make, args.seconds)[1])
+        ref = float(np.mean(peer)) if peer else None
         cells = []
         for steps, simss in row:
-            ratio = f"{simss / mj_sim:5.2f}x" if mj_sim else "  -  "
+            ratio = f"{simss / ref:5.2f}x" if ref else "  -  "
             cells.append(f"{steps:8.0f} {simss:7.1f} {ratio}")
-        print(f"{name:24s} " + " ".join(f"{c:>22s}" for c in cells), flush=True)
+        print(f"{name:24s} {ref or 0:12.1f} " + " ".join(f"{c:>22s}" for c in cells), flush=True)
     return 0
 
 

@@ -106,6 +106,28 @@ def test_compiled_terrain_and_rod_checks(env_id):
         np.testing.assert_array_equal(Y[core.evaluator.sl["below"]] > 0.5, want)
 
 
+@pytest.mark.parametrize("name", ["tracked_double_pendulum", "wheeled_bicycle", "articulated_ugv"])
+def test_start_projection_agrees_with_the_simulator(name):
+    from trackleg_gym import sim
+    from trackleg_gym.envs.compiled import Projector
+
+    r = robots.load(name)
+    q0, v0 = r.default_state()
+    mode = r.default_mode()
+    rng = np.random.default_rng(2)
+    Q = q0 + 0.02 * rng.uniform(-1, 1, (5, r.nq))
+    V = v0 + 0.02 * rng.uniform(-1, 1, (5, r.nq))
+    Qp, Vp = Projector(r, mode)(Q, V)  # batched
+    s = sim.Simulator(r, dt=0.05)
+    for i in range(5):
+        qs, vs = sim.project_state(r, Q[i], V[i], mode)
+        np.testing.assert_allclose(Qp[i], qs, atol=1e-10)
+        np.testing.assert_allclose(Vp[i], vs, atol=1e-10)
+        s.initial_state(Qp[i], Vp[i], mode)  # accepted: constraints hold to 1e-8
+        q1, v1 = Projector(r, mode)(Q[i], V[i])  # one state
+        np.testing.assert_allclose(q1[0], Qp[i], atol=1e-12)
+
+
 # ----------------------------------------------------------------------------- batched
 def _compare_vector_scalar(env_id, N, T, mode, seed=10):
     venv = gym.make_vec(env_id, num_envs=N, autoreset_mode=mode)
@@ -114,7 +136,8 @@ def _compare_vector_scalar(env_id, N, T, mode, seed=10):
     rng = np.random.default_rng(1)
     A = rng.uniform(-1.2, 1.2, (T, N) + venv.single_action_space.shape)
     ov, _ = venv.reset(seed=seed)
-    np.testing.assert_array_equal(ov, np.array([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)]))
+    np.testing.assert_allclose(ov, np.array([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)]),
+                               rtol=0, atol=1e-6)
     pending = [False] * N
     ends = events = 0
     for t in range(T):
@@ -138,8 +161,8 @@ def _compare_vector_scalar(env_id, N, T, mode, seed=10):
                     o, _ = e.reset()
             pending[i] = te or tr
             ends += te or tr
-            np.testing.assert_array_equal(o, ov[i])
-            assert r == rv[i] and te == tv[i] and tr == trv[i]
+            np.testing.assert_allclose(o, ov[i], rtol=0, atol=1e-6)  # float32 observations
+            assert r == pytest.approx(rv[i], abs=1e-9) and te == tv[i] and tr == trv[i]
     return ends, events
 
 

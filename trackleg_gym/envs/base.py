@@ -165,7 +165,8 @@ class Task:
         return float(goal[0])
 
     def describe_goal(self, goal: np.ndarray) -> dict[str, float]:
-        return {n: float(g) for n, g in zip(self.goal_names, goal)}
+        """The goal as ``{name: value}``."""
+        return dict(zip(self.goal_names, goal.tolist()))
 
     # --- symbolic pieces (compiled) -----------------------------------------------------
     def sym_achieved(self, core: Core, k: SymKin):
@@ -268,6 +269,7 @@ class EnvState:
     ref_ids: np.ndarray
     feat: np.ndarray
     sim_states: list | None = None
+    evaluated: np.ndarray | None = None  # the evaluator's outputs at this state, when known
 
     _ARRAYS = ("q", "v", "t", "steps", "goal", "potential", "hold", "forces", "clipped", "ref_ids",
                "feat")
@@ -285,6 +287,7 @@ class EnvState:
             getattr(self, name)[idx] = getattr(other, name)
         for k, i in enumerate(idx):
             self.modes[i] = other.modes[k]
+        self.evaluated = None
 
 
 @dataclass
@@ -311,6 +314,7 @@ class StepResult:
     success: np.ndarray
     failure: list
     events: list = field(default_factory=list)
+    terms_one: dict | None = None  # one env: {"reward_<term>": float}
 
 
 @dataclass
@@ -664,8 +668,8 @@ class Core:
                         "or reset(options={'reference': ...})"
                     )
                 tables[i] = self.tables[ref_ids[i]]
-        Q = np.repeat(self._default_state[0][None], N, axis=0)
-        V = np.repeat(self._default_state[1][None], N, axis=0)
+        Q = np.tile(self._default_state[0], (N, 1))
+        V = np.tile(self._default_state[1], (N, 1))
         modes: list = [self.default_mode] * N
         project: dict = {}  # mode -> env indices to project
         bi = self.body_index
@@ -721,6 +725,7 @@ class Core:
         )
         Y = self._eval(state, np.zeros((N, self.nu)))
         state.potential = Y[:, self._esl["pot"]][:, 0].copy()
+        state.evaluated = Y
         return state
 
     def add_reference(self, reference) -> int:
@@ -761,7 +766,7 @@ class Core:
                     [f"numerical failure: {type(e).__name__}: {e}"], [[]], [s])
         fail = info.failure
         q2, v2 = s2.q[None], s2.v[None]
-        if fail is None and not math.isfinite(float(q2.sum()) + float(v2.sum())):
+        if fail is None and not math.isfinite(float(s2.q @ s2.q + s2.v @ s2.v)):
             if not (np.all(np.isfinite(q2)) and np.all(np.isfinite(v2))):
                 fail = "numerical failure: non-finite state"
         if fail is not None:
@@ -804,7 +809,8 @@ class Core:
     def observe(self, state: EnvState, Y: np.ndarray | None = None) -> np.ndarray:
         """Observations (N, n_obs) float32, clipped to the space's bounds."""
         if Y is None:
-            Y = self._eval(state, np.zeros((state.q.shape[0], self.nu)))
+            Y = state.evaluated if state.evaluated is not None else \
+                self._eval(state, np.zeros((state.q.shape[0], self.nu)))
         s = self._esl
         if not self.tracking:
             return Y[:, s["obs"]].astype(np.float32)
@@ -898,11 +904,12 @@ class Core:
         r_failure = -t.failure_penalty * failed
         new.potential = np.array([float(prev.potential[0]) if numeric else pot])
         reward = progress + effort + r_success + r_failure
-        terms = {"progress": np.array([progress]), "effort": np.array([effort]),
-                 "success": np.array([float(r_success)]), "failure": np.array([float(r_failure)])}
+        one = {"reward_progress": progress, "reward_effort": effort,
+               "reward_success": float(r_success), "reward_failure": float(r_failure)}
+        terms = {k[7:]: np.array([v]) for k, v in one.items()}
         return StepResult(obs=y[None, s["obs"]].astype(np.float32), reward=np.array([reward]), terms=terms,
                           terminated=np.array([success or failed]), truncated=np.zeros(1, bool),
-                          success=np.array([success]), failure=[failure], events=events)
+                          success=np.array([success]), failure=[failure], events=events, terms_one=one)
 
     def advance(self, prev: EnvState, a: np.ndarray, clipped: np.ndarray, batched: bool):
         """transition + evaluate. Returns (new state, StepResult)."""
@@ -950,14 +957,12 @@ class Core:
     # ------------------------------------------------------------------ info
     def info_one(self, state: EnvState, res: StepResult | None = None, clipped: int = 0) -> dict:
         """The info dict of one env (row 0)."""
-        mode = state.modes[0]
-        feat, mode_text = self.mode_row(mode)
-        f = state.forces[0]
+        feat, mode_text = self.mode_row(state.modes[0])
+        f = state.forces[0].tolist()
         info: dict[str, Any] = {
             "t": float(state.t[0]),
             "mode": mode_text,
-            "contact_forces": {c: (float(f[k, 0]), float(f[k, 1]))
-                               for k, c in enumerate(self.contacts) if feat[k] >= 0},
+            "contact_forces": {c: tuple(f[k]) for k, c in enumerate(self.contacts) if feat[k] >= 0},
             "events": list(res.events[0]) if res is not None else [],
             "is_success": bool(res.success[0]) if res is not None else False,
             "failure": res.failure[0] if res is not None else None,
@@ -965,12 +970,14 @@ class Core:
             "action_clipped": int(clipped),
             "action_clipped_total": int(state.clipped[0]),
         }
-        if res is not None:
-            for k, val in res.terms.items():
-                info[f"reward_{k}"] = float(val[0])
-        else:
+        if res is None:
             for k in (("tracking" if self.tracking else "progress"), "effort", "success", "failure"):
                 info[f"reward_{k}"] = 0.0
+        elif res.terms_one is not None:
+            info.update(res.terms_one)
+        else:
+            for k, val in res.terms.items():
+                info[f"reward_{k}"] = float(val[0])
         return info
 
 

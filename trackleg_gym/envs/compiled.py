@@ -343,6 +343,9 @@ class Projector:
         Q = np.array(np.atleast_2d(Q), float)
         V = np.array(np.atleast_2d(V), float)
         N, n, m = Q.shape[0], self.n, self.m
+        if N == 1 and not self._wheels:
+            q, v = self._one(Q[0], V[0], tol, max_iter)
+            return q[None], v[None]
         if self._wheels:
             k = self._kin(Q, V)
             for kind, li, iphi, iarc, nvec, tvec, p0 in self._wheels:
@@ -384,3 +387,33 @@ class Projector:
             rhs = np.concatenate([(M @ V[:, :, None])[:, :, 0], np.zeros((N, nc))], axis=1)
             V = np.linalg.solve(K, rhs[:, :, None])[:, :n, 0]
         return Q, V
+
+    def _one(self, q, v, tol, max_iter):
+        """One state without wheels, in 2-D numpy (the same arithmetic as the batch)."""
+        n, m, nc = self.n, self.m, self.nc
+        if m:
+            for _ in range(max_iter):
+                y = self.f_phi(q)
+                ph = y[:m]
+                if np.max(np.abs(ph)) < tol:
+                    break
+                J = y[m:].reshape(n, m).T
+                try:
+                    q = q + (J.T @ np.linalg.solve(J @ J.T, -ph[:, None]))[:, 0]
+                except np.linalg.LinAlgError:
+                    q = q + np.linalg.lstsq(J, -ph, rcond=None)[0]
+            else:
+                raise ValueError(
+                    f"could not project the start state onto mode {self.mode}: |phi| = "
+                    f"{np.max(np.abs(ph)):.3e}"
+                )
+        if nc:
+            y = self.f_am(q)
+            A = y[: nc * n].reshape(n, nc).T
+            M = y[nc * n:].reshape(n, n).T
+            K = np.zeros((n + nc, n + nc))
+            K[:n, :n], K[:n, n:], K[n:, :n] = M, -A.T, A
+            rhs = np.zeros(n + nc)
+            rhs[:n] = M @ v
+            v = np.linalg.solve(K, rhs[:, None])[:n, 0]
+        return q, v
