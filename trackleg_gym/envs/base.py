@@ -1042,7 +1042,7 @@ class TrackLegEnv(gym.Env):
         self._state: EnvState | None = None
         self._renderer = None
         self._size = (int(width), int(height))
-        self.frames: deque = deque(maxlen=10000)  # "human" mode without a display keeps frames
+        self.frames: deque = deque(maxlen=100)  # "human" mode without a display: the last 100 frames
         self._figure = None
 
     # ------------------------------------------------------------------ API

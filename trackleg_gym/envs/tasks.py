@@ -293,8 +293,8 @@ _COMMON_ARGS = """
     ``gym.make("TrackLeg/{name}-v0", **kwargs)`` accepts:
 
     * ``render_mode``: ``None``, ``"rgb_array"`` (H x W x 3 uint8 frames) or
-      ``"human"`` (a matplotlib window if a display exists, otherwise frames
-      kept in ``env.unwrapped.frames``);
+      ``"human"`` (a matplotlib window if a display exists, otherwise the
+      last 100 frames kept in ``env.unwrapped.frames``);
     * ``dt``: control period, s (default 0.05; ``metadata["render_fps"]`` is
       ``1 / dt``; the time limit counts control steps);
     * ``reference``: a planned trajectory to track - a
