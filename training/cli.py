@@ -1,4 +1,4 @@
-"""``trackleg demos``, ``trackleg train bc|dagger|ppo|sac`` and ``trackleg evaluate``."""
+"""``trackleg demos``, ``trackleg train bc|dagger|ppo|sac``, ``trackleg evaluate`` and ``trackleg pipeline``."""
 
 from __future__ import annotations
 
@@ -106,6 +106,15 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _pipeline(args) -> int:
+    from .pipeline import run
+
+    run(args.out, env_id=args.env_id, episodes=args.episodes, workers=args.workers,
+        dagger_iterations=args.dagger_iterations, eval_episodes=args.eval_episodes,
+        progress=not args.no_progress)
+    return 0
+
+
 def _common(p, seed_default=0):
     p.add_argument("--seed", type=int, default=seed_default, help="first seed (default %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -194,3 +203,13 @@ def register(subparsers) -> None:
     _planner_args(e)
     _common(e, HELD_OUT_SEED)
     e.set_defaults(func=_evaluate)
+
+    pl = subparsers.add_parser("pipeline", help="plan, demos, BC, DAgger, evaluate and GIF on one env")
+    pl.add_argument("env_id", nargs="?", default="TrackLeg/TrackedEllipse-v0")
+    pl.add_argument("--out", required=True)
+    pl.add_argument("--episodes", type=int, default=100, help="demo episodes")
+    pl.add_argument("--workers", type=int, default=2)
+    pl.add_argument("--dagger-iterations", type=int, default=2)
+    pl.add_argument("--eval-episodes", type=int, default=50)
+    pl.add_argument("--no-progress", action="store_true")
+    pl.set_defaults(func=_pipeline)

@@ -297,7 +297,7 @@ GOAL_TASKS: dict[str, GoalTask] = {
     "TrackLeg/TrackedEllipse-v0": GoalTask("tracked_ellipse", _build_x_goal, _x_distance,
                                            _sqrt_horizon(5.0, 7.0, 2.5), 61),
     "TrackLeg/TrackedDoublePendulum-v0": GoalTask("tracked_double_pendulum", _build_double_pendulum,
-                                                  _x_distance, _sqrt_horizon(3.0, 2.0, 2.0), 51),
+                                                  _x_distance, _sqrt_horizon(5.0, 2.0, 3.0), 51),
     "TrackLeg/TrackedBicycle-v0": GoalTask("tracked_bicycle", _build_tracked_bicycle, _x_distance,
                                            _sqrt_horizon(10.0, 10.0, 5.0), 61, 0.2, 2.0),
     "TrackLeg/WheeledBicycle-v0": GoalTask("wheeled_bicycle", _build_wheeled_bicycle, _x_distance,
