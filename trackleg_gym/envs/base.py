@@ -709,14 +709,9 @@ class Core:
                 goal[i] = o["goal"]
             elif tables[i] is not None:
                 goal[i] = tables[i].goal
-        forces = np.zeros((N, self.nc, 2))
-        states = []
-        zero_u = np.zeros(self.nu)
-        cf = self.sim.contact_forces
-        for i in range(N):  # the contact forces at rest input, for the first observation
-            s0 = SimState(0.0, Q[i].copy(), V[i].copy(), modes[i])
-            forces[i] = self.forces_row(cf(s0, zero_u))
-            states.append(s0)
+        # the contact forces at rest input, for the first observation
+        forces = self.sim.contact_forces_batch(Q, V, np.zeros((N, self.nu)), modes)
+        states = [SimState(0.0, Q[i].copy(), V[i].copy(), modes[i]) for i in range(N)] if sim_states else []
         state = EnvState(
             q=Q, v=V, modes=modes, t=np.zeros(N), steps=np.zeros(N, int), goal=goal,
             potential=np.zeros(N), hold=np.zeros(N, int), forces=forces, clipped=np.zeros(N, int),

@@ -285,18 +285,20 @@ class TrackLegVectorEnv(VectorEnv):
         core = self.core
         N = S.q.shape[0]
         feats = S.feat
-        mode = np.empty(N, dtype=object)
-        mode[:] = [core.mode_row(m)[1] for m in S.modes]
+        texts: dict[int, str] = {}  # by identity: most envs share a few Mode objects
+        mrow = core.mode_row
+        for m in S.modes:
+            if id(m) not in texts:
+                texts[id(m)] = mrow(m)[1]
+        mode = np.fromiter([texts[id(m)] for m in S.modes], object, N)
         failure = np.full(N, None, dtype=object)
-        events = np.empty(N, dtype=object)
         if res is not None:
             failure[:] = res.failure
-            for i in range(N):
-                events[i] = list(res.events[i]) if res.events and res.events[i] else []
+            evs = res.events
+            events = np.fromiter([list(evs[i]) if evs and evs[i] else [] for i in range(N)], object, N)
             success = res.success.copy()
         else:
-            for i in range(N):
-                events[i] = []
+            events = np.fromiter([[] for _ in range(N)], object, N)
             success = np.zeros(N, bool)
         d: dict[str, Any] = {
             "t": S.t.copy(), "mode": mode, "is_success": success, "failure": failure,

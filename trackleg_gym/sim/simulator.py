@@ -527,6 +527,48 @@ class Simulator:
         f = y[ms.sl_f]
         return {c: (float(f[2 * k]), float(f[2 * k + 1])) for k, c in enumerate(ms.active)}
 
+    def contact_forces_batch(self, Q, V, U, modes) -> np.ndarray:
+        """Contact forces of N states under inputs ``U`` (one compiled call
+        per mode), as an (N, n_contacts, 2) array of (tangential, normal)
+        forces (N) ordered as ``robot.contacts``; 0 for contacts not in
+        touch. Row i equals :meth:`contact_forces` of state i.
+
+        Args:
+            Q, V: (N, nq) coordinates and rates.
+            U: (N, nu) inputs.
+            modes: list of N modes (anything ``robot.mode`` accepts).
+        """
+        r = self.robot
+        n, nu = r.nq, r.nu
+        Q = np.asarray(Q, dtype=float)
+        N = Q.shape[0]
+        X = np.empty((N, 2 * n + nu + 1))
+        X[:, :n] = Q
+        X[:, n : 2 * n] = V
+        X[:, 2 * n : -1] = np.asarray(U, dtype=float).reshape(N, nu)
+        X[:, -1] = 0.0
+        F = np.zeros((N, self._nc, 2))
+        for m, ix in self._groups(modes, N).items():
+            ms = self._ms(m)
+            if not ms.active:
+                continue
+            Y = ms.fn.batch(X[ix]) if ix.size > 1 else ms.fn(X[ix[0]])[None]
+            F[ix[:, None], ms.contact_index] = Y[:, ms.sl_f].reshape(ix.size, len(ms.active), 2)
+        return F
+
+    def _groups(self, modes, N: int) -> dict[Mode, np.ndarray]:
+        """Row indices per (normalized) mode; ``modes`` as in :meth:`step_batch`."""
+        if modes is None or isinstance(modes, (Mode, str, dict)):
+            return {self.mode(modes): np.arange(N)}
+        if len(modes) != N:
+            raise ValueError(f"modes has {len(modes)} entries; expected {N}")
+        if N and isinstance(modes, (list, tuple)) and modes.count(modes[0]) == N:  # the common case: one mode for all (identity first)
+            return {self.mode(modes[0]): np.arange(N)}
+        gl: dict[Mode, list[int]] = {}
+        for i, m in enumerate(modes):
+            gl.setdefault(self.mode(m), []).append(i)
+        return {m: np.asarray(ix) for m, ix in gl.items()}
+
     # --------------------------------------------------------------- step
     def step(self, state: SimState, u) -> tuple[SimState, StepInfo]:
         """Advance ``state`` by ``dt`` under the input ``u`` (N, N m; shape
@@ -896,18 +938,14 @@ class Simulator:
         if not np.isfinite(X).all():
             bad = [nm for nm, A_ in (("Q", Q), ("V", V), ("U", U)) if not np.isfinite(A_).all()]
             raise ValueError(f"step_batch: {', '.join(bad)} not finite")
-        if modes is None or isinstance(modes, (Mode, str, dict)):
-            m = self.mode(modes)
-            mlist = [m] * N
-            groups = {m: np.arange(N)}
+        groups = self._groups(modes, N)
+        if len(groups) == 1:
+            mlist = [next(iter(groups))] * N
         else:
-            if len(modes) != N:
-                raise ValueError(f"modes has {len(modes)} entries; expected {N}")
-            mlist = [self.mode(m) for m in modes]
-            gl: dict[Mode, list[int]] = {}
-            for i, m in enumerate(mlist):
-                gl.setdefault(m, []).append(i)
-            groups = {m: np.asarray(ix) for m, ix in gl.items()}
+            mlist = [None] * N
+            for m, ix in groups.items():
+                for i in ix.tolist():
+                    mlist[i] = m
         nc = self._nc
         Q2 = np.empty((N, n))
         V2 = np.empty((N, n))
