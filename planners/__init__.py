@@ -1,0 +1,42 @@
+"""Direct-collocation trajectory optimization for wheel-leg and track-leg robots
+(paper Sec. II-F and III).
+
+::
+
+    from planners import tasks, solve
+    tasks.names()
+    result = solve(tasks.get("tracked_ellipse"), nodes=101)
+    result.success, result.objective, result.iterations, result.solve_time
+    result.t, result.q, result.v, result.u, result.lam, result.interpolate(1.3)
+
+The NLP consumes the same symbolic expressions as the simulator
+(``robot.dynamics(mode).expr``), see :mod:`planners.transcription`.
+"""
+
+from __future__ import annotations
+
+from . import tasks
+from .nlp import cache_info, clear_cache, initial_guess, solve
+from .result import PlanningError, Result, Sample, Violation
+from .tasks import Clearance, Constraint, NodeVars, Phase, Task
+from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS, Transcription
+
+__all__ = [
+    "tasks",
+    "solve",
+    "Task",
+    "Phase",
+    "Constraint",
+    "Clearance",
+    "NodeVars",
+    "Result",
+    "Violation",
+    "Sample",
+    "PlanningError",
+    "Transcription",
+    "TRANSCRIPTIONS",
+    "CONSTRAINT_LEVELS",
+    "initial_guess",
+    "clear_cache",
+    "cache_info",
+]

@@ -1,0 +1,468 @@
+"""Solve a task: build (or fetch) the NLP, guess, call IPOPT, package the result.
+
+The NLP of a task *structure* (robot, terrain, modes, node counts, which
+constraints, objective; not the goal values, which are bounds) is built once
+and cached in-process with its IPOPT instance, so re-solving with another
+goal reuses it (``Result.cache_hit``, ``setup_time`` ~ 0). IPOPT uses
+CasADi's exact Hessian of the SX graph.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .diagnostics import violations
+from .result import Result
+from .tasks import Task
+from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS, Transcription
+
+__all__ = ["solve", "initial_guess", "clear_cache", "cache_info", "SUCCESS_TOL"]
+
+SUCCESS_TOL = 1e-6  # a solution must satisfy every constraint and bound to this (unscaled)
+_OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+_MAX_CACHE = 32
+
+
+@dataclass
+class _Entry:
+    tr: Transcription
+    build_time: float
+    g_fun: ca.Function
+    solvers: dict = field(default_factory=dict)  # options key -> (nlpsol, creation time)
+
+
+_CACHE: "OrderedDict[tuple, _Entry]" = OrderedDict()
+
+
+def clear_cache() -> None:
+    """Forget every cached NLP."""
+    _CACHE.clear()
+
+
+def cache_info() -> dict[str, int]:
+    return {"entries": len(_CACHE), "solvers": sum(len(e.solvers) for e in _CACHE.values())}
+
+
+def _entry(task: Task, method: str, level: str) -> tuple[_Entry, bool]:
+    key = (task.structure_key(), method, level)
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key], True
+    t0 = time.perf_counter()
+    tr = Transcription(task, method, level)
+    g_fun = ca.Function("g", [tr.x, tr.p], [tr.g, tr.f_task])
+    e = _Entry(tr, time.perf_counter() - t0, g_fun)
+    _CACHE[key] = e
+    while len(_CACHE) > _MAX_CACHE:
+        _CACHE.popitem(last=False)
+    return e, False
+
+
+def _ipopt_options(tol: float, max_iter: int, verbose: bool, warm: bool, jit: bool,
+                   extra: dict | None) -> dict:
+    o: dict[str, Any] = {
+        "ipopt.tol": tol,
+        "ipopt.constr_viol_tol": tol,
+        "ipopt.max_iter": int(max_iter),
+        "ipopt.print_level": 5 if verbose else 0,
+        "ipopt.sb": "yes",
+        "print_time": bool(verbose),
+        "ipopt.linear_solver": "mumps",
+        "ipopt.mu_strategy": "adaptive",
+    }
+    if warm:
+        o.update({
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.warm_start_bound_push": 1e-9,
+            "ipopt.warm_start_slack_bound_push": 1e-9,
+            "ipopt.warm_start_mult_bound_push": 1e-9,
+            "ipopt.mu_init": 1e-6,
+        })
+    if jit:
+        o.update({"jit": True, "compiler": "shell",
+                  "jit_options": {"flags": ["-O1"], "verbose": False}})
+    for k, v in (extra or {}).items():
+        o[k if "." in k or k in ("jit", "compiler", "jit_options", "print_time") else f"ipopt.{k}"] = v
+    return o
+
+
+def _solver(e: _Entry, opts: dict) -> tuple[Any, float, bool]:
+    key = repr(sorted(opts.items()))
+    if key in e.solvers:
+        return e.solvers[key][0], 0.0, True
+    t0 = time.perf_counter()
+    nlp = {"x": e.tr.x, "p": e.tr.p, "f": e.tr.f, "g": e.tr.g}
+    s = ca.nlpsol("planner", "ipopt", nlp, opts)
+    dt = time.perf_counter() - t0
+    e.solvers[key] = (s, dt)
+    return s, dt, False
+
+
+# ------------------------------------------------------------------ the guess
+def _keyframe_table(task: Task) -> tuple[np.ndarray, list[tuple[float, dict]]]:
+    r = task.robot
+    qref, _ = r.default_state()
+    for c, val in task.initial.items():
+        qref[r.index(c)] = val
+    frames = [(float(t), dict(d)) for t, d in task.guess] or [(0.0, {})]
+    frames.sort(key=lambda f: f[0])
+    frames = [(0.0, {})] + frames if frames[0][0] > 0 else frames
+    frames[0] = (0.0, {**frames[0][1], **task.initial})
+    T = task.horizon
+    if frames[-1][0] < T:
+        frames.append((T, {}))
+    frames[-1] = (frames[-1][0], {**frames[-1][1], **task.final})
+    return qref, frames
+
+
+def _interp_frames(task: Task, qref: np.ndarray, frames, times: np.ndarray, knots=()) -> np.ndarray:
+    """Key-framed coordinates at ``times``: through the key frames and the
+    extra ``knots`` (phase switches at rest) with a smoothstep between
+    successive knots, so the guess is at rest at each of them."""
+    r = task.robot
+    out = np.repeat(qref[None], len(times), 0)
+    for c in r.coordinates:
+        pts = [(t, d[c]) for t, d in frames if c in d]
+        if not pts:
+            continue
+        if pts[0][0] > 0:
+            pts = [(0.0, qref[r.index(c)])] + pts
+        tt, vv = map(np.asarray, zip(*pts))
+        kt = np.unique(np.concatenate([tt, np.asarray(knots, float)]))
+        kv = np.interp(kt, tt, vv)
+        i = np.clip(np.searchsorted(kt, times, side="right") - 1, 0, max(len(kt) - 2, 0))
+        if len(kt) < 2:
+            out[:, r.index(c)] = kv[0]
+            continue
+        tau = np.clip((times - kt[i]) / (kt[i + 1] - kt[i]), 0.0, 1.0)
+        S = tau * tau * (3.0 - 2.0 * tau)
+        out[:, r.index(c)] = kv[i] + (kv[i + 1] - kv[i]) * S
+    return out
+
+
+def initial_guess(task: Task, tr: Transcription) -> np.ndarray:
+    """The default initial guess: key frames interpolated in time, each node
+    projected onto its phase's position constraints (``dyn.project``),
+    velocities and accelerations by finite differences (velocities projected
+    onto ``A v = 0``), and inputs and multipliers from the equations of
+    motion by least squares."""
+    r = task.robot
+    x = np.zeros(tr.nx)
+    qref, frames = _keyframe_table(task)
+    spec_coords = {c for _, d in frames[1:] for c in d} | {c for c, (lo, hi) in task.bounds.items() if lo == hi}
+    # phase durations of the guess
+    free_time = task.horizon - sum(p.duration for p in task.phases if p.duration is not None)
+    free = [p for p in task.phases if p.duration is None]
+    given = sum(p.guess_duration for p in free if p.guess_duration is not None)
+    rest_nodes = sum(p.nodes for p in free if p.guess_duration is None)
+    durs = []
+    for p in task.phases:
+        if p.duration is not None:
+            durs.append(p.duration)
+        elif p.guess_duration is not None:
+            durs.append(p.guess_duration * (free_time / given if rest_nodes == 0 and given > 0 else 1.0))
+        else:
+            durs.append(max(p.min_duration, (free_time - given) * p.nodes / rest_nodes))
+    if free:  # rescale the free ones to fill the horizon
+        fsum = sum(d for d, p in zip(durs, task.phases) if p.duration is None)
+        durs = [d if p.duration is not None else d * free_time / fsum for d, p in zip(durs, task.phases)]
+    knots = list(np.cumsum(durs)[:-1]) if task.switch == "rest" else []
+    t0 = 0.0
+    prev_q = None
+    for pv, ph, D in zip(tr.phases, task.phases, durs):
+        dyn = pv.dyn
+        N = pv.N
+        times = t0 + np.linspace(0.0, D, N)
+        Q = _interp_frames(task, qref, frames, times, knots)
+        weights = _guess_weights(task, spec_coords)
+        if prev_q is None:
+            q_start = dyn.init_contact_coordinates(Q[0])
+        else:
+            q_start = dyn.init_contact_coordinates(prev_q)
+        first_fixed = pv.k == 0 and tr.fully_fixed_start
+        if pv.k == 0:
+            for c, val in task.initial.items():
+                q_start[r.index(c)] = val
+        Q = _kinematic_path(dyn, Q, q_start, weights, first_fixed, spec_coords)
+        prev_q = Q[-1].copy()
+        V = np.gradient(Q, times, axis=0) if N > 1 and D > 0 else np.zeros_like(Q)
+        for j in range(N):
+            if dyn.nc:
+                A = dyn.A(Q[j])
+                V[j] = V[j] - np.linalg.lstsq(A, A @ V[j], rcond=None)[0]
+        if (pv.k == 0 and task.start_at_rest) or (pv.k > 0 and task.switch == "rest"):
+            V[0] = 0.0
+        if (pv.k == len(tr.phases) - 1 and task.end_at_rest) or (pv.k < len(tr.phases) - 1 and task.switch == "rest"):
+            V[-1] = 0.0
+        Acc = np.gradient(V, times, axis=0) if N > 1 and D > 0 else np.zeros_like(V)
+        U = np.zeros((N, r.nu))
+        L = np.zeros((N, dyn.nc))
+        for j in range(N):
+            M, h, B, A, _ = dyn.matrices(Q[j], V[j])
+            rhs = M @ Acc[j] + h
+            K = np.hstack([B, A.T]) if dyn.nc else B
+            sol = np.linalg.lstsq(K, rhs, rcond=None)[0]
+            U[j] = np.clip(sol[:r.nu], -r.effort_limits, r.effort_limits)
+            L[j] = sol[r.nu:]
+        for nm, arr in (("q", Q), ("v", V), ("a", Acc), ("u", U), ("lam", L)):
+            tr.set(x, nm, pv.k, arr.T)
+            if tr.hs:
+                tr.set(x, nm, pv.k, 0.5 * (arr[:-1] + arr[1:]).T, mid=True)
+        if pv.free:
+            tr.set(x, "duration", pv.k, D)
+        for (k, ci, feat, lo, hi, b, fpt, P) in tr.cone_specs:
+            if k != pv.k:
+                continue
+            ang = []
+            for j in range(N):
+                c = np.asarray(fpt(Q[j])).ravel()
+                a = math.atan2(c[1] - P[1], c[0] - P[0])
+                while a < lo - math.pi:
+                    a += 2 * math.pi
+                while a > hi + math.pi:
+                    a -= 2 * math.pi
+                ang.append(min(max(a, lo), hi))
+            x[b.start:b.start + b.size] = ang
+        t0 += D
+    return x
+
+
+def _guess_weights(task: Task, spec_coords) -> np.ndarray:
+    """Weights of the guess's least-squares fit to the key frames: key-framed
+    coordinates 1, coordinates with fixed bounds 1e3, other body coordinates
+    1e-2, wheel axles and contact coordinates 1e-4 (the wheels roll)."""
+    r = task.robot
+    w = np.full(r.nq, 1e-2)
+    wheel_links = {wh.link for wh in r.wheels}
+    axles = {j.name for j in r.spec.joints if j.child in wheel_links}
+    for i, c in enumerate(r.coordinates):
+        if c.startswith("phi_") or c.startswith("arc_") or c in axles:
+            w[i] = 1e-4
+        elif c in spec_coords:
+            w[i] = 1.0
+    for c, (lo, hi) in task.bounds.items():
+        if lo == hi:
+            w[r.index(c)] = 1e3
+    return w
+
+
+def _kinematic_path(dyn, targets: np.ndarray, q_start: np.ndarray, weights: np.ndarray, first_fixed: bool,
+                    spec_coords) -> np.ndarray:
+    """A path through the key frames that satisfies the mode's constraints.
+
+    Node by node, the weighted least-squares fit to the key-framed
+    coordinates (the others stay where they were) subject to the closed-form
+    position constraints ``phi(q) = 0`` and, for the rows that exist only in
+    velocity form (arc lengths, ellipse rolling, frozen free wheels), their
+    midpoint discretization ``A((q + q_prev)/2) (q - q_prev) = 0``: so the
+    guess rolls instead of sliding. Gauss-Newton on the small KKT system.
+    """
+    r = dyn.robot
+    N, nq = targets.shape
+    pos = set(dyn.position_rows)
+    vel_rows = [i for i in range(dyn.nc) if i not in pos]
+    spec = np.array([c in spec_coords for c in r.coordinates])
+    W2 = np.diag(weights**2)
+    Q = np.empty_like(targets)
+    q_prev = None
+    for j in range(N):
+        if j == 0:
+            q = q_start.copy()
+            tgt = q_start.copy()
+            if first_fixed:
+                Q[0] = q
+                q_prev = q
+                continue
+        else:
+            tgt = np.where(spec, targets[j], q_prev)
+            q = q_prev + np.where(spec, targets[j] - targets[j - 1], 0.0)
+        for _ in range(12):
+            ph, J = dyn._f_phi(q)
+            ph = np.asarray(ph).ravel()
+            J = np.asarray(J).reshape(ph.size, nq)
+            if j > 0 and vel_rows:
+                Av = dyn.A(0.5 * (q + q_prev))[vel_rows]
+                C = np.concatenate([ph, Av @ (q - q_prev)])
+                Jc = np.vstack([J, Av])
+            else:
+                C, Jc = ph, J
+            if C.size == 0:
+                break
+            m = C.size
+            K = np.zeros((nq + m, nq + m))
+            K[:nq, :nq] = W2 + 1e-12 * np.eye(nq)
+            K[:nq, nq:] = Jc.T
+            K[nq:, :nq] = Jc
+            rhs = np.concatenate([-W2 @ (q - tgt), -C])
+            dq = np.linalg.lstsq(K, rhs, rcond=None)[0][:nq]
+            q = q + dq
+            if np.max(np.abs(C)) < 1e-11 and np.max(np.abs(dq)) < 1e-10:
+                break
+        Q[j] = q
+        q_prev = q
+    return Q
+
+
+def _from_result(task: Task, tr: Transcription, res: Result) -> np.ndarray:
+    """Primal guess by interpolating an earlier result of the same mode sequence."""
+    if tuple(res.modes) != tuple(p.mode for p in task.phases):
+        raise ValueError(f"warm start: result modes {list(res.modes)} differ from the task's "
+                         f"{[p.mode for p in task.phases]}")
+    x = initial_guess(task, tr)
+    for pv in tr.phases:
+        t0, t1 = res.phase_times[pv.k]
+        times = np.linspace(t0, t1, pv.N)
+        eps = 1e-12 * max(1.0, t1)
+        times[-1] = t1 - eps if pv.k < len(tr.phases) - 1 else t1
+        s = res.interpolate(times)
+        lam = res.lam_phases[pv.k]
+        tl = np.linspace(0, 1, lam.shape[0])
+        L = np.array([np.interp(np.linspace(0, 1, pv.N), tl, lam[:, i]) for i in range(lam.shape[1])]) if lam.size else np.zeros((0, pv.N))
+        for nm, arr in (("q", s.q.T), ("v", s.v.T), ("a", s.a.T), ("u", s.u.T), ("lam", L)):
+            tr.set(x, nm, pv.k, arr)
+            if tr.hs:
+                tr.set(x, nm, pv.k, 0.5 * (arr[:, :-1] + arr[:, 1:]), mid=True)
+        if pv.free:
+            tr.set(x, "duration", pv.k, t1 - t0)
+    return x
+
+
+# ---------------------------------------------------------------------- solve
+def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid",
+          warm_start: Result | None = None, *, constraint_level: str = "first", tol: float = 1e-8,
+          max_iter: int = 3000, verbose: bool = False, jit: bool = False,
+          ipopt_options: dict | None = None, top_violations: int = 10,
+          regularization: float = 1e-6, rate_regularization: float = 1e-4) -> Result:
+    """Plan a trajectory for ``task`` by direct collocation and IPOPT.
+
+    Args:
+        task: a :class:`~planners.tasks.Task` (``planners.tasks.get(name)``).
+        nodes: total node count (split over the phases in proportion to their
+            counts); None = the task's.
+        transcription: ``"trapezoid"`` (the paper's) or ``"hermite-simpson"``.
+        warm_start: an earlier :class:`Result`: of the same NLP structure, its
+            primal and dual values and IPOPT's warm-start point are used; of
+            the same mode sequence, its trajectories are interpolated.
+        constraint_level: ``"first"`` (phi and A v at each phase's first node,
+            the paper) or ``"all"`` (at every node, stabilized).
+        tol: IPOPT tolerance (the paper: 1e-8).
+        max_iter: IPOPT iteration limit.
+        verbose: print IPOPT's log.
+        jit: compile the NLP's functions with the C compiler (setup time up,
+            evaluation time down).
+        ipopt_options: extra IPOPT options (``{"mu_strategy": "monotone"}``).
+        top_violations: how many violated constraints to name.
+        regularization: weight eps of ``eps * integral of sum_i (u_i /
+            limit_i)^2 dt`` added to the objective IPOPT sees (it removes flat
+            directions: internal forces of closed chains, motions a velocity
+            objective does not see); ``Result.objective`` is the task's
+            objective alone. 0 = the paper's objective exactly.
+
+    Returns:
+        A frozen :class:`Result`; ``success`` False when IPOPT fails or any
+        constraint is violated by more than ``SUCCESS_TOL`` (then
+        ``violations`` names them).
+
+    Raises:
+        ValueError: bad arguments (unknown transcription, too few nodes, ...).
+        TypeError: ``task`` is not a Task.
+    """
+    if not isinstance(task, Task):
+        raise TypeError(f"solve: task must be a planners.Task (see planners.tasks.get), not {type(task).__name__}")
+    if transcription not in TRANSCRIPTIONS:
+        raise ValueError(f"transcription {transcription!r} is not one of {TRANSCRIPTIONS}")
+    if constraint_level not in CONSTRAINT_LEVELS:
+        raise ValueError(f"constraint_level {constraint_level!r} is not one of {CONSTRAINT_LEVELS}")
+    if not (tol > 0):
+        raise ValueError(f"tol={tol!r} must be > 0")
+    if warm_start is not None and not isinstance(warm_start, Result):
+        raise TypeError(f"warm_start must be a planners Result, not {type(warm_start).__name__}")
+    task = task.with_nodes(nodes)
+    e, hit = _entry(task, transcription, constraint_level)
+    tr = e.tr
+    lbx, ubx, lbg, ubg = tr.bounds(task)
+    if not (regularization >= 0 and math.isfinite(regularization)):
+        raise ValueError(f"regularization={regularization!r} must be finite and >= 0")
+    if not (rate_regularization >= 0 and math.isfinite(rate_regularization)):
+        raise ValueError(f"rate_regularization={rate_regularization!r} must be finite and >= 0")
+    p = tr.parameters(task, regularization, rate_regularization)
+    if tr.fully_fixed_start:
+        _check_initial(task)
+
+    warm_dual = warm_start is not None and warm_start._raw.get("key") == (task.structure_key(), transcription,
+                                                                            constraint_level)
+    opts = _ipopt_options(tol, max_iter, verbose, warm_dual, jit, ipopt_options)
+    solver, t_solver, shit = _solver(e, opts)
+    setup = (0.0 if hit else e.build_time) + t_solver
+
+    args: dict[str, Any] = dict(lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=p)
+    if warm_dual:
+        args.update(x0=warm_start._raw["x"], lam_x0=warm_start._raw["lam_x"], lam_g0=warm_start._raw["lam_g"])
+    elif warm_start is not None:
+        args["x0"] = _from_result(task, tr, warm_start)
+    else:
+        args["x0"] = initial_guess(task, tr)
+    args["x0"] = np.clip(args["x0"], lbx, ubx)
+    t_solve = time.perf_counter()
+    sol = solver(**args)
+    t_solve = time.perf_counter() - t_solve
+    st = solver.stats()
+    x = np.asarray(sol["x"]).ravel()
+    g, f = e.g_fun(x, p)
+    g = np.asarray(g).ravel()
+    viol, worst = violations(tr, x, g, lbx, ubx, lbg, ubg, top=top_violations)
+    status = str(st.get("return_status", "unknown"))
+    success = bool(st.get("success", False)) and status in _OK and worst <= SUCCESS_TOL and np.all(np.isfinite(x))
+    return _package(task, tr, x, sol, st, status, success, float(f), viol, worst, setup, hit and shit,
+                    transcription, constraint_level, t_solve)
+
+
+def _check_initial(task: Task) -> None:
+    r = task.robot
+    q0 = np.array([task.initial[c] for c in r.coordinates], float)
+    dyn = r.dynamics(task.phases[0].mode, task.terrain)
+    ph = dyn.phi(q0)
+    if ph.size and np.max(np.abs(ph)) > 1e-8:
+        i = int(np.argmax(np.abs(ph)))
+        raise ValueError(f"task {task.name!r}: the initial state violates the position constraints of mode "
+                         f"{task.phases[0].mode} (row {i}: {ph[i]:.2e}); project it with dyn.project")
+
+
+def _package(task, tr, x, sol, st, status, success, f, viol, worst, setup, cache_hit, method, level,
+             t_solve) -> Result:
+    r = task.robot
+    ts, qs, vs, as_, us, lams, phs, mids, ptimes = [], [], [], [], [], [], [], [], []
+    t0 = 0.0
+    for pv in tr.phases:
+        D = float(tr.view(x, "duration", pv.k)[0, 0]) if pv.free else float(task.phases[pv.k].duration)
+        ts.append(t0 + np.linspace(0.0, D, pv.N))
+        ptimes.append((t0, t0 + D))
+        qs.append(tr.view(x, "q", pv.k).T)
+        vs.append(tr.view(x, "v", pv.k).T)
+        as_.append(tr.view(x, "a", pv.k).T)
+        us.append(tr.view(x, "u", pv.k).T)
+        lams.append(tr.view(x, "lam", pv.k).T.copy())
+        phs.append(np.full(pv.N, pv.k))
+        if tr.hs:
+            mids.append({nm: tr.view(x, nm, pv.k, mid=True).T.copy() for nm in ("q", "v", "a", "u", "lam")})
+        t0 += D
+    ncmax = max(l.shape[1] for l in lams)
+    lam = np.vstack([np.hstack([l, np.full((l.shape[0], ncmax - l.shape[1]), np.nan)]) for l in lams])
+    raw = dict(x=x, lam_x=np.asarray(sol["lam_x"]).ravel(), lam_g=np.asarray(sol["lam_g"]).ravel(),
+               key=(task.structure_key(), method, level))
+    return Result(
+        task=task.name, success=success, status=status, objective=f,
+        iterations=int(st.get("iter_count", -1)), solve_time=float(t_solve),
+        setup_time=float(setup), cache_hit=bool(cache_hit), transcription=method, constraint_level=level,
+        t=np.concatenate(ts), q=np.vstack(qs), v=np.vstack(vs), a=np.vstack(as_), u=np.vstack(us), lam=lam,
+        lam_phases=tuple(lams), phase=np.concatenate(phs), modes=tuple(p.mode for p in task.phases),
+        phase_times=tuple(ptimes), coordinates=tuple(r.coordinates), actuators=tuple(r.actuators),
+        violations=tuple(viol), max_violation=float(worst), mid=tuple(mids), robot=r, _raw=raw,
+    )

@@ -1,0 +1,723 @@
+"""Planning tasks: what to plan, separate from how it is transcribed and solved.
+
+A :class:`Task` is a robot, a terrain, a hand-scheduled sequence of contact
+modes (:class:`Phase`), a fixed total horizon, boundary conditions, path
+constraints, non-penetration (:class:`Clearance`) and an objective. The five
+tasks of the paper's Table I and a small ``wheel_ramp`` task are in the
+registry::
+
+    from planners import tasks
+    tasks.names()
+    task = tasks.get("tracked_ellipse", distance=5.0)   # task or robot overrides
+
+Users build their own tasks with the same classes. Expressions in constraints
+and objectives are callables ``f(node) -> casadi.SX`` of a :class:`NodeVars`
+(the SX decision variables of one collocation point). The helpers here
+(:class:`Coordinate`, :class:`LinkPosition`, ...) are frozen dataclasses, so a
+task rebuilt with other goal values has the same *structure* and reuses the
+compiled NLP; a plain function or lambda works too (cached by identity).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from trackleg_gym import robots as _robots
+from trackleg_gym.model.robot import Dynamics, Robot
+from trackleg_gym.terrain import Terrain
+
+__all__ = [
+    "Phase",
+    "Task",
+    "Constraint",
+    "Clearance",
+    "NodeVars",
+    "Coordinate",
+    "Speed",
+    "LinkPosition",
+    "LinkAngle",
+    "Difference",
+    "BaseSpeedSquared",
+    "names",
+    "get",
+    "table1",
+    "register",
+    "OBJECTIVES",
+]
+
+OBJECTIVES = ("zero", "effort", "base_velocity")
+_WHERE = ("start", "end", "all", "phase_start", "phase_end")
+
+
+# --------------------------------------------------------------------------- nodes
+@dataclass(frozen=True, eq=False)
+class NodeVars:
+    """The symbolic decision variables of one collocation point.
+
+    Attributes:
+        robot: the robot.
+        dyn: the :class:`~trackleg_gym.model.robot.Dynamics` of the point's phase.
+        phase: phase index (0-based).
+        q, v, a: coordinates, velocities, accelerations, SX (nq,).
+        u: actuator inputs, SX (nu,), N or N m.
+        lam: constraint multipliers of the phase's mode, SX (nc,).
+    """
+
+    robot: Robot
+    dyn: Dynamics
+    phase: int
+    q: ca.SX
+    v: ca.SX
+    a: ca.SX
+    u: ca.SX
+    lam: ca.SX
+
+    def coord(self, name: str) -> ca.SX:
+        """A coordinate by name."""
+        return self.q[self.robot.index(name)]
+
+    def _subs(self, expr: ca.SX) -> ca.SX:
+        q0, v0 = self.robot.symbols
+        return ca.substitute([expr], [q0, v0], [self.q, self.v])[0]
+
+    def point(self, link: str, point=(0.0, 0.0)) -> ca.SX:
+        """World position (2,) of a point fixed in a link frame."""
+        return self._subs(self.robot.point_expr(link, point))
+
+    def angle(self, link: str) -> ca.SX:
+        """Absolute angle of a link frame (rad)."""
+        return self._subs(self.robot.link_pose_expr(link)[1])
+
+    def point_velocity(self, link: str, point=(0.0, 0.0)) -> ca.SX:
+        """World velocity (2,) of a point fixed in a link frame."""
+        q0, v0 = self.robot.symbols
+        p = self.robot.point_expr(link, point)
+        return self._subs(ca.jtimes(p, q0, v0))
+
+
+@dataclass(frozen=True)
+class Coordinate:
+    """The coordinate ``name`` (m or rad)."""
+
+    name: str
+
+    def __call__(self, node: NodeVars) -> ca.SX:
+        return node.coord(self.name)
+
+
+@dataclass(frozen=True)
+class Speed:
+    """The velocity of coordinate ``name`` (m/s or rad/s)."""
+
+    name: str
+
+    def __call__(self, node: NodeVars) -> ca.SX:
+        return node.v[node.robot.index(self.name)]
+
+
+@dataclass(frozen=True)
+class LinkPosition:
+    """World x (``axis=0``) or y (``axis=1``) of a point fixed in a link (m)."""
+
+    link: str
+    axis: int = 0
+    point: tuple[float, float] = (0.0, 0.0)
+
+    def __call__(self, node: NodeVars) -> ca.SX:
+        return node.point(self.link, self.point)[self.axis]
+
+
+@dataclass(frozen=True)
+class LinkAngle:
+    """Absolute angle of a link frame (rad, CCW from +x)."""
+
+    link: str
+
+    def __call__(self, node: NodeVars) -> ca.SX:
+        return node.angle(self.link)
+
+
+@dataclass(frozen=True)
+class Difference:
+    """``first(node) - second(node)``."""
+
+    first: Callable
+    second: Callable
+
+    def __call__(self, node: NodeVars) -> ca.SX:
+        return self.first(node) - self.second(node)
+
+
+@dataclass(frozen=True)
+class BaseSpeedSquared:
+    """Squared translational speed of a link's origin, ``||v_base||^2`` (m^2/s^2)."""
+
+    link: str
+
+    def __call__(self, node: NodeVars) -> ca.SX:
+        w = node.point_velocity(self.link)
+        return ca.dot(w, w)
+
+
+# ------------------------------------------------------------------ specifications
+@dataclass(frozen=True)
+class Phase:
+    """One contact mode held over part of the horizon.
+
+    Attributes:
+        mode: the contact mode (``"rear@seg0,front@seg1"``, a dict, a Mode, or
+            None for the robot's default); normalized to its string by Task.
+        nodes: collocation nodes of the phase (>= 2). Phases do not share
+            nodes: the last node of a phase and the first of the next are at
+            the same instant.
+        duration: fixed duration (s), or None for a free duration (a decision
+            variable; the free durations fill the horizon).
+        min_duration: lower bound of a free duration (s).
+        guess_duration: duration of the initial guess for a free phase (s);
+            None = the free time split in proportion to the node counts.
+    """
+
+    mode: Any = None
+    nodes: int = 21
+    duration: float | None = None
+    min_duration: float = 0.05
+    guess_duration: float | None = None
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """``lower <= expr(node) <= upper`` at some nodes.
+
+    Attributes:
+        name: shown in diagnostics (e.g. "final net x").
+        expr: ``f(NodeVars) -> SX`` (scalar or vector).
+        lower, upper: bounds (broadcast to the size of expr); equal = equality.
+            They are bounds of the NLP, so changing them reuses the compiled NLP.
+        where: ``"start"`` (first node), ``"end"`` (last node), ``"all"``
+            (every mesh node of ``phases``), ``"phase_start"`` / ``"phase_end"``
+            (first / last node of each phase in ``phases``).
+        phases: phase indices for "all"/"phase_*" (None = every phase).
+    """
+
+    name: str
+    expr: Callable
+    lower: Any = 0.0
+    upper: Any = 0.0
+    where: str = "end"
+    phases: tuple[int, ...] | None = None
+
+    def __post_init__(self):
+        if self.where not in _WHERE:
+            raise ValueError(f"constraint {self.name!r}: where={self.where!r} is not one of {_WHERE}")
+        if not callable(self.expr):
+            raise TypeError(f"constraint {self.name!r}: expr {self.expr!r} is not callable")
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """Non-penetration of one body with terrain features, at every mesh node.
+
+    The gap functions are smooth where they are used (no min/max):
+
+    * a *segment* feature: the signed distance of the body to the segment's
+      supporting line, ``>= margin``. Use it where the line is a valid local
+      model of the ground (e.g. both lines of a concave valley).
+    * a *convex vertex* (a step edge): the body must lie outside the corner's
+      wedge; exactly, there is a unit normal ``n(psi)`` between the outward
+      normals of the two segments meeting there with ``n . (p - vertex) -
+      support >= margin`` for the body. ``psi`` is an auxiliary decision
+      variable per node, bounded to the cone: smooth, and exact for the
+      wedge (it covers the face and the top of a step and the rounded corner).
+
+    Attributes:
+        body: a wheel name (circle), an ellipse contact name, or a link with a
+            rod (its two end points, radius 0).
+        features: terrain feature names (segments or convex vertices).
+        margin: minimum gap (m).
+        phases: phase indices (None = every phase).
+    """
+
+    body: str
+    features: tuple[str, ...]
+    margin: float = 0.0
+    phases: tuple[int, ...] | None = None
+
+
+def _freeze(d: Mapping | None) -> tuple:
+    return tuple(sorted((str(k), float(v)) for k, v in (d or {}).items()))
+
+
+def _freeze_bounds(d: Mapping | None) -> tuple:
+    return tuple(sorted((str(k), (float(v[0]), float(v[1]))) for k, v in (d or {}).items()))
+
+
+def _struct_of(f: Any) -> Any:
+    """A hashable structural key of an expression callable (value for frozen
+    dataclasses, identity otherwise)."""
+    try:
+        hash(f)
+        return f
+    except TypeError:
+        return ("id", id(f))
+
+
+@dataclass(frozen=True, eq=False)
+class Task:
+    """A trajectory-optimization task (paper Sec. III).
+
+    Attributes:
+        name: task name.
+        robot: the :class:`~trackleg_gym.model.robot.Robot`.
+        phases: the contact-mode schedule (fixed by hand, as in the paper).
+        horizon: total duration T (s), fixed.
+        initial: coordinates fixed at t = 0 ({name: value}, m or rad).
+        final: coordinates fixed at t = T.
+        start_at_rest, end_at_rest: all velocities zero at t = 0 / t = T.
+        switch: ``"rest"`` (paper: all velocities zero at every mode switch)
+            or ``"continuous"`` (body velocities continuous).
+        bounds: {coordinate: (lower, upper)} at every node, on top of the
+            joint limits. Equal bounds *freeze* the coordinate (e.g. a level
+            base): its velocity and acceleration are zero at every node and
+            its integration rows are dropped.
+        constraints: boundary and path :class:`Constraint` s.
+        clearances: non-penetration :class:`Clearance` s.
+        objective: ``"zero"``, ``"effort"`` (integral of ||u||^2, the smooth
+            square of the paper's ||u||_2), ``"base_velocity"`` (integral of
+            ||v_base||^2) or a callable ``f(node) -> SX`` integrand.
+        mu: friction coefficient of the optional friction cone
+            (lam_n >= 0, |lam_t| <= mu lam_n); None = no cone (the paper).
+        terrain: the terrain (None = the robot's).
+        guess: key frames ``((t, {coordinate: value}), ...)`` of the default
+            initial guess (linear in t, projected onto each phase's
+            constraints); coordinates not given come from ``initial`` and the
+            robot's default state.
+        paper_time: the paper's Table I computation time (s), if any.
+        paper_nodes: the paper's node count, if any.
+        description: one line.
+        params: the goal values the task was built with (documentation).
+    """
+
+    name: str
+    robot: Robot
+    phases: tuple[Phase, ...]
+    horizon: float
+    initial: Mapping[str, float] = field(default_factory=dict)
+    final: Mapping[str, float] = field(default_factory=dict)
+    start_at_rest: bool = True
+    end_at_rest: bool = True
+    switch: str = "rest"
+    bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    constraints: tuple[Constraint, ...] = ()
+    clearances: tuple[Clearance, ...] = ()
+    objective: Any = "effort"
+    mu: float | None = None
+    terrain: Terrain | None = None
+    guess: tuple = ()
+    paper_time: float | None = None
+    paper_nodes: int | None = None
+    description: str = ""
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not isinstance(self.robot, Robot):
+            raise TypeError(f"task {self.name!r}: robot must be a trackleg_gym Robot, not {type(self.robot)}")
+        terrain = self.terrain or self.robot.terrain
+        object.__setattr__(self, "terrain", terrain)
+        phases = tuple(self.phases)
+        if not phases:
+            raise ValueError(f"task {self.name!r}: needs at least one Phase")
+        norm = []
+        for k, ph in enumerate(phases):
+            if not isinstance(ph, Phase):
+                raise TypeError(f"task {self.name!r}: phase {k} is {ph!r}, not a Phase")
+            if int(ph.nodes) < 2:
+                raise ValueError(f"task {self.name!r}: phase {k} has nodes={ph.nodes!r}; need >= 2")
+            if ph.duration is not None and not (ph.duration > 0):
+                raise ValueError(f"task {self.name!r}: phase {k} duration {ph.duration!r} must be > 0 s")
+            mode = str(self.robot.mode(ph.mode, terrain))
+            norm.append(Phase(mode, int(ph.nodes), ph.duration, ph.min_duration, ph.guess_duration))
+        object.__setattr__(self, "phases", tuple(norm))
+        if not (math.isfinite(self.horizon) and self.horizon > 0):
+            raise ValueError(f"task {self.name!r}: horizon {self.horizon!r} must be a finite T > 0 s")
+        fixed = sum(p.duration for p in norm if p.duration is not None)
+        nfree = sum(p.duration is None for p in norm)
+        if nfree == 0 and abs(fixed - self.horizon) > 1e-9 * self.horizon:
+            raise ValueError(
+                f"task {self.name!r}: fixed phase durations sum to {fixed} s, not the horizon {self.horizon} s"
+            )
+        if nfree and fixed + sum(p.min_duration for p in norm if p.duration is None) >= self.horizon:
+            raise ValueError(f"task {self.name!r}: no time left for the free phases within {self.horizon} s")
+        if nfree == 1:  # a lone free phase fills what the fixed ones leave
+            norm = [Phase(p.mode, p.nodes, self.horizon - fixed, p.min_duration, p.guess_duration)
+                    if p.duration is None else p for p in norm]
+            object.__setattr__(self, "phases", tuple(norm))
+        if self.switch not in ("rest", "continuous"):
+            raise ValueError(f"task {self.name!r}: switch={self.switch!r}; accepted: 'rest', 'continuous'")
+        if isinstance(self.objective, str) and self.objective not in OBJECTIVES:
+            raise ValueError(
+                f"task {self.name!r}: objective {self.objective!r} is not one of {OBJECTIVES} or a callable"
+            )
+        if not isinstance(self.objective, str) and not callable(self.objective):
+            raise TypeError(f"task {self.name!r}: objective {self.objective!r} is neither a name nor callable")
+        if self.mu is not None and not (self.mu > 0):
+            raise ValueError(f"task {self.name!r}: friction coefficient mu={self.mu!r} must be > 0 or None")
+        for d in (self.initial, self.final, self.bounds):
+            for c in d:
+                self.robot.index(c)  # raises ValueError naming the coordinate
+        for c in self.constraints:
+            if not isinstance(c, Constraint):
+                raise TypeError(f"task {self.name!r}: {c!r} is not a Constraint")
+            for k in c.phases or ():
+                if not 0 <= k < len(norm):
+                    raise ValueError(f"constraint {c.name!r}: phase {k} not in 0..{len(norm) - 1}")
+        feats = terrain.features
+        for cl in self.clearances:
+            for f in cl.features:
+                if f not in feats:
+                    raise ValueError(f"clearance of {cl.body!r}: unknown feature {f!r}; features {sorted(feats)}")
+                if feats[f].kind == "vertex" and not feats[f].convex:
+                    raise ValueError(
+                        f"clearance of {cl.body!r}: vertex {f!r} is concave; use its two segments' lines"
+                    )
+            _body_kind(self.robot, cl.body)
+        object.__setattr__(self, "initial", dict(self.initial))
+        object.__setattr__(self, "final", dict(self.final))
+        object.__setattr__(self, "bounds", dict(self.bounds))
+        object.__setattr__(self, "constraints", tuple(self.constraints))
+        object.__setattr__(self, "clearances", tuple(self.clearances))
+
+    # ------------------------------------------------------------------ queries
+    @property
+    def nodes(self) -> int:
+        """Total node count (sum over phases)."""
+        return sum(p.nodes for p in self.phases)
+
+    def modes(self) -> list[str]:
+        return [p.mode for p in self.phases]
+
+    def with_nodes(self, nodes: int | None) -> "Task":
+        """The same task with ``nodes`` in all, split over the phases in
+        proportion to their node counts (at least 2 each)."""
+        if nodes is None or int(nodes) == self.nodes:
+            return self
+        nodes = int(nodes)
+        K = len(self.phases)
+        if nodes < 2 * K:
+            raise ValueError(f"nodes={nodes} is too few for {K} phase(s): need >= {2 * K}")
+        w = np.array([p.nodes for p in self.phases], float)
+        raw = w / w.sum() * nodes
+        n = np.maximum(2, np.floor(raw).astype(int))
+        while n.sum() < nodes:
+            n[np.argmax(raw - n)] += 1
+        while n.sum() > nodes:
+            i = np.argmax(np.where(n > 2, n - raw, -np.inf))
+            n[i] -= 1
+        phases = tuple(Phase(p.mode, int(k), p.duration, p.min_duration, p.guess_duration)
+                       for p, k in zip(self.phases, n))
+        import dataclasses
+
+        return dataclasses.replace(self, phases=phases)
+
+    def structure_key(self) -> tuple:
+        """Everything that shapes the NLP (not the bound values)."""
+        return (
+            self.robot.spec,
+            self.terrain,
+            tuple((p.mode, p.nodes, p.duration is None) for p in self.phases),
+            tuple(sorted(self.initial)),
+            tuple(sorted(self.final)),
+            self.start_at_rest,
+            self.end_at_rest,
+            self.switch,
+            tuple(sorted((c, lo == hi) for c, (lo, hi) in self.bounds.items())),
+            tuple((c.name, _struct_of(c.expr), c.where, c.phases, np.size(c.lower), np.size(c.upper))
+                  for c in self.constraints),
+            tuple(self.clearances),
+            _struct_of(self.objective),
+            self.mu is not None,
+        )
+
+    def __repr__(self) -> str:
+        return (f"Task({self.name!r}, robot={self.robot.name!r}, phases={self.modes()}, "
+                f"nodes={[p.nodes for p in self.phases]}, T={self.horizon})")
+
+
+def _body_kind(robot: Robot, body: str) -> str:
+    if body in [w.name for w in robot.wheels]:
+        return "wheel"
+    if body in [e.name for e in robot.ellipses]:
+        return "ellipse"
+    if body in [r.link for r in robot.spec.rods]:
+        return "rod"
+    raise ValueError(
+        f"clearance body {body!r} is not a wheel {[w.name for w in robot.wheels]}, an ellipse "
+        f"{[e.name for e in robot.ellipses]} or a rod link {[r.link for r in robot.spec.rods]}"
+    )
+
+
+# -------------------------------------------------------------------- the registry
+_REGISTRY: dict[str, tuple[Callable[..., Task], tuple[str, ...]]] = {}
+
+
+def register(name: str, builder: Callable[..., Task], task_parameters: Sequence[str]) -> None:
+    """Add a task builder. ``builder(robot_overrides: dict, **task_parameters) -> Task``."""
+    _REGISTRY[name] = (builder, tuple(task_parameters))
+
+
+def names() -> list[str]:
+    """Registered task names."""
+    return list(_REGISTRY)
+
+
+def table1() -> list[str]:
+    """The paper's Table I tasks, in its order."""
+    return ["tracked_ellipse", "tracked_double_pendulum", "tracked_bicycle", "wheeled_bicycle",
+            "articulated_ugv"]
+
+
+def get(name: str, **overrides) -> Task:
+    """Build a registered task.
+
+    Keyword arguments are task parameters (goal distance, horizon, ...; see
+    ``parameters(name)``) or robot parameters (``robots.parameter_names``),
+    e.g. ``get("wheel_ramp", torque_limit=0.5)``.
+
+    Raises:
+        ValueError: unknown task or parameter.
+    """
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown task {name!r}; registered: {names()}")
+    builder, tparams = _REGISTRY[name]
+    robot_name = _ROBOT_OF.get(name, name)
+    rparams = _robots.parameter_names(robot_name)
+    bad = [k for k in overrides if k not in tparams and k not in rparams]
+    if bad:
+        raise ValueError(
+            f"task {name!r}: unknown parameter(s) {bad}; task parameters {list(tparams)}, "
+            f"robot parameters {rparams}"
+        )
+    tkw = {k: v for k, v in overrides.items() if k in tparams}
+    rkw = {k: v for k, v in overrides.items() if k not in tparams}
+    return builder(rkw, **tkw)
+
+
+def parameters(name: str) -> list[str]:
+    """Task parameters of a registered task."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown task {name!r}; registered: {names()}")
+    return list(_REGISTRY[name][1])
+
+
+_ROBOT_OF: dict[str, str] = {}
+
+
+def _rest_q(robot: Robot) -> dict[str, float]:
+    q, _ = robot.default_state()
+    return {c: float(x) for c, x in zip(robot.coordinates, q)}
+
+
+# ------------------------------------------------------------------------ the tasks
+def _wheel_ramp(rkw, distance=3.0, horizon=3.0, nodes=51, mu=None):
+    """Roll ``distance`` m up the ramp in ``horizon`` s, rest to rest, effort."""
+    robot = _robots.load("wheel_ramp", **rkw)
+    q0 = _rest_q(robot)
+    arc1 = q0["arc_wheel"] + distance
+    return Task(
+        name="wheel_ramp",
+        robot=robot,
+        phases=(Phase(None, nodes),),
+        horizon=horizon,
+        initial=q0,
+        final={"arc_wheel": arc1},
+        objective="effort",
+        mu=mu,
+        guess=((0.0, {"arc_wheel": q0["arc_wheel"]}), (horizon, {"arc_wheel": arc1})),
+        description=f"roll {distance} m up the ramp in {horizon} s, rest to rest, integral of ||u||^2",
+        params=dict(distance=distance, horizon=horizon),
+    )
+
+
+def _tracked_ellipse(rkw, distance=7.0, horizon=5.0, nodes=101, mu=None):
+    """Net CoM x 0 -> distance in horizon s by track drive alone (Fig. 7)."""
+    robot = _robots.load("tracked_ellipse", **rkw)
+    q0 = _rest_q(robot)
+    return Task(
+        name="tracked_ellipse",
+        robot=robot,
+        phases=(Phase(None, nodes),),
+        horizon=horizon,
+        initial=q0,
+        constraints=(Constraint("final net x", LinkPosition("ellipse", 0), distance, distance, "end"),),
+        objective="effort",
+        mu=mu,
+        guess=((0.0, {}), (horizon, {"beta": 0.0, "s": -distance})),
+        paper_time=0.9,
+        paper_nodes=101,
+        description=f"net centre x 0 -> {distance} m in {horizon} s on flat ground, track drive, integral of ||u||^2",
+        params=dict(distance=distance, horizon=horizon),
+    )
+
+
+def _tracked_double_pendulum(rkw, distance=2.0, horizon=3.0, nodes=51, mu=None):
+    """Balance two passive rods upright while driving distance m (Fig. 8)."""
+    robot = _robots.load("tracked_double_pendulum", **rkw)
+    q0 = _rest_q(robot)
+    up = math.pi / 2
+    return Task(
+        name="tracked_double_pendulum",
+        robot=robot,
+        phases=(Phase(None, nodes),),
+        horizon=horizon,
+        initial=q0,  # rods upright: absolute angle theta + pivot1 + pi/2 = pi/2
+        constraints=(
+            Constraint("final net x", LinkPosition("ellipse", 0), distance, distance, "end"),
+            Constraint("final rod1 upright", LinkAngle("rod1"), up, up, "end"),
+            Constraint("final rod2 upright", LinkAngle("rod2"), up, up, "end"),
+        ),
+        clearances=(Clearance("rod1", ("seg0",)), Clearance("rod2", ("seg0",))),
+        objective="zero",
+        mu=mu,
+        guess=((0.0, {}), (horizon, {"s": -distance})),
+        paper_time=0.4,
+        paper_nodes=51,
+        description=f"both rods upright at start and end, x 0 -> {distance} m in {horizon} s, feasibility",
+        params=dict(distance=distance, horizon=horizon),
+    )
+
+
+def _tracked_bicycle(rkw, distance=10.0, lift=0.6, horizon=10.0, nodes=101, mu=None):
+    """Drive the base distance m and lift it by lift m, level (Fig. 9)."""
+    robot = _robots.load("tracked_bicycle", **rkw)
+    q0 = _rest_q(robot)
+    x1, y1 = q0["x"] + distance, q0["y"] + lift
+    return Task(
+        name="tracked_bicycle",
+        robot=robot,
+        phases=(Phase(None, nodes),),
+        horizon=horizon,
+        initial=q0,
+        final={"x": x1, "y": y1},
+        bounds={"theta": (0.0, 0.0)},  # base horizontal at every instant
+        clearances=(
+            Clearance("base", ("seg0",)),
+            Clearance("rear_leg", ("seg0",)),
+            Clearance("front_leg", ("seg0",)),
+        ),
+        objective="base_velocity",
+        mu=mu,
+        guess=((0.0, {}), (horizon, {"x": x1, "s_rear": -distance, "s_front": -distance})),
+        paper_time=38.5,
+        paper_nodes=101,
+        description=f"base x +{distance} m and height +{lift} m in {horizon} s, base level, integral of ||v_base||^2",
+        params=dict(distance=distance, lift=lift, horizon=horizon),
+    )
+
+
+def _wheeled_bicycle(rkw, distance=10.0, horizon=10.0, nodes=(35, 16, 50), mu=None):
+    """Climb onto the 15 deg ramp through three contact modes (Fig. 10)."""
+    robot = _robots.load("wheeled_bicycle", **rkw)
+    q0 = _rest_q(robot)
+    x1 = q0["x"] + distance
+    p = robot.parameters
+    half = p["base_length"] / 2
+    xr = p["ramp_x"]
+    # guess: constant speed; the front wheel reaches the ramp foot at base x =
+    # ramp_x - half, the rear one at ramp_x + half
+    v = distance / horizon
+    t1, t2 = (xr - half - q0["x"]) / v, (xr + half - q0["x"]) / v
+    n = tuple(nodes) if not isinstance(nodes, int) else _split(nodes, (35, 16, 50))
+    both_lines = ("seg0", "seg1")
+    return Task(
+        name="wheeled_bicycle",
+        robot=robot,
+        phases=(
+            Phase("rear@seg0,front@seg0", n[0], None, 0.2, t1),
+            Phase("rear@seg0,front@seg1", n[1], None, 0.2, t2 - t1),
+            Phase("rear@seg1,front@seg1", n[2], None, 0.2, horizon - t2),
+        ),
+        horizon=horizon,
+        initial=q0,
+        final={"x": x1},
+        clearances=(
+            Clearance("front", ("seg1",), phases=(0,)),
+            Clearance("rear", ("seg1",), phases=(0, 1)),
+            Clearance("base", both_lines),
+            Clearance("rear_leg", both_lines),
+            Clearance("front_leg", both_lines),
+        ),
+        objective="effort",
+        mu=mu,
+        guess=((0.0, {}), (horizon, {"x": x1})),
+        paper_time=3.8,
+        paper_nodes=101,
+        description=(f"flat then a {p['ramp_angle_deg']} deg ramp at x = {xr} m; base x +{distance} m in "
+                     f"{horizon} s through three contact modes, rest at each switch, integral of ||u||^2"),
+        params=dict(distance=distance, horizon=horizon),
+    )
+
+
+def _articulated_ugv(rkw, ahead=0.3, horizon=4.0, nodes=(26, 25), mu=None):
+    """Put FW1 on the step, then bring FW2 ahead of it (Fig. 11)."""
+    robot = _robots.load("articulated_ugv", **rkw)
+    q0 = _rest_q(robot)
+    n = tuple(nodes) if not isinstance(nodes, int) else _split(nodes, (26, 25))
+    edge = "v2"  # the step's convex edge; its wedge covers the face and the top
+    body = ("base", "thigh", "shank")
+    clear = [Clearance(w, ("seg0", edge)) for w in ("BW1",)]
+    clear += [Clearance("FW2", (edge,), phases=(0,)), Clearance("FW1", ("seg0", edge), phases=(0,))]
+    clear += [Clearance("FW2", ("seg0", edge), phases=(1,)), Clearance("FW1", (edge,), phases=(1,))]
+    clear += [Clearance(b, ("seg0", edge)) for b in body]
+    p = robot.parameters
+    sx = p["step_x"]
+    return Task(
+        name="articulated_ugv",
+        robot=robot,
+        phases=(
+            Phase("BW1@seg0,FW2@seg0", n[0], None, 0.2, horizon / 2),
+            Phase("BW1@seg0,FW1@seg2", n[1], None, 0.2, horizon / 2),
+        ),
+        horizon=horizon,
+        initial=q0,
+        constraints=(
+            Constraint("FW2 ahead of FW1", Difference(LinkPosition("FW2_wheel", 0), LinkPosition("FW1_wheel", 0)),
+                       ahead, np.inf, "end"),
+        ),
+        clearances=tuple(clear),
+        objective="zero",
+        mu=mu,
+        guess=(
+            (0.0, {}),
+            (horizon / 2, {"x": q0["x"] + 0.9, "hip": 0.6, "knee": -2.2, "theta": 0.25}),
+            (horizon, {"x": q0["x"] + 1.0, "hip": 0.3, "knee": 0.4, "theta": 0.2}),
+        ),
+        paper_time=35.1,
+        paper_nodes=51,
+        description=(f"step {p['step_height']} m at x = {sx} m: mode 1 puts FW1 on the step, mode 2 brings "
+                     f"FW2 >= {ahead} m ahead of FW1, at rest; feasibility"),
+        params=dict(ahead=ahead, horizon=horizon),
+    )
+
+
+def _split(total: int, weights: Sequence[int]) -> tuple[int, ...]:
+    w = np.asarray(weights, float)
+    n = np.maximum(2, np.round(w / w.sum() * total).astype(int))
+    n[-1] += total - n.sum()
+    if n[-1] < 2:
+        raise ValueError(f"nodes={total} is too few for {len(weights)} phases")
+    return tuple(int(k) for k in n)
+
+
+for _name, _builder, _params in (
+    ("wheel_ramp", _wheel_ramp, ("distance", "horizon", "nodes", "mu")),
+    ("tracked_ellipse", _tracked_ellipse, ("distance", "horizon", "nodes", "mu")),
+    ("tracked_double_pendulum", _tracked_double_pendulum, ("distance", "horizon", "nodes", "mu")),
+    ("tracked_bicycle", _tracked_bicycle, ("distance", "lift", "horizon", "nodes", "mu")),
+    ("wheeled_bicycle", _wheeled_bicycle, ("distance", "horizon", "nodes", "mu")),
+    ("articulated_ugv", _articulated_ugv, ("ahead", "horizon", "nodes", "mu")),
+):
+    register(_name, _builder, _params)

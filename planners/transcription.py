@@ -1,0 +1,673 @@
+"""Direct-collocation transcription of a :class:`~planners.tasks.Task` (paper Sec. II-F, eq. 19).
+
+Decision variables at every node of every phase: the coordinates ``q``, the
+velocities ``v``, the accelerations ``a`` (the slack variable of eq. 19),
+the multipliers ``lam`` of the phase's contact mode and the inputs ``u``.
+At every collocation point (the nodes, and the interval midpoints for
+Hermite-Simpson)::
+
+    M(q) a + h(q, v) = B u + A(q)^T lam          (eq. 1-3)
+    A(q) a + Adot(q, v) v = 0                     (eq. 2, acceleration level)
+
+integrated by the trapezoidal rule (the paper's) or by separated
+Hermite-Simpson::
+
+    trapezoid:  q1 - q0 = h/2 (v0 + v1),   v1 - v0 = h/2 (a0 + a1)
+    H-S:        qm = (q0 + q1)/2 + h/8 (v0 - v1),  q1 - q0 = h/6 (v0 + 4 vm + v1)
+                vm = (v0 + v1)/2 + h/8 (a0 - a1),  v1 - v0 = h/6 (a0 + 4 am + a1)
+
+The constraints on the manifold itself are held in one of two ways
+(``constraint_level``):
+
+* ``"first"`` (the paper's formulation): the closed-form position
+  constraints ``phi(q) = 0`` and the velocity constraints ``A v = 0`` (all
+  rows, including the velocity-form arc-length and ellipse-rolling rows) at
+  the first node of each phase; inside a phase only the acceleration level
+  holds, so the plan drifts off the manifold by the collocation error.
+* ``"all"`` (stabilized, after Posa, Kuindersma & Tedrake 2016): ``phi = 0``
+  and ``A v = 0`` at every node, made compatible with the acceleration level
+  by small correction variables in the integration,
+  ``q1 - q0 = ... + phi_q(q1)^T gamma`` and ``v1 - v0 = ... + A(q1)^T delta``
+  (one gamma per position row and one delta per velocity row and interval);
+  gamma and delta vanish at the collocation error's order.
+
+Phases: body coordinates continuous at each boundary; a wheel's contact
+coordinates ``phi_W, arc_W`` continuous only when the wheel keeps its
+contact feature (a wheel that makes a new contact meets the new feature at
+the phase's first node, where the new mode's closed-form constraints hold);
+all velocities zero at a switch (``switch="rest"``, the paper) or body
+velocities continuous.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from trackleg_gym.model.robot import Dynamics, Robot
+
+from .tasks import NodeVars, Task, _body_kind
+
+__all__ = ["Transcription", "TRANSCRIPTIONS", "CONSTRAINT_LEVELS", "Block"]
+
+TRANSCRIPTIONS = ("trapezoid", "hermite-simpson")
+CONSTRAINT_LEVELS = ("first", "all")
+
+
+@dataclass
+class Block:
+    """A block of NLP rows (constraints) or entries (variables).
+
+    Attributes:
+        name: what it is ("dynamics", "trapezoid q", ...).
+        phase: phase index, or -1 for task-level rows.
+        start: offset in g (or x).
+        rows: labels of the block's rows (one per row of the matrix).
+        nodes: node index of each column (phase-local; midpoints as k + 0.5).
+    """
+
+    name: str
+    phase: int
+    start: int
+    rows: list[str]
+    nodes: list[float]
+
+    @property
+    def size(self) -> int:
+        return len(self.rows) * len(self.nodes)
+
+    def label(self, i: int) -> tuple[str, int, float]:
+        """(label, phase, node) of entry ``i`` of the block (column-major)."""
+        m = len(self.rows)
+        r, c = i % m, i // m
+        return f"{self.name} of {self.rows[r]}", self.phase, self.nodes[c]
+
+
+@dataclass
+class _PhaseVars:
+    k: int
+    dyn: Dynamics
+    N: int
+    Q: ca.SX
+    V: ca.SX
+    A: ca.SX
+    U: ca.SX
+    L: ca.SX
+    mid: dict = field(default_factory=dict)   # Q, V, A, U, L at midpoints (H-S)
+    gam: ca.SX | None = None                  # stabilization corrections
+    dlt: ca.SX | None = None
+    psi: dict = field(default_factory=dict)   # (clearance index, feature) -> SX (1, N)
+    T: Any = None                             # duration: SX variable or parameter
+    free: bool = False
+
+
+def _fmt_node(c: float) -> str:
+    return f"{c:g}"
+
+
+class Transcription:
+    """The NLP of one task structure and transcription.
+
+    Build once per :meth:`Task.structure_key`; :meth:`bounds` and
+    :meth:`initial_guess` take the task's numbers at solve time.
+
+    Attributes:
+        x, g, f, p: the NLP (SX): variables, constraints, objective, parameters.
+        f_task: the task's objective alone (f adds the small regularization
+            ``eps * integral of sum (u_i / limit_i)^2`` that makes flat
+            directions, e.g. internal forces of closed chains, unique).
+        xblocks, gblocks: :class:`Block` layout of x and g.
+        method, level: transcription and constraint level.
+    """
+
+    def __init__(self, task: Task, method: str = "trapezoid", level: str = "first"):
+        if method not in TRANSCRIPTIONS:
+            raise ValueError(f"transcription {method!r} is not one of {TRANSCRIPTIONS}")
+        if level not in CONSTRAINT_LEVELS:
+            raise ValueError(f"constraint_level {level!r} is not one of {CONSTRAINT_LEVELS}")
+        self.method, self.level = method, level
+        self.hs = method == "hermite-simpson"
+        self.robot: Robot = task.robot
+        self.task_key = task.structure_key()
+        self.nphase = len(task.phases)
+        r = self.robot
+        self.nq, self.nu = r.nq, r.nu
+        self._xparts: list[ca.SX] = []
+        self.xblocks: list[Block] = []
+        self._gparts: list[ca.SX] = []
+        self.gblocks: list[Block] = []
+        self._nx = 0
+        self._ng = 0
+        # parameters: phase durations (used for fixed phases), horizon, mu
+        K = self.nphase
+        self.p = ca.SX.sym("p", K + 4)
+        self._build(task)
+
+    # ---------------------------------------------------------------- helpers
+    def _var(self, name: str, phase: int, rows: list[str], nodes: list[float]) -> ca.SX:
+        X = ca.SX.sym(f"{name}{phase}", len(rows), len(nodes))
+        self.xblocks.append(Block(name, phase, self._nx, rows, nodes))
+        self._xparts.append(ca.vec(X))
+        self._nx += X.numel()
+        return X
+
+    def _con(self, name: str, phase: int, expr: ca.SX, rows: list[str], nodes: list[float],
+             lower: Any = 0.0, upper: Any = 0.0) -> Block:
+        expr = ca.SX(expr)
+        m, n = len(rows), len(nodes)
+        if expr.shape != (m, n):
+            if expr.numel() == m * n:
+                expr = ca.reshape(expr, m, n)
+            else:
+                raise AssertionError(f"{name}: shape {expr.shape} vs {(m, n)}")
+        b = Block(name, phase, self._ng, rows, nodes)
+        b.lower, b.upper = lower, upper  # type: ignore[attr-defined]
+        self.gblocks.append(b)
+        self._gparts.append(ca.vec(expr))
+        self._ng += m * n
+        return b
+
+    # ------------------------------------------------------------------ build
+    def _build(self, task: Task) -> None:
+        r = self.robot
+        nq, nu = self.nq, self.nu
+        qs, vs = r.symbols
+        asym = ca.SX.sym("a", nq)
+        usym = ca.SX.sym("u", nu)
+        coords = list(r.coordinates)
+        acts = list(r.actuators)
+        self.phases: list[_PhaseVars] = []
+        body_idx = [i for i, c in enumerate(coords) if not (c.startswith("phi_") or c.startswith("arc_"))]
+        self.body_idx = body_idx
+        wheel_names = [w.name for w in r.wheels]
+        K = self.nphase
+        # coordinates frozen by equal bounds (e.g. a level base): q fixed, v = a = 0,
+        # and no integration rows for them (they would be redundant)
+        self.frozen = sorted(r.index(c) for c, (lo, hi) in task.bounds.items() if lo == hi)
+        live = [i for i in range(nq) if i not in self.frozen]
+        live_q = [f"q[{coords[i]}]" for i in live]
+        live_v = [f"v[{coords[i]}]" for i in live]
+        fully_fixed_start = task.start_at_rest and len(task.initial) == nq
+        self.fully_fixed_start = fully_fixed_start
+        self.cone_specs: list[tuple] = []  # (phase, clearance index, feature, lo, hi)
+        objective_terms = []
+        reg_terms = []
+        rate_terms = []
+        ulim = np.where(r.effort_limits > 0, r.effort_limits, 1.0)
+        f_reg = ca.Function("reg", [usym], [ca.sumsqr(usym / ca.DM(ulim))])
+
+        for k, ph in enumerate(task.phases):
+            dyn = r.dynamics(ph.mode, task.terrain)
+            nc = dyn.nc
+            N = ph.nodes
+            lsym = ca.SX.sym("lam", nc)
+            lam_rows = self._lam_names(dyn)
+            nodes = list(range(N))
+            mids = [j + 0.5 for j in range(N - 1)]
+            Q = self._var("q", k, coords, nodes)
+            V = self._var("v", k, coords, nodes)
+            Acc = self._var("a", k, coords, nodes)
+            U = self._var("u", k, acts, nodes)
+            L = self._var("lam", k, lam_rows, nodes)
+            pv = _PhaseVars(k, dyn, N, Q, V, Acc, U, L)
+            if self.hs:
+                pv.mid = dict(
+                    Q=self._var("q", k, coords, mids), V=self._var("v", k, coords, mids),
+                    A=self._var("a", k, coords, mids), U=self._var("u", k, acts, mids),
+                    L=self._var("lam", k, lam_rows, mids),
+                )
+            nphi = dyn.expr["phi"].numel()
+            if self.level == "all":
+                pv.gam = self._var("gamma", k, [f"position row {i}" for i in range(nphi)], mids)
+                pv.dlt = self._var("delta", k, lam_rows, mids)
+            if ph.duration is None:
+                pv.T = self._var("duration", k, ["T"], [0])[0, 0]
+                pv.free = True
+            else:
+                pv.T = self.p[k]
+            self.phases.append(pv)
+            h = pv.T / (N - 1)
+
+            # --- node functions (eq. 1-3 at acceleration level)
+            E = dyn.expr
+            M, hv, A, bias = E["M"], E["h"], E["A"], E["bias"]
+            res_dyn = ca.mtimes(M, asym) + hv - ca.mtimes(ca.DM(r.B), usym) - ca.mtimes(A.T, lsym)
+            res_acc = ca.mtimes(A, asym) + bias
+            f_dyn = ca.Function(f"dyn{k}", [qs, vs, asym, usym, lsym], [ca.vertcat(res_dyn, res_acc)])
+            f_phi = ca.Function(f"phi{k}", [qs], [E["phi"]])
+            f_Av = ca.Function(f"Av{k}", [qs, vs], [ca.mtimes(A, vs)])
+
+            def at(F, X, n):
+                return F.map(n)(*X) if n > 1 else F(*X)
+
+            def dyn_blocks(vals, cols):
+                self._con("dynamics", k, vals[:nq, :], coords, cols)
+                if nc:
+                    self._con("acceleration constraint", k, vals[nq:, :], lam_rows, cols)
+
+            dyn_blocks(at(f_dyn, (Q, V, Acc, U, L), N), nodes)
+            if self.hs:
+                m_ = pv.mid
+                dyn_blocks(at(f_dyn, (m_["Q"], m_["V"], m_["A"], m_["U"], m_["L"]), N - 1), mids)
+
+            # --- integration
+            if self.hs:
+                m_ = pv.mid
+                self._con("Hermite interpolation", k,
+                          (m_["Q"] - (Q[:, :-1] + Q[:, 1:]) / 2 - h / 8 * (V[:, :-1] - V[:, 1:]))[live, :],
+                          live_q, mids)
+                self._con("Hermite interpolation", k,
+                          (m_["V"] - (V[:, :-1] + V[:, 1:]) / 2 - h / 8 * (Acc[:, :-1] - Acc[:, 1:]))[live, :],
+                          live_v, mids)
+                dq = Q[:, 1:] - Q[:, :-1] - h / 6 * (V[:, :-1] + 4 * m_["V"] + V[:, 1:])
+                dv = V[:, 1:] - V[:, :-1] - h / 6 * (Acc[:, :-1] + 4 * m_["A"] + Acc[:, 1:])
+                qname = "Simpson integration"
+            else:
+                dq = Q[:, 1:] - Q[:, :-1] - h / 2 * (V[:, :-1] + V[:, 1:])
+                dv = V[:, 1:] - V[:, :-1] - h / 2 * (Acc[:, :-1] + Acc[:, 1:])
+                qname = "trapezoid integration"
+            if self.level == "all":
+                gsym, dsym = ca.SX.sym("g", nphi), ca.SX.sym("d", nc)
+                f_corr = ca.Function(f"corr{k}", [qs, gsym, dsym],
+                                     [ca.mtimes(ca.jacobian(E["phi"], qs).T, gsym), ca.mtimes(A.T, dsym)])
+                cq, cv = at(f_corr, (Q[:, 1:], pv.gam, pv.dlt), N - 1)
+                dq = dq - cq
+                dv = dv - cv
+            self._con(qname, k, dq[live, :], live_q, mids)
+            self._con(qname, k, dv[live, :], live_v, mids)
+
+            # --- the manifold: phi = 0 and A v = 0
+            pos_rows = [lam_rows[i] for i in dyn.position_rows]
+            if self.level == "all":
+                hold = nodes
+            else:
+                hold = [0]
+            at_rest_first = (k == 0 and task.start_at_rest) or (k > 0 and task.switch == "rest")
+            hold_phi = [j for j in hold if not (j == 0 and k == 0 and fully_fixed_start)]
+            hold_v = [j for j in hold
+                      if not ((j == 0 and at_rest_first) or (j == N - 1 and k == self.nphase - 1 and task.end_at_rest)
+                              or (j == N - 1 and k < self.nphase - 1 and task.switch == "rest"))]
+            # at a switch with every node held, the rows of contacts that persist
+            # (same feature, or a wheel free in both modes) already hold at the
+            # previous phase's last node: holding them again would be redundant
+            skip = self._persistent_rows(task, k) if (self.level == "all" and k > 0) else set()
+            for nm, F, rows_all, sel_nodes, args in (
+                    ("position constraint", f_phi, list(dyn.position_rows), hold_phi, lambda c: (Q[:, c],)),
+                    ("velocity constraint", f_Av, list(range(nc)), hold_v, lambda c: (Q[:, c], V[:, c]))):
+                if not rows_all or not sel_nodes:
+                    continue
+                first, rest_nodes = [j for j in sel_nodes if j == 0], [j for j in sel_nodes if j > 0]
+                if first and skip:
+                    keep_i = [i for i, rw in enumerate(rows_all) if rw not in skip]
+                    if keep_i:
+                        val = F(*args([0]))[keep_i, :]
+                        self._con(nm, k, val, [lam_rows[rows_all[i]] for i in keep_i], [0])
+                    sel_nodes = rest_nodes
+                if sel_nodes:
+                    self._con(nm, k, at(F, args(sel_nodes), len(sel_nodes)), [lam_rows[i] for i in rows_all],
+                              sel_nodes)
+
+            # --- friction cone (optional, beyond the paper)
+            if task.mu is not None and dyn.contact_rows:
+                fexp, fnames = self._friction_rows(dyn, qs, lsym, self.p[K + 1])
+                f_fr = ca.Function(f"fric{k}", [qs, lsym], [fexp])
+                self._con("friction cone", k, at(f_fr, (Q, L), N), fnames, nodes, -np.inf, 0.0)
+
+            # --- task constraints
+            node_syms = NodeVars(r, dyn, k, qs, vs, asym, usym, lsym)
+            for ci, c in enumerate(task.constraints):
+                sel = self._select(c.where, c.phases, k, N)
+                if not sel:
+                    continue
+                ex = ca.SX(c.expr(node_syms))
+                ex = ca.vec(ex)
+                f_c = ca.Function(f"c{k}_{ci}", [qs, vs, asym, usym, lsym], [ex])
+                cols = (Q[:, sel], V[:, sel], Acc[:, sel], U[:, sel], L[:, sel])
+                val = at(f_c, cols, len(sel))
+                rows = [c.name] if ex.numel() == 1 else [f"{c.name}[{i}]" for i in range(ex.numel())]
+                b = self._con("constraint", k, val, rows, sel)
+                b.task_constraint = ci  # type: ignore[attr-defined]
+
+            # --- clearances (non-penetration)
+            for ci, cl in enumerate(task.clearances):
+                if cl.phases is not None and k not in cl.phases:
+                    continue
+                for feat in cl.features:
+                    if self._in_contact(dyn, cl.body, feat):
+                        continue
+                    self._clearance(task, pv, ci, cl, feat, qs, nodes)
+
+            # --- objective (and the regularization eps * int sum (u_i / limit_i)^2 dt)
+            # the rate term kills the trapezoid's alternating null mode of (a, u)
+            dU = (U[:, 1:] - U[:, :-1]) / ca.DM(ulim)
+            rate_terms.append(ca.sumsqr(dU) / h)
+            Rn = at(f_reg, (U,), N)
+            if self.hs:
+                Rm = at(f_reg, (pv.mid["U"],), N - 1)
+                reg_terms.append(h / 6 * (ca.sum2(Rn[:, :-1] + Rn[:, 1:]) + 4 * ca.sum2(Rm)))
+            else:
+                reg_terms.append(h / 2 * ca.sum2(Rn[:, :-1] + Rn[:, 1:]))
+            integrand = self._integrand(task, node_syms)
+            if integrand is not None:
+                f_L = ca.Function(f"L{k}", [qs, vs, asym, usym, lsym], [integrand])
+                Ln = at(f_L, (Q, V, Acc, U, L), N)
+                if self.hs:
+                    m_ = pv.mid
+                    Lm = at(f_L, (m_["Q"], m_["V"], m_["A"], m_["U"], m_["L"]), N - 1)
+                    objective_terms.append(h / 6 * (ca.sum2(Ln[:, :-1] + Ln[:, 1:]) + 4 * ca.sum2(Lm)))
+                else:
+                    objective_terms.append(h / 2 * ca.sum2(Ln[:, :-1] + Ln[:, 1:]))
+
+        # --- phase boundaries
+        for k in range(1, self.nphase):
+            a, b = self.phases[k - 1], self.phases[k]
+            keep = [i for i in body_idx if i not in self.frozen]
+            ma, mb = a.dyn.mode.as_dict(), b.dyn.mode.as_dict()
+            for w in wheel_names:
+                if ma.get(w) == mb.get(w) or mb.get(w) is None:
+                    keep += [r.index(f"phi_{w}"), r.index(f"arc_{w}")]
+            keep = sorted(keep)
+            self._con("continuity", k, b.Q[keep, 0] - a.Q[keep, -1], [f"q[{coords[i]}]" for i in keep], [0])
+            if task.switch == "continuous":
+                self._con("continuity", k, b.V[keep, 0] - a.V[keep, -1], [f"v[{coords[i]}]" for i in keep], [0])
+        # --- free durations fill the horizon
+        free = [pv.T for pv in self.phases if pv.free]
+        if free:
+            fixed = sum(self.p[pv.k] for pv in self.phases if not pv.free)
+            self._con("horizon", -1, ca.sum1(ca.vertcat(*free)) + fixed - self.p[K], ["sum of phase durations"], [0])
+
+        self.x = ca.vertcat(*self._xparts)
+        self.g = ca.vertcat(*self._gparts) if self._gparts else ca.SX(0, 1)
+        self.f_task = ca.SX(sum(objective_terms) if objective_terms else ca.SX(0))
+        self.f = self.f_task + self.p[K + 2] * sum(reg_terms) + self.p[K + 3] * sum(rate_terms)
+        del self._xparts, self._gparts
+
+    # -------------------------------------------------------------- sub-builders
+    @staticmethod
+    def _lam_names(dyn: Dynamics) -> list[str]:
+        names = [f"row {i}" for i in range(dyn.nc)]
+        kinds = {"wheel_segment": ("arc", "tangent", "contact x", "contact y"),
+                 "wheel_vertex": ("phi frozen", "arc frozen", "contact x", "contact y"),
+                 "ellipse_segment": ("rolling", "height")}
+        used = set()
+        for cr in dyn.contact_rows:
+            for i, lab in zip(cr.rows, kinds.get(cr.kind, ())):
+                names[i] = f"{cr.contact}@{cr.feature} {lab}"
+                used.add(i)
+        # free wheels: the frozen contact coordinates, in robot order
+        free = [w.name for w in dyn.robot.wheels if w.name not in dyn.mode.as_dict()]
+        rest = [i for i in range(dyn.nc) if i not in used]
+        labs = [f"{w} {s} frozen" for w in free for s in ("phi", "arc")]
+        for i, lab in zip(rest, labs):
+            names[i] = lab
+        return names
+
+    def _persistent_rows(self, task: Task, k: int) -> set[int]:
+        """Rows of A (phase k's mode) of contacts unchanged from phase k - 1."""
+        r = self.robot
+        dyn = r.dynamics(task.phases[k].mode, task.terrain)
+        prev = r.mode(task.phases[k - 1].mode, task.terrain).as_dict()
+        cur = dyn.mode.as_dict()
+        out: set[int] = set()
+        for cr in dyn.contact_rows:
+            if prev.get(cr.contact) == cr.feature:
+                out.update(cr.rows)
+        used = {i for cr in dyn.contact_rows for i in cr.rows}
+        rest = [i for i in range(dyn.nc) if i not in used]
+        free = [w.name for w in r.wheels if w.name not in cur]
+        for n, w in enumerate(free):
+            if w not in prev:
+                out.update(rest[2 * n:2 * n + 2])
+        return out
+
+    def _select(self, where: str, phases, k: int, N: int) -> list[int]:
+        last = self.nphase - 1
+        if where == "start":
+            return [0] if k == 0 else []
+        if where == "end":
+            return [N - 1] if k == last else []
+        if phases is not None and k not in phases:
+            return []
+        if where == "all":
+            return list(range(N))
+        if where == "phase_start":
+            return [0]
+        return [N - 1]
+
+    @staticmethod
+    def _in_contact(dyn: Dynamics, body: str, feature: str) -> bool:
+        return dyn.mode.as_dict().get(body) == feature
+
+    def _friction_rows(self, dyn: Dynamics, qs, lsym, mu):
+        """lam_t - mu lam_n <= 0 and -lam_t - mu lam_n <= 0 per contact (implies lam_n >= 0)."""
+        r = self.robot
+        out, names = [], []
+        feats = dyn.terrain.features
+        for cr in dyn.contact_rows:
+            if cr.kind == "ellipse_segment":
+                ft, fn = lsym[cr.force_rows[0]], lsym[cr.force_rows[1]]
+            else:
+                f = ca.vertcat(lsym[cr.force_rows[0]], lsym[cr.force_rows[1]])
+                feat = feats[cr.feature]
+                if feat.kind == "segment":
+                    t_, n_ = feat.segment.tangent_vec, feat.segment.normal_vec
+                    t_, n_ = ca.DM(t_), ca.DM(n_)
+                else:
+                    w = next(w for w in r.wheels if w.name == cr.contact)
+                    c, _ = r.link_pose_expr(w.link)
+                    d = c - ca.DM(feat.point)
+                    n_ = d / ca.norm_2(d)
+                    t_ = ca.vertcat(n_[1], -n_[0])
+                ft, fn = ca.dot(f, t_), ca.dot(f, n_)
+            out += [ft - mu * fn, -ft - mu * fn]
+            names += [f"{cr.contact} +tangential", f"{cr.contact} -tangential"]
+        return ca.vertcat(*out), names
+
+    def _body_points(self, body: str, qs):
+        """[(point SX (2,), support function of a unit normal)] of a body."""
+        r = self.robot
+        kind = _body_kind(r, body)
+        if kind == "wheel":
+            w = next(w for w in r.wheels if w.name == body)
+            c, _ = r.link_pose_expr(w.link)
+            return [(c, lambda n, rr=w.radius: rr)]
+        if kind == "ellipse":
+            from trackleg_gym.geometry import ellipse_support
+
+            e = next(e for e in r.ellipses if e.name == body)
+            c, th = r.link_pose_expr(e.link)
+            return [(c, lambda n, th=th, e=e: ellipse_support(th, e.a, e.b, n))]
+        pts = []
+        for rod in r.spec.rods:
+            if rod.link == body:
+                pts += [(r.point_expr(body, rod.start), lambda n: 0.0),
+                        (r.point_expr(body, rod.end), lambda n: 0.0)]
+        return pts
+
+    def _clearance(self, task: Task, pv: _PhaseVars, ci: int, cl, feat: str, qs, nodes) -> None:
+        r = self.robot
+        fobj = task.terrain.features[feat]
+        pts = self._body_points(cl.body, qs)
+        if fobj.kind == "segment":
+            seg = fobj.segment
+            n_ = seg.normal_vec
+            gaps = [n_[0] * (p[0] - seg.start[0]) + n_[1] * (p[1] - seg.start[1]) - sup(n_) for p, sup in pts]
+            f = ca.Function(f"gap{pv.k}_{ci}_{feat}", [qs], [ca.vertcat(*gaps)])
+            val = f.map(pv.N)(pv.Q)
+            rows = [f"{cl.body} above {feat} line" + (f" (point {i})" if len(pts) > 1 else "") for i in range(len(pts))]
+            self._con("clearance", pv.k, val, rows, nodes, cl.margin, np.inf)
+            return
+        # convex vertex: a separating normal n(psi) inside the cone of the two
+        # adjacent segments' outward normals (smooth, exact for the wedge)
+        segs = task.terrain.segments
+        i = fobj.index
+        n_in, n_out = segs[i - 1].normal_vec, segs[i].normal_vec
+        a_in, a_out = math.atan2(n_in[1], n_in[0]), math.atan2(n_out[1], n_out[0])
+        while a_in < a_out:
+            a_in += 2 * math.pi
+        lo, hi = a_out, a_in
+        psi = self._var("separating angle", pv.k, [f"{cl.body} / {feat}"], nodes)
+        pv.psi[(ci, feat)] = psi
+        mean = sum(p for p, _ in pts) / len(pts)
+        self.cone_specs.append((pv.k, ci, feat, lo, hi, self.xblocks[-1], ca.Function("pt", [qs], [mean]),
+                                fobj.point))
+        ps = ca.SX.sym("psi")
+        nv = ca.vertcat(ca.cos(ps), ca.sin(ps))
+        P = fobj.point
+        gaps = [nv[0] * (p[0] - P[0]) + nv[1] * (p[1] - P[1]) - sup(nv) for p, sup in pts]
+        f = ca.Function(f"cone{pv.k}_{ci}_{feat}", [qs, ps], [ca.vertcat(*gaps)])
+        val = f.map(pv.N)(pv.Q, psi)
+        rows = [f"{cl.body} clear of edge {feat}" + (f" (point {i})" if len(pts) > 1 else "") for i in range(len(pts))]
+        self._con("clearance", pv.k, val, rows, nodes, cl.margin, np.inf)
+
+    def _integrand(self, task: Task, node: NodeVars):
+        obj = task.objective
+        if obj == "zero":
+            return None
+        if obj == "effort":
+            return ca.sumsqr(node.u)  # the smooth square of the paper's ||u||_2
+        if obj == "base_velocity":
+            w = node.point_velocity(self.robot.spec.base)
+            return ca.dot(w, w)
+        ex = ca.SX(obj(node))
+        if ex.numel() != 1:
+            raise ValueError(f"objective callable returned shape {ex.shape}; need a scalar")
+        return ex
+
+    # ------------------------------------------------------------- numbers
+    @property
+    def nx(self) -> int:
+        return self._nx
+
+    @property
+    def ng(self) -> int:
+        return self._ng
+
+    def xblock(self, name: str, phase: int, mid: bool = False) -> Block:
+        for b in self.xblocks:
+            if b.name == name and b.phase == phase and (not b.nodes or (b.nodes[0] % 1 != 0) == mid):
+                return b
+        raise KeyError((name, phase, mid))
+
+    def view(self, x: np.ndarray, name: str, phase: int, mid: bool = False) -> np.ndarray:
+        """The (rows, nodes) array of block ``name`` of ``phase`` in vector x."""
+        b = self.xblock(name, phase, mid)
+        return np.asarray(x[b.start:b.start + b.size]).reshape(len(b.nodes), len(b.rows)).T
+
+    def set(self, x: np.ndarray, name: str, phase: int, value, mid: bool = False) -> None:
+        b = self.xblock(name, phase, mid)
+        arr = np.broadcast_to(np.asarray(value, float), (len(b.rows), len(b.nodes)))
+        x[b.start:b.start + b.size] = arr.T.reshape(-1)
+
+    def parameters(self, task: Task, regularization: float = 0.0, rate_regularization: float = 0.0) -> np.ndarray:
+        """NLP parameters: phase durations, horizon, mu, regularization weights."""
+        p = np.zeros(self.nphase + 4)
+        p[self.nphase + 2] = regularization
+        p[self.nphase + 3] = rate_regularization
+        for k, ph in enumerate(task.phases):
+            p[k] = ph.duration if ph.duration is not None else 0.0
+        p[self.nphase] = task.horizon
+        p[self.nphase + 1] = task.mu if task.mu is not None else 0.0
+        return p
+
+    def bounds(self, task: Task) -> tuple[np.ndarray, ...]:
+        """(lbx, ubx, lbg, ubg) for the task's numbers."""
+        if task.structure_key() != self.task_key:
+            raise ValueError(f"task {task.name!r} does not have the structure this NLP was built for")
+        r = self.robot
+        lbx, ubx = np.full(self.nx, -np.inf), np.full(self.nx, np.inf)
+        qlo, qhi = r.q_lower.copy(), r.q_upper.copy()
+        for c, (lo, hi) in task.bounds.items():
+            i = r.index(c)
+            qlo[i], qhi[i] = max(qlo[i], lo), min(qhi[i], hi)
+        lim = r.effort_limits
+        last = self.nphase - 1
+        for pv in self.phases:
+            k, N = pv.k, pv.N
+            mids = [False, True] if self.hs else [False]
+            for mid in mids:
+                n = N - 1 if mid else N
+                for nm, lo, hi in (("q", qlo, qhi), ("u", -lim, lim)):
+                    b = self.xblock(nm, k, mid)
+                    lo_, hi_ = np.repeat(lo[None], n, 0).ravel(), np.repeat(hi[None], n, 0).ravel()
+                    lbx[b.start:b.start + b.size], ubx[b.start:b.start + b.size] = lo_, hi_
+            for mid in mids:
+                for nm in ("v", "a"):
+                    b = self.xblock(nm, k, mid)
+                    for i in self.frozen:
+                        idx = b.start + i + self.nq * np.arange(len(b.nodes))
+                        lbx[idx] = ubx[idx] = 0.0
+            # contact points stay on the real segment (not its extension)
+            for cr in pv.dyn.contact_rows:
+                if cr.kind != "wheel_segment":
+                    continue
+                seg = task.terrain.features[cr.feature].segment
+                i = r.index(f"arc_{cr.contact}")
+                for mid in mids:
+                    b = self.xblock("q", k, mid)
+                    n = len(b.nodes)
+                    idx = b.start + i + self.nq * np.arange(n)
+                    lbx[idx] = np.maximum(lbx[idx], 0.0)
+                    ubx[idx] = np.minimum(ubx[idx], seg.length)
+            bq, bv = self.xblock("q", k), self.xblock("v", k)
+            if k == 0:
+                for c, val in task.initial.items():
+                    j = bq.start + r.index(c)
+                    lbx[j] = ubx[j] = val
+                if task.start_at_rest:
+                    lbx[bv.start:bv.start + self.nq] = ubx[bv.start:bv.start + self.nq] = 0.0
+            if k == last:
+                for c, val in task.final.items():
+                    j = bq.start + (N - 1) * self.nq + r.index(c)
+                    lbx[j] = ubx[j] = val
+                if task.end_at_rest:
+                    j = bv.start + (N - 1) * self.nq
+                    lbx[j:j + self.nq] = ubx[j:j + self.nq] = 0.0
+            if task.switch == "rest":
+                if k > 0:
+                    lbx[bv.start:bv.start + self.nq] = ubx[bv.start:bv.start + self.nq] = 0.0
+                if k < last:
+                    j = bv.start + (N - 1) * self.nq
+                    lbx[j:j + self.nq] = ubx[j:j + self.nq] = 0.0
+            if pv.free:
+                b = self.xblock("duration", k)
+                lbx[b.start] = task.phases[k].min_duration
+                ubx[b.start] = task.horizon
+        for (k, ci, feat, lo, hi, b, _, _) in self.cone_specs:
+            lbx[b.start:b.start + b.size] = lo
+            ubx[b.start:b.start + b.size] = hi
+        bad = np.nonzero(lbx > ubx + 1e-12)[0]
+        if bad.size:
+            i = bad[0]
+            lab = self.xlabel(i)
+            raise ValueError(f"task {task.name!r}: empty bounds on {lab}: [{lbx[i]}, {ubx[i]}]")
+        lbg, ubg = np.zeros(self.ng), np.zeros(self.ng)
+        for b in self.gblocks:
+            lo, hi = b.lower, b.upper  # type: ignore[attr-defined]
+            ci = getattr(b, "task_constraint", None)
+            if ci is not None:
+                c = task.constraints[ci]
+                lo, hi = c.lower, c.upper
+            m, n = len(b.rows), len(b.nodes)
+            lo = np.broadcast_to(np.asarray(lo, float).reshape(-1, 1) if np.size(lo) > 1 else np.asarray(lo, float), (m, n))
+            hi = np.broadcast_to(np.asarray(hi, float).reshape(-1, 1) if np.size(hi) > 1 else np.asarray(hi, float), (m, n))
+            lbg[b.start:b.start + b.size] = lo.T.ravel()
+            ubg[b.start:b.start + b.size] = hi.T.ravel()
+        return lbx, ubx, lbg, ubg
+
+    def xlabel(self, i: int) -> str:
+        for b in self.xblocks:
+            if b.start <= i < b.start + b.size:
+                lab, k, node = b.label(i - b.start)
+                return f"{lab}, phase {k}, node {_fmt_node(node)}"
+        return f"x[{i}]"
+
+    def glabel(self, i: int) -> tuple[str, int, float]:
+        for b in self.gblocks:
+            if b.start <= i < b.start + b.size:
+                return b.label(i - b.start)
+        return f"g[{i}]", -1, -1
