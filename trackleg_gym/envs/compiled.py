@@ -20,6 +20,7 @@ a perturbed start state onto a contact mode's constraints).
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -270,6 +271,8 @@ class Evaluator:
     def __call__(self, Q, V, goal, feat, normal, A) -> np.ndarray:
         """(N, ny) outputs at N states (arguments with N rows)."""
         N = Q.shape[0]
+        if N == 1:  # one env: the common case, kept cheap
+            return self.fn(np.concatenate((Q[0], V[0], goal[0], feat[0], normal[0], A[0])))[None]
         o = self.off
         X = np.empty((N, self.nx))
         X[:, o[0]:o[1]] = Q
@@ -313,8 +316,29 @@ class Projector:
             y = ca.vertcat(ca.vec(ca.densify(dyn.expr["A"])), ca.vec(ca.densify(dyn.expr["M"])))
             return ca.Function("tl_env_am", [q], [ca.densify(y)])
 
+        def build_proj():
+            from ..sim.integrator import chol_solve, reduced_kkt_solve
+
+            q, v = robot.symbols
+            x = ca.SX.sym("x", 2 * n)
+            qk, vi = x[:n], x[n:]
+            res = ca.SX(0)
+            if m:
+                phi_f = ca.Function("tl_env_phi", [q], [dyn.expr["phi"], dyn.expr["phi_q"]])
+                for _ in range(self.GN_ITERATIONS):
+                    ph, J = phi_f(qk)
+                    qk = qk - ca.mtimes(J.T, chol_solve(ca.mtimes(J, J.T), ph))
+                res = ca.mmax(ca.fabs(phi_f(qk)[0]))
+            vk = vi
+            if nc:  # the M-weighted projection (plastic impact): f = M v, bias = 0
+                kk = ca.Function("tl_env_kk", [q, v], [reduced_kkt_solve(
+                    dyn, ca.mtimes(dyn.expr["M"], v), ca.SX.zeros(nc, 1))[0]])
+                vk = kk(qk, vi)
+            return ca.Function("tl_env_proj", [x], [ca.densify(ca.vertcat(qk, vk, res))])
+
         self.f_phi = _compile(_key(robot, "phi", str(mode)), build_phi, n, m + m * n) if m else None
         self.f_am = _compile(_key(robot, "am", str(mode)), build_am, n, nc * n + n * n)
+        self.f_proj = _compile(_key(robot, "proj", str(mode), self.GN_ITERATIONS), build_proj, 2 * n, 2 * n + 1)
         # wheel contact coordinates (phi_W, arc_W) per wheel in touch
         self._wheels = []
         md = mode.as_dict()
@@ -334,6 +358,10 @@ class Projector:
                 self._wheels.append(("vertex", li, iphi, iarc, None, None, np.asarray(feat.point, float)))
         self._kin = Kinematics(robot) if self._wheels else None
 
+    GN_ITERATIONS = 5
+    """Gauss-Newton steps of the compiled one-call projection; states whose
+    residual is still >= tol after them continue on the iterative path."""
+
     @staticmethod
     def _call(fn, X):
         return fn(X[0])[None] if X.shape[0] == 1 else fn.batch(X)
@@ -341,11 +369,23 @@ class Projector:
     def __call__(self, Q, V, tol: float = 1e-12, max_iter: int = 30):
         """Project states ``Q``, ``V`` (N, nq); returns new (N, nq) arrays."""
         Q = np.array(np.atleast_2d(Q), float)
-        V = np.array(np.atleast_2d(V), float)
-        N, n, m = Q.shape[0], self.n, self.m
-        if N == 1 and not self._wheels:
-            q, v = self._one(Q[0], V[0], tol, max_iter)
-            return q[None], v[None]
+        V = np.atleast_2d(V)
+        n = self.n
+        if self._wheels:
+            self._wheel_coordinates(Q, V)
+        # one compiled call: GN_ITERATIONS Gauss-Newton steps and the velocity projection
+        X = np.concatenate([Q, V], axis=1)
+        Y = self._call(self.f_proj, X)
+        if math.isfinite(Y.sum()) and Y[:, 2 * n].max() < tol:  # the common case, cheaply
+            return Y[:, :n].copy(), Y[:, n : 2 * n].copy()
+        ok = (Y[:, 2 * n] < tol) & np.isfinite(Y).all(axis=1)
+        Q2, V2 = Y[:, :n].copy(), Y[:, n : 2 * n].copy()
+        bad = np.flatnonzero(~ok)  # far from the constraints, or rank-deficient: iterate
+        Q2[bad], V2[bad] = self._iterate(Q[bad], V[bad], tol, max_iter)
+        return Q2, V2
+
+    def _wheel_coordinates(self, Q, V) -> None:
+        """Set the wheel contact coordinates of ``Q`` in place from the wheel poses."""
         if self._wheels:
             k = self._kin(Q, V)
             for kind, li, iphi, iarc, nvec, tvec, p0 in self._wheels:
@@ -355,6 +395,11 @@ class Projector:
                     Q[:, iarc] = tvec[0] * (cx - p0[0]) + tvec[1] * (cy - p0[1])
                 else:
                     Q[:, iphi] = np.arctan2(p0[1] - cy, p0[0] - cx) - th
+
+    def _iterate(self, Q, V, tol: float, max_iter: int):
+        """Gauss-Newton until ``max |phi| < tol``, then the velocity
+        projection, in numpy (contact coordinates already set)."""
+        N, n, m = Q.shape[0], self.n, self.m
         if m:
             todo = np.arange(N)
             for _ in range(max_iter):
@@ -387,33 +432,3 @@ class Projector:
             rhs = np.concatenate([(M @ V[:, :, None])[:, :, 0], np.zeros((N, nc))], axis=1)
             V = np.linalg.solve(K, rhs[:, :, None])[:, :n, 0]
         return Q, V
-
-    def _one(self, q, v, tol, max_iter):
-        """One state without wheels, in 2-D numpy (the same arithmetic as the batch)."""
-        n, m, nc = self.n, self.m, self.nc
-        if m:
-            for _ in range(max_iter):
-                y = self.f_phi(q)
-                ph = y[:m]
-                if np.max(np.abs(ph)) < tol:
-                    break
-                J = y[m:].reshape(n, m).T
-                try:
-                    q = q + (J.T @ np.linalg.solve(J @ J.T, -ph[:, None]))[:, 0]
-                except np.linalg.LinAlgError:
-                    q = q + np.linalg.lstsq(J, -ph, rcond=None)[0]
-            else:
-                raise ValueError(
-                    f"could not project the start state onto mode {self.mode}: |phi| = "
-                    f"{np.max(np.abs(ph)):.3e}"
-                )
-        if nc:
-            y = self.f_am(q)
-            A = y[: nc * n].reshape(n, nc).T
-            M = y[nc * n:].reshape(n, n).T
-            K = np.zeros((n + nc, n + nc))
-            K[:n, :n], K[:n, n:], K[n:, :n] = M, -A.T, A
-            rhs = np.zeros(n + nc)
-            rhs[:n] = M @ v
-            v = np.linalg.solve(K, rhs[:, None])[:n, 0]
-        return q, v
