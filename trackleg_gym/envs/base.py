@@ -387,6 +387,7 @@ class Core:
         # body coordinates (not wheel contact coordinates) get the start perturbation
         contact_coords = {f"phi_{w.name}" for w in r.wheels} | {f"arc_{w.name}" for w in r.wheels}
         self.body_index = np.array([i for i, n in enumerate(r.coordinates) if n not in contact_coords])
+        self._body_all = self.body_index.size == r.nq  # every coordinate is a body coordinate
         wheel_links = {w.link for w in r.wheels}
         self.non_wheel_links = np.array([i for i, n in enumerate(self.link_names)
                                          if n not in wheel_links], int)
@@ -430,6 +431,9 @@ class Core:
         lo, hi = self._lo64[: self.n_base_obs], self._hi64[: self.n_base_obs]
         self.evaluator = _evaluator(self, lo, hi)
         self._esl = self.evaluator.sl
+        # the evaluator's input after (q, v) for current(): no goal, free contacts, no force, no action
+        self._current_pad = np.concatenate([np.zeros(self.ng), -np.ones(self.nc), np.zeros(self.nc),
+                                            np.zeros(self.nu)])
 
     # ------------------------------------------------------------------ layout
     def _base_layout(self) -> list[ObsEntry]:
@@ -519,6 +523,10 @@ class Core:
         """Achieved goal, base motion and link angles of states (N rows)."""
         q, v = np.atleast_2d(q), np.atleast_2d(v)
         N = q.shape[0]
+        if N == 1 and goal is None and modes is None:  # one state: the common case, kept cheap
+            Y = self.evaluator.fn(np.concatenate((q[0], v[0], self._current_pad)))[None]
+            s = self._esl
+            return Current(Y[:, s["ach"]], Y[:, s["base"]], Y[:, s["ang"]])
         goal = np.zeros((N, self.ng)) if goal is None else np.atleast_2d(goal)
         feat = -np.ones((N, self.nc)) if modes is None else self.features(list(modes))
         Y = self.evaluator(q, v, goal, feat, np.zeros((N, self.nc)), np.zeros((N, self.nu)))
@@ -668,8 +676,10 @@ class Core:
                         "or reset(options={'reference': ...})"
                     )
                 tables[i] = self.tables[ref_ids[i]]
-        Q = np.tile(self._default_state[0], (N, 1))
-        V = np.tile(self._default_state[1], (N, 1))
+        Q = np.empty((N, self.nq))
+        Q[:] = self._default_state[0]
+        V = np.empty((N, self.nq))
+        V[:] = self._default_state[1]
         modes: list = [self.default_mode] * N
         project: dict = {}  # mode -> env indices to project
         bi = self.body_index
@@ -688,13 +698,18 @@ class Core:
                 Q[i], V[i], modes[i] = tables[i].q[0], tables[i].v[0], tables[i].mode
             noise = float(o.get("noise", self.start_noise)) if o else self.start_noise
             if noise > 0:  # drawn in this order for every env: q, then v, then the goal
-                rng = rngs[i]
-                DQ[i] = noise * rng.uniform(-1.0, 1.0, nb)
-                DV[i] = noise * rng.uniform(-1.0, 1.0, nb)
+                # one draw of 2 nb numbers = the draws of q then v (the same stream, bitwise)
+                d = noise * rngs[i].uniform(-1.0, 1.0, 2 * nb)
+                DQ[i] = d[:nb]
+                DV[i] = d[nb:]
             if noise > 0 or tables[i] is not None:
                 project.setdefault(modes[i], []).append(i)
-        Q[:, bi] += DQ
-        V[:, bi] += DV
+        if self._body_all:
+            Q += DQ
+            V += DV
+        else:
+            Q[:, bi] += DQ
+            V[:, bi] += DV
         for mode, idx in project.items():  # onto the constraints (a test checks the simulator accepts it)
             idx = np.asarray(idx)
             Q[idx], V[idx] = _shared("proj", self.robot, mode)(Q[idx], V[idx])
@@ -877,24 +892,25 @@ class Core:
         """:meth:`evaluate` for one env in Python scalars (the same arithmetic,
         in the same order, as the batched path: a test compares them)."""
         t, s, y = self.task, self._esl, Y[0]
-        pot = float(y[s["pot"].start])
+        yl = y.tolist()  # Python floats: the same IEEE arithmetic, less overhead
+        pot = yl[s["pot"].start]
         failure = failures[0]
         numeric = failure is not None
         if failure is None and self._rod_links:
-            below = y[s["below"]]
-            if below.max() > 0.5:
-                failure = f"forbidden contact: the {self._rod_links[int(np.argmax(below > 0.5))]} rod touches the terrain"
-        if failure is None and y[s["fall"].start] > 0.5:
+            below = yl[s["below"]]
+            if max(below) > 0.5:
+                failure = f"forbidden contact: the {self._rod_links[int(np.argmax(np.array(below) > 0.5))]} rod touches the terrain"
+        if failure is None and yl[s["fall"].start] > 0.5:
             failure = f"fall: {t.fall_reason}"
-        if failure is None and y[s["away"].start] > 0.5:
+        if failure is None and yl[s["away"].start] > 0.5:
             failure = f"left the terrain: |x| > {_X_LIMIT:g} m"
         failed = failure is not None
-        ok = y[s["at_goal"].start] > 0.5 and y[s["rest"].start] > 0.5 and not failed
+        ok = yl[s["at_goal"].start] > 0.5 and yl[s["rest"].start] > 0.5 and not failed
         hold = int(prev.hold[0]) + 1 if ok else 0
         new.hold = np.array([hold])
         success = hold >= self.hold_steps
         progress = 0.0 if numeric else pot - float(prev.potential[0])
-        effort = (-t.effort_weight * self.dt) * float(y[s["effort"].start])
+        effort = (-t.effort_weight * self.dt) * yl[s["effort"].start]
         r_success = t.success_bonus * success
         r_failure = -t.failure_penalty * failed
         new.potential = np.array([float(prev.potential[0]) if numeric else pot])

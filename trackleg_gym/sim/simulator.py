@@ -214,8 +214,33 @@ class _ModeStep:
         self.touch_col = {(sp.contact, sp.feature): k for k, sp in enumerate(self.specs)
                           if sp.kind == "touch-down"}
         self._enter = None
+        self._forces = None
         self._key = key
         self._backend = backend
+
+    def forces_fn(self) -> _compiled.CompiledFunction:
+        """Compiled ``[q; v; u] -> contact forces`` (2 per active contact):
+        one KKT stage at the state, without the step's integration."""
+        if self._forces is None:
+            from .integrator import _stage_function
+
+            r = self.dyn.robot
+            n, nu, nc = r.nq, r.nu, self.dyn.nc
+
+            def build():
+                import casadi as ca
+
+                x = ca.SX.sym("x", 2 * n + nu)
+                stage = _stage_function(self.dyn)
+                q_s = ca.SX.sym("q", n)
+                lam_s = ca.SX.sym("lam", nc)
+                f_fun = ca.Function("tl_forces", [q_s, lam_s], [self.events.forces(q_s, lam_s)])
+                _, lam = stage(x[:n], x[n : 2 * n], x[2 * n :])
+                return ca.Function("tl_force_eval", [x], [ca.densify(f_fun(x[:n], lam))])
+
+            self._forces = _compiled.compile_function(self._key + "|forces.v1", build, 2 * n + nu,
+                                                      self.events.n_forces, self._backend)
+        return self._forces
 
     def enter(self, q, v):
         """Compiled mode entry (integrator.build_enter_function): returns
@@ -417,6 +442,7 @@ class Simulator:
         self.backend = backend
         self._modes: dict[Any, Mode] = {}
         self._ms_cache: dict[Mode, _ModeStep] = {}
+        self._ms_last: tuple = (None, None)
         self._nc = len(robot.contacts)
 
     # ------------------------------------------------------------ helpers
@@ -434,9 +460,13 @@ class Simulator:
         return m
 
     def _ms(self, mode: Mode) -> _ModeStep:
+        last = self._ms_last  # by identity first: hashing a Mode costs more than the lookup
+        if last[0] is mode:
+            return last[1]
         ms = self._ms_cache.get(mode)
         if ms is None:
             ms = self._ms_cache[mode] = _mode_step(self.robot, self.terrain, mode, self.substeps, self.backend)
+        self._ms_last = (mode, ms)
         return ms
 
     def compiled_backend(self, mode=None) -> str:
@@ -531,7 +561,9 @@ class Simulator:
         """Contact forces of N states under inputs ``U`` (one compiled call
         per mode), as an (N, n_contacts, 2) array of (tangential, normal)
         forces (N) ordered as ``robot.contacts``; 0 for contacts not in
-        touch. Row i equals :meth:`contact_forces` of state i.
+        touch. Row i equals :meth:`contact_forces` of state i to round-off
+        (this evaluates the KKT system at the given states, that one after
+        the step's projection onto the constraints).
 
         Args:
             Q, V: (N, nq) coordinates and rates.
@@ -542,18 +574,18 @@ class Simulator:
         n, nu = r.nq, r.nu
         Q = np.asarray(Q, dtype=float)
         N = Q.shape[0]
-        X = np.empty((N, 2 * n + nu + 1))
+        X = np.empty((N, 2 * n + nu))
         X[:, :n] = Q
         X[:, n : 2 * n] = V
-        X[:, 2 * n : -1] = np.asarray(U, dtype=float).reshape(N, nu)
-        X[:, -1] = 0.0
+        X[:, 2 * n :] = np.asarray(U, dtype=float).reshape(N, nu)
         F = np.zeros((N, self._nc, 2))
         for m, ix in self._groups(modes, N).items():
             ms = self._ms(m)
             if not ms.active:
                 continue
-            Y = ms.fn.batch(X[ix]) if ix.size > 1 else ms.fn(X[ix[0]])[None]
-            F[ix[:, None], ms.contact_index] = Y[:, ms.sl_f].reshape(ix.size, len(ms.active), 2)
+            fn = ms.forces_fn()
+            Y = fn.batch(X[ix]) if ix.size > 1 else fn(X[ix[0]])[None]
+            F[ix[:, None], ms.contact_index] = Y.reshape(ix.size, len(ms.active), 2)
         return F
 
     def _groups(self, modes, N: int) -> dict[Mode, np.ndarray]:
@@ -586,9 +618,9 @@ class Simulator:
         n = self.robot.nq
         x = self._pack(state.q, state.v, u, self.dt)
         y = ms.fn(x)
-        if (self._check(y, ms) is None
+        if (math.isfinite(y.sum()) and y[ms.i_res] <= _RES_TOL
                 and not (ms.layout.n_events and (y[ms.sl_e] < ms.tol_flat).any())):
-            q, v, mode, t, evs, fail = y[:n].copy(), y[n : 2 * n].copy(), ms.mode, state.t + self.dt, [], None
+            q, v, mode, t, evs, fail = y[:n], y[n : 2 * n], ms.mode, state.t + self.dt, [], None
         else:  # an event or a failure: the general path
             out = self._advance_many(x[None, :], [ms], np.array([float(state.t)]))
             q, v, t = out.Q[0], out.V[0], float(out.T[0])
@@ -597,8 +629,8 @@ class Simulator:
         if y is None:  # failed, and the forces at the last good state are not finite either
             cf = {}
         else:
-            f = y[ms.sl_f]
-            cf = {c: (float(f[2 * k]), float(f[2 * k + 1])) for k, c in enumerate(ms.active)}
+            f = y[ms.sl_f].tolist()
+            cf = {c: (f[2 * k], f[2 * k + 1]) for k, c in enumerate(ms.active)}
         ratio, viol = None, ()
         if self.friction is not None:
             ratio = {c: (abs(ft) / fn if fn > 0 else math.inf) for c, (ft, fn) in cf.items()}
