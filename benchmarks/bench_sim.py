@@ -15,7 +15,9 @@ Measures simulated seconds per wall-clock second (higher is better):
 * ``pymunk``: a wheel on a 20 degree ramp, 1 kHz steps (the rate at which it
   reaches 5e-4 relative error on the closed form, see tests/test_sim_wheel.py).
 
-Ratios are printed against MuJoCo's environment. Run::
+Ratios are printed against MuJoCo's environment, measured again before and after each
+robot's row (the row uses the mean, so load from other processes on a shared machine
+affects both sides alike). Run::
 
     .venv/bin/python benchmarks/bench_sim.py [--seconds 1.0] [--robots wheel_ramp,...]
 """
@@ -183,18 +185,24 @@ def main() -> None:
     if pm:
         print(f"pymunk wheel on ramp (1 kHz): {pm:.0f} sim-s/s"
               + (f"  ({pm / ref:.2f}x mujoco env)" if ref else ""))
-    hdr = (f"{'robot':24s} {'nq':>3s} {'sub':>3s} {'single':>9s} {'us/step':>8s} {'xMJ':>6s} "
+    if ref:
+        print("(the peer's env.step is measured again before and after each row; the row's ratios use "
+              "their mean, so load from other processes affects both sides alike)")
+    hdr = (f"{'robot':24s} {'nq':>3s} {'sub':>3s} {'peer':>6s} {'single':>9s} {'us/step':>8s} {'xMJ':>6s} "
            f"{'N=1':>9s} {'N=64':>9s} {'N=1024':>9s} {'xMJ1024':>8s} {'peakMB':>7s} {'events':>6s}")
     print(hdr)
     for name in args.robots.split(","):
+        before = bench_mujoco(args.seconds).get("env") if ref else None
         o = bench_robot(name.strip(), args.seconds)
-        x = (lambda v: f"{v / ref:6.1f}") if ref else (lambda v: "   n/a")
-        print(f"{o['name']:24s} {o['nq']:3d} {o['substeps']:3d} {o['single']:9.0f} {o['single_us']:8.1f} "
+        row_ref = 0.5 * (before + bench_mujoco(args.seconds)["env"]) if ref else None
+        x = (lambda v: f"{v / row_ref:6.1f}") if row_ref else (lambda v: "   n/a")
+        print(f"{o['name']:24s} {o['nq']:3d} {o['substeps']:3d} {row_ref or 0:6.0f} {o['single']:9.0f} "
+              f"{o['single_us']:8.1f} "
               f"{x(o['single'])} {o['batch1']:9.0f} {o['batch64']:9.0f} {o['batch1024']:9.0f} "
               f"{x(o['batch1024']):>8s} {o['batch1024_peak_mb']:7.1f} "
               f"{o['events_single'] + o['batch1024_events']:6d}", flush=True)
-    print("units: simulated seconds per wall-clock second; xMJ = ratio to MuJoCo's env.step; "
-          "events = contact events seen (single + N=1024 runs)")
+    print("units: simulated seconds per wall-clock second; peer = MuJoCo's env.step around the row; "
+          "xMJ = ratio to it; events = contact events seen (single + N=1024 runs)")
 
 
 if __name__ == "__main__":
