@@ -13,8 +13,8 @@ rather than the observation.
   zero-order hold over ``dt``, and runs the finite-horizon Riccati recursion;
   ``u_k = u_ref_k - K_k (x_k - x_ref_k)``. The terminal cost is the
   time-invariant LQR cost of the final (rest) state, whose gain is used after
-  the plan's end. The wheel contact coordinates (``phi_*``, ``arc_*``) carry
-  no cost (the constraints fix them).
+  the plan's end. The cost is on the links' world poses (see
+  :class:`TVLQRWeights`), time-varying through their Jacobians along the plan.
 """
 
 from __future__ import annotations
@@ -101,16 +101,23 @@ class OpenLoop(_Bound):
 class TVLQRWeights:
     """LQR weights, per unit of error.
 
+    The state cost is on the world poses of the links (their frame origins,
+    and the angles of the links that are not wheels), not on the raw
+    coordinates: a track's circulation or a wheel's rotation is free, and the
+    rolling-coupled coordinates are not fought over separately.
+
     Attributes:
-        position: cost weight is ``1 / position**2`` per coordinate (m or rad).
-        velocity: ``1 / velocity**2`` per velocity (m/s or rad/s).
+        position: cost ``1 / position**2`` per m of link origin error.
+        angle: cost ``1 / angle**2`` per rad of link angle error.
+        velocity: velocities weighted as positions, scaled by ``(position / velocity)**2``.
         effort: ``1 / (effort * limit)**2`` per actuator (fraction of its limit).
         terminal_iterations: Riccati iterations of the terminal (rest) LQR.
     """
 
-    position: float = 0.05
+    position: float = 0.1
+    angle: float = 0.2
     velocity: float = 0.5
-    effort: float = 0.5
+    effort: float = 1.0
     terminal_iterations: int = 400
 
 
@@ -123,30 +130,65 @@ class TVLQR(_Bound):
         super().__init__()
         self.weights = weights
 
+    def _pose_jacobian(self, q) -> np.ndarray:
+        """d(link world poses)/dq by central differences: rows (x, y, angle)
+        per link (wheel links: position only; a wheel's rotation is free)."""
+        robot = self._robot
+        links = self._links
+        h = 1e-6
+
+        def pose(qq):
+            P = robot.link_poses(qq)
+            out = []
+            for ln in links:
+                p, a = P[ln]
+                out += [p[0], p[1]] + ([] if ln in self._wheel_links else [a])
+            return np.array(out)
+
+        J = np.zeros((len(pose(q)), robot.nq))
+        for i in range(robot.nq):
+            e = np.zeros(robot.nq)
+            e[i] = h
+            J[:, i] = (pose(q + e) - pose(q - e)) / (2 * h)
+        return J
+
+    def _weights(self, q) -> np.ndarray:
+        J = self._pose_jacobian(q)
+        w = self.weights
+        rows = []
+        for ln in self._links:
+            rows += [1.0 / w.position**2] * 2 + ([] if ln in self._wheel_links else [1.0 / w.angle**2])
+        Wp = np.diag(rows)
+        Wv = Wp * (w.position / w.velocity) ** 2
+        n = self._robot.nq
+        Q = np.zeros((2 * n, 2 * n))
+        Q[:n, :n] = J.T @ Wp @ J
+        Q[n:, n:] = J.T @ Wv @ J
+        return Q + 1e-6 * np.eye(2 * n)
+
     def bind(self, env, plan: PlanSamples) -> "TVLQR":
         self._env, self._plan = env, plan
         robot = env.unwrapped.robot
         self._robot = robot
         self._limits = np.asarray(robot.effort_limits, float)
+        self._links = [lk.name for lk in robot.spec.links]
+        self._wheel_links = {w.link for w in robot.wheels}
         n = robot.nq
         w = self.weights
-        qw = np.array([0.0 if (c.startswith("phi_") or c.startswith("arc_")) else 1.0 / w.position**2
-                       for c in robot.coordinates])
-        vw = np.array([0.0 if (c.startswith("phi_") or c.startswith("arc_")) else 1.0 / w.velocity**2
-                       for c in robot.coordinates])
-        Q = np.diag(np.concatenate([qw, vw]))
         R = np.diag(1.0 / (w.effort * self._limits) ** 2)
         T = plan.steps
-        Ad, Bd = [], []
+        Ad, Bd, Qs = [], [], []
         for k in range(T):
             dyn = robot.dynamics(plan.modes[k])
             A, B = discrete_jacobians(dyn, plan.q[k], plan.v[k], plan.u[k], plan.dt)
             Ad.append(A)
             Bd.append(B)
+            Qs.append(self._weights(plan.q[k]))
         dyn = robot.dynamics(plan.modes[T])
         Af, Bf = discrete_jacobians(dyn, plan.q[T], plan.v[T], plan.u[T - 1], plan.dt)
-        Kf, Pf = dare_iterate(Af, Bf, Q, R, iterations=w.terminal_iterations)
-        self._K, _ = riccati_gains(Ad, Bd, Q, R, Pf)
+        Qf = self._weights(plan.q[T])
+        Kf, Pf = dare_iterate(Af, Bf, Qf, R, iterations=w.terminal_iterations)
+        self._K, _ = riccati_gains(Ad, Bd, Qs, R, Pf)
         self._Kf = Kf
         self._n = n
         return self

@@ -301,7 +301,7 @@ GOAL_TASKS: dict[str, GoalTask] = {
     "TrackLeg/TrackedBicycle-v0": GoalTask("tracked_bicycle", _build_tracked_bicycle, _x_distance,
                                            _sqrt_horizon(10.0, 10.0, 5.0), 61, 0.2, 2.0),
     "TrackLeg/WheeledBicycle-v0": GoalTask("wheeled_bicycle", _build_wheeled_bicycle, _x_distance,
-                                           _sqrt_horizon(10.0, 10.0, 7.0), 101, 0.2, 2.0),
+                                           _sqrt_horizon(10.0, 10.0, 7.0), 61, 0.2, 2.0),
 }
 
 

@@ -96,12 +96,12 @@ def discrete_jacobians(dyn, q, v, u, dt: float) -> tuple[np.ndarray, np.ndarray]
 
 
 def riccati_gains(
-    Ad: Sequence[np.ndarray], Bd: Sequence[np.ndarray], Q: np.ndarray, R: np.ndarray, Qf: np.ndarray
+    Ad: Sequence[np.ndarray], Bd: Sequence[np.ndarray], Q, R: np.ndarray, Qf: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Finite-horizon discrete LQR: gains K_k with ``du_k = -K_k dx_k``.
 
-    Minimizes ``sum_k dx_k^T Q dx_k + du_k^T R du_k + dx_N^T Qf dx_N`` for
-    ``dx_{k+1} = Ad_k dx_k + Bd_k du_k``.
+    Minimizes ``sum_k dx_k^T Q_k dx_k + du_k^T R du_k + dx_N^T Qf dx_N`` for
+    ``dx_{k+1} = Ad_k dx_k + Bd_k du_k`` (``Q`` one matrix or one per step).
 
     Returns:
         (K (N, nu, nx), P0 (nx, nx)): the gains and the cost-to-go at k = 0.
@@ -114,7 +114,8 @@ def riccati_gains(
         A, B = Ad[k], Bd[k]
         BtP = B.T @ P
         Kk = np.linalg.solve(R + BtP @ B, BtP @ A)
-        P = Q + A.T @ P @ (A - B @ Kk)
+        Qk = Q[k] if isinstance(Q, (list, tuple)) else Q
+        P = Qk + A.T @ P @ (A - B @ Kk)
         P = 0.5 * (P + P.T)
         K[k] = Kk
     return K, P
