@@ -339,7 +339,7 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
           warm_start: Result | None = None, *, constraint_level: str = "first", tol: float = 1e-8,
           max_iter: int = 3000, verbose: bool = False, jit: bool = False,
           ipopt_options: dict | None = None, top_violations: int = 10,
-          regularization: float = 1e-6, rate_regularization: float = 1e-4) -> Result:
+          regularization: float = 1e-6, rate_regularization: float = 0.0) -> Result:
     """Plan a trajectory for ``task`` by direct collocation and IPOPT.
 
     Args:

@@ -690,17 +690,34 @@ def _articulated_ugv(rkw, ahead=0.3, horizon=4.0, nodes=(26, 25), mu=None):
         clearances=tuple(clear),
         objective="zero",
         mu=mu,
-        guess=(
-            (0.0, {}),
-            (horizon / 2, {"x": q0["x"] + 0.9, "hip": 0.6, "knee": -2.2, "theta": 0.25}),
-            (horizon, {"x": q0["x"] + 1.0, "hip": 0.3, "knee": 0.4, "theta": 0.2}),
-        ),
+        guess=_ugv_guess(robot, horizon),
         paper_time=35.1,
         paper_nodes=51,
         description=(f"step {p['step_height']} m at x = {sx} m: mode 1 puts FW1 on the step, mode 2 brings "
                      f"FW2 >= {ahead} m ahead of FW1, at rest; feasibility"),
         params=dict(ahead=ahead, horizon=horizon),
     )
+
+
+def _ugv_guess(robot: Robot, horizon: float) -> tuple:
+    """Key frames for the step climb (Fig. 11): at the switch FW1 sits on the
+    step 0.15 m past the edge, the thigh points 10 deg down from the hip to
+    it, BW1 is on the ground and the shank points back down to FW2 on the
+    lower ground (150 deg below horizontal); at the end the shank has swung
+    clockwise over the top to 30 deg above horizontal, ahead of FW1."""
+    p = robot.parameters
+    r, Lb, Lt, Ls = p["wheel_radius"], p["base_length"], p["thigh_length"], p["shank_length"]
+    fw1 = (p["step_x"] + 0.15, p["step_height"] + r)
+    th_abs = math.radians(-10.0)
+    hip = (fw1[0] - Lt * math.cos(th_abs), fw1[1] - Lt * math.sin(th_abs))
+    theta = math.asin(max(-0.9, min(0.9, (hip[1] - r) / Lb)))
+    x = hip[0] - 0.5 * Lb * math.cos(theta)
+    hip_rel = th_abs - theta
+    knee_1 = math.radians(-150.0) - th_abs
+    knee_2 = math.radians(-330.0) - th_abs
+    mid = {"x": x, "theta": theta, "hip": hip_rel, "knee": knee_1}
+    end = {"x": x, "theta": theta, "hip": hip_rel, "knee": knee_2}
+    return ((0.0, {}), (horizon / 2, mid), (horizon, end))
 
 
 def _split(total: int, weights: Sequence[int]) -> tuple[int, ...]:
