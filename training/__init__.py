@@ -8,6 +8,7 @@
 * :mod:`training.baselines` — open-loop replay and time-varying LQR.
 * :mod:`training.evaluate` — held-out evaluation, plots and GIFs.
 * :mod:`training.policy` — the one-file policy; :func:`load_policy`.
+* :mod:`training.pipeline` — plan, demos, BC, DAgger, evaluate, GIF in one call.
 
 Heavy modules (torch, SB3, the planner) are imported lazily.
 """
@@ -17,10 +18,10 @@ from __future__ import annotations
 import importlib
 
 __all__ = ["load_policy", "Policy", "demos", "dataset", "bc", "dagger", "rl", "baselines",
-           "evaluate", "experts", "policy"]
+           "evaluate", "experts", "policy", "linearize", "executors", "pipeline"]
 
 _SUBMODULES = {"demos", "dataset", "bc", "dagger", "rl", "baselines", "evaluate", "experts",
-               "policy", "linearize", "cli"}
+               "policy", "linearize", "executors", "pipeline", "cli"}
 
 
 def load_policy(path):
