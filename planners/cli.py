@@ -31,7 +31,7 @@ from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS
 
 __all__ = ["register", "table1_rows", "write_outputs"]
 
-_DEFAULT_TR = "hermite-simpson"
+_DEFAULT_TR = "trapezoid"
 _DEFAULT_LEVEL = "all"
 
 

@@ -25,6 +25,7 @@ from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS, Transcription
 
 __all__ = ["solve", "initial_guess", "clear_cache", "cache_info", "SUCCESS_TOL"]
 
+DEFAULT_REGULARIZATION = 1e-6
 SUCCESS_TOL = 1e-6  # a solution must satisfy every constraint and bound to this (unscaled)
 _OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 _MAX_CACHE = 32
@@ -336,22 +337,24 @@ def _from_result(task: Task, tr: Transcription, res: Result) -> np.ndarray:
 
 # ---------------------------------------------------------------------- solve
 def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid",
-          warm_start: Result | None = None, *, constraint_level: str = "first", tol: float = 1e-8,
+          warm_start: Result | None = None, *, constraint_level: str = "all", tol: float = 1e-8,
           max_iter: int = 3000, verbose: bool = False, jit: bool = False,
           ipopt_options: dict | None = None, top_violations: int = 10,
-          regularization: float = 1e-6, rate_regularization: float = 0.0) -> Result:
+          regularization: float | None = None, rate_regularization: float = 0.0) -> Result:
     """Plan a trajectory for ``task`` by direct collocation and IPOPT.
 
     Args:
         task: a :class:`~planners.tasks.Task` (``planners.tasks.get(name)``).
         nodes: total node count (split over the phases in proportion to their
             counts); None = the task's.
-        transcription: ``"trapezoid"`` (the paper's) or ``"hermite-simpson"``.
+        transcription: ``"trapezoid"`` (the paper's; the default, fastest on
+            5 of the 6 tasks) or ``"hermite-simpson"`` (4th-order accurate).
         warm_start: an earlier :class:`Result`: of the same NLP structure, its
             primal and dual values and IPOPT's warm-start point are used; of
             the same mode sequence, its trajectories are interpolated.
-        constraint_level: ``"first"`` (phi and A v at each phase's first node,
-            the paper) or ``"all"`` (at every node, stabilized).
+        constraint_level: ``"all"`` (phi and A v at every node, stabilized;
+            the default: it converges where ``"first"`` stalls) or
+            ``"first"`` (at each phase's first node only, the paper's).
         tol: IPOPT tolerance (the paper: 1e-8).
         max_iter: IPOPT iteration limit.
         verbose: print IPOPT's log.
@@ -363,7 +366,10 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
             limit_i)^2 dt`` added to the objective IPOPT sees (it removes flat
             directions: internal forces of closed chains, motions a velocity
             objective does not see); ``Result.objective`` is the task's
-            objective alone. 0 = the paper's objective exactly.
+            objective alone. None = the task's choice, else 1e-6; 0 = the
+            paper's objective exactly.
+        rate_regularization: weight of ``integral of sum_i (du_i/dt /
+            limit_i)^2 dt`` (damps the trapezoid's alternating input mode).
 
     Returns:
         A frozen :class:`Result`; ``success`` False when IPOPT fails or any
@@ -388,6 +394,8 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     e, hit = _entry(task, transcription, constraint_level)
     tr = e.tr
     lbx, ubx, lbg, ubg = tr.bounds(task)
+    if regularization is None:
+        regularization = task.regularization if task.regularization is not None else DEFAULT_REGULARIZATION
     if not (regularization >= 0 and math.isfinite(regularization)):
         raise ValueError(f"regularization={regularization!r} must be finite and >= 0")
     if not (rate_regularization >= 0 and math.isfinite(rate_regularization)):
@@ -402,20 +410,21 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     solver, t_solver, shit = _solver(e, opts)
     setup = (0.0 if hit else e.build_time) + t_solver
 
-    args: dict[str, Any] = dict(lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=p)
+    S = tr.S
+    args: dict[str, Any] = dict(lbx=lbx / S, ubx=ubx / S, lbg=lbg, ubg=ubg, p=p)
     if warm_dual:
-        args.update(x0=warm_start._raw["x"], lam_x0=warm_start._raw["lam_x"], lam_g0=warm_start._raw["lam_g"])
+        args.update(x0=warm_start._raw["x"] / S, lam_x0=warm_start._raw["lam_x"], lam_g0=warm_start._raw["lam_g"])
     elif warm_start is not None:
-        args["x0"] = _from_result(task, tr, warm_start)
+        args["x0"] = np.clip(_from_result(task, tr, warm_start), lbx, ubx) / S
     else:
-        args["x0"] = initial_guess(task, tr)
-    args["x0"] = np.clip(args["x0"], lbx, ubx)
+        args["x0"] = np.clip(initial_guess(task, tr), lbx, ubx) / S
     t_solve = time.perf_counter()
     sol = solver(**args)
     t_solve = time.perf_counter() - t_solve
     st = solver.stats()
-    x = np.asarray(sol["x"]).ravel()
-    g, f = e.g_fun(x, p)
+    x_nlp = np.asarray(sol["x"]).ravel()
+    g, f = e.g_fun(x_nlp, p)
+    x = x_nlp * S
     g = np.asarray(g).ravel()
     viol, worst = violations(tr, x, g, lbx, ubx, lbg, ubg, top=top_violations)
     status = str(st.get("return_status", "unknown"))

@@ -296,6 +296,8 @@ class Task:
             initial guess (linear in t, projected onto each phase's
             constraints); coordinates not given come from ``initial`` and the
             robot's default state.
+        regularization: weight of the small input regularization the solver
+            adds (see :func:`planners.solve`); None = the solver's default.
         paper_time: the paper's Table I computation time (s), if any.
         paper_nodes: the paper's node count, if any.
         description: one line.
@@ -318,6 +320,7 @@ class Task:
     mu: float | None = None
     terrain: Terrain | None = None
     guess: tuple = ()
+    regularization: float | None = None
     paper_time: float | None = None
     paper_nodes: int | None = None
     description: str = ""
@@ -563,8 +566,15 @@ def _tracked_ellipse(rkw, distance=7.0, horizon=5.0, nodes=101, mu=None):
     )
 
 
-def _tracked_double_pendulum(rkw, distance=2.0, horizon=3.0, nodes=51, mu=None):
-    """Balance two passive rods upright while driving distance m (Fig. 8)."""
+def _tracked_double_pendulum(rkw, distance=2.0, horizon=4.0, nodes=51, mu=None):
+    """Balance two passive rods upright while driving distance m (Fig. 8).
+
+    The horizon is 4 s, not the 3 s of robots-and-tasks.md: with the catalog
+    numbers (drive limit 10 N) 2 m in 3 s sits on the edge of feasibility
+    (solutions saturate the drive with the body rocking by +-80 deg, and IPOPT
+    fails from goals of 1.8 or 2.2 m); from 3.4 s on it solves in a few
+    iterations from the default guess.
+    """
     robot = _robots.load("tracked_double_pendulum", **rkw)
     q0 = _rest_q(robot)
     up = math.pi / 2
@@ -611,6 +621,10 @@ def _tracked_bicycle(rkw, distance=10.0, lift=0.6, horizon=10.0, nodes=101, mu=N
         objective="base_velocity",
         mu=mu,
         guess=((0.0, {}), (horizon, {"x": x1, "s_rear": -distance, "s_front": -distance})),
+        # the objective sees only the base: the legs, ellipses and tracks have
+        # flat directions (and two contacts an internal force); 1e-2 of the
+        # normalized effort makes them unique (objective +0.1 %, ~5x fewer iterations)
+        regularization=1e-2,
         paper_time=38.5,
         paper_nodes=101,
         description=f"base x +{distance} m and height +{lift} m in {horizon} s, base level, integral of ||v_base||^2",

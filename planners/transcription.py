@@ -117,6 +117,9 @@ class Transcription:
 
     Attributes:
         x, g, f, p: the NLP (SX): variables, constraints, objective, parameters.
+            ``x`` is scaled: the physical values are ``x * S`` (inputs by
+            their limits, multipliers by the robot's weight); every other
+            method here works in physical values.
         f_task: the task's objective alone (f adds the small regularization
             ``eps * integral of sum (u_i / limit_i)^2`` that makes flat
             directions, e.g. internal forces of closed chains, unique).
@@ -124,12 +127,13 @@ class Transcription:
         method, level: transcription and constraint level.
     """
 
-    def __init__(self, task: Task, method: str = "trapezoid", level: str = "first"):
+    def __init__(self, task: Task, method: str = "trapezoid", level: str = "all", scale_variables: bool = True):
         if method not in TRANSCRIPTIONS:
             raise ValueError(f"transcription {method!r} is not one of {TRANSCRIPTIONS}")
         if level not in CONSTRAINT_LEVELS:
             raise ValueError(f"constraint_level {level!r} is not one of {CONSTRAINT_LEVELS}")
         self.method, self.level = method, level
+        self.scale_variables = scale_variables
         self.hs = method == "hermite-simpson"
         self.robot: Robot = task.robot
         self.task_key = task.structure_key()
@@ -142,18 +146,24 @@ class Transcription:
         self.gblocks: list[Block] = []
         self._nx = 0
         self._ng = 0
+        self._scales: list[np.ndarray] = []
         # parameters: phase durations (used for fixed phases), horizon, mu
         K = self.nphase
         self.p = ca.SX.sym("p", K + 4)
         self._build(task)
 
     # ---------------------------------------------------------------- helpers
-    def _var(self, name: str, phase: int, rows: list[str], nodes: list[float]) -> ca.SX:
+    def _var(self, name: str, phase: int, rows: list[str], nodes: list[float], scale=None) -> ca.SX:
+        """New variables; the NLP sees them divided by ``scale`` (per row)."""
         X = ca.SX.sym(f"{name}{phase}", len(rows), len(nodes))
         self.xblocks.append(Block(name, phase, self._nx, rows, nodes))
         self._xparts.append(ca.vec(X))
         self._nx += X.numel()
-        return X
+        sc = np.ones(len(rows)) if scale is None else np.broadcast_to(np.asarray(scale, float), (len(rows),))
+        self._scales.append(np.tile(sc, len(nodes)))
+        if scale is None or np.all(sc == 1.0):
+            return X
+        return X * ca.repmat(ca.DM(sc), 1, len(nodes))
 
     def _con(self, name: str, phase: int, expr: ca.SX, rows: list[str], nodes: list[float],
              lower: Any = 0.0, upper: Any = 0.0) -> Block:
@@ -181,6 +191,9 @@ class Transcription:
         coords = list(r.coordinates)
         acts = list(r.actuators)
         self.phases: list[_PhaseVars] = []
+        # variable scaling: inputs by their limits, multipliers by the weight
+        u_scale = np.where(r.effort_limits > 0, r.effort_limits, 1.0) if self.scale_variables else None
+        lam_scale = r.total_mass * 9.81 if self.scale_variables else None
         body_idx = [i for i, c in enumerate(coords) if not (c.startswith("phi_") or c.startswith("arc_"))]
         self.body_idx = body_idx
         wheel_names = [w.name for w in r.wheels]
@@ -211,14 +224,14 @@ class Transcription:
             Q = self._var("q", k, coords, nodes)
             V = self._var("v", k, coords, nodes)
             Acc = self._var("a", k, coords, nodes)
-            U = self._var("u", k, acts, nodes)
-            L = self._var("lam", k, lam_rows, nodes)
+            U = self._var("u", k, acts, nodes, u_scale)
+            L = self._var("lam", k, lam_rows, nodes, lam_scale)
             pv = _PhaseVars(k, dyn, N, Q, V, Acc, U, L)
             if self.hs:
                 pv.mid = dict(
                     Q=self._var("q", k, coords, mids), V=self._var("v", k, coords, mids),
-                    A=self._var("a", k, coords, mids), U=self._var("u", k, acts, mids),
-                    L=self._var("lam", k, lam_rows, mids),
+                    A=self._var("a", k, coords, mids), U=self._var("u", k, acts, mids, u_scale),
+                    L=self._var("lam", k, lam_rows, mids, lam_scale),
                 )
             nphi = dyn.expr["phi"].numel()
             if self.level == "all":
@@ -381,6 +394,7 @@ class Transcription:
             self._con("horizon", -1, ca.sum1(ca.vertcat(*free)) + fixed - self.p[K], ["sum of phase durations"], [0])
 
         self.x = ca.vertcat(*self._xparts)
+        self.S = np.concatenate(self._scales) if self._scales else np.zeros(0)
         self.g = ca.vertcat(*self._gparts) if self._gparts else ca.SX(0, 1)
         self.f_task = ca.SX(sum(objective_terms) if objective_terms else ca.SX(0))
         self.f = self.f_task + self.p[K + 2] * sum(reg_terms) + self.p[K + 3] * sum(rate_terms)
