@@ -271,7 +271,12 @@ def test_ppo_bc_init_starts_at_the_bc_policy(bc_policy, dataset):
     """The copied weights give the BC actions before any RL update."""
     from stable_baselines3 import PPO
 
-    from training.rl import FixedNormalize, _copy_bc_into_ppo, export_sb3_policy, make_tracking_vecenv
+    from training.rl import (
+        FixedNormalize,
+        _copy_bc_into_ppo,
+        export_sb3_policy,
+        make_tracking_vecenv,
+    )
 
     pol, _ = bc_policy
     refs = [{k: e.reference()[k] for k in ("t", "q", "v", "u")} for e in dataset.episodes()]

@@ -20,7 +20,6 @@ rather than the observation.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
 
 import numpy as np
 

@@ -11,12 +11,11 @@ validation loss.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
 import torch
-from torch import nn
 
 from .policy import MLPConfig, Policy, fit_normalization
 

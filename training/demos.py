@@ -26,12 +26,20 @@ import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
-from .dataset import (DatasetMeta, Dataset, Episode, clean_stale, episode_path, existing_seeds,
-                      load_demos, write_episode, write_meta)
+from .dataset import (
+    Dataset,
+    DatasetMeta,
+    Episode,
+    clean_stale,
+    existing_seeds,
+    load_demos,
+    write_episode,
+    write_meta,
+)
 from .experts import Expert, ExpertSettings, holding_control, mean_controls
 
 __all__ = ["DemoConfig", "GenerationReport", "generate", "make_episode", "reference_from_result",

@@ -24,7 +24,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable
 
 import casadi as ca
 import numpy as np
@@ -258,9 +258,6 @@ def _build_wheeled_bicycle(robot, mode, goal, horizon, nodes):
     from planners import Clearance, Constraint, Phase
     from planners.tasks import LinkPosition
 
-    p = robot.parameters
-    half = p["base_length"] / 2
-    xr = p["ramp_x"]
     schedule = ["rear@seg0,front@seg0", "rear@seg0,front@seg1", "rear@seg1,front@seg1"]
     m = str(robot.mode(mode))
     start = schedule.index(m) if m in schedule else 0

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +24,6 @@ def run(out: str | Path, env_id: str = "TrackLeg/TrackedEllipse-v0", episodes: i
 
     Returns the summary dict (also written to ``out/summary.json``).
     """
-    import numpy as np
 
     from .bc import BCConfig, train_bc_on_demos
     from .dagger import DaggerConfig, train_dagger

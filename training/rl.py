@@ -30,8 +30,6 @@ any other policy.
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -268,7 +266,6 @@ def train_rl(env_id: str, demos, config: RLConfig = RLConfig(), bc_policy=None,
     from stable_baselines3.common.callbacks import BaseCallback
 
     from .dataset import Dataset, load_demos
-    from .demos import reference_from_result
     from .policy import load_policy
 
     ds = demos if isinstance(demos, Dataset) else load_demos(demos)
