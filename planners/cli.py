@@ -104,12 +104,12 @@ def table1_rows(nodes_scale: float = 1.0, transcription: str = _DEFAULT_TR,
         res = solve(task, nodes=nodes, transcription=transcription, constraint_level=constraint_level,
                     verbose=verbose)
         pt = task.paper_time
-        row = dict(task=name, nodes=nodes, objective=res.objective, status=res.status,
-                   success=res.success, iterations=res.iterations, solve_time_s=res.solve_time,
-                   setup_time_s=res.setup_time, paper_time_s=pt,
-                   ratio=(pt / res.solve_time) if (pt and res.solve_time > 0) else None,
+        row = dict(task=name, nodes=int(nodes), objective=float(res.objective), status=res.status,
+                   success=bool(res.success), iterations=int(res.iterations),
+                   solve_time_s=float(res.solve_time), setup_time_s=float(res.setup_time),
+                   paper_time_s=pt, ratio=(pt / res.solve_time) if (pt and res.solve_time > 0) else None,
                    transcription=transcription, constraint_level=constraint_level,
-                   max_violation=res.max_violation)
+                   max_violation=float(res.max_violation))
         if not res.success:
             row["violations"] = [str(v) for v in res.violations[:5]]
         if out:
@@ -167,7 +167,10 @@ def write_outputs(res: Result, out, gif: bool = False, fps: float = 20.0) -> lis
         qs = res.interpolate(ts).q
         texts = [res.modes[res.phase_at(t)] for t in ts] if len(res.modes) > 1 else None
         g = out / f"{res.task}.gif"
-        render.save_gif(res.robot, qs, g, fps=fps, times=ts, texts=texts)
+        # long drives: a camera that follows the robot, else the whole motion in view
+        c0, c1 = res.robot.com(qs[0]), res.robot.com(qs[-1])
+        follow = bool(abs(c1[0] - c0[0]) > 4.0)
+        render.save_gif(res.robot, qs, g, fps=fps, times=ts, texts=texts, follow=follow)
         paths.append(g)
     return paths
 

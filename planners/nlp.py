@@ -428,7 +428,7 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     g = np.asarray(g).ravel()
     viol, worst = violations(tr, x, g, lbx, ubx, lbg, ubg, top=top_violations)
     status = str(st.get("return_status", "unknown"))
-    success = bool(st.get("success", False)) and status in _OK and worst <= SUCCESS_TOL and np.all(np.isfinite(x))
+    success = bool(st.get("success", False) and status in _OK and worst <= SUCCESS_TOL and np.all(np.isfinite(x)))
     return _package(task, tr, x, sol, st, status, success, float(f), viol, worst, setup, hit and shit,
                     transcription, constraint_level, t_solve)
 

@@ -326,9 +326,11 @@ class Transcription:
 
             # --- friction cone (optional, beyond the paper)
             if task.mu is not None and dyn.contact_rows:
-                fexp, fnames = self._friction_rows(dyn, qs, lsym, self.p[K + 1])
-                f_fr = ca.Function(f"fric{k}", [qs, lsym], [fexp])
-                self._con("friction cone", k, at(f_fr, (Q, L), N), fnames, nodes, -np.inf, 0.0)
+                musym = ca.SX.sym("mu")
+                fexp, fnames = self._friction_rows(dyn, qs, lsym, musym)
+                f_fr = ca.Function(f"fric{k}", [qs, lsym, musym], [fexp])
+                self._con("friction cone", k, at(f_fr, (Q, L, ca.repmat(self.p[K + 1], 1, N)), N),
+                          fnames, nodes, -np.inf, 0.0)
 
             # --- task constraints
             node_syms = NodeVars(r, dyn, k, qs, vs, asym, usym, lsym)

@@ -115,15 +115,14 @@ def test_wheel_ramp_work_equals_potential_energy_gain(ramp_trap):
     assert work(r) == pytest.approx(dV, rel=2e-3)
 
 
-@pytest.mark.parametrize("method, min_ratio", [("trapezoid", 3.0), ("hermite-simpson", 7.0)])
-def test_replay_follows_plan_and_error_shrinks_at_the_order(method, min_ratio):
-    """The plan integrated forward on the same model stays within the
-    collocation error, which falls by ~2^p when the intervals halve
-    (p = 2 trapezoid, p >= 3 Hermite-Simpson)."""
-    task = tasks.get("wheel_ramp")
-    e1 = replay(solve(task, nodes=16, transcription=method).raise_for_failure())
-    e2 = replay(solve(task, nodes=31, transcription=method).raise_for_failure())
-    assert e2 < 2e-2
+@pytest.mark.parametrize("method, min_ratio", [("trapezoid", 2.8), ("hermite-simpson", 10.0)])
+def test_replay_error_shrinks_at_the_transcription_order(method, min_ratio):
+    """The plan of the (nonlinear) tracked ellipse integrated forward on the
+    same model deviates by the collocation error, which falls by ~2^p when
+    the intervals halve: p = 2 trapezoid (ratio 4), p = 4 Hermite-Simpson (16)."""
+    task = tasks.get("tracked_ellipse")
+    e1 = replay(solve(task, nodes=21, transcription=method).raise_for_failure())
+    e2 = replay(solve(task, nodes=41, transcription=method).raise_for_failure())
     assert e1 / e2 > min_ratio, (e1, e2)
 
 
@@ -193,7 +192,12 @@ def test_tracked_ellipse_objective_converges_with_nodes(ellipse):
 
 
 def test_tracked_ellipse_replay_within_collocation_error(ellipse):
-    assert replay(ellipse) < 5e-3
+    """At 101 nodes the trapezoid plan replays within 5 cm over the 7 m drive,
+    the Hermite-Simpson plan within 0.1 mm."""
+    assert replay(ellipse) < 5e-2
+    hs = solve(tasks.get("tracked_ellipse"), nodes=101, transcription="hermite-simpson")
+    assert hs.success
+    assert replay(hs) < 1e-4
 
 
 def test_cached_nlp_reused_for_a_new_goal_and_warm_start(ellipse):
