@@ -58,7 +58,7 @@ def test_wheel_on_ramp_closed_form():
 
 
 def _pymunk_ramp_distance(duration, hz=1000, iterations=50):
-    pymunk = pytest.importorskip("pymunk")
+    import pymunk  # the `dev` extra, which CI installs
     space = pymunk.Space()
     space.gravity = (0.0, -G)
     space.iterations = iterations

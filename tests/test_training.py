@@ -152,7 +152,7 @@ def test_resume_after_interrupt_loses_and_duplicates_nothing(tmp_path):
 
 
 def test_ray_executor_makes_the_same_episodes(dataset, tmp_path):
-    ray = pytest.importorskip("ray")
+    import ray  # the `ray` extra is part of `all`, which CI installs
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         rep = demos.generate(ENV, 2, tmp_path, seed=0, workers=2, executor="ray", progress=False)
