@@ -10,6 +10,9 @@ CasADi's exact Hessian of the SX graph.
 from __future__ import annotations
 
 import math
+import contextlib
+import signal
+import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -271,6 +274,7 @@ def _kinematic_path(dyn, targets: np.ndarray, q_start: np.ndarray, weights: np.n
     vel_rows = [i for i in range(dyn.nc) if i not in pos]
     spec = np.array([c in spec_coords for c in r.coordinates])
     W2 = np.diag(weights**2)
+    f_phi = dyn.functions["phi"]
     Q = np.empty_like(targets)
     q_prev = None
     for j in range(N):
@@ -285,7 +289,7 @@ def _kinematic_path(dyn, targets: np.ndarray, q_start: np.ndarray, weights: np.n
             tgt = np.where(spec, targets[j], q_prev)
             q = q_prev + np.where(spec, targets[j] - targets[j - 1], 0.0)
         for _ in range(12):
-            ph, J = dyn._f_phi(q)
+            ph, J = f_phi(q)
             ph = np.asarray(ph).ravel()
             J = np.asarray(J).reshape(ph.size, nq)
             if j > 0 and vel_rows:
@@ -340,7 +344,7 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
           warm_start: Result | None = None, *, constraint_level: str = "all", tol: float = 1e-8,
           max_iter: int = 3000, verbose: bool = False, jit: bool = False,
           ipopt_options: dict | None = None, top_violations: int = 10,
-          regularization: float | None = None, rate_regularization: float = 0.0) -> Result:
+          regularization: float | None = None, rate_regularization: float | None = None) -> Result:
     """Plan a trajectory for ``task`` by direct collocation and IPOPT.
 
     Args:
@@ -369,7 +373,8 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
             objective alone. None = the task's choice, else 1e-6; 0 = the
             paper's objective exactly.
         rate_regularization: weight of ``integral of sum_i (du_i/dt /
-            limit_i)^2 dt`` (damps the trapezoid's alternating input mode).
+            limit_i)^2 dt`` (damps the trapezoid's alternating input mode);
+            None = the task's choice, else 0.
 
     Returns:
         A frozen :class:`Result`; ``success`` False when IPOPT fails or any
@@ -398,6 +403,8 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
         regularization = task.regularization if task.regularization is not None else DEFAULT_REGULARIZATION
     if not (regularization >= 0 and math.isfinite(regularization)):
         raise ValueError(f"regularization={regularization!r} must be finite and >= 0")
+    if rate_regularization is None:
+        rate_regularization = task.rate_regularization if task.rate_regularization is not None else 0.0
     if not (rate_regularization >= 0 and math.isfinite(rate_regularization)):
         raise ValueError(f"rate_regularization={rate_regularization!r} must be finite and >= 0")
     p = tr.parameters(task, regularization, rate_regularization)
@@ -419,7 +426,8 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     else:
         args["x0"] = np.clip(initial_guess(task, tr), lbx, ubx) / S
     t_solve = time.perf_counter()
-    sol = solver(**args)
+    with _interruptible():
+        sol = solver(**args)
     t_solve = time.perf_counter() - t_solve
     st = solver.stats()
     x_nlp = np.asarray(sol["x"]).ravel()
@@ -431,6 +439,32 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     success = bool(st.get("success", False) and status in _OK and worst <= SUCCESS_TOL and np.all(np.isfinite(x)))
     return _package(task, tr, x, sol, st, status, success, float(f), viol, worst, setup, hit and shit,
                     transcription, constraint_level, t_solve)
+
+
+@contextlib.contextmanager
+def _interruptible():
+    """Turn a Ctrl-C during an IPOPT solve back into ``KeyboardInterrupt``.
+
+    CasADi catches the interrupt inside IPOPT's callbacks and lets the solve
+    return a failed status; the caller (a demo run, a table) must stop instead.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    hit = []
+    prev = signal.getsignal(signal.SIGINT)
+
+    def handler(signum, frame):
+        hit.append(signum)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, prev)
+    if hit:
+        raise KeyboardInterrupt("interrupted during the IPOPT solve")
 
 
 def _check_initial(task: Task) -> None:
