@@ -18,6 +18,7 @@ setup: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/trackleg demo --out out/demo
+	$(BIN)/trackleg pipeline TrackLeg/TrackedEllipse-v0 --out out/pipeline
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
