@@ -119,6 +119,11 @@ class Result:
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
 
+    def __repr__(self) -> str:
+        return (f"Result({self.task!r}, success={self.success}, status={self.status!r}, "
+                f"objective={self.objective:.6g}, iterations={self.iterations}, "
+                f"solve_time={self.solve_time:.3f}, nodes={len(self.t)}, modes={list(self.modes)})")
+
     # ----------------------------------------------------------------- checks
     def raise_for_failure(self) -> "Result":
         """Return self if the solve succeeded, else raise :class:`PlanningError`."""

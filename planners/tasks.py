@@ -298,6 +298,8 @@ class Task:
             robot's default state.
         regularization: weight of the small input regularization the solver
             adds (see :func:`planners.solve`); None = the solver's default.
+        rate_regularization: weight of the input-rate regularization (see
+            :func:`planners.solve`); None = the solver's default (0).
         paper_time: the paper's Table I computation time (s), if any.
         paper_nodes: the paper's node count, if any.
         description: one line.
@@ -321,6 +323,7 @@ class Task:
     terrain: Terrain | None = None
     guess: tuple = ()
     regularization: float | None = None
+    rate_regularization: float | None = None
     paper_time: float | None = None
     paper_nodes: int | None = None
     description: str = ""
@@ -613,18 +616,19 @@ def _tracked_bicycle(rkw, distance=10.0, lift=0.6, horizon=10.0, nodes=101, mu=N
         initial=q0,
         final={"x": x1, "y": y1},
         bounds={"theta": (0.0, 0.0)},  # base horizontal at every instant
-        clearances=(
-            Clearance("base", ("seg0",)),
-            Clearance("rear_leg", ("seg0",)),
-            Clearance("front_leg", ("seg0",)),
-        ),
+        # a leg rod runs from a base end (clear when the base rod is) to an
+        # ellipse centre (above the ground in contact), so only the base needs a row
+        clearances=(Clearance("base", ("seg0",)),),
         objective="base_velocity",
         mu=mu,
         guess=((0.0, {}), (horizon, {"x": x1, "s_rear": -distance, "s_front": -distance})),
         # the objective sees only the base: the legs, ellipses and tracks have
-        # flat directions (and two contacts an internal force); 1e-2 of the
-        # normalized effort makes them unique (objective +0.1 %, ~5x fewer iterations)
+        # flat directions (and two contacts an internal force), and trapezoid
+        # inputs ring along them. 1e-2 of the normalized effort and of its rate
+        # make them unique and smooth: objective +0.5 % over the 1e-6-regularized
+        # optimum (10.19 vs 10.14), 27 instead of 51 (1e-2, 0) or 500+ (1e-6) iterations
         regularization=1e-2,
+        rate_regularization=1e-2,
         paper_time=38.5,
         paper_nodes=101,
         description=f"base x +{distance} m and height +{lift} m in {horizon} s, base level, integral of ||v_base||^2",
@@ -660,9 +664,10 @@ def _wheeled_bicycle(rkw, distance=10.0, horizon=10.0, nodes=(35, 16, 50), mu=No
         clearances=(
             Clearance("front", ("seg1",), phases=(0,)),
             Clearance("rear", ("seg1",), phases=(0, 1)),
+            # the legs run from the base ends to wheel centres (r clear of both
+            # lines), so base clearance covers them: a segment is above a line
+            # when both its ends are
             Clearance("base", both_lines),
-            Clearance("rear_leg", both_lines),
-            Clearance("front_leg", both_lines),
         ),
         objective="effort",
         mu=mu,
@@ -681,11 +686,12 @@ def _articulated_ugv(rkw, ahead=0.3, horizon=4.0, nodes=(26, 25), mu=None):
     q0 = _rest_q(robot)
     n = tuple(nodes) if not isinstance(nodes, int) else _split(nodes, (26, 25))
     edge = "v2"  # the step's convex edge; its wedge covers the face and the top
-    body = ("base", "thigh", "shank")
     clear = [Clearance(w, ("seg0", edge)) for w in ("BW1",)]
     clear += [Clearance("FW2", (edge,), phases=(0,)), Clearance("FW1", ("seg0", edge), phases=(0,))]
     clear += [Clearance("FW2", ("seg0", edge), phases=(1,)), Clearance("FW1", (edge,), phases=(1,))]
-    clear += [Clearance(b, ("seg0", edge)) for b in body]
+    # rods: the wheel centres at their ends are clear of the ground line, so the
+    # base (whose front end is the hip) needs the line row; every rod needs the edge
+    clear += [Clearance("base", ("seg0", edge)), Clearance("thigh", (edge,)), Clearance("shank", (edge,))]
     p = robot.parameters
     sx = p["step_x"]
     return Task(

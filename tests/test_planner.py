@@ -142,16 +142,20 @@ def test_infeasible_torque_limit_is_reported_with_the_violations():
 
 
 def test_friction_cone_needs_tan_slope():
-    """With the friction cone, a wheel can only rest on a 20 deg ramp if
-    mu >= tan 20 deg = 0.364 (closed form)."""
-    ok = solve(tasks.get("wheel_ramp", mu=0.6), nodes=21)
+    """Holding still on the 20 deg ramp with the friction cone is feasible iff
+    mu >= tan 20 deg = 0.364 (closed form), and then takes the torque
+    m g r sin 20 deg at every instant (effort = its square times 1 s)."""
+    hold = dict(distance=0.0, horizon=1.0)
+    ok = solve(tasks.get("wheel_ramp", mu=0.37, **hold), nodes=11)
     assert ok.success, ok.summary()
     lam_t = np.array([f["wheel"][0] for f in ok.contact_forces()])
     lam_n = np.array([f["wheel"][1] for f in ok.contact_forces()])
-    assert np.all(np.abs(lam_t) <= 0.6 * lam_n + 1e-6)
-    bad = solve(tasks.get("wheel_ramp", mu=0.3), nodes=21, max_iter=300)
-    assert not bad.success
-    assert any("friction cone" in v.name for v in bad.violations)
+    assert np.all(np.abs(lam_t) <= 0.37 * lam_n + 1e-6)
+    tau = 1.0 * G * 0.25 * math.sin(math.radians(20.0))
+    assert ok.objective == pytest.approx(tau**2, rel=1e-6)
+    bad = solve(tasks.get("wheel_ramp", mu=0.36, **hold), nodes=11, max_iter=300)
+    assert not bad.success and bad.status == "Infeasible_Problem_Detected"
+    assert bad.violations and bad.max_violation > 1e-3
 
 
 # ---------------------------------------------------------- tracked ellipse
