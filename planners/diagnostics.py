@@ -7,7 +7,7 @@ import numpy as np
 from .result import Violation
 from .transcription import Transcription
 
-__all__ = ["violations", "constraint_residuals"]
+__all__ = ["constraint_residuals", "violations"]
 
 
 def constraint_residuals(g: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> np.ndarray:

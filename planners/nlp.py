@@ -9,8 +9,8 @@ CasADi's exact Hessian of the SX graph.
 
 from __future__ import annotations
 
-import math
 import contextlib
+import math
 import signal
 import threading
 import time
@@ -26,7 +26,7 @@ from .result import Result
 from .tasks import Task
 from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS, Transcription
 
-__all__ = ["solve", "initial_guess", "clear_cache", "cache_info", "SUCCESS_TOL"]
+__all__ = ["SUCCESS_TOL", "cache_info", "clear_cache", "initial_guess", "solve"]
 
 DEFAULT_REGULARIZATION = 1e-6
 SUCCESS_TOL = 1e-6  # a solution must satisfy every constraint and bound to this (unscaled)
@@ -42,7 +42,7 @@ class _Entry:
     solvers: dict = field(default_factory=dict)  # options key -> (nlpsol, creation time)
 
 
-_CACHE: "OrderedDict[tuple, _Entry]" = OrderedDict()
+_CACHE: OrderedDict[tuple, _Entry] = OrderedDict()
 
 
 def clear_cache() -> None:

@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-__all__ = ["Result", "Violation", "PlanningError", "Sample"]
+__all__ = ["PlanningError", "Result", "Sample", "Violation"]
 
 
 class PlanningError(RuntimeError):
@@ -125,7 +125,7 @@ class Result:
                 f"solve_time={self.solve_time:.3f}, nodes={len(self.t)}, modes={list(self.modes)})")
 
     # ----------------------------------------------------------------- checks
-    def raise_for_failure(self) -> "Result":
+    def raise_for_failure(self) -> Result:
         """Return self if the solve succeeded, else raise :class:`PlanningError`."""
         if not self.success:
             lines = "\n  ".join(str(v) for v in self.violations[:8]) or "(no constraint violated)"
@@ -144,6 +144,11 @@ class Result:
     @property
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0])
+
+    @property
+    def node_modes(self) -> list[str]:
+        """The contact mode of each node."""
+        return [self.modes[int(k)] for k in self.phase]
 
     def phase_slice(self, k: int) -> slice:
         idx = np.nonzero(self.phase == k)[0]

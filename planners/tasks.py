@@ -21,8 +21,9 @@ compiled NLP; a plain function or lambda works too (cached by identity).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -32,22 +33,22 @@ from trackleg_gym.model.robot import Dynamics, Robot
 from trackleg_gym.terrain import Terrain
 
 __all__ = [
-    "Phase",
-    "Task",
-    "Constraint",
-    "Clearance",
-    "NodeVars",
-    "Coordinate",
-    "Speed",
-    "LinkPosition",
-    "LinkAngle",
-    "Difference",
-    "BaseSpeedSquared",
-    "names",
-    "get",
-    "table1",
-    "register",
     "OBJECTIVES",
+    "BaseSpeedSquared",
+    "Clearance",
+    "Constraint",
+    "Coordinate",
+    "Difference",
+    "LinkAngle",
+    "LinkPosition",
+    "NodeVars",
+    "Phase",
+    "Speed",
+    "Task",
+    "get",
+    "names",
+    "register",
+    "table1",
 ]
 
 OBJECTIVES = ("zero", "effort", "base_velocity")
@@ -406,7 +407,7 @@ class Task:
     def modes(self) -> list[str]:
         return [p.mode for p in self.phases]
 
-    def with_nodes(self, nodes: int | None) -> "Task":
+    def with_nodes(self, nodes: int | None) -> Task:
         """The same task with ``nodes`` in all, split over the phases in
         proportion to their node counts (at least 2 each)."""
         if nodes is None or int(nodes) == self.nodes:
@@ -726,7 +727,7 @@ def _ugv_guess(robot: Robot, horizon: float) -> tuple:
     lower ground (150 deg below horizontal); at the end the shank has swung
     clockwise over the top to 30 deg above horizontal, ahead of FW1."""
     p = robot.parameters
-    r, Lb, Lt, Ls = p["wheel_radius"], p["base_length"], p["thigh_length"], p["shank_length"]
+    r, Lb, Lt = p["wheel_radius"], p["base_length"], p["thigh_length"]
     fw1 = (p["step_x"] + 0.15, p["step_height"] + r)
     th_abs = math.radians(-10.0)
     hip = (fw1[0] - Lt * math.cos(th_abs), fw1[1] - Lt * math.sin(th_abs))

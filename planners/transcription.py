@@ -31,6 +31,16 @@ The constraints on the manifold itself are held in one of two ways
   (one gamma per position row and one delta per velocity row and interval);
   gamma and delta vanish at the collocation error's order.
 
+Measured (Table I tasks at the paper's node counts, trapezoid): ``"first"``
+converges on the single-phase tasks (tracked ellipse 10 iterations,
+double pendulum 6, tracked bicycle 40) but not on the multiphase ones
+(wheeled bicycle, articulated UGV: no convergence in 500 iterations):
+with every velocity fixed at a rest node, the acceleration-level rows
+propagate ``A v`` exactly where ``A`` is constant, so those rest conditions
+are (nearly) redundant and the Jacobian nearly rank-deficient. ``"all"``
+has exactly the right number of conditions and converges on all of them
+(4, 5, 41, 17, 18 iterations), so it is the default.
+
 Phases: body coordinates continuous at each boundary; a wheel's contact
 coordinates ``phi_W, arc_W`` continuous only when the wheel keeps its
 contact feature (a wheel that makes a new contact meets the new feature at
@@ -52,7 +62,7 @@ from trackleg_gym.model.robot import Dynamics, Robot
 
 from .tasks import NodeVars, Task, _body_kind
 
-__all__ = ["Transcription", "TRANSCRIPTIONS", "CONSTRAINT_LEVELS", "Block"]
+__all__ = ["CONSTRAINT_LEVELS", "TRANSCRIPTIONS", "Block", "Transcription"]
 
 TRANSCRIPTIONS = ("trapezoid", "hermite-simpson")
 CONSTRAINT_LEVELS = ("first", "all")
@@ -294,7 +304,6 @@ class Transcription:
             self._con(qname, k, dv[live, :], live_v, mids)
 
             # --- the manifold: phi = 0 and A v = 0
-            pos_rows = [lam_rows[i] for i in dyn.position_rows]
             if self.level == "all":
                 hold = nodes
             else:
@@ -505,7 +514,6 @@ class Transcription:
         return pts
 
     def _clearance(self, task: Task, pv: _PhaseVars, ci: int, cl, feat: str, qs, nodes) -> None:
-        r = self.robot
         fobj = task.terrain.features[feat]
         pts = self._body_points(cl.body, qs)
         if fobj.kind == "segment":
