@@ -25,7 +25,6 @@ the null space of ``A``.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -34,7 +33,7 @@ from typing import Any, Mapping
 import casadi as ca
 import numpy as np
 
-from ..geometry import Circle, dmu, mu, rot, sigma
+from ..geometry import Circle, rot, sigma
 from ..terrain import Terrain
 from .spec import EllipseShape, RobotSpec, Wheel
 
@@ -341,10 +340,6 @@ class Robot:
         q, v = dyn.project(q, np.zeros(self.nq))
         return q, v
 
-    def with_parameters(self, **kw) -> "Robot":
-        """Not available on a bare robot; catalog robots use robots.load(name, **kw)."""
-        raise NotImplementedError
-
     def __repr__(self) -> str:
         return (
             f"Robot({self.name!r}, coordinates={self.coordinates}, actuators={self.actuators})"
@@ -590,6 +585,3 @@ class Dynamics:
             v = v - np.linalg.lstsq(A, A @ v, rcond=None)[0]
         return q, v
 
-
-def replace_spec(spec: RobotSpec, **changes) -> RobotSpec:
-    return dataclasses.replace(spec, **changes)

@@ -14,7 +14,7 @@ from typing import Callable
 from ..model.spec import EllipseShape, Joint, Link, Rod, RobotSpec, Wheel
 from ..terrain import ramp, step
 
-__all__ = ["BUILDERS", "DEFAULTS"]
+__all__ = ["BUILDERS"]
 
 _FLAT = ((-1.0, 0.0), (1.0, 0.0))
 
@@ -251,5 +251,3 @@ BUILDERS: dict[str, Callable] = {
     "wheeled_bicycle": wheeled_bicycle,
     "articulated_ugv": articulated_ugv,
 }
-
-DEFAULTS = {name: None for name in BUILDERS}
