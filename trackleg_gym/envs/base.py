@@ -57,6 +57,7 @@ G = 9.81  # m/s^2
 
 _OPTION_KEYS = ("goal", "state", "noise", "reference")
 _ZERO_CLIPPED = np.zeros(1, int)  # never written to
+_NO_FORCE = (0.0, 0.0)
 _SCAN_OFFSETS = (-0.5, 0.5, 1.0, 1.5, 2.0)  # m, terrain height scan around the base
 _X_LIMIT = 500.0  # m, |x| beyond this ends an episode ("left the terrain")
 
@@ -432,6 +433,12 @@ class Core:
         self.evaluator = _evaluator(self, lo, hi)
         self._esl = self.evaluator.sl
         # the evaluator's input after (q, v) for current(): no goal, free contacts, no force, no action
+        self._x_one = np.empty(self.evaluator.nx)  # step_one's evaluator input
+        self._projector = None  # the default mode's start-state projection (_initial_one)
+        # the goal draw needs the start's achieved goal (else _initial_one skips computing it)
+        self._goal_needs_ach = type(task).sample_goal is not Task.sample_goal or any(task.goal_relative)
+        self._no_ach = np.zeros((1, self.ng))
+        self._mode_one_ids: dict[int, tuple] = {}
         self._current_pad = np.concatenate([np.zeros(self.ng), -np.ones(self.nc), np.zeros(self.nc),
                                             np.zeros(self.nu)])
 
@@ -643,7 +650,45 @@ class Core:
 
     def initial(self, rng: np.random.Generator, options=None, ref_id: int = -1) -> EnvState:
         """A start state for one environment (N = 1): :meth:`initial_batch` of one."""
+        if not options and not self.tracking:  # the common case, kept cheap
+            return self._initial_one(rng)
         return self.initial_batch([rng], [options], [ref_id], sim_states=True)
+
+    def _initial_one(self, rng: np.random.Generator) -> EnvState:
+        """:meth:`initial_batch` of one env without options or reference: the
+        same draws and arithmetic, without the batch bookkeeping."""
+        from ..sim import SimState
+
+        mode = self.default_mode
+        Q = self._default_state[0][None].copy()
+        V = self._default_state[1][None].copy()
+        noise = self.start_noise
+        if noise > 0:
+            nb = self.body_index.size
+            d = noise * rng.uniform(-1.0, 1.0, 2 * nb)
+            if self._body_all:
+                Q[0] += d[:nb]
+                V[0] += d[nb:]
+            else:
+                Q[0, self.body_index] += d[:nb]
+                V[0, self.body_index] += d[nb:]
+            if self._projector is None:
+                self._projector = _shared("proj", self.robot, mode)
+            Q, V = self._projector(Q, V)
+        ach = self.current(Q, V).ach if self._goal_needs_ach else self._no_ach
+        goal = self.task.sample_goal(self, rng.uniform(size=self.ng)[None], ach)
+        zu = np.zeros((1, self.nu))
+        forces = self.sim.contact_forces_batch(Q, V, zu, [mode])
+        state = EnvState(
+            q=Q, v=V, modes=[mode], t=np.zeros(1), steps=np.zeros(1, int), goal=goal,
+            potential=np.zeros(1), hold=np.zeros(1, int), forces=forces, clipped=np.zeros(1, int),
+            ref_ids=np.array([-1]), feat=self.mode_row(mode)[0][None],
+            sim_states=[SimState(0.0, Q[0].copy(), V[0].copy(), mode)],
+        )
+        Y = self._eval(state, zu)
+        state.potential = Y[:, self._esl["pot"]][:, 0].copy()
+        state.evaluated = Y
+        return state
 
     def initial_batch(self, rngs: Sequence[np.random.Generator], options: Sequence, ref_ids: Sequence[int],
                       sim_states: bool = False) -> EnvState:
@@ -772,8 +817,17 @@ class Core:
         try:
             s2, info = self.sim.step(s, self._scaled(a[0]))
         except (np.linalg.LinAlgError, FloatingPointError) as e:  # reported, not swallowed
-            return (state.q.copy(), state.v.copy(), list(state.modes), state.forces.copy(),
-                    [f"numerical failure: {type(e).__name__}: {e}"], [[]], [s])
+            return self._failed_one(state, e)
+        return self._post_one(state, s, s2, info)
+
+    @staticmethod
+    def _failed_one(state: EnvState, e: Exception):
+        s = state.sim_states[0]
+        return (state.q.copy(), state.v.copy(), list(state.modes), state.forces.copy(),
+                [f"numerical failure: {type(e).__name__}: {e}"], [[]], [s])
+
+    def _post_one(self, state: EnvState, s, s2, info):
+        """:meth:`transition_one`'s result from the simulator's step ``s -> s2``."""
         fail = info.failure
         q2, v2 = s2.q[None], s2.v[None]
         if fail is None and not math.isfinite(float(s2.q @ s2.q + s2.v @ s2.v)):
@@ -925,13 +979,131 @@ class Core:
     def advance(self, prev: EnvState, a: np.ndarray, clipped: np.ndarray, batched: bool):
         """transition + evaluate. Returns (new state, StepResult)."""
         fn = self.transition_batch if batched else self.transition_one
-        q2, v2, modes2, forces, failures, events, sim_states = fn(prev, a)
+        return self._advanced(prev, a, clipped, fn(prev, a))
+
+    def _advanced(self, prev: EnvState, a: np.ndarray, clipped: np.ndarray, tr: tuple):
+        """:meth:`advance` from the transition's result ``tr``."""
+        q2, v2, modes2, forces, failures, events, sim_states = tr
         feat = self.features(modes2, prev.modes, prev.feat)
         new = EnvState(q=q2, v=v2, modes=modes2, t=prev.t + self.dt, steps=prev.steps + 1,
                        goal=prev.goal, potential=prev.potential, hold=prev.hold, forces=forces,
                        clipped=prev.clipped + clipped, ref_ids=prev.ref_ids, feat=feat,
                        sim_states=sim_states)
         return new, self.evaluate(prev, new, a, failures, events)
+
+    # ------------------------------------------------------------------ one env, fast
+    def _mode_one(self, mode) -> tuple:
+        """(feature row (n_contacts,), mode text, contacts in touch) of a mode,
+        cached by identity (as :meth:`mode_row`)."""
+        hit = self._mode_one_ids.get(id(mode))
+        if hit is not None and hit[0] is mode:
+            return hit[1]
+        feat, text = self.mode_row(mode)
+        out = (feat, text, tuple(c for k, c in enumerate(self.contacts) if feat[k] >= 0))
+        if len(self._mode_one_ids) < 4096:
+            self._mode_one_ids[id(mode)] = (mode, out)  # keeps the mode alive: its id stays unique
+        return out
+
+    def step_one(self, state: EnvState, action) -> tuple:
+        """One step of one non-tracking env (row 0 of ``state``), in Python
+        scalars: :meth:`check_actions`, :meth:`transition_one`,
+        :meth:`evaluate` and :meth:`info_one` in one pass, with the same
+        arithmetic in the same order (a test compares it with the batched
+        path). ``state`` is updated in place.
+
+        Returns:
+            (observation (n_obs,) float32, reward, terminated, truncated, info).
+
+        Raises:
+            ValueError: a wrong-shaped or non-finite action.
+        """
+        nu = self.nu
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.shape != (nu,) or not all(-1.0 <= x <= 1.0 for x in a.tolist()):
+            A, cl = self.check_actions(action, None)  # raises on bad input; clips
+            a, nclip = A[0], int(cl[0])
+        else:
+            nclip = 0
+        s = state.sim_states[0]
+        try:
+            s2, info = self.sim.step(s, a * self.limits)
+        except (np.linalg.LinAlgError, FloatingPointError) as e:  # reported, not swallowed
+            return self._slow_one(state, a, nclip, self._failed_one(state, e))
+        if info.failure is not None:
+            return self._slow_one(state, a, nclip, self._post_one(state, s, s2, info))
+        q2, v2, mode = s2.q, s2.v, s2.mode
+        feat, mode_text, touching = self._mode_one(mode)
+        cf = info.contact_forces
+        o, X = self.evaluator.off, self._x_one
+        X[: o[1]] = q2
+        X[o[1] : o[2]] = v2
+        X[o[2] : o[3]] = state.goal[0]
+        X[o[3] : o[4]] = feat
+        X[o[4] : o[5]] = [cf[c][1] if c in cf else 0.0 for c in self.contacts]
+        X[o[5] :] = a
+        if not math.isfinite(X.sum()):  # non-finite state: the general path reports it
+            return self._slow_one(state, a, nclip, self._post_one(state, s, s2, info))
+        y = self.evaluator.fn(X)
+        # --- evaluation, as _evaluate_one
+        t, sl = self.task, self._esl
+        yl = y.tolist()
+        pot = yl[sl["pot"].start]
+        failure = None
+        if self._rod_links:
+            below = yl[sl["below"]]
+            if max(below) > 0.5:
+                failure = f"forbidden contact: the {self._rod_links[int(np.argmax(np.array(below) > 0.5))]} rod touches the terrain"
+        if failure is None and yl[sl["fall"].start] > 0.5:
+            failure = f"fall: {t.fall_reason}"
+        if failure is None and yl[sl["away"].start] > 0.5:
+            failure = f"left the terrain: |x| > {_X_LIMIT:g} m"
+        failed = failure is not None
+        ok = yl[sl["at_goal"].start] > 0.5 and yl[sl["rest"].start] > 0.5 and not failed
+        hold = int(state.hold[0]) + 1 if ok else 0
+        success = hold >= self.hold_steps
+        progress = pot - float(state.potential[0])
+        effort = (-t.effort_weight * self.dt) * yl[sl["effort"].start]
+        r_success = t.success_bonus * success
+        r_failure = -t.failure_penalty * failed
+        reward = progress + effort + r_success + r_failure
+        # --- the new state (in place: the scalar env holds the only reference)
+        state.q, state.v = q2[None], v2[None]
+        state.modes = [mode]
+        state.sim_states = [s2]
+        state.forces = np.array([[cf.get(c, _NO_FORCE) for c in self.contacts]]).reshape(1, self.nc, 2)
+        state.feat = feat[None]
+        state.t[0] += self.dt
+        state.steps[0] += 1
+        state.clipped[0] += nclip
+        state.hold[0] = hold
+        state.potential[0] = pot
+        state.evaluated = y[None]
+        info_out = {
+            "t": float(state.t[0]),
+            "mode": mode_text,
+            "contact_forces": {c: cf[c] for c in touching},
+            "events": list(info.events) if info.events else [],
+            "is_success": bool(success),
+            "failure": failure,
+            "goal": state.goal[0].copy(),
+            "action_clipped": nclip,
+            "action_clipped_total": int(state.clipped[0]),
+            "reward_progress": progress, "reward_effort": effort,
+            "reward_success": float(r_success), "reward_failure": float(r_failure),
+        }
+        return y[sl["obs"]].astype(np.float32), reward, success or failed, False, info_out
+
+    def _slow_one(self, state: EnvState, a: np.ndarray, nclip: int, tr: tuple) -> tuple:
+        """:meth:`step_one` on the general path (a failure or a non-finite
+        state), from the transition's result ``tr``."""
+        new, res = self._advanced(state, a[None], np.array([nclip]), tr)
+        for k in EnvState._ARRAYS + ("modes", "sim_states", "evaluated"):
+            setattr(state, k, getattr(new, k))
+        info = self.info_one(state, res, nclip)
+        return res.obs[0], float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0]), info
 
     # ------------------------------------------------------------------ rendering
     def renderer(self, width: int, height: int):
@@ -1075,6 +1247,11 @@ class TrackLegEnv(gym.Env):
     def step(self, action):
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
+        if not self.core.tracking:  # the common case, in one pass
+            out = self.core.step_one(self._state, action)
+            if self.render_mode == "human":
+                self.render()
+            return out
         a, clipped = self.core.check_actions(action, None)
         self._state, res = self.core.advance(self._state, a, clipped, batched=False)
         info = self.core.info_one(self._state, res, int(clipped[0]))
