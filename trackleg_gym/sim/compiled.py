@@ -17,6 +17,13 @@ Backends:
 Batches of at least :data:`PARALLEL_MIN_ROWS` rows are split over OpenMP
 threads (``$TRACKLEG_THREADS``, default the number of cores, at most 8).
 
+Batches of at least :data:`LANE_MIN_ROWS` rows (``"c"`` backend) run on a
+second library built on first use: the lane kernel of
+:mod:`trackleg_gym.sim.lanes`, which evaluates ``$TRACKLEG_LANES`` states
+(default 4; 0 disables it) per SIMD instruction, compiled with
+:data:`~trackleg_gym.sim.lanes.LANE_FLAGS` plus ``-march=native``; its
+results equal the scalar library's bit for bit (no fused multiply-add).
+
 ``"auto"`` picks ``"c"`` when a C compiler is found and compiling succeeds,
 else ``"casadi"``.
 """
@@ -26,6 +33,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -36,11 +44,13 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-__all__ = ["BACKENDS", "CompiledFunction", "cache_dir", "compile_function"]
+__all__ = ["BACKENDS", "LANE_MIN_ROWS", "CompiledFunction", "cache_dir", "compile_function"]
 
 BACKENDS = ("auto", "c", "casadi")
 PARALLEL_MIN_ROWS = 256
 """Batches of at least this many rows run on several OpenMP threads."""
+LANE_MIN_ROWS = 16
+"""Batches of at least this many rows use the SIMD lane kernel (built on first use)."""
 
 # idle OpenMP workers sleep instead of spinning: spinning threads on a busy
 # machine (other processes, or a vector env in several processes) can slow a
@@ -110,11 +120,13 @@ class CompiledFunction:
     """
 
     def __init__(self, nx: int, ny: int, backend: str, lib=None, fun: ca.Function | None = None,
-                 path: Path | None = None):
+                 path: Path | None = None, lane_builder: Callable[[], Callable | None] | None = None):
         self.nx, self.ny, self.backend = nx, ny, backend
         self.path = path
         self._fun = fun
         self._lib = lib
+        self._lane_builder = lane_builder
+        self._lanes: Callable | None = None
         self._x = np.zeros(nx)
         self._maps: dict[int, ca.Function] = {}
         self.threads = _default_threads()
@@ -137,12 +149,25 @@ class CompiledFunction:
             return self._y.copy()
         return np.asarray(self._fun(x)).ravel()
 
+    def lanes(self) -> Callable | None:
+        """The lane kernel ``f(n, X, Y, threads)`` (built and loaded on the
+        first call; None if disabled or unavailable)."""
+        if self._lane_builder is not None:
+            b, self._lane_builder = self._lane_builder, None
+            self._lanes = b()
+        return self._lanes
+
     def batch(self, X: np.ndarray) -> np.ndarray:
         """Evaluate at the rows of ``X`` (N, nx); returns (N, ny)."""
         X = np.ascontiguousarray(X, dtype=float)
         N = X.shape[0]
         if self._lib is not None:
             Y = np.empty((N, self.ny))
+            if N >= LANE_MIN_ROWS and (self._lanes is not None or self._lane_builder is not None):
+                f = self.lanes()
+                if f is not None:
+                    f(N, X.ctypes.data, Y.ctypes.data, self.threads)
+                    return Y
             if N:
                 self._batch(N, X.ctypes.data, Y.ctypes.data, self.threads)
             return Y
@@ -153,14 +178,92 @@ class CompiledFunction:
         return np.asarray(self._maps[N](X.T)).reshape(self.ny, N).T.copy()
 
 
-def _load(path: Path, nx: int, ny: int) -> CompiledFunction:
+def _load(path: Path, nx: int, ny: int, lane_builder=None) -> CompiledFunction:
     lib = ctypes.CDLL(str(path))
     dims = (ctypes.c_longlong * 2)()
     lib.tl_dims(dims)
     # (the step functions have dense outputs; a sparse one would be written compressed)
     if (dims[0], dims[1]) != (nx, ny):
         raise RuntimeError(f"{path}: dimensions {tuple(dims)} != expected {(nx, ny)}")
-    return CompiledFunction(nx, ny, "c", lib=lib, path=path)
+    return CompiledFunction(nx, ny, "c", lib=lib, path=path, lane_builder=lane_builder)
+
+
+def _lane_width() -> int:
+    env = os.environ.get("TRACKLEG_LANES")
+    if env is None or env == "":
+        return 4
+    try:
+        w = int(env)
+    except ValueError:
+        w = -1
+    if w < 0 or w & (w - 1):
+        raise ValueError(f"TRACKLEG_LANES = {env!r} is not accepted: need 0 (off) or a power of two (lanes)")
+    return w
+
+
+_CPU_KEY: str | None = None
+
+
+def _cpu_key() -> str:
+    """What ``-march=native`` depends on (the lane library is machine specific)."""
+    global _CPU_KEY
+    if _CPU_KEY is None:
+        txt = platform.machine() + platform.processor()
+        try:
+            with open("/proc/cpuinfo") as fh:
+                for line in fh:
+                    if line.startswith(("flags", "model name", "Features", "CPU part")):
+                        txt += line
+                    if line.strip() == "":
+                        break
+        except OSError:
+            pass
+        _CPU_KEY = hashlib.sha256(txt.encode()).hexdigest()[:16]
+    return _CPU_KEY
+
+
+def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny: int, width: int):
+    """Build (or load from the cache) the lane kernel of ``build()``; None on failure."""
+    from . import lanes as _lanes
+
+    d = cache_dir()
+    lkey = hashlib.sha256((h + "|" + " ".join(_lanes.LANE_FLAGS) + f"|{width}|"
+                           + _cpu_key() + "|" + Path(_lanes.__file__).read_text()).encode()).hexdigest()[:24]
+    so = d / f"tl_{lkey}_lanes.so"
+
+    def load(path):
+        f = ctypes.CDLL(str(path)).tl_lanes
+        f.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        f.restype = ctypes.c_int
+        return f
+
+    with _LOCK:
+        if so.exists():
+            try:
+                return load(so)
+            except (OSError, AttributeError):
+                pass
+        try:
+            fun = build()
+            if fun.nnz_in(0) != nx or fun.numel_out(0) != ny:
+                return None
+            src_text = _lanes.lane_source(fun, width, parallel_min_rows=PARALLEL_MIN_ROWS)
+            d.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=d) as tmp:
+                src = Path(tmp) / "tl_lanes.c"
+                src.write_text(src_text)
+                out = Path(tmp) / "tl_lanes.so"
+                base = [cc, *_lanes.LANE_FLAGS, "-fPIC", "-shared", "-fopenmp", str(src), "-o", str(out), "-lm"]
+                p = subprocess.run([*base[:1], "-march=native", *base[1:]], capture_output=True, text=True,
+                                   check=False)
+                if p.returncode != 0:  # a compiler without -march=native: generic vectors
+                    p = subprocess.run(base, capture_output=True, text=True, check=False)
+                if p.returncode != 0:
+                    return None
+                os.replace(out, so)
+            return load(so)
+        except (OSError, ValueError, RuntimeError, AttributeError):
+            return None
 
 
 def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: int,
@@ -191,10 +294,12 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
     h = hashlib.sha256((key + "|" + ca.__version__ + "|" + cc + "|" + flags_key).encode()).hexdigest()[:24]
     d = cache_dir()
     so = d / f"tl_{h}.so"
+    width = _lane_width()
+    lane_builder = (lambda: _build_lanes(h, cc, build, nx, ny, width)) if width > 1 else None
     with _LOCK:
         if so.exists():
             try:
-                return _load(so, nx, ny)
+                return _load(so, nx, ny, lane_builder)
             except (OSError, RuntimeError):
                 pass
         fun = build()
@@ -222,7 +327,7 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
                 if p.returncode != 0:
                     raise RuntimeError(f"compiling the step failed: {' '.join(cmd)}\n{p.stderr[-2000:]}")
                 os.replace(out, so)  # atomic: concurrent processes see a whole file
-            return _load(so, nx, ny)
+            return _load(so, nx, ny, lane_builder)
         except (OSError, RuntimeError):
             if backend == "c":
                 raise
