@@ -433,7 +433,7 @@ class Core:
         self.evaluator = _evaluator(self, lo, hi)
         self._esl = self.evaluator.sl
         # the evaluator's input after (q, v) for current(): no goal, free contacts, no force, no action
-        self._x_one = np.empty(self.evaluator.nx)  # step_one's evaluator input
+        self._limits_list = self.limits.tolist()
         self._projector = None  # the default mode's start-state projection (_initial_one)
         # the goal draw needs the start's achieved goal (else _initial_one skips computing it)
         self._goal_needs_ach = type(task).sample_goal is not Task.sample_goal or any(task.goal_relative)
@@ -993,13 +993,13 @@ class Core:
 
     # ------------------------------------------------------------------ one env, fast
     def _mode_one(self, mode) -> tuple:
-        """(feature row (n_contacts,), mode text, contacts in touch) of a mode,
+        """(feature row (n_contacts,), mode text, contacts in touch, feature row as a list) of a mode,
         cached by identity (as :meth:`mode_row`)."""
         hit = self._mode_one_ids.get(id(mode))
         if hit is not None and hit[0] is mode:
             return hit[1]
         feat, text = self.mode_row(mode)
-        out = (feat, text, tuple(c for k, c in enumerate(self.contacts) if feat[k] >= 0))
+        out = (feat, text, tuple(c for k, c in enumerate(self.contacts) if feat[k] >= 0), feat.tolist())
         if len(self._mode_one_ids) < 4096:
             self._mode_one_ids[id(mode)] = (mode, out)  # keeps the mode alive: its id stays unique
         return out
@@ -1018,34 +1018,34 @@ class Core:
             ValueError: a wrong-shaped or non-finite action.
         """
         nu = self.nu
-        try:
-            a = np.asarray(action, dtype=float)
-        except (TypeError, ValueError):
-            a = None
-        if a is None or a.shape != (nu,) or not all(-1.0 <= x <= 1.0 for x in a.tolist()):
+        if type(action) is np.ndarray and action.shape == (nu,) and action.dtype.kind == "f":
+            al = action.tolist()  # Python floats (float32 -> float64 is exact)
+        else:
+            try:
+                a = np.asarray(action, dtype=float)
+                al = a.tolist() if a.shape == (nu,) else None
+            except (TypeError, ValueError):
+                al = None
+        if al is None or not all(-1.0 <= x <= 1.0 for x in al):  # NaN fails the test too
             A, cl = self.check_actions(action, None)  # raises on bad input; clips
-            a, nclip = A[0], int(cl[0])
+            al, nclip = A[0].tolist(), int(cl[0])
         else:
             nclip = 0
         s = state.sim_states[0]
         try:
-            s2, info = self.sim.step(s, a * self.limits)
+            s2, info = self.sim.step(s, np.array([x * lim for x, lim in zip(al, self._limits_list)]))
         except (np.linalg.LinAlgError, FloatingPointError) as e:  # reported, not swallowed
-            return self._slow_one(state, a, nclip, self._failed_one(state, e))
+            return self._slow_one(state, al, nclip, self._failed_one(state, e))
         if info.failure is not None:
-            return self._slow_one(state, a, nclip, self._post_one(state, s, s2, info))
+            return self._slow_one(state, al, nclip, self._post_one(state, s, s2, info))
         q2, v2, mode = s2.q, s2.v, s2.mode
-        feat, mode_text, touching = self._mode_one(mode)
+        feat, mode_text, touching, feat_list = self._mode_one(mode)
         cf = info.contact_forces
-        o, X = self.evaluator.off, self._x_one
-        X[: o[1]] = q2
-        X[o[1] : o[2]] = v2
-        X[o[2] : o[3]] = state.goal[0]
-        X[o[3] : o[4]] = feat
-        X[o[4] : o[5]] = [cf[c][1] if c in cf else 0.0 for c in self.contacts]
-        X[o[5] :] = a
-        if not math.isfinite(X.sum()):  # non-finite state: the general path reports it
-            return self._slow_one(state, a, nclip, self._post_one(state, s, s2, info))
+        ql, vl = q2.tolist(), v2.tolist()
+        if not math.isfinite(sum(ql) + sum(vl)):  # non-finite state: the general path reports it
+            return self._slow_one(state, al, nclip, self._post_one(state, s, s2, info))
+        normals = [cf[c][1] if c in cf else 0.0 for c in self.contacts]
+        X = np.array(ql + vl + state.goal[0].tolist() + feat_list + normals + al)
         y = self.evaluator.fn(X)
         # --- evaluation, as _evaluate_one
         t, sl = self.task, self._esl
@@ -1096,10 +1096,10 @@ class Core:
         }
         return y[sl["obs"]].astype(np.float32), reward, success or failed, False, info_out
 
-    def _slow_one(self, state: EnvState, a: np.ndarray, nclip: int, tr: tuple) -> tuple:
+    def _slow_one(self, state: EnvState, al: list, nclip: int, tr: tuple) -> tuple:
         """:meth:`step_one` on the general path (a failure or a non-finite
-        state), from the transition's result ``tr``."""
-        new, res = self._advanced(state, a[None], np.array([nclip]), tr)
+        state), from the transition's result ``tr`` (``al``: the clipped action)."""
+        new, res = self._advanced(state, np.array([al], float).reshape(1, self.nu), np.array([nclip]), tr)
         for k in EnvState._ARRAYS + ("modes", "sim_states", "evaluated"):
             setattr(state, k, getattr(new, k))
         info = self.info_one(state, res, nclip)
