@@ -242,17 +242,29 @@ class _ModeStep:
                                                       self.events.n_forces, self._backend)
         return self._forces
 
-    def enter(self, q, v):
-        """Compiled mode entry (integrator.build_enter_function): returns
-        (q1, v1, impulses (n_active, 2), res)."""
+    def _enter_fn(self) -> _compiled.CompiledFunction:
         if self._enter is None:
             n = self.dyn.robot.nq
             self._enter = _compiled.compile_function(
                 self._key + "|enter", lambda: build_enter_function(self.dyn, self.events),
                 2 * n, 2 * n + self.events.n_forces + 1, self._backend)
+        return self._enter
+
+    def enter(self, q, v):
+        """Compiled mode entry (integrator.build_enter_function): returns
+        (q1, v1, impulses (n_active, 2), res)."""
         n = self.dyn.robot.nq
-        y = self._enter(np.concatenate([q, v]))
+        y = self._enter_fn()(np.concatenate([q, v]))
         return y[:n], y[n : 2 * n], y[2 * n : -1].reshape(-1, 2), float(y[-1])
+
+    def enter_batch(self, Q: np.ndarray, V: np.ndarray):
+        """:meth:`enter` of K states at once: (Q1, V1, impulses (K, n_active,
+        2), res (K,))."""
+        n = self.dyn.robot.nq
+        fn = self._enter_fn()
+        X = np.concatenate([Q, V], axis=1)
+        Y = fn.batch(X) if X.shape[0] > 1 else fn(X[0])[None, :]
+        return Y[:, :n], Y[:, n : 2 * n], Y[:, 2 * n : -1].reshape(len(Y), -1, 2), Y[:, -1]
 
 
 _STEP_CACHE: weakref.WeakKeyDictionary[Robot, dict] = weakref.WeakKeyDictionary()
@@ -444,6 +456,7 @@ class Simulator:
         self._ms_cache: dict[Mode, _ModeStep] = {}
         self._ms_last: tuple = (None, None)
         self._nc = len(robot.contacts)
+        self._concave: dict[tuple[str, str], bool] = {}
 
     # ------------------------------------------------------------ helpers
     def mode(self, mode=None) -> Mode:
@@ -677,37 +690,64 @@ class Simulator:
                     hit = ok & trig.any(axis=(1, 2))
                 else:
                     hit = np.zeros(len(idx), bool)
-                for r in np.nonzero(ok & ~hit)[0]:
-                    i = idx[r]
-                    out.Q[i], out.V[i] = Y[r, :n], Y[r, n : 2 * n]
-                    out.T[i] += X[i, -1]
-                    out.ms[i], out.Y[i] = ms, Y[r]
+                done = np.nonzero(ok & ~hit)[0]
+                if done.size:
+                    di = idx[done]
+                    out.Q[di], out.V[di] = Y[done, :n], Y[done, n : 2 * n]
+                    out.T[di] += X[di, -1]
+                    for r, i in zip(done.tolist(), di.tolist()):
+                        out.ms[i], out.Y[i] = ms, Y[r]
                 rows = np.nonzero(hit)[0]
                 if rows.size == 0:
                     continue
-                # first triggering boundary and the event crossing first there
-                jj = np.argmax(trig[rows].any(axis=2), axis=1)
-                cols = np.empty(rows.size, int)
-                for k, (r, j) in enumerate(zip(rows, jj)):
-                    c = np.nonzero(trig[r, j])[0]
-                    if j == 0:
-                        cols[k] = c[np.argmin(E[r, 0, c] / ms.tol[c])]
-                    else:
-                        g0, g1 = E[r, j - 1, c], E[r, j, c]
-                        frac = np.where(g0 > 0, g0 / np.maximum(g0 - g1, 1e-300), 0.0)
-                        cols[k] = c[np.argmin(frac)]
+                # first triggering boundary and the event crossing first there (at the
+                # boundary 0: the deepest in units of its tolerance; else: the earliest
+                # linear-interpolation fraction; ties: the lowest column)
+                tr = trig[rows]
+                jj = np.argmax(tr.any(axis=2), axis=1)
+                ar = np.arange(rows.size)
+                t_j = tr[ar, jj]
+                g1 = E[rows, jj]
+                g0 = E[rows, np.maximum(jj - 1, 0)]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    frac = np.where(g0 > 0, g0 / np.maximum(g0 - g1, 1e-300), 0.0)
+                    score = np.where((jj == 0)[:, None], g1 / ms.tol, frac)
+                cols = np.argmin(np.where(t_j, score, np.inf), axis=1)
                 tau, Yb = self._roots(ms, X[idx[rows]], cols, jj, E[rows])
+                # the events, one batched call per event column; then the release probes, one per
+                # (target mode, released contact)
+                applied: dict[int, Any] = {}
+                by_col: dict[int, list[int]] = {}
                 for k, r in enumerate(rows):
+                    if Yb[k] is None:
+                        self._fail_row(out, int(idx[r]), X[idx[r]], ms,
+                                       f"numerical failure while locating a {ms.specs[int(cols[k])].kind} event")
+                    else:
+                        by_col.setdefault(int(cols[k]), []).append(k)
+                for col, ks in by_col.items():
+                    Qe = np.array([Yb[k][:n] for k in ks])
+                    Ve = np.array([Yb[k][n : 2 * n] for k in ks])
+                    TE = out.T[idx[rows[ks]]] + tau[ks]
+                    for k, res in zip(ks, self._apply_many(ms, col, Qe, Ve, TE)):
+                        applied[k] = res
+                probes: dict[tuple, list[int]] = {}
+                for k, res in applied.items():
+                    if not isinstance(res, str) and res[4] is not None:
+                        probes.setdefault((id(res[2]), res[4]), []).append(k)
+                separates: dict[int, bool] = {}
+                for (_, probe), ks in probes.items():
+                    target = applied[ks[0]][2]
+                    U_ = X[idx[rows[ks]], 2 * n : -1]
+                    sep = self._separates_many(target, np.array([applied[k][0] for k in ks]),
+                                               np.array([applied[k][1] for k in ks]), U_, *probe)
+                    separates.update(zip(ks, sep.tolist()))
+                for k, res in applied.items():
+                    r = rows[k]
                     i = int(idx[r])
                     col = int(cols[k])
-                    if Yb[k] is None:
-                        self._fail_row(out, i, X[i], ms,
-                                       f"numerical failure while locating a {ms.specs[col].kind} event")
-                        continue
                     xq = X[i]
                     qe, ve = Yb[k][:n].copy(), Yb[k][n : 2 * n].copy()
                     te = float(out.T[i] + tau[k])
-                    res = self._apply(ms, col, qe, ve, te)
                     if isinstance(res, str):
                         xe = xq.copy()
                         xe[:n], xe[n : 2 * n] = qe, ve
@@ -718,13 +758,14 @@ class Simulator:
                     sp = ms.specs[col]
                     rem = max(0.0, xq[-1] - tau[k])
                     out.T[i] = te
-                    if probe is not None and not self._separates(target, qn, vn, xq[2 * n : -1], *probe):
+                    if probe is not None and not separates[k]:
                         # released, the contact would sink back at once (no-slip contacts
                         # can do this, cf. Painleve): keep it, tensile, for this step
                         held[i].add((sp.contact, sp.kind))
                         X[i, :n], X[i, n : 2 * n], X[i, -1] = qe, ve, rem
                     else:
-                        out.events[i].extend(dataclasses.replace(e, q=qn.copy(), v=vn.copy()) for e in new_evs)
+                        out.events[i].extend(ContactEvent(e.time, e.contact, e.feature, e.kind, e.previous,
+                                                          qn.copy(), vn.copy()) for e in new_evs)
                         out.ms[i] = target
                         X[i, :n], X[i, n : 2 * n], X[i, -1] = qn, vn, rem
                     nxt.append(i)
@@ -783,52 +824,52 @@ class Simulator:
         tau[at_a] = a[at_a]
         fresh_b = np.zeros(R, bool)
         XX = X.copy()
+        YB = np.zeros((R, ms.layout.ny))
+        ybad = np.zeros(R, bool)  # the last fresh evaluation was not finite
         for _ in range(100):
             act = np.nonzero(todo)[0]
             if act.size == 0:
                 break
-            c = (a[act] * fb[act] - b[act] * fa[act]) / (fb[act] - fa[act])
-            bad = ~((a[act] < c) & (c < b[act]))
-            c[bad] = 0.5 * (a[act][bad] + b[act][bad])
+            aa, ba, fa_, fb_ = a[act], b[act], fa[act], fb[act]
+            c = (aa * fb_ - ba * fa_) / (fb_ - fa_)
+            bad = ~((aa < c) & (c < ba))
+            c[bad] = 0.5 * (aa[bad] + ba[bad])
             XX[act, -1] = c
             Yc = ms.fn.batch(XX[act]) if act.size > 1 else ms.fn(XX[act[0]])[None, :]
             fc = Yc[np.arange(act.size), i_last + cols[act]]
             fin = np.isfinite(Yc.sum(axis=1))
-            for k, i in enumerate(act):
-                if not fin[k]:
-                    todo[i], tau[i], Yb[i] = False, c[k], None
-                    fresh_b[i] = True  # marks the failure
-                    continue
-                if fc[k] < 0:
-                    b[i], fb[i], Yb[i], fresh_b[i] = c[k], fc[k], Yc[k], True
-                    if side[i] == -1:
-                        fa[i] *= 0.5
-                    side[i] = -1
-                    if -fc[k] <= gtol[i]:
-                        todo[i] = False
-                elif fc[k] <= gtol[i]:  # at the zero within tolerance, not yet crossed: take it
-                    b[i], fb[i], Yb[i], fresh_b[i] = c[k], fc[k], Yc[k], True
-                    todo[i] = False
-                else:
-                    a[i], fa[i] = c[k], fc[k]
-                    if side[i] == 1:
-                        fb[i] *= 0.5
-                    side[i] = 1
-                if todo[i] and b[i] - a[i] <= tol_t[i]:
-                    todo[i] = False
+            g = gtol[act]
+            # not finite: stop there (the failure is reported by the caller)
+            nf = act[~fin]
+            todo[nf], tau[nf], ybad[nf], fresh_b[nf] = False, c[~fin], True, True
+            neg = fin & (fc < 0)
+            near = fin & ~neg & (fc <= g)
+            pos = fin & ~neg & ~near
+            take = neg | near  # the crossed (or at-zero) side moves to c
+            ti = act[take]
+            b[ti], fb[ti], YB[ti], ybad[ti], fresh_b[ti] = c[take], fc[take], Yc[take], False, True
+            ni = act[neg]
+            fa[ni[side[ni] == -1]] *= 0.5  # Illinois: the stale end's value is halved
+            side[ni] = -1
+            todo[act[(neg & (-fc <= g)) | near]] = False
+            pi = act[pos]
+            a[pi], fa[pi] = c[pos], fc[pos]
+            fb[pi[side[pi] == 1]] *= 0.5
+            side[pi] = 1
+            still = act[todo[act]]
+            todo[still[b[still] - a[still] <= tol_t[still]]] = False
         # rows whose b side was never evaluated afresh (and at_a / immediate rows)
-        need = [i for i in range(R) if (not fresh_b[i]) and (jj[i] > 0) and not at_a[i]]
-        for i in need:
-            tau[i] = b[i]
-        ev_rows = need + [i for i in np.nonzero(at_a | done0)[0]]
-        if ev_rows:
+        need = (~fresh_b) & (jj > 0) & ~at_a
+        tau[need] = b[need]
+        ev_rows = np.nonzero(need | at_a | done0)[0]
+        if ev_rows.size:
             XX[ev_rows, -1] = tau[ev_rows]
-            Ye = ms.fn.batch(XX[ev_rows])
-            for k, i in enumerate(ev_rows):
-                Yb[i] = Ye[k] if np.isfinite(Ye[k]).all() else None
-        for i in range(R):
-            if fresh_b[i] and Yb[i] is not None:
-                tau[i] = b[i]
+            Ye = ms.fn.batch(XX[ev_rows]) if ev_rows.size > 1 else ms.fn(XX[ev_rows[0]])[None, :]
+            YB[ev_rows] = Ye
+            ybad[ev_rows] = ~np.isfinite(Ye).all(axis=1)
+        good_b = fresh_b & ~ybad
+        tau[good_b] = b[good_b]
+        Yb = [None if ybad[i] else YB[i] for i in range(R)]
         return tau, Yb
 
     def _separates(self, ms: _ModeStep, q, v, u, contact: str, feature: str) -> bool:
@@ -873,7 +914,7 @@ class Simulator:
             qn, vn, _, _ = target.enter(q, v)
             return qn, vn, target, [ContactEvent(te, sp.contact, sp.feature, "feature-change", prev)], \
                 (sp.contact, prev)
-        if sp.kind == "touch-down" and prev is not None and concave_neighbours(self.terrain, prev, sp.feature):
+        if sp.kind == "touch-down" and prev is not None and self._is_concave(prev, sp.feature):
             out = self._try_wedge(ms, sp, q, v, te, prev)
             if out is not None:
                 return out
@@ -908,6 +949,87 @@ class Simulator:
                 evs.append(ContactEvent(te, c, md[c], "lift-off", md[c]))
                 md.pop(c)
         return f"impact active set did not settle at t = {te:.6g} s"
+
+    def _is_concave(self, a: str, b: str) -> bool:
+        key = (a, b)
+        c = self._concave.get(key)
+        if c is None:
+            c = self._concave[key] = concave_neighbours(self.terrain, a, b)
+        return c
+
+    def _apply_many(self, ms: _ModeStep, col: int, Q: np.ndarray, V: np.ndarray, TE) -> list:
+        """:meth:`_apply` of one event on K states at once (the mode entries
+        in one compiled call); rows the batched path cannot settle (an entry
+        far from the new constraints, an impact that pulls on another
+        contact) go through :meth:`_apply`. Same results as :meth:`_apply`."""
+        sp = ms.specs[col]
+        K = len(Q)
+        if sp.kind == "terrain-end" or K == 1:
+            return [self._apply(ms, col, Q[k], V[k], float(TE[k])) for k in range(K)]
+        md = ms.mode.as_dict()
+        prev = md.get(sp.contact)
+        contacts = self.robot.contacts
+        out: list = [None] * K
+        if sp.kind in ("wedge-release", "wedge-slide"):
+            if sp.kind == "wedge-release":
+                target = self._ms(ms.mode)
+                kind, prev_e, probe = "lift-off", sp.feature, (sp.contact, sp.feature)
+            else:
+                md[sp.contact] = sp.feature
+                target = self._ms(Mode(tuple((c, md[c]) for c in contacts if c in md)))
+                kind, prev_e, probe = "feature-change", prev, (sp.contact, prev)
+            Qn, Vn, _, _ = target.enter_batch(Q, V)
+            return [(Qn[k], Vn[k], target, [ContactEvent(float(TE[k]), sp.contact, sp.feature, kind, prev_e)],
+                     probe) for k in range(K)]
+        rest = np.arange(K)
+        if sp.kind == "touch-down" and prev is not None and self._is_concave(prev, sp.feature):
+            target = _mode_step(self.robot, self.terrain, ms.mode, self.substeps, self.backend,
+                                (sp.contact, sp.feature))
+            Qn, Vn, Imp, Res = target.enter_batch(Q, V)
+            fin = np.isfinite(Qn).all(axis=1) & np.isfinite(Vn).all(axis=1)
+            tol = 1e-9 * (1.0 + np.abs(Imp).max(axis=(1, 2), initial=0.0))
+            ok = (Res <= _RES_TOL) & fin & ~(Imp[:, :, 1] < -tol[:, None]).any(axis=1)
+            jolt = np.abs(Vn - V).max(axis=1, initial=0.0) > 1e-9 * (1.0 + np.abs(V).max(axis=1, initial=0.0))
+            for k in np.nonzero(ok)[0]:
+                evs = [ContactEvent(float(TE[k]), sp.contact, sp.feature, "touch-down", prev)] if jolt[k] else []
+                out[k] = (Qn[k], Vn[k], target, evs, None)
+            rest = np.nonzero(~ok)[0]
+        if rest.size:
+            md2 = dict(md)
+            if sp.kind == "lift-off":
+                md2.pop(sp.contact, None)
+                kind, probe = "lift-off", (sp.contact, sp.feature)
+            else:
+                md2[sp.contact] = sp.feature
+                kind, probe = sp.kind, None
+            target = self._ms(Mode(tuple((c, md2[c]) for c in contacts if c in md2)))
+            Qn, Vn, Imp, Res = target.enter_batch(Q[rest], V[rest])
+            fin = np.isfinite(Qn).all(axis=1) & np.isfinite(Vn).all(axis=1)
+            ok = (Res <= _RES_TOL) & fin
+            if sp.kind == "touch-down" and target.active:
+                tol = 1e-9 * (1.0 + np.abs(Imp[:, :, 1]).max(axis=1))
+                others = np.array([c != sp.contact for c in target.active])
+                ok &= ~((Imp[:, :, 1] < -tol[:, None]) & others).any(axis=1)
+            for j, k in enumerate(rest):
+                if ok[j]:
+                    out[k] = (Qn[j], Vn[j], target, [ContactEvent(float(TE[k]), sp.contact, sp.feature, kind, prev)],
+                              probe)
+                else:
+                    out[k] = self._apply(ms, col, Q[k], V[k], float(TE[k]))
+        return out
+
+    def _separates_many(self, ms: _ModeStep, Q, V, U, contact: str, feature: str) -> np.ndarray:
+        """:meth:`_separates` of K states at once (one compiled call)."""
+        K = len(Q)
+        col = ms.touch_col.get((contact, feature))
+        if col is None:
+            return np.ones(K, bool)
+        n = self.robot.nq
+        X = np.empty((K, 2 * n + self.robot.nu + 1))
+        X[:, :n], X[:, n : 2 * n], X[:, 2 * n : -1], X[:, -1] = Q, V, U, 0.01 * self.dt
+        Y = ms.fn.batch(X) if K > 1 else ms.fn(X[0])[None, :]
+        E = Y[:, ms.sl_e].reshape(K, ms.substeps + 1, -1)
+        return ~np.isfinite(Y).all(axis=1) | (E[:, -1, col] >= E[:, 0, col])
 
     def _try_wedge(self, ms: _ModeStep, sp, q, v, te: float, prev: str):
         """A wheel rolling on segment A touches its concave neighbour B: the
