@@ -383,7 +383,8 @@ class Core:
         self.nu, self.nq = r.nu, r.nq
         self.ng = len(task.goal_names)
         self.hold_steps = max(1, int(round(task.hold_time / self.dt)))
-        self.default_mode = r.default_mode()
+        # the simulator's own (normalized) object: its batched step groups rows by identity first
+        self.default_mode = self.sim.mode(r.default_mode())
         self._default_state = r.default_state(self.default_mode)
         # body coordinates (not wheel contact coordinates) get the start perturbation
         contact_coords = {f"phi_{w.name}" for w in r.wheels} | {f"arc_{w.name}" for w in r.wheels}
@@ -651,39 +652,53 @@ class Core:
     def initial(self, rng: np.random.Generator, options=None, ref_id: int = -1) -> EnvState:
         """A start state for one environment (N = 1): :meth:`initial_batch` of one."""
         if not options and not self.tracking:  # the common case, kept cheap
-            return self._initial_one(rng)
+            return self._initial_plain([rng], True)
         return self.initial_batch([rng], [options], [ref_id], sim_states=True)
 
-    def _initial_one(self, rng: np.random.Generator) -> EnvState:
-        """:meth:`initial_batch` of one env without options or reference: the
-        same draws and arithmetic, without the batch bookkeeping."""
+    def _initial_plain(self, rngs: Sequence[np.random.Generator], sim_states: bool) -> EnvState:
+        """:meth:`initial_batch` of N envs without options or reference: the
+        same draws (each generator's uniform draws of the start perturbation
+        and the goal in one call: the same stream, bitwise) and arithmetic,
+        vectorized over the rows."""
         from ..sim import SimState
 
+        N = len(rngs)
         mode = self.default_mode
-        Q = self._default_state[0][None].copy()
-        V = self._default_state[1][None].copy()
+        nb, ng = self.body_index.size, self.ng
         noise = self.start_noise
+        Q = np.repeat(self._default_state[0][None], N, axis=0)
+        V = np.repeat(self._default_state[1][None], N, axis=0)
         if noise > 0:
-            nb = self.body_index.size
-            d = noise * rng.uniform(-1.0, 1.0, 2 * nb)
+            n = 2 * nb + ng
+            R = rngs[0].random(n)[None] if N == 1 else np.array([g.random(n) for g in rngs])
+            # = noise * uniform(-1, 1, 2 nb), then uniform(size=ng), of each generator
+            D = noise * (-1.0 + 2.0 * R[:, : 2 * nb])
+            U = R[:, 2 * nb :]
             if self._body_all:
-                Q[0] += d[:nb]
-                V[0] += d[nb:]
+                Q += D[:, :nb]
+                V += D[:, nb:]
             else:
-                Q[0, self.body_index] += d[:nb]
-                V[0, self.body_index] += d[nb:]
+                Q[:, self.body_index] += D[:, :nb]
+                V[:, self.body_index] += D[:, nb:]
             if self._projector is None:
                 self._projector = _shared("proj", self.robot, mode)
             Q, V = self._projector(Q, V)
-        ach = self.current(Q, V).ach if self._goal_needs_ach else self._no_ach
-        goal = self.task.sample_goal(self, rng.uniform(size=self.ng)[None], ach)
-        zu = np.zeros((1, self.nu))
-        forces = self.sim.contact_forces_batch(Q, V, zu, [mode])
+        else:
+            U = np.array([g.uniform(size=ng) for g in rngs]).reshape(N, ng)
+        if self._goal_needs_ach:
+            ach = self.current(Q, V).ach
+        else:
+            ach = self._no_ach if N == 1 else np.zeros((N, ng))
+        goal = self.task.sample_goal(self, U, ach)
+        zu = np.zeros((N, self.nu))
+        modes = [mode] * N
+        forces = self.sim.contact_forces_batch(Q, V, zu, modes)
+        feat = self.mode_row(mode)[0][None]
         state = EnvState(
-            q=Q, v=V, modes=[mode], t=np.zeros(1), steps=np.zeros(1, int), goal=goal,
-            potential=np.zeros(1), hold=np.zeros(1, int), forces=forces, clipped=np.zeros(1, int),
-            ref_ids=np.array([-1]), feat=self.mode_row(mode)[0][None],
-            sim_states=[SimState(0.0, Q[0].copy(), V[0].copy(), mode)],
+            q=Q, v=V, modes=modes, t=np.zeros(N), steps=np.zeros(N, int), goal=goal,
+            potential=np.zeros(N), hold=np.zeros(N, int), forces=forces, clipped=np.zeros(N, int),
+            ref_ids=np.full(N, -1), feat=feat if N == 1 else np.repeat(feat, N, axis=0),
+            sim_states=[SimState(0.0, Q[i].copy(), V[i].copy(), mode) for i in range(N)] if sim_states else None,
         )
         Y = self._eval(state, zu)
         state.potential = Y[:, self._esl["pot"]][:, 0].copy()
@@ -708,6 +723,8 @@ class Core:
         from ..sim import SimState
 
         N = len(rngs)
+        if not self.tracking and not any(options):  # the common case (autoresets), vectorized
+            return self._initial_plain(rngs, sim_states)
         opts = [self.check_options(o) if o else {} for o in options]
         ref_ids = list(ref_ids)
         tables: list = [None] * N

@@ -38,17 +38,34 @@ __all__ = [
     "sym_kinematics",
 ]
 
-_VERSION = "envs.compiled.v2"  # part of every cache key: bump when the generated code changes
+_VERSION = "envs.compiled.v3"  # part of every cache key: bump when the generated code changes
 
 
 def _key(robot, *parts) -> str:
     return "|".join([_VERSION, repr(dataclasses.replace(robot.spec, parameters=()))] + [repr(p) for p in parts])
 
 
+def _cse(build):
+    """``build`` with common subexpressions eliminated (CasADi's ``cse``
+    option): the model's expressions repeat the same link angles' sines and
+    cosines many times over (the evaluator: 21 sines, 12 cosines and 6
+    atan2 -> 5, 5 and 2). Structurally equal nodes are computed once, so the
+    results are the same, bit for bit."""
+
+    def built():
+        f = build()
+        if not f.is_a("SXFunction"):
+            return f
+        x = ca.SX.sym("x", f.sparsity_in(0))
+        return ca.Function(f.name(), [x], f.call([x]), {"cse": True})
+
+    return built
+
+
 def _compile(key: str, build, nx: int, ny: int):
     from ..sim.compiled import compile_function
 
-    return compile_function(key, build, nx, ny)
+    return compile_function(key, _cse(build), nx, ny)
 
 
 # ----------------------------------------------------------------------------- kinematics
