@@ -1,9 +1,9 @@
 """The SIMD lane kernel (sim.lanes) against CasADi's own evaluation and the
-scalar compiled step: the same numbers, bit for bit up to 1e-12 relative."""
+scalar compiled step: the same numbers to 1e-12 relative (bit for bit but
+for the vector sin/cos)."""
 
 import ctypes
 import shutil
-import subprocess
 
 import casadi as ca
 import numpy as np
@@ -24,7 +24,7 @@ def _close(a, b):
     return float(np.max(np.abs(a[m] - b[m]) / np.maximum(1.0, np.abs(b[m])), initial=0.0))
 
 
-@pytest.mark.parametrize("width", [1, 4])
+@pytest.mark.parametrize("width", [1, 4, 8])
 def test_lane_source_every_operation(tmp_path, width):
     """Every operation the emitter knows, on rows that also hit NaN/inf, a
     partial last block (7 rows) and a shared sin/cos argument, equals
@@ -41,8 +41,7 @@ def test_lane_source_every_operation(tmp_path, width):
     src = tmp_path / "k.c"
     src.write_text(lanes.lane_source(f, width, chunk=10))
     so = tmp_path / "k.so"
-    subprocess.run(["gcc", *lanes.LANE_FLAGS, "-fPIC", "-shared", "-fopenmp", str(src), "-o", str(so), "-lm"],
-                   check=True)
+    lanes.compile_lanes("gcc", src, so)
     k = ctypes.CDLL(str(so)).tl_lanes
     k.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
     rng = np.random.default_rng(0)

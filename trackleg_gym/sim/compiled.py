@@ -21,8 +21,9 @@ Batches of at least :data:`LANE_MIN_ROWS` rows (``"c"`` backend) run on a
 second library built on first use: the lane kernel of
 :mod:`trackleg_gym.sim.lanes`, which evaluates ``$TRACKLEG_LANES`` states
 (default 4; 0 disables it) per SIMD instruction, compiled with
-:data:`~trackleg_gym.sim.lanes.LANE_FLAGS` plus ``-march=native``; its
-results equal the scalar library's bit for bit (no fused multiply-add).
+:data:`~trackleg_gym.sim.lanes.LANE_FLAGS` plus ``-march=native`` and glibc's
+vector sin/cos where available; its results agree with the scalar
+library's to about 1e-13 relative (bit for bit without the vector sin/cos).
 
 ``"auto"`` picks ``"c"`` when a C compiler is found and compiling succeeds,
 else ``"casadi"``.
@@ -227,7 +228,7 @@ def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny:
     from . import lanes as _lanes
 
     d = cache_dir()
-    lkey = hashlib.sha256((h + "|" + " ".join(_lanes.LANE_FLAGS) + f"|{width}|"
+    lkey = hashlib.sha256((h + "|" + " ".join(_lanes.LANE_FLAGS + _lanes.FAST_FLAGS) + f"|{width}|"
                            + _cpu_key() + "|" + Path(_lanes.__file__).read_text()).encode()).hexdigest()[:24]
     so = d / f"tl_{lkey}_lanes.so"
 
@@ -253,13 +254,7 @@ def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny:
                 src = Path(tmp) / "tl_lanes.c"
                 src.write_text(src_text)
                 out = Path(tmp) / "tl_lanes.so"
-                base = [cc, *_lanes.LANE_FLAGS, "-fPIC", "-shared", "-fopenmp", str(src), "-o", str(out), "-lm"]
-                p = subprocess.run([*base[:1], "-march=native", *base[1:]], capture_output=True, text=True,
-                                   check=False)
-                if p.returncode != 0:  # a compiler without -march=native: generic vectors
-                    p = subprocess.run(base, capture_output=True, text=True, check=False)
-                if p.returncode != 0:
-                    return None
+                _lanes.compile_lanes(cc, src, out)
                 os.replace(out, so)
             return load(so)
         except (OSError, ValueError, RuntimeError, AttributeError):

@@ -9,8 +9,14 @@ scalar operation is emitted as one operation on a GCC vector of ``W`` doubles
 (struct-of-arrays: lane ``l`` holds state ``l`` of a block), so ``W`` states
 advance per instruction. Arithmetic (+, -, *, /, sqrt) is IEEE in every lane
 and, with ``-ffp-contract=off`` (no fused multiply-add), gives the same bits
-as the scalar path; the few transcendental operations (sin, cos, ...) call
-the C library lane by lane.
+as the scalar path. Sine and cosine (a quarter of the scalar step's time
+although one instruction in a hundred) come from glibc's vector math library
+(libmvec, ``TL_VMATH`` with AVX2 and 4 lanes or AVX-512 and 8), within a few
+ulp of the scalar ``sin``/``cos``: a control step then agrees with the scalar
+path to about 1e-13 relative (tests/test_sim_lanes.py checks <= 1e-12).
+Without it they, and the other transcendental operations, call the C library
+lane by lane (bit-equal results; a sine and a cosine of one value share one
+``sincos`` call).
 
 The kernel ``tl_lanes(n, X, Y, nthreads)`` takes and returns row-major
 (n, nx) / (n, ny) arrays like the scalar batch driver of
@@ -20,12 +26,37 @@ in the unused lanes.
 
 from __future__ import annotations
 
+import subprocess
+from pathlib import Path
+
 import casadi as ca
 
-__all__ = ["LANE_FLAGS", "lane_source"]
+__all__ = ["FAST_FLAGS", "LANE_FLAGS", "compile_lanes", "lane_source"]
 
 LANE_FLAGS = ("-O2", "-ffp-contract=off", "-fno-math-errno")
-"""Compiler flags of the lane kernel (no contraction: results equal the scalar path's)."""
+"""Compiler flags of the lane kernel (no contraction: + - * / sqrt give the scalar path's bits)."""
+FAST_FLAGS = ("-march=native", "-DTL_VMATH")
+"""Tried first: the machine's vector instructions and glibc's vector sin/cos."""
+
+
+def compile_lanes(cc: str, src: Path, out: Path) -> list[str]:
+    """Compile a :func:`lane_source` file into a shared library: first with
+    :data:`FAST_FLAGS` and libmvec, else (no such flag or library) generic.
+
+    Returns:
+        the command that succeeded.
+
+    Raises:
+        RuntimeError: neither compiled.
+    """
+    base = [cc, *LANE_FLAGS, "-fPIC", "-shared", "-fopenmp", str(src), "-o", str(out)]
+    err = ""
+    for cmd in ([*base[:1], *FAST_FLAGS, *base[1:], "-lmvec", "-lm"], [*base, "-lm"]):
+        p = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if p.returncode == 0:
+            return cmd
+        err = p.stderr[-2000:]
+    raise RuntimeError(f"compiling the lane kernel failed: {' '.join(base)}\n{err}")
 
 _BIN = {
     ca.OP_ADD: "({a} + {b})",
@@ -142,7 +173,7 @@ def lane_source(fun: ca.Function, width: int, name: str = "tl_lanes", parallel_m
         elif k in pairs:  # sin and cos of one argument: one sincos call
             s_, c_ = f"w[{nslot}]", f"w[{nslot + 1}]"
             nslot += 2
-            emit(f"for (int l = 0; l < TL_W; ++l) sincos({a}[l], &{s_}[l], &{c_}[l]);")
+            emit(f"TL_SINCOS({a}, {s_}, {c_});")
             emit(f"{r} = {s_ if op == ca.OP_SIN else c_};")
             pair_var[pairs[k]] = c_ if op == ca.OP_SIN else s_
         elif op == ca.OP_INPUT:
@@ -157,6 +188,8 @@ def lane_source(fun: ca.Function, width: int, name: str = "tl_lanes", parallel_m
             emit(f"{r} = {_BIN[op].format(a=a, b=f'w[{i[1]}]')};")
         elif op in _UN:
             emit(f"{r} = {_UN[op].format(a=a)};")
+        elif op in (ca.OP_SIN, ca.OP_COS):
+            emit(f"{r} = TL_{'SIN' if op == ca.OP_SIN else 'COS'}({a});")
         elif op in _LANE_UN:
             emit(f"TL_LANE1({r}, {_LANE_UN[op]}, {a});")
         elif op in _LANE_BIN:
@@ -192,6 +225,26 @@ typedef double tl_v __attribute__((vector_size({8 * W})));
 static inline tl_v tl_splat(double c) {{ tl_v r; for (int l = 0; l < TL_W; ++l) r[l] = c; return r; }}
 #define TL_LANE1(r, f, a) do {{ for (int l = 0; l < TL_W; ++l) t[l] = f((a)[l]); (r) = t; }} while (0)
 #define TL_LANE2(r, f, a, b) do {{ for (int l = 0; l < TL_W; ++l) t[l] = f((a)[l], (b)[l]); (r) = t; }} while (0)
+#if defined(TL_VMATH) && TL_W == 4 && defined(__AVX2__)
+/* glibc's vector math (libmvec, AVX2): a few ulp from the scalar sin/cos */
+extern tl_v _ZGVdN4v_sin(tl_v);
+extern tl_v _ZGVdN4v_cos(tl_v);
+#define TL_SIN(a) _ZGVdN4v_sin(a)
+#define TL_COS(a) _ZGVdN4v_cos(a)
+#define TL_SINCOS(a, s, c) do {{ (s) = _ZGVdN4v_sin(a); (c) = _ZGVdN4v_cos(a); }} while (0)
+#elif defined(TL_VMATH) && TL_W == 8 && defined(__AVX512F__)
+extern tl_v _ZGVeN8v_sin(tl_v);
+extern tl_v _ZGVeN8v_cos(tl_v);
+#define TL_SIN(a) _ZGVeN8v_sin(a)
+#define TL_COS(a) _ZGVeN8v_cos(a)
+#define TL_SINCOS(a, s, c) do {{ (s) = _ZGVeN8v_sin(a); (c) = _ZGVeN8v_cos(a); }} while (0)
+#else
+static inline tl_v tl_sin(tl_v a) {{ tl_v r; for (int l = 0; l < TL_W; ++l) r[l] = sin(a[l]); return r; }}
+static inline tl_v tl_cos(tl_v a) {{ tl_v r; for (int l = 0; l < TL_W; ++l) r[l] = cos(a[l]); return r; }}
+#define TL_SIN(a) tl_sin(a)
+#define TL_COS(a) tl_cos(a)
+#define TL_SINCOS(a, s, c) do {{ for (int l = 0; l < TL_W; ++l) sincos((a)[l], &(s)[l], &(c)[l]); }} while (0)
+#endif
 {src_funcs}
 int {name}(long long n, const double* X, double* Y, int nthreads) {{
   long long nb = (n + TL_W - 1) / TL_W, b;

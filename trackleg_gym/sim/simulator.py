@@ -804,6 +804,9 @@ class Simulator:
         ``jj`` of each row's interval. Returns (tau, y at tau on the crossed
         side, None if non-finite) per row."""
         R = X.shape[0]
+        if R == 1:
+            t1, y1 = self._root1(ms, X[0], int(cols[0]), int(jj[0]), E[0])
+            return np.array([t1]), [y1]
         h = X[:, -1] / ms.substeps
         i_last = ms.layout.off_events + ms.substeps * ms.layout.n_events
         a = np.maximum(jj - 1, 0) * h
@@ -871,6 +874,57 @@ class Simulator:
         tau[good_b] = b[good_b]
         Yb = [None if ybad[i] else YB[i] for i in range(R)]
         return tau, Yb
+
+    def _root1(self, ms: _ModeStep, x: np.ndarray, col: int, j: int, E: np.ndarray):
+        """:meth:`_roots` of one row in Python floats (the same arithmetic and
+        decisions; a fraction of the overhead)."""
+        h = float(x[-1]) / ms.substeps
+        i_c = ms.layout.off_events + ms.substeps * ms.layout.n_events + col
+        a, b = max(j - 1, 0) * h, j * h
+        fa = float(E[j - 1, col]) if j > 0 else 0.0
+        fb = float(E[j, col])
+        xx = x.copy()
+        if j == 0 or fa <= 0:  # immediate, or already crossed at the bracket start: take it
+            tau = 0.0 if j == 0 else a
+            xx[-1] = tau
+            y = ms.fn(xx)
+            return tau, (y if np.isfinite(y).all() else None)
+        tol_t = 1e-12 * max(1.0, float(x[-1]))
+        g = 0.1 * float(ms.tol[col])
+        side = 0
+        yb = None
+        fn = ms.fn
+        for _ in range(100):
+            c = (a * fb - b * fa) / (fb - fa)
+            if not (a < c < b):
+                c = 0.5 * (a + b)
+            xx[-1] = c
+            y = fn(xx)
+            fc = float(y[i_c])
+            if not math.isfinite(y.sum()):
+                return c, None
+            if fc < 0:
+                b, fb, yb = c, fc, y
+                if side == -1:
+                    fa *= 0.5
+                side = -1
+                if -fc <= g:
+                    break
+            elif fc <= g:
+                b, fb, yb = c, fc, y
+                break
+            else:
+                a, fa = c, fc
+                if side == 1:
+                    fb *= 0.5
+                side = 1
+            if b - a <= tol_t:
+                break
+        if yb is None:  # the b side was never evaluated afresh
+            xx[-1] = b
+            y = fn(xx)
+            return b, (y if np.isfinite(y).all() else None)
+        return b, yb
 
     def _separates(self, ms: _ModeStep, q, v, u, contact: str, feature: str) -> bool:
         """Whether a released contact moves away from its feature: probe the
