@@ -33,6 +33,7 @@ from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
+from operator import itemgetter
 from typing import Any
 
 import casadi as ca
@@ -278,17 +279,36 @@ class EnvState:
     def take(self, idx: np.ndarray) -> EnvState:
         """The rows ``idx`` (int array) as a new state."""
         kw = {k: getattr(self, k)[idx] for k in self._ARRAYS}
-        ss = None if self.sim_states is None else [self.sim_states[i] for i in idx]
-        return EnvState(modes=[self.modes[i] for i in idx], sim_states=ss, **kw)
+        il = np.asarray(idx).tolist()
+        ss = None if self.sim_states is None else pick(self.sim_states, il)
+        return EnvState(modes=pick(self.modes, il), sim_states=ss, **kw)
 
     def assign(self, mask: np.ndarray, other: EnvState) -> None:
         """Overwrite the rows in ``mask`` (bool (N,) or int indices) with ``other``'s rows."""
         idx = np.flatnonzero(mask) if np.asarray(mask).dtype == bool else np.asarray(mask)
         for name in self._ARRAYS:
             getattr(self, name)[idx] = getattr(other, name)
-        for k, i in enumerate(idx):
-            self.modes[i] = other.modes[k]
+        self.modes = scatter_list(self.modes, idx, other.modes)
+        if self.sim_states is not None and other.sim_states is not None:
+            self.sim_states = scatter_list(self.sim_states, idx, other.sim_states)
         self.evaluated = None
+
+
+def pick(items: Sequence, idx: list) -> list:
+    """``[items[i] for i in idx]`` at C speed."""
+    if len(idx) > 1:
+        return list(itemgetter(*idx)(items))
+    return [items[i] for i in idx]
+
+
+def scatter_list(items: Sequence, idx, values: Sequence) -> list:
+    """A copy of the list ``items`` with ``items[idx[k]] = values[k]`` (at C speed)."""
+    n, idx = len(items), np.asarray(idx)
+    if idx.size == n and (n == 0 or (idx[0] == 0 and idx[-1] == n - 1 and np.all(np.diff(idx) == 1))):
+        return list(values)
+    perm = np.arange(n)
+    perm[idx] = n + np.arange(idx.size)
+    return pick(list(items) + list(values), perm.tolist())
 
 
 @dataclass
@@ -867,18 +887,21 @@ class Core:
         modes2 = list(modes2)
         forces = np.array(infos.contact_forces, float).reshape(N, len(self.contacts), 2)
         failures: list = list(infos.failure)
-        events: list = [[] for _ in range(N)]
-        finite = np.all(np.isfinite(Q2), axis=1) & np.all(np.isfinite(V2), axis=1)
-        for i in np.flatnonzero(~finite):
-            if failures[i] is None:
-                failures[i] = "non-finite state"
-        for i, ev in enumerate(infos.events):
-            if ev:  # the batch's event times start at 0: put them on the env's clock
+        # the simulator's per-row event lists are fresh lists: kept, except where events happened
+        events: list = list(infos.events)
+        finite = np.isfinite(Q2).all(axis=1) & np.isfinite(V2).all(axis=1)
+        if not finite.all():
+            for i in np.flatnonzero(~finite):
+                if failures[i] is None:
+                    failures[i] = "non-finite state"
+        if events.count([]) != N:
+            for i in [i for i, ev in enumerate(events) if ev]:
+                # the batch's event times start at 0: put them on the env's clock
                 t0 = float(state.t[i])
-                events[i] = [dataclasses.replace(e, time=t0 + e.time) for e in ev]
-        for i, f in enumerate(failures):
-            if f is not None:
-                failures[i] = _numerical(f)
+                events[i] = [dataclasses.replace(e, time=t0 + e.time) for e in events[i]]
+        if failures.count(None) != N:
+            for i in [i for i, f in enumerate(failures) if f is not None]:
+                failures[i] = _numerical(failures[i])
                 Q2[i], V2[i], modes2[i] = state.q[i], state.v[i], state.modes[i]
                 forces[i] = state.forces[i]
         return Q2, V2, modes2, forces, failures, events, None
@@ -915,23 +938,27 @@ class Core:
         s = self._esl
         pot = Y[:, s["pot"]][:, 0]
         failure = list(failures)
-        numeric = np.fromiter((f is not None for f in failures), bool, N)
+        if failures.count(None) == N:
+            numeric = np.zeros(N, bool)
+        else:
+            numeric = np.fromiter((f is not None for f in failures), bool, N)
+        failed = numeric.copy()
         # forbidden contact (a rod's centre line below the terrain), fall, leaving the terrain
         if self._rod_links:
             below = Y[:, s["below"]] > 0.5
-            for i in np.flatnonzero(below.any(axis=1)):
-                if failure[i] is None:
-                    k = int(np.argmax(below[i]))
-                    failure[i] = f"forbidden contact: the {self._rod_links[k]} rod touches the terrain"
+            hit = below.any(axis=1)
+            for i in np.flatnonzero(hit & ~failed):
+                k = int(np.argmax(below[i]))
+                failure[i] = f"forbidden contact: the {self._rod_links[k]} rod touches the terrain"
+            failed |= hit
         flags = Y[:, s["fall"].start : s["away"].stop] > 0.5
         if flags.any():
-            for i in np.flatnonzero(flags[:, 0]):
-                if failure[i] is None:
-                    failure[i] = f"fall: {t.fall_reason}"
-            for i in np.flatnonzero(flags[:, 1]):
-                if failure[i] is None:
-                    failure[i] = f"left the terrain: |x| > {_X_LIMIT:g} m"
-        failed = np.fromiter((f is not None for f in failure), bool, N)
+            for i in np.flatnonzero(flags[:, 0] & ~failed):
+                failure[i] = f"fall: {t.fall_reason}"
+            failed |= flags[:, 0]
+            for i in np.flatnonzero(flags[:, 1] & ~failed):
+                failure[i] = f"left the terrain: |x| > {_X_LIMIT:g} m"
+            failed |= flags[:, 1]
         ok = (Y[:, s["at_goal"]][:, 0] > 0.5) & (Y[:, s["rest"]][:, 0] > 0.5) & ~failed
         new.hold = np.where(ok, prev.hold + 1, 0)
         success = new.hold >= self.hold_steps

@@ -17,7 +17,8 @@ or ``DISABLED`` (reset yourself with ``options={"reset_mask": ...}``).
 Infos are a dict of arrays with a leading dimension N and a boolean mask
 ``"_<key>"`` per key (Gymnasium's vector convention): ``t``, ``mode``,
 ``is_success``, ``failure``, ``goal``, ``reward_<term>``, ``action_clipped``,
-``action_clipped_total``, ``events`` (the step's contact events per env) and
+``action_clipped_total``, ``events`` (the step's contact events per env, a
+tuple; the empty tuple when none) and
 ``contact_forces`` (``{contact: (N, 2) tangential, normal}``, masked by
 contact).
 """
@@ -231,34 +232,37 @@ class TrackLegVectorEnv(VectorEnv):
                     "DISABLED reset them with options={'reset_mask': ...} first"
                 )
             reset_idx = np.zeros(0, int)
-        step_idx = np.flatnonzero(~self._autoreset) if reset_idx.size else np.arange(N)
-        obs = np.empty((N, self.core.n_obs), np.float32)
-        rewards = np.zeros(N)
-        terminated = np.zeros(N, bool)
-        truncated = np.zeros(N, bool)
-        res_full: StepResult | None = None
-        if step_idx.size:
-            prev = S if step_idx.size == N else S.take(step_idx)
-            new, res = self.core.advance(prev, A[step_idx], clipped[step_idx], batched=True)
+        step_idx = np.flatnonzero(~self._autoreset) if reset_idx.size else None  # None: all
+        n_step = N if step_idx is None else step_idx.size
+        res: StepResult | None = None
+        if n_step:
+            prev = S if step_idx is None else S.take(step_idx)
+            rows = slice(None) if step_idx is None else step_idx
+            new, res = self.core.advance(prev, A[rows], clipped[rows], batched=True)
             res.truncated |= (new.steps >= self.max_episode_steps) & ~res.terminated
-            if step_idx.size == N:
-                self._state = S = new
-                res_full = res
-            else:
-                S.assign(step_idx, new)
-                res_full = _scatter(res, step_idx, N, self.core)
-            obs[step_idx] = res.obs
-            rewards[step_idx] = res.reward
-            terminated[step_idx] = res.terminated
-            truncated[step_idx] = res.truncated
+        if step_idx is None:
+            self._state = S = new
+            obs, rewards = res.obs, res.reward
+            terminated, truncated = res.terminated.copy(), res.truncated.copy()
+            info_clipped = clipped
         else:
-            res_full = _scatter(None, step_idx, N, self.core)
-        infos = self._infos(S, res_full, clipped)
-        if reset_idx.size:
-            new = self._initial(reset_idx, [None] * reset_idx.size, [{}] * reset_idx.size)
-            S.assign(reset_idx, new)
-            obs[reset_idx] = self.core.observe(new)
-            infos = _merge_rows(infos, self._infos(new, None, np.zeros(reset_idx.size, int)), reset_idx)
+            obs = np.empty((N, self.core.n_obs), np.float32)
+            rewards = np.zeros(N)
+            terminated = np.zeros(N, bool)
+            truncated = np.zeros(N, bool)
+            if n_step:
+                S.assign(step_idx, new)
+                obs[step_idx] = res.obs
+                rewards[step_idx] = res.reward
+                terminated[step_idx] = res.terminated
+                truncated[step_idx] = res.truncated
+            # the ended envs reset now (their actions are ignored): state and info rows of the reset
+            rnew = self._initial(reset_idx, [None] * reset_idx.size, [{}] * reset_idx.size)
+            S.assign(reset_idx, rnew)
+            obs[reset_idx] = self.core.observe(rnew)
+            info_clipped = clipped.copy()
+            info_clipped[reset_idx] = 0
+        infos = self._infos(S, res, info_clipped, step_idx)
         done = terminated | truncated
         if mode == AutoresetMode.SAME_STEP and done.any():
             d = np.flatnonzero(done)
@@ -281,38 +285,55 @@ class TrackLegVectorEnv(VectorEnv):
         return obs, rewards, terminated, truncated, infos
 
     # ------------------------------------------------------------------ infos
-    def _infos(self, S: EnvState, res: StepResult | None, clipped: np.ndarray) -> dict[str, Any]:
+    def _infos(self, S: EnvState, res: StepResult | None, clipped: np.ndarray,
+               idx: np.ndarray | None = None) -> dict[str, Any]:
+        """Infos of the N envs in ``S``; the step's results ``res`` are of the
+        rows ``idx`` (None: all rows; the other rows get a reset's values)."""
         core = self.core
         N = S.q.shape[0]
-        feats = S.feat
-        texts: dict[int, str] = {}  # by identity: most envs share a few Mode objects
+        modes = S.modes
         mrow = core.mode_row
-        for m in S.modes:
-            if id(m) not in texts:
-                texts[id(m)] = mrow(m)[1]
-        mode = np.fromiter([texts[id(m)] for m in S.modes], object, N)
-        failure = np.full(N, None, dtype=object)
-        if res is not None:
-            failure[:] = res.failure
-            evs = res.events
-            events = np.fromiter([list(evs[i]) if evs and evs[i] else [] for i in range(N)], object, N)
-            success = res.success.copy()
+        mode = np.empty(N, object)
+        if modes.count(modes[0]) == N:  # the common case: one mode for all
+            mode[:] = mrow(modes[0])[1]
         else:
-            events = np.fromiter([[] for _ in range(N)], object, N)
-            success = np.zeros(N, bool)
+            texts: dict[int, str] = {}  # by identity: most envs share a few Mode objects
+            for m in modes:
+                if id(m) not in texts:
+                    texts[id(m)] = mrow(m)[1]
+            mode[:] = [texts[id(m)] for m in modes]
+        failure = np.full(N, None, dtype=object)
+        events = np.empty(N, object)
+        events.fill(())  # no events: the empty tuple (immutable, so shared)
+        success = np.zeros(N, bool)
         d: dict[str, Any] = {
             "t": S.t.copy(), "mode": mode, "is_success": success, "failure": failure,
             "goal": S.goal.copy(), "events": events,
             "action_clipped": np.asarray(clipped, int).copy(), "action_clipped_total": S.clipped.copy(),
         }
-        terms = res.terms if res is not None else {k: None for k in _term_names(core)}
-        for k, v in terms.items():
-            d[f"reward_{k}"] = np.zeros(N) if v is None else np.asarray(v, float).copy()
+        for k in _term_names(core):
+            d[f"reward_{k}"] = np.zeros(N)
+        if res is not None:
+            rows = np.arange(N) if idx is None else idx
+            n = rows.size
+            if res.failure.count(None) != n:
+                for k, f in enumerate(res.failure):
+                    if f is not None:
+                        failure[rows[k]] = f
+            evs = res.events
+            if evs and evs.count([]) != n:
+                for k, e in enumerate(evs):
+                    if e:
+                        events[rows[k]] = tuple(e)
+            success[rows] = res.success
+            for k, v in res.terms.items():
+                d[f"reward_{k}"][rows] = v
         out: dict[str, Any] = {}
         for k, v in d.items():
             out[k] = v
             out[f"_{k}"] = np.ones(N, bool)
         cf = {}
+        feats = S.feat
         for j, c in enumerate(core.contacts):
             cf[c] = S.forces[:, j, :].copy()
             cf[f"_{c}"] = feats[:, j] >= 0
@@ -345,22 +366,6 @@ class TrackLegVectorEnv(VectorEnv):
 
 def _term_names(core: Core) -> list[str]:
     return ["tracking" if core.tracking else "progress", "effort", "success", "failure"]
-
-
-def _scatter(res: StepResult | None, idx: np.ndarray, N: int, core: Core) -> StepResult:
-    """A full-size StepResult with the rows ``idx`` from ``res`` (others empty)."""
-    terms = {k: np.zeros(N) for k in _term_names(core)}
-    out = StepResult(obs=np.zeros((N, core.n_obs), np.float32), reward=np.zeros(N), terms=terms,
-                     terminated=np.zeros(N, bool), truncated=np.zeros(N, bool),
-                     success=np.zeros(N, bool), failure=[None] * N, events=[[] for _ in range(N)])
-    if res is not None:
-        for k, v in res.terms.items():
-            out.terms[k][idx] = v
-        out.success[idx] = res.success
-        for k, i in enumerate(idx):
-            out.failure[i] = res.failure[k]
-            out.events[i] = res.events[k]
-    return out
 
 
 def _merge_rows(dst: dict, src: dict, idx: np.ndarray) -> dict:
