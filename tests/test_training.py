@@ -342,3 +342,41 @@ def test_evaluate_baselines_and_policy_write_reports(bc_policy, tmp_path):
         evaluate("TrackLeg/WheelRamp-v0", pol, episodes=1)
     with pytest.raises(ValueError, match="not a policy file"):
         evaluate(ENV, "nonsense", episodes=1)
+
+
+def test_tracking_replan_from_a_point_of_the_plan_follows_the_plan(dataset):
+    """Principle of optimality: the minimum-effort arc between two states of a
+    minimum-effort plan is the plan's own arc, so a tracking re-plan started on
+    the plan recovers the plan's controls (up to the different node spacing)."""
+    from training.dagger import _plan_result_from_episode
+    from training.experts import Expert, mean_controls
+
+    ep = next(dataset.episodes())
+    env = gym.make(ENV, **dataset.meta.env_kwargs)
+    robot = env.unwrapped.robot
+    ref = _plan_result_from_episode(ep, robot)
+    ex = Expert(ENV, robot=robot)
+    t = 1.0
+    s = ref.interpolate(t)
+    res = ex.track(s.q, s.v, ref.modes[0], t, ref)
+    assert res.success, res.status
+    H = float(res.t[-1])
+    assert H == pytest.approx(3.0)  # the receding horizon, well before the plan's end
+    ts = np.linspace(0.0, H, 7)
+    mine = mean_controls(res, ts[:-1], 0.05)
+    plan = mean_controls(ref, ts[:-1] + t, 0.05)
+    lim = robot.effort_limits
+    assert np.max(np.abs(mine - plan) / lim) < 0.02, (mine, plan)
+    end = ref.interpolate(t + H)
+    pinned = [robot.index(c) for c in ("theta", "s")]  # the independent velocities (beta, y follow)
+    np.testing.assert_allclose(res.q[-1], end.q, atol=1e-5)  # y: interpolated vs on the constraint
+    np.testing.assert_allclose(res.v[-1][pinned], end.v[pinned], atol=1e-9)
+    # away from the plan, the tracking re-plan returns to it: its end is the same
+    q1 = s.q.copy()
+    q1[robot.index("theta")] += 0.01
+    dyn = robot.dynamics(ref.modes[0])
+    q1, v1 = dyn.project(q1, s.v)
+    res1 = ex.track(q1, v1, ref.modes[0], t, ref)
+    assert res1.success, res1.status
+    np.testing.assert_allclose(res1.q[-1][pinned], end.q[pinned], atol=1e-6)
+    np.testing.assert_allclose(res1.q[0], q1, atol=1e-9)

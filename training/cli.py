@@ -67,10 +67,14 @@ def _train_dagger(args) -> int:
     ds = load_demos(args.demos)
     _check_env(args, ds)
     cfg = DaggerConfig(iterations=args.iterations, rollouts=args.rollouts, relabel_every=args.relabel_every,
+                       relabel=args.relabel,
                        beta0=args.beta0, noise=args.noise, mode="dart" if args.dart else "dagger",
                        bc=_bc_config(args), retrain_steps=args.retrain_steps, workers=args.workers,
                        expert=_expert(args))
     init = load_policy(args.init) if args.init else None
+    import logging
+
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
     pol, h = train_dagger(ds, cfg, policy=init, progress=not args.no_progress)
     pol.save(args.out)
     for r in h.rounds:
@@ -166,7 +170,9 @@ def register(subparsers) -> None:
     d.add_argument("--init", default=None, help="start from this policy instead of BC on the demos")
     d.add_argument("--iterations", type=int, default=4)
     d.add_argument("--rollouts", type=int, default=16, help="episodes per iteration")
-    d.add_argument("--relabel-every", type=int, default=1)
+    d.add_argument("--relabel-every", type=int, default=2)
+    d.add_argument("--relabel", default="track", choices=("track", "goal"),
+                   help="expert label: a short re-plan back onto the reference (track) or to the goal")
     d.add_argument("--beta0", type=float, default=0.5)
     d.add_argument("--noise", type=float, default=0.0, help="std of action noise (normalized units)")
     d.add_argument("--dart", action="store_true", help="roll out the expert with noise (DART)")

@@ -24,6 +24,7 @@ added to the executed action (DART's noise injection); labels are clean.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -56,11 +57,14 @@ class DaggerConfig:
             evaluation seeds).
         workers: processes for the rollouts (re-planning dominates).
         expert: planner settings for the re-plans.
+        relabel: "track" (a short-horizon re-plan back onto the reference,
+            :meth:`~training.experts.Expert.track`) or "goal" (a re-plan to the
+            goal over the rest of the reference, :meth:`~training.experts.Expert.replan`).
     """
 
     iterations: int = 4
     rollouts: int = 16
-    relabel_every: int = 1
+    relabel_every: int = 2
     beta0: float = 0.5
     noise: float = 0.0
     mode: str = "dagger"
@@ -69,8 +73,11 @@ class DaggerConfig:
     rollout_seed: int = 50_000
     workers: int = 1
     expert: ExpertSettings = ExpertSettings()
+    relabel: str = "track"
 
     def __post_init__(self):
+        if self.relabel not in ("track", "goal"):
+            raise ValueError(f"relabel={self.relabel!r}: accepted 'track', 'goal'")
         if self.mode not in ("dagger", "dart"):
             raise ValueError(f"mode={self.mode!r}: accepted 'dagger', 'dart'")
         if self.iterations < 0 or self.rollouts < 1 or self.relabel_every < 1:
@@ -91,6 +98,7 @@ class DaggerHistory:
 
 
 _WORKER: dict = {}
+_LOG = logging.getLogger(__name__)
 
 
 def _rollout_state(env_id: str, env_kwargs: dict, expert: ExpertSettings):
@@ -144,11 +152,23 @@ def _plan_result_from_episode(ep, robot):
                   actuators=tuple(robot.actuators), violations=(), max_violation=0.0, robot=robot)
 
 
-def expert_label(expert: Expert, env, reference_result, goal, dt: float):
+def expert_label(expert: Expert, env, reference_result, goal, dt: float, relabel: str = "track"):
     """The expert's normalized action at the env's current state, or None if
-    the re-plan failed. Returns (action or None, plan result)."""
+    the re-plan failed. Returns (action or None, plan result).
+
+    ``relabel="track"``: a short-horizon tracking re-plan
+    (:meth:`~training.experts.Expert.track`; where its window spans a mode
+    switch, the goal re-plan); ``"goal"``: a re-plan to the goal over the rest
+    of the reference (:meth:`~training.experts.Expert.replan`)."""
     st = env.unwrapped.state
-    res = expert.replan(st["q"], st["v"], st["mode"], st["t"], goal, reference_result)
+    res = None
+    if relabel == "track":
+        try:
+            res = expert.track(st["q"], st["v"], st["mode"], st["t"], reference_result)
+        except ValueError:
+            res = None
+    if res is None:
+        res = expert.replan(st["q"], st["v"], st["mode"], st["t"], goal, reference_result)
     if not res.success:
         return None, res
     robot = env.unwrapped.robot
@@ -161,10 +181,11 @@ def collect_rollout(args) -> dict[str, Any]:
     """One rollout (module-level, for worker processes).
 
     ``args = (env_id, env_kwargs, expert_settings, policy_payload or None,
-    episode (dataset Episode), seed, beta, noise, mode, relabel_every)``.
-    Returns {"obs", "labels", "relabel_failures", "success", "steps"}.
+    episode (dataset Episode), seed, beta, noise, mode, relabel_every, relabel)``.
+    Returns {"obs", "labels", "relabel_failures", "success", "steps", "label_seconds"}.
     """
-    (env_id, env_kwargs, expert_settings, payload, ep, seed, beta, noise, mode, every) = args
+    (env_id, env_kwargs, expert_settings, payload, ep, seed, beta, noise, mode, every, *rest) = args
+    relabel = rest[0] if rest else "track"
     env, expert = _rollout_state(env_id, env_kwargs, expert_settings)
     import torch
 
@@ -182,11 +203,14 @@ def collect_rollout(args) -> dict[str, Any]:
     O, L = [], []
     fails = 0
     k = 0
+    t_label = 0.0
     success = False
     while True:
         label = None
         if k % every == 0 or mode == "dart":
-            label, _ = expert_label(expert, env, ref_res, goal, dt)
+            t1 = time.perf_counter()
+            label, _ = expert_label(expert, env, ref_res, goal, dt, relabel)
+            t_label += time.perf_counter() - t1
             if label is None:
                 fails += 1
             elif k % every == 0:
@@ -207,7 +231,7 @@ def collect_rollout(args) -> dict[str, Any]:
             break
     return {"obs": np.array(O, np.float32).reshape(-1, env.observation_space.shape[0]),
             "labels": np.array(L, np.float32).reshape(-1, robot.nu), "relabel_failures": fails,
-            "success": success, "steps": k}
+            "success": success, "steps": k, "label_seconds": t_label}
 
 
 def train_dagger(demos, config: DaggerConfig = DaggerConfig(), policy: Policy | None = None,
@@ -237,39 +261,51 @@ def train_dagger(demos, config: DaggerConfig = DaggerConfig(), policy: Policy | 
     aggO, aggL = [X], [Y]
     rng = np.random.default_rng(config.bc.seed)
     seed = config.rollout_seed
-    for it in range(1, config.iterations + 1):
-        t0 = time.perf_counter()
-        beta = config.beta0 ** it if config.mode == "dagger" else 1.0
-        payload = policy.to_payload()
-        picks = rng.integers(0, len(eps), size=config.rollouts)
-        jobs = []
-        for r, j in enumerate(picks):
-            jobs.append((ds.meta.env_id, dict(ds.meta.env_kwargs), config.expert, payload, eps[int(j)],
-                         seed, beta, config.noise, config.mode, config.relabel_every))
-            seed += 1
-        outs = []
-        bar = None
-        if progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=len(jobs), desc=f"dagger round {it}", unit="rollout")
-        for _, out in executors.run(collect_rollout, jobs, config.workers, "local"):
-            outs.append(out)
-            if bar is not None:
-                bar.update(1)
-        if bar is not None:
-            bar.close()
-        newO = np.concatenate([o["obs"] for o in outs])
-        newL = np.concatenate([o["labels"] for o in outs])
-        aggO.append(newO)
-        aggL.append(newL)
-        cfg = dataclasses.replace(config.bc, steps=steps, seed=config.bc.seed + it)
-        policy, h = train_bc(np.concatenate(aggO), np.concatenate(aggL), config=cfg, policy=policy,
-                             progress=progress)
-        rounds.append({"round": it, "beta": beta, "new_samples": int(len(newO)),
-                       "samples": int(sum(len(o) for o in aggO)),
-                       "relabel_failures": int(sum(o["relabel_failures"] for o in outs)),
-                       "rollout_success": float(np.mean([o["success"] for o in outs])),
-                       "train_loss": h.train_loss[-1], "seconds": time.perf_counter() - t0})
+    with executors.WorkerPool(config.workers) as pool:
+        for it in range(1, config.iterations + 1):
+            policy, seed = _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, rounds,
+                                  progress)
     policy.metadata.setdefault("training", []).append({"algo": config.mode, "rounds": rounds})
     return policy, DaggerHistory(tuple(rounds))
+
+
+def _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, rounds, progress):
+    """One DAgger round: roll out, relabel, aggregate, retrain. Returns (policy, next seed)."""
+    t0 = time.perf_counter()
+    beta = config.beta0 ** it if config.mode == "dagger" else 1.0
+    payload = policy.to_payload()
+    picks = rng.integers(0, len(eps), size=config.rollouts)
+    jobs = []
+    for r, j in enumerate(picks):
+        jobs.append((ds.meta.env_id, dict(ds.meta.env_kwargs), config.expert, payload, eps[int(j)],
+                     seed, beta, config.noise, config.mode, config.relabel_every, config.relabel))
+        seed += 1
+    outs = []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(jobs), desc=f"dagger round {it}", unit="rollout")
+    for _, out in pool.run(collect_rollout, jobs):
+        outs.append(out)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    newO = np.concatenate([o["obs"] for o in outs])
+    newL = np.concatenate([o["labels"] for o in outs])
+    aggO.append(newO)
+    aggL.append(newL)
+    cfg = dataclasses.replace(config.bc, steps=steps, seed=config.bc.seed + it)
+    policy, h = train_bc(np.concatenate(aggO), np.concatenate(aggL), config=cfg, policy=policy,
+                         progress=progress)
+    rounds.append({"round": it, "beta": beta, "new_samples": int(len(newO)),
+                   "samples": int(sum(len(o) for o in aggO)),
+                   "relabel_failures": int(sum(o["relabel_failures"] for o in outs)),
+                   "rollout_success": float(np.mean([o["success"] for o in outs])),
+                   "rollout_steps": int(sum(o["steps"] for o in outs)),
+                   "label_seconds": float(sum(o.get("label_seconds", 0.0) for o in outs)),
+                   "train_loss": h.train_loss[-1], "seconds": time.perf_counter() - t0})
+    _LOG.info("dagger round %d: %s", it, ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                                                  for k, v in rounds[-1].items()))
+    return policy, seed

@@ -16,7 +16,7 @@ import concurrent.futures as cf
 import multiprocessing as mp
 from typing import Any, Callable, Iterable, Iterator
 
-__all__ = ["EXECUTORS", "run"]
+__all__ = ["EXECUTORS", "run", "WorkerPool"]
 
 EXECUTORS = ("local", "ray")
 
@@ -26,22 +26,72 @@ def _serial(fn, items) -> Iterator[tuple[Any, Any]]:
         yield it, fn(it)
 
 
-def _pool(fn, items, workers: int) -> Iterator[tuple[Any, Any]]:
+def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
     ctx = mp.get_context("spawn")  # no fork after torch/CasADi threads started
-    ex = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+
+
+def _stop(ex: cf.ProcessPoolExecutor, futs) -> None:
+    procs = list((getattr(ex, "_processes", None) or {}).values())
+    for f in futs:
+        f.cancel()
+    ex.shutdown(wait=False, cancel_futures=True)
+    for p in procs:  # stop the running episodes too (files are atomic)
+        if p.is_alive():
+            p.terminate()
+
+
+class WorkerPool:
+    """A local process pool kept across several :meth:`run` calls (e.g. the
+    rounds of DAgger), so the workers keep their caches (compiled NLPs, envs)
+    from one call to the next. ``workers=1`` runs in this process. Use as a
+    context manager; an exception (Ctrl-C) inside stops the workers."""
+
+    def __init__(self, workers: int = 1):
+        if int(workers) < 1:
+            raise ValueError(f"workers={workers} must be >= 1")
+        self.workers = int(workers)
+        self._ex = _new_pool(self.workers) if self.workers > 1 else None
+
+    def run(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
+        """Yield ``(item, fn(item))`` as they finish."""
+        items = list(items)
+        if self._ex is None:
+            yield from _serial(fn, items)
+            return
+        futs = {self._ex.submit(fn, it): it for it in items}
+        try:
+            for f in cf.as_completed(futs):
+                yield futs[f], f.result()
+        except BaseException:
+            _stop(self._ex, futs)
+            self._ex = None
+            raise
+
+    def close(self) -> None:
+        if self._ex is not None:
+            self._ex.shutdown(wait=True)
+            self._ex = None
+
+    def __enter__(self) -> "WorkerPool":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None and self._ex is not None:
+            _stop(self._ex, ())
+            self._ex = None
+        self.close()
+
+
+def _pool(fn, items, workers: int) -> Iterator[tuple[Any, Any]]:
+    ex = _new_pool(workers)
     futs = {}
     try:
         futs = {ex.submit(fn, it): it for it in items}
         for f in cf.as_completed(futs):
             yield futs[f], f.result()
     except BaseException:
-        procs = list((getattr(ex, "_processes", None) or {}).values())
-        for f in futs:
-            f.cancel()
-        ex.shutdown(wait=False, cancel_futures=True)
-        for p in procs:  # stop the running episodes too (files are atomic)
-            if p.is_alive():
-                p.terminate()
+        _stop(ex, futs)
         raise
     ex.shutdown(wait=True)
 

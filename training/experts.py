@@ -31,7 +31,8 @@ import numpy as np
 import scipy.linalg
 
 __all__ = ["Expert", "ExpertSettings", "GOAL_TASKS", "expert_for", "pinned_start",
-           "result_tail", "mean_controls", "holding_control", "SpeedsOf", "AccelerationsOf", "ProjectedOn"]
+           "result_tail", "result_window", "mean_controls", "holding_control", "SpeedsOf", "AccelerationsOf",
+           "ProjectedOn"]
 
 
 # ------------------------------------------------------------ expression helpers
@@ -169,6 +170,35 @@ def result_tail(result, t_from: float, nodes: int | None = None):
         transcription="trapezoid", mid=(), _raw={})
 
 
+def result_window(result, t_from: float, horizon: float, nodes: int):
+    """The plan on ``[t_from, t_from + horizon]`` as a one-phase result re-timed
+    to start at 0 (a primal warm start for a tracking re-plan). Past the plan's
+    end the final state is held (zero velocity and acceleration, the final
+    control). Raises ValueError if the window spans a mode switch."""
+    t_end = float(result.t[-1])
+    ts = np.linspace(t_from, t_from + horizon, int(nodes))
+    k0 = result.phase_at(min(t_from, t_end))
+    k1 = result.phase_at(min(t_from + horizon, t_end))
+    if k0 != k1:
+        raise ValueError(f"window [{t_from}, {t_from + horizon}] s spans modes {result.modes[k0]} -> "
+                         f"{result.modes[k1]}")
+    s = result.interpolate(np.clip(ts, float(result.t[0]), t_end))
+    past = ts > t_end
+    v, a = s.v.copy(), s.a.copy()
+    v[past] = 0.0
+    a[past] = 0.0
+    sl = result.phase_slice(k0)
+    lam = result.lam_phases[k0]
+    tk = result.t[sl]
+    tc = np.clip(ts, tk[0], tk[-1])
+    L = (np.array([np.interp(tc, tk, lam[:, i]) for i in range(lam.shape[1])]).T
+         if lam.size else np.zeros((len(ts), 0)))
+    return dataclasses.replace(
+        result, t=ts - t_from, q=s.q, v=v, a=a, u=s.u, lam=L, lam_phases=(L,),
+        phase=np.zeros(len(ts), int), modes=(result.modes[k0],), phase_times=((0.0, float(horizon)),),
+        transcription="trapezoid", mid=(), _raw={})
+
+
 # ------------------------------------------------------------ goal -> task
 @dataclass(frozen=True)
 class GoalTask:
@@ -183,6 +213,12 @@ class GoalTask:
         nodes: node count of a full plan.
         node_spacing: target spacing of re-plan nodes (s).
         min_replan_horizon: shortest re-plan horizon (s).
+        track_horizon: horizon of a tracking re-plan (:meth:`Expert.track`), s.
+        track_nodes: its node count.
+        track_min_horizon: near the reference's end the tracking horizon
+            shrinks to end there (at rest), but not below this (s).
+        guess: ``guess(robot, start_mode, horizon) -> key frames`` of the
+            default initial guess (``planners.Task.guess``), or None.
     """
 
     robot: str
@@ -192,6 +228,10 @@ class GoalTask:
     nodes: int
     node_spacing: float = 0.1
     min_replan_horizon: float = 1.0
+    track_horizon: float = 3.0
+    track_nodes: int = 31
+    track_min_horizon: float = 2.0
+    guess: Callable | None = None
 
 
 def _base_x(robot, q) -> float:
@@ -276,6 +316,69 @@ def _build_wheeled_bicycle(robot, mode, goal, horizon, nodes):
     return phases, cons, tuple(clear), {}, {}, "effort"
 
 
+_UGV_SCHEDULE = ("BW1@seg0,FW2@seg0", "BW1@seg0,FW1@seg2", "BW1@seg0,FW1@seg2,FW2@seg2")
+
+
+def _ugv_guess(robot, horizon: float, split: tuple[float, float]) -> tuple:
+    """Key frames of the three-phase step climb: the Table I frames (FW1 on
+    the step 0.15 m past the edge at the first switch, the shank swung
+    clockwise over the top at the second, see ``planners.tasks``) and at the
+    end the shank level, FW2 on the upper level one shank length ahead of FW1."""
+    p = robot.parameters
+    r, Lb, Lt = p["wheel_radius"], p["base_length"], p["thigh_length"]
+    fw1 = (p["step_x"] + 0.15, p["step_height"] + r)
+    th_abs = math.radians(-10.0)
+    hip = (fw1[0] - Lt * math.cos(th_abs), fw1[1] - Lt * math.sin(th_abs))
+    theta = math.asin(max(-0.9, min(0.9, (hip[1] - r) / Lb)))
+    x = hip[0] - 0.5 * Lb * math.cos(theta)
+    hip_rel = th_abs - theta
+    t1, t2 = split
+    mid = {"x": x, "theta": theta, "hip": hip_rel, "knee": math.radians(-150.0) - th_abs}
+    over = {"x": x, "theta": theta, "hip": hip_rel, "knee": math.radians(-330.0) - th_abs}
+    down = {"x": x, "theta": theta, "hip": hip_rel, "knee": math.radians(-360.0) - th_abs}
+    return ((0.0, {}), (t1, mid), (t2, over), (horizon, down))
+
+
+def _build_articulated_ugv(robot, mode, goal, horizon, nodes):
+    """Table I's two phases (FW1 onto the step; FW2 swung over, BW1 below)
+    and a third with FW2 on the upper level too (the env's success), ending
+    with FW2's axle at or past the goal x, at rest."""
+    from planners import Clearance, Constraint, Phase
+    from planners.tasks import LinkPosition
+
+    m = str(robot.mode(mode))
+    start = _UGV_SCHEDULE.index(m) if m in _UGV_SCHEDULE else 0
+    sched = _UGV_SCHEDULE[start:]
+    w = (26, 25, 20)[start:]
+    n = [max(4, int(round(nodes * wi / sum((26, 25, 20))))) for wi in w]
+    dur = (0.4, 0.4, 0.2)[start:]
+    phases = tuple(Phase(md, ni, None, 0.2, d * horizon) for md, ni, d in zip(sched, n, dur))
+    edge = "v2"  # the step's convex edge; its wedge covers the face and the top
+    clear = [Clearance("BW1", ("seg0", edge)), Clearance("base", ("seg0", edge)),
+             Clearance("thigh", (edge,)), Clearance("shank", (edge,))]
+    for k, md in enumerate(sched):
+        if md == _UGV_SCHEDULE[0]:
+            clear += [Clearance("FW2", (edge,), phases=(k,)), Clearance("FW1", ("seg0", edge), phases=(k,))]
+        elif md == _UGV_SCHEDULE[1]:
+            clear += [Clearance("FW2", ("seg0", edge), phases=(k,)), Clearance("FW1", (edge,), phases=(k,))]
+        else:
+            clear += [Clearance("FW1", (edge,), phases=(k,)), Clearance("FW2", (edge,), phases=(k,))]
+    # with FW1 and FW2 on the upper level the shank is level, FW2 one shank
+    # length ahead of FW1, and FW1 must be past the edge: goals nearer the edge
+    # than that are out of reach, and the env's success is the contact
+    # condition (the goal shapes its reward), so FW2 ends at the goal or past it
+    cons = (Constraint("FW2 at or past the goal x", LinkPosition("FW2_wheel", 0), float(goal[0]), np.inf,
+                       "end"),)
+    return phases, cons, tuple(clear), {}, {}, "effort"
+
+
+def _ugv_guess_of(robot, mode, horizon):
+    m = str(robot.mode(mode))
+    if m != _UGV_SCHEDULE[0]:
+        return ()
+    return _ugv_guess(robot, horizon, (0.4 * horizon, 0.8 * horizon))
+
+
 def _x_distance(goal, q0, robot) -> float:
     return abs(float(goal[0]) - _base_x(robot, q0))
 
@@ -299,6 +402,10 @@ GOAL_TASKS: dict[str, GoalTask] = {
                                            _sqrt_horizon(10.0, 10.0, 5.0), 61, 0.2, 2.0),
     "TrackLeg/WheeledBicycle-v0": GoalTask("wheeled_bicycle", _build_wheeled_bicycle, _x_distance,
                                            _sqrt_horizon(10.0, 10.0, 7.0), 61, 0.2, 2.0),
+    # the env's goal is FW2's axle 0.5-1 m past the step edge: the climb, not
+    # the distance, sets the time (Table I: 4 s for its two phases, + 2 s)
+    "TrackLeg/ArticulatedUGV-v0": GoalTask("articulated_ugv", _build_articulated_ugv, _x_distance,
+                                           lambda d: 6.0, 71, 0.2, 2.0, guess=_ugv_guess_of),
 }
 
 
@@ -316,6 +423,8 @@ class ExpertSettings:
         horizon_scale: factor on the default horizon of a goal.
         warm_start: warm-start from the nearest solved neighbour (falling
             back to the default guess when that fails).
+        track_max_iter: IPOPT iteration limit of a tracking re-plan
+            (:meth:`Expert.track`).
     """
 
     nodes: int | None = None
@@ -325,6 +434,7 @@ class ExpertSettings:
     max_iter: int = 500
     horizon_scale: float = 1.0
     warm_start: bool = True
+    track_max_iter: int = 100
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -383,17 +493,18 @@ class Expert:
         dep = set(_dependent(fdyn.A(qf)))
         ia = tuple(i for i in range(robot.nq) if i not in dep)
         cons = cons + (Constraint("end in equilibrium", AccelerationsOf(ia), 0.0, 0.0, "end"),)
-        return Task(name=f"{self.spec.robot}-goal", robot=robot, phases=phases, horizon=T,
+        guess = self.spec.guess(robot, mode, T) if self.spec.guess is not None else ()
+        return Task(name=f"{self.spec.robot}-goal", robot=robot, phases=phases, horizon=T, guess=guess,
                     initial=initial, start_at_rest=False, end_at_rest=True, bounds=bounds,
                     final=final, constraints=cons, clearances=clear, objective=objective,
                     params={"goal": [float(g) for g in np.atleast_1d(goal)]})
 
-    def _solve(self, task, warm):
+    def _solve(self, task, warm, max_iter: int | None = None):
         from planners import solve
 
         s = self.settings
         return solve(task, transcription=s.transcription, warm_start=warm,
-                     constraint_level=s.constraint_level, tol=s.tol, max_iter=s.max_iter)
+                     constraint_level=s.constraint_level, tol=s.tol, max_iter=max_iter or s.max_iter)
 
     def _nearest(self, goal, modes) -> Any:
         best, bd = None, np.inf
@@ -462,6 +573,74 @@ class Expert:
         if not res.success and warm is not None:
             res = self._solve(task, None)
         return res
+
+    def track(self, q, v, mode, t: float, reference, horizon: float | None = None,
+              nodes: int | None = None):
+        """A short-horizon tracking re-plan (DAgger relabelling, the default).
+
+        From the visited state (q, v) at episode time ``t``, the minimum-effort
+        plan over ``horizon`` s (default: the goal task's ``track_horizon``,
+        shrinking near the reference's end so as to end there, but at least
+        ``track_min_horizon``) that ends on
+        the reference's state at ``t + horizon`` (its independent velocities
+        and their coordinates; past the reference's end, its final state at rest),
+        with the goal task's clearances. A receding-horizon tracker: unlike
+        a re-plan to the goal over the shrinking rest of the horizon it stays
+        feasible near the reference's end. Warm start: the reference on
+        ``[t, t + horizon]``.
+
+        Returns:
+            A planner Result (check ``success``).
+
+        Raises:
+            ValueError: the window spans a mode switch of the reference, or
+                the state is in another mode (use :meth:`replan` there).
+        """
+        from planners import Constraint, Phase, Task
+
+        spec = self.spec
+        robot = self.robot
+        mode = robot.mode(mode)
+        t_end = float(reference.t[-1])
+        if horizon is None:
+            # receding, then shrinking to end at the reference's end (at rest):
+            # a receding horizon alone keeps putting the stop off
+            horizon = min(spec.track_horizon, max(t_end - float(t), spec.track_min_horizon))
+        H = float(horizon)
+        n = int(nodes or spec.track_nodes)
+        try:
+            warm = result_window(reference, float(t), H, n)
+        except ValueError:
+            warm = None
+        if warm is None or str(robot.mode(warm.modes[0])) != str(mode):
+            raise ValueError(f"track: the reference on [{t}, {t + H}] s is not all in mode {mode}")
+        qe, ve = warm.q[-1], warm.v[-1]
+        _, _, clear, bounds, _, _ = spec.build(robot, mode, np.zeros(len(self._goal_names())), H, n)
+        initial, iv, vals = pinned_start(robot, mode, q, v)
+        fq, fv, fvals = pinned_start(robot, mode, qe, ve)
+        # at the end only the coordinates whose velocities are independent: the
+        # others follow from the path (a rolling contact's velocity form
+        # integrates to a function of the angle), pinning them too would be
+        # redundant or, discretized, infeasible
+        final = {c: x for c, x in fq.items() if robot.index(c) in fv}
+        cons = (Constraint("start velocity", SpeedsOf(iv), vals, vals, "start"),
+                Constraint("end on the reference (velocity)", SpeedsOf(fv), fvals, fvals, "end"))
+        task = Task(name=f"{spec.robot}-track", robot=robot, phases=(Phase(mode, n),), horizon=H,
+                    initial=initial, final=final, start_at_rest=False, end_at_rest=False, bounds=bounds,
+                    constraints=cons, clearances=clear, objective="effort",
+                    params={"t": float(t), "t_end": t_end})
+        # one attempt, warm-started: a state the reference cannot be regained
+        # from within the horizon is infeasible, and proving that from the
+        # default guess too costs more than the label is worth
+        return self._solve(task, warm, max_iter=self.settings.track_max_iter)
+
+    def _goal_names(self):
+        # the builders need a goal vector only for their goal constraints,
+        # which a tracking task drops: zeros of the right size
+        from trackleg_gym.envs import TASKS
+
+        name = self.env_id.split("/")[-1].rsplit("-v", 1)[0]
+        return TASKS[name].goal_names
 
 
 def expert_for(env_id: str, settings: ExpertSettings = ExpertSettings(), robot=None) -> Expert:
