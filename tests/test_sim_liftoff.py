@@ -54,3 +54,33 @@ def test_wheeled_bicycle_front_wheel_lift_off():
     assert after.sum() >= 3 and not traj.in_contact[after, i_front].any()
     wheel_y = np.array([r.link_poses(q)["front_wheel"][0][1] for q in traj.q[after]])
     assert (wheel_y > r.wheels[1].radius).all()
+
+
+def test_lift_off_and_immediate_retouch_stays_in_contact():
+    """A state met under large random torques (fast joint motion, front wheel
+    rolling on seg0 alone): releasing the front wheel lets it leave seg0 and
+    touch it again within picoseconds, over and over (this step used to end in
+    the "more than 32 contact events (Zeno)" failure). The wheel is kept in
+    contact for the rest of the step: one lift-off, one touch-down at the same
+    instant, the constraints of the end mode held to round-off, and the rollout
+    goes on."""
+    r = robots.load("wheeled_bicycle")
+    s = sim.Simulator(r, dt=0.05)
+    q = [0.022010358587614322, 1.0012279922722866, -0.1582441875346443, 0.1545964830123062, 2.519539516264516,
+         -0.5959851539948363, 2.538036817484158, -0.05884966438923689, 999.2323450913536, -1.7838074759546776,
+         1000.2148577061065]
+    v = [-0.2529540650496024, -2.416170104681977, -4.030749499107448, 5.961354318801906, 44.86203652735746,
+         -5.829857089035096, 31.455492446467627, 0.0, 0.0, -21.594885858325085, -6.478465757497525]
+    u = [26.153994310308445, 5.419785443515783, 4.1944221949849085, 3.9758133459917566]
+    st = s.initial_state(q, v, "front@seg0")
+    st1, info = s.step(st, u)
+    assert info.failure is None
+    kinds = [(e.kind, e.contact, e.feature) for e in info.events]
+    assert kinds == [("lift-off", "front", "seg0"), ("touch-down", "front", "seg0")]
+    assert info.events[1].time - info.events[0].time <= 1e-6
+    assert st1.mode.as_dict() == {"front": "seg0"}
+    dyn = r.dynamics(st1.mode)
+    assert np.abs(dyn.phi(st1.q)).max() < 1e-9 and np.abs(dyn.A(st1.q) @ st1.v).max() < 1e-9
+    for _ in range(5):  # and on: no failure with the input off
+        st1, info = s.step(st1, np.zeros(r.nu))
+        assert info.failure is None

@@ -49,6 +49,10 @@ MAX_SUBSTEP = 0.01
 """Longest RK4 sub-step (s) when ``substeps`` is not given."""
 
 _MAX_EVENTS_PER_STEP = 32
+_RETOUCH_TIME = 1e-6
+"""A contact that touches the feature it lifted off within this time (s)
+stays in contact for the rest of the control step (no lift-off/touch-down
+chatter at one instant, which would otherwise end in the Zeno failure)."""
 _RES_TOL = 1e-8  # max |phi| after projection before it counts as a failure
 _STATE_TOL = 1e-8  # initial_state: accepted |phi| (m, rad) and |A v|
 _PENETRATION_TOL = 1e-6  # initial_state: accepted penetration (m)
@@ -665,6 +669,7 @@ class Simulator:
         out = _Advanced(np.empty((K, n)), np.empty((K, n)), T, list(mss), [None] * K,
                         [[] for _ in range(K)], [None] * K)
         held: list[set[tuple[str, str]]] = [set() for _ in range(K)]
+        lifted: list[dict[str, tuple[str, float]]] = [{} for _ in range(K)]  # contact -> (feature, time)
         pending = np.arange(K)
         for _ in range(_MAX_EVENTS_PER_STEP):
             if pending.size == 0:
@@ -764,6 +769,15 @@ class Simulator:
                         held[i].add((sp.contact, sp.kind))
                         X[i, :n], X[i, n : 2 * n], X[i, -1] = qe, ve, rem
                     else:
+                        for e in new_evs:
+                            if e.kind == "lift-off":
+                                lifted[i][e.contact] = (e.feature, e.time)
+                            elif e.kind == "touch-down":
+                                lf = lifted[i].get(e.contact)
+                                if lf is not None and lf[0] == e.feature and e.time - lf[1] <= _RETOUCH_TIME:
+                                    # back on the feature it left a moment ago: it stays in contact
+                                    # (held, tensile if need be) for the rest of this step
+                                    held[i].add((e.contact, "lift-off"))
                         out.events[i].extend(ContactEvent(e.time, e.contact, e.feature, e.kind, e.previous,
                                                           qn.copy(), vn.copy()) for e in new_evs)
                         out.ms[i] = target
