@@ -294,6 +294,19 @@ class EnvState:
         self.evaluated = None
 
 
+def mode_groups(modes: Sequence) -> tuple[list, np.ndarray]:
+    """Rows of ``modes`` grouped by object identity, at C speed: (index of the
+    first row of each distinct object, (N,) group of each row)."""
+    N = len(modes)
+    if N == 0:
+        return [], np.zeros(0, int)
+    ids = np.fromiter(map(id, modes), np.int64, N)
+    if (ids == ids[0]).all():  # the common case: one object for all
+        return [0], np.zeros(N, int)
+    _, first, inv = np.unique(ids, return_index=True, return_inverse=True)
+    return first.tolist(), inv.reshape(N)
+
+
 def pick(items: Sequence, idx: list) -> list:
     """``[items[i] for i in idx]`` at C speed."""
     if len(idx) > 1:
@@ -526,18 +539,14 @@ class Core:
         return row
 
     def features(self, modes, prev_modes=None, prev_feat=None) -> np.ndarray:
-        """Feature index per contact (-1 = free), (N, n_contacts), float; rows
-        whose mode object is unchanged from ``prev_modes`` are copied from
-        ``prev_feat``."""
-        if len(modes) == 1:
+        """Feature index per contact (-1 = free), (N, n_contacts), float.
+        (``prev_modes``, ``prev_feat``: accepted for compatibility, unused.)"""
+        N = len(modes)
+        if N == 1:
             return self.mode_row(modes[0])[0][None]
-        if prev_modes is None:
-            return np.array([self.mode_row(m)[0] for m in modes]).reshape(len(modes), self.nc)
-        out = prev_feat.copy()
-        for i, (m, pm) in enumerate(zip(modes, prev_modes)):
-            if m is not pm:
-                out[i] = self.mode_row(m)[0]
-        return out
+        first, inv = mode_groups(modes)
+        rows = np.array([self.mode_row(modes[i])[0] for i in first]).reshape(len(first), self.nc)
+        return rows[inv]
 
     def forces_row(self, contact_forces: Mapping[str, Any]) -> np.ndarray:
         """(n_contacts, 2) tangential and normal forces from ``{contact: (t, n)}``."""
@@ -898,7 +907,7 @@ class Core:
             for i in [i for i, ev in enumerate(events) if ev]:
                 # the batch's event times start at 0: put them on the env's clock
                 t0 = float(state.t[i])
-                events[i] = [dataclasses.replace(e, time=t0 + e.time) for e in events[i]]
+                events[i] = [_at_time(e, t0 + e.time) for e in events[i]]
         if failures.count(None) != N:
             for i in [i for i, f in enumerate(failures) if f is not None]:
                 failures[i] = _numerical(failures[i])
@@ -1088,8 +1097,8 @@ class Core:
         ql, vl = q2.tolist(), v2.tolist()
         if not math.isfinite(sum(ql) + sum(vl)):  # non-finite state: the general path reports it
             return self._slow_one(state, al, nclip, self._post_one(state, s, s2, info))
-        normals = [cf[c][1] if c in cf else 0.0 for c in self.contacts]
-        X = np.array(ql + vl + state.goal[0].tolist() + feat_list + normals + al)
+        fl = [cf.get(c, _NO_FORCE) for c in self.contacts]
+        X = np.array(ql + vl + state.goal[0].tolist() + feat_list + [f[1] for f in fl] + al)
         y = self.evaluator.fn(X)
         # --- evaluation, as _evaluate_one
         t, sl = self.task, self._esl
@@ -1117,7 +1126,7 @@ class Core:
         state.q, state.v = q2[None], v2[None]
         state.modes = [mode]
         state.sim_states = [s2]
-        state.forces = np.array([[cf.get(c, _NO_FORCE) for c in self.contacts]]).reshape(1, self.nc, 2)
+        state.forces[0] = fl  # (n_contacts, 2); the array is this state's own
         state.feat = feat[None]
         state.t[0] += self.dt
         state.steps[0] += 1
@@ -1217,6 +1226,18 @@ def _evaluator(core: Core, lo: np.ndarray, hi: np.ndarray) -> Evaluator:
     if hit is None or hit[0] is not core.robot:
         hit = _EVALUATORS[key] = (core.robot, Evaluator(core, Core._sym_obs, lo, hi))
     return hit[1]
+
+
+def _at_time(e, t: float):
+    """A copy of the (frozen dataclass) event ``e`` at time ``t``
+    (``dataclasses.replace`` without its per-call field introspection)."""
+    d = getattr(e, "__dict__", None)
+    if d is None:
+        return dataclasses.replace(e, time=t)
+    c = object.__new__(type(e))
+    c.__dict__.update(d)
+    c.__dict__["time"] = t
+    return c
 
 
 def _numerical(msg) -> str:

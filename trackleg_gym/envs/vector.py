@@ -34,7 +34,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .base import Core, EnvState, StepResult, Task
+from .base import Core, EnvState, StepResult, Task, mode_groups
 from .tasks import TASKS
 
 __all__ = [
@@ -294,14 +294,13 @@ class TrackLegVectorEnv(VectorEnv):
         modes = S.modes
         mrow = core.mode_row
         mode = np.empty(N, object)
-        if modes.count(modes[0]) == N:  # the common case: one mode for all
+        first, inv = mode_groups(modes)  # by identity: most envs share a few Mode objects
+        if len(first) == 1:
             mode[:] = mrow(modes[0])[1]
         else:
-            texts: dict[int, str] = {}  # by identity: most envs share a few Mode objects
-            for m in modes:
-                if id(m) not in texts:
-                    texts[id(m)] = mrow(m)[1]
-            mode[:] = [texts[id(m)] for m in modes]
+            texts = np.empty(len(first), object)
+            texts[:] = [mrow(modes[i])[1] for i in first]
+            mode[:] = texts[inv]
         failure = np.full(N, None, dtype=object)
         events = np.empty(N, object)
         events.fill(())  # no events: the empty tuple (immutable, so shared)
