@@ -746,28 +746,26 @@ class Simulator:
                     sep = self._separates_many(target, np.array([applied[k][0] for k in ks]),
                                                np.array([applied[k][1] for k in ks]), U_, *probe)
                     separates.update(zip(ks, sep.tolist()))
+                rows_i = idx[rows].tolist()
+                tau_l = tau.tolist()
+                moved_i, moved_q, moved_v, moved_rem = [], [], [], []
                 for k, res in applied.items():
-                    r = rows[k]
-                    i = int(idx[r])
-                    col = int(cols[k])
-                    xq = X[i]
-                    qe, ve = Yb[k][:n].copy(), Yb[k][n : 2 * n].copy()
-                    te = float(out.T[i] + tau[k])
+                    i = rows_i[k]
+                    te = float(out.T[i]) + tau_l[k]
+                    out.T[i] = te
                     if isinstance(res, str):
-                        xe = xq.copy()
-                        xe[:n], xe[n : 2 * n] = qe, ve
-                        out.T[i] = te
+                        xe = X[i].copy()
+                        xe[:n], xe[n : 2 * n] = Yb[k][:n], Yb[k][n : 2 * n]
                         self._fail_row(out, i, xe, ms, res)
                         continue
                     qn, vn, target, new_evs, probe = res
-                    sp = ms.specs[col]
-                    rem = max(0.0, xq[-1] - tau[k])
-                    out.T[i] = te
+                    rem = max(0.0, float(X[i, -1]) - tau_l[k])
                     if probe is not None and not separates[k]:
                         # released, the contact would sink back at once (no-slip contacts
                         # can do this, cf. Painleve): keep it, tensile, for this step
+                        sp = ms.specs[int(cols[k])]
                         held[i].add((sp.contact, sp.kind))
-                        X[i, :n], X[i, n : 2 * n], X[i, -1] = qe, ve, rem
+                        qn, vn = Yb[k][:n], Yb[k][n : 2 * n]
                     else:
                         for e in new_evs:
                             if e.kind == "lift-off":
@@ -778,11 +776,19 @@ class Simulator:
                                     # back on the feature it left a moment ago: it stays in contact
                                     # (held, tensile if need be) for the rest of this step
                                     held[i].add((e.contact, "lift-off"))
-                        out.events[i].extend(ContactEvent(e.time, e.contact, e.feature, e.kind, e.previous,
-                                                          qn.copy(), vn.copy()) for e in new_evs)
+                        if new_evs:
+                            out.events[i].extend(ContactEvent(e.time, e.contact, e.feature, e.kind, e.previous,
+                                                              qn.copy(), vn.copy()) for e in new_evs)
                         out.ms[i] = target
-                        X[i, :n], X[i, n : 2 * n], X[i, -1] = qn, vn, rem
-                    nxt.append(i)
+                    moved_i.append(i)
+                    moved_q.append(qn)
+                    moved_v.append(vn)
+                    moved_rem.append(rem)
+                if moved_i:
+                    X[moved_i, :n] = moved_q
+                    X[moved_i, n : 2 * n] = moved_v
+                    X[moved_i, -1] = moved_rem
+                    nxt.extend(moved_i)
             pending = np.asarray(nxt, int)
         for i in pending:
             self._fail_row(out, int(i), X[i], out.ms[i], self._zeno_message(out.events[int(i)]))
@@ -1193,12 +1199,17 @@ class Simulator:
             if bi.size:
                 out = self._advance_many(X[bi], [ms] * bi.size, np.zeros(bi.size))
                 Q2[bi], V2[bi] = out.Q, out.V
-                for k, i in enumerate(bi):
-                    msi, y = out.ms[k], out.Y[k]
+                by_ms: dict[int, tuple[_ModeStep, list[int]]] = {}
+                for k, i in enumerate(bi.tolist()):
+                    msi = out.ms[k]
                     modes2[i], evs[i], fails[i] = msi.mode, out.events[k], out.failure[k]
-                    if y is not None and msi.active:
-                        F[i, msi.contact_index] = y[msi.sl_f].reshape(-1, 2)
-                        inc[i, msi.contact_index] = True
+                    if out.Y[k] is not None and msi.active:
+                        by_ms.setdefault(id(msi), (msi, []))[1].append(k)
+                for msi, ks in by_ms.values():  # forces, one assignment per end mode
+                    rows_ = bi[ks]
+                    Yk = np.array([out.Y[k][msi.sl_f] for k in ks])
+                    F[rows_[:, None], msi.contact_index] = Yk.reshape(len(ks), -1, 2)
+                    inc[rows_[:, None], msi.contact_index] = True
         ratio = viol = None
         if self.friction is not None:
             with np.errstate(divide="ignore", invalid="ignore"):
