@@ -7,7 +7,7 @@ once per robot, contact mode, terrain and number of sub-steps as a single
 ``x = [q (nq), v (nq), u (nu), dt (1)]``
 
 ``y = [q1 (nq), v1 (nq), lam1 (nc), res (1), forces (2 n_active),
-E ((substeps + 1) * n_events)]``
+E ((substeps + 1) * n_events), B ((substeps - 1) * 2 nq)]``
 
 Inside: ``substeps`` classic Runge-Kutta (order 4) sub-steps on
 ``(q, v)``; each stage solves the KKT system of eq. (1)-(3)
@@ -27,7 +27,10 @@ active contact) are evaluated at the projected end state under ``u``. ``E``
 holds the event functions (:mod:`trackleg_gym.sim.events`) at the start of
 every sub-step and at the end (row-major, one row per instant); their
 multipliers at sub-step starts are the first RK4 stage's, so they cost
-nothing extra.
+nothing extra. ``B`` holds ``(q, v)`` at the inner sub-step boundaries (before
+any projection): an event located inside sub-step ``j`` is searched for by
+one-sub-step calls from boundary ``j - 1`` (the same discrete trajectory the
+event functions ``E`` were sampled on).
 """
 
 from __future__ import annotations
@@ -272,7 +275,17 @@ class StepLayout:
 
     @property
     def ny(self) -> int:
-        return 2 * self.nq + self.nc + 1 + self.n_forces + (self.substeps + 1) * self.n_events
+        return self.off_bounds + (self.substeps - 1) * 2 * self.nq
+
+    @property
+    def off_bounds(self) -> int:
+        """Start of the inner sub-step boundary states ``B``."""
+        return self.off_events + (self.substeps + 1) * self.n_events
+
+    def bound(self, j: int) -> slice:
+        """Where ``[q; v]`` at inner boundary ``j`` (1 .. substeps - 1) sits in ``y``."""
+        o = self.off_bounds + (j - 1) * 2 * self.nq
+        return slice(o, o + 2 * self.nq)
 
     @property
     def off_lam(self) -> int:
@@ -316,7 +329,10 @@ def build_step_function(dyn: Dynamics, substeps: int, ev: _events.EventSet) -> t
     q, v, u, dt = x[:n], x[n : 2 * n], x[2 * n : 2 * n + nu], x[2 * n + nu]
     h = dt / substeps
     rows = []
-    for _ in range(substeps):
+    bounds = []
+    for k in range(substeps):
+        if k:
+            bounds.extend([q, v])
         a1, l1 = stage(q, v, u)
         if ev.n_events:
             rows.append(g_fun(q, v, l1))
@@ -339,6 +355,7 @@ def build_step_function(dyn: Dynamics, substeps: int, ev: _events.EventSet) -> t
     if ev.n_events:
         rows.append(g_fun(q, v, lam))
         outs.extend(rows)
+    outs.extend(bounds)
     # dense output: generated C writes only structural nonzeros
     return ca.Function("tl_step", [x], [ca.densify(ca.vertcat(*outs))]), lay
 

@@ -210,7 +210,7 @@ class _ModeStep:
         self.sl_v = slice(n, 2 * n)
         self.i_res = lay.off_res
         self.sl_f = slice(lay.off_forces, lay.off_events)
-        self.sl_e = slice(lay.off_events, lay.ny)
+        self.sl_e = slice(lay.off_events, lay.off_bounds)
         self.contact_index = [robot.contacts.index(c) for c in self.active]
         self.tol_flat = -np.tile(self.tol, substeps + 1)
         self.hold_col = {(sp.contact, sp.kind): k for k, sp in enumerate(self.specs)
@@ -219,8 +219,31 @@ class _ModeStep:
                           if sp.kind == "touch-down"}
         self._enter = None
         self._forces = None
+        self._sub = None if substeps > 1 else self.fn
         self._key = key
         self._backend = backend
+
+    def sub_fn(self) -> _compiled.CompiledFunction:
+        """The step function with one sub-step (``x = [q, v, u, h]``; same
+        output layout with ``substeps = 1``): event location and release
+        probes inside one sub-step."""
+        if self._sub is None:
+            lay1 = dataclasses.replace(self.layout, substeps=1)
+            self._sub = _compiled.compile_function(
+                self._key + "|sub1", lambda: build_step_function(self.dyn, 1, self.events)[0],
+                lay1.nx, lay1.ny, self._backend)
+        return self._sub
+
+    def start_states(self, X: np.ndarray, Y: np.ndarray, jj: np.ndarray) -> np.ndarray:
+        """``[q; v]`` at sub-step boundary ``jj - 1`` (the call's start for
+        ``jj <= 1``) of rows X -> Y of this step function."""
+        n2 = 2 * self.dyn.robot.nq
+        S = X[:, :n2].copy()
+        for j in np.unique(jj):
+            if j >= 2:
+                m = jj == j
+                S[m] = Y[m, self.layout.bound(int(j) - 1)]
+        return S
 
     def forces_fn(self) -> _compiled.CompiledFunction:
         """Compiled ``[q; v; u] -> contact forces`` (2 per active contact):
@@ -718,7 +741,8 @@ class Simulator:
                     frac = np.where(g0 > 0, g0 / np.maximum(g0 - g1, 1e-300), 0.0)
                     score = np.where((jj == 0)[:, None], g1 / ms.tol, frac)
                 cols = np.argmin(np.where(t_j, score, np.inf), axis=1)
-                tau, Yb = self._roots(ms, X[idx[rows]], cols, jj, E[rows])
+                tau, Yb = self._roots(ms, X[idx[rows]], cols, jj, E[rows],
+                                      ms.start_states(X[idx[rows]], Y[rows], jj))
                 # the events, one batched call per event column; then the release probes, one per
                 # (target mode, released contact)
                 applied: dict[int, Any] = {}
@@ -818,18 +842,24 @@ class Simulator:
         y = ms.fn(xx)
         out.Y[i] = y if np.isfinite(y).all() else None
 
-    def _roots(self, ms: _ModeStep, X: np.ndarray, cols: np.ndarray, jj: np.ndarray, E: np.ndarray):
+    def _roots(self, ms: _ModeStep, X: np.ndarray, cols: np.ndarray, jj: np.ndarray, E: np.ndarray,
+               S0: np.ndarray):
         """Lock-step Illinois (modified regula falsi) search, one event
         function per row, between the sub-step boundaries ``jj - 1`` and
-        ``jj`` of each row's interval. Returns (tau, y at tau on the crossed
-        side, None if non-finite) per row."""
+        ``jj`` of each row's interval: each trial time ``c`` is one sub-step
+        of length ``c - t_{jj-1}`` from the boundary state ``S0`` (rows
+        ``[q; v]``, see ``_ModeStep.start_states``). Returns (tau, y at tau
+        on the crossed side in the one-sub-step layout, None if non-finite)
+        per row."""
         R = X.shape[0]
         if R == 1:
-            t1, y1 = self._root1(ms, X[0], int(cols[0]), int(jj[0]), E[0])
+            t1, y1 = self._root1(ms, X[0], int(cols[0]), int(jj[0]), E[0], S0[0])
             return np.array([t1]), [y1]
+        fn = ms.sub_fn()
         h = X[:, -1] / ms.substeps
-        i_last = ms.layout.off_events + ms.substeps * ms.layout.n_events
+        i_last = ms.layout.off_events + ms.layout.n_events
         a = np.maximum(jj - 1, 0) * h
+        t0 = a.copy()  # the boundary the one-sub-step calls start from
         b = jj * h
         ar = np.arange(R)
         fa = np.where(jj > 0, E[ar, np.maximum(jj - 1, 0), cols], 0.0)
@@ -847,7 +877,8 @@ class Simulator:
         tau[at_a] = a[at_a]
         fresh_b = np.zeros(R, bool)
         XX = X.copy()
-        YB = np.zeros((R, ms.layout.ny))
+        XX[:, : S0.shape[1]] = S0
+        YB = np.zeros((R, fn.ny))
         ybad = np.zeros(R, bool)  # the last fresh evaluation was not finite
         for _ in range(100):
             act = np.nonzero(todo)[0]
@@ -857,8 +888,8 @@ class Simulator:
             c = (aa * fb_ - ba * fa_) / (fb_ - fa_)
             bad = ~((aa < c) & (c < ba))
             c[bad] = 0.5 * (aa[bad] + ba[bad])
-            XX[act, -1] = c
-            Yc = ms.fn.batch(XX[act]) if act.size > 1 else ms.fn(XX[act[0]])[None, :]
+            XX[act, -1] = c - t0[act]
+            Yc = fn.batch(XX[act]) if act.size > 1 else fn(XX[act[0]])[None, :]
             fc = Yc[np.arange(act.size), i_last + cols[act]]
             fin = np.isfinite(Yc.sum(axis=1))
             g = gtol[act]
@@ -886,8 +917,8 @@ class Simulator:
         tau[need] = b[need]
         ev_rows = np.nonzero(need | at_a | done0)[0]
         if ev_rows.size:
-            XX[ev_rows, -1] = tau[ev_rows]
-            Ye = ms.fn.batch(XX[ev_rows]) if ev_rows.size > 1 else ms.fn(XX[ev_rows[0]])[None, :]
+            XX[ev_rows, -1] = tau[ev_rows] - t0[ev_rows]
+            Ye = fn.batch(XX[ev_rows]) if ev_rows.size > 1 else fn(XX[ev_rows[0]])[None, :]
             YB[ev_rows] = Ye
             ybad[ev_rows] = ~np.isfinite(Ye).all(axis=1)
         good_b = fresh_b & ~ybad
@@ -895,30 +926,32 @@ class Simulator:
         Yb = [None if ybad[i] else YB[i] for i in range(R)]
         return tau, Yb
 
-    def _root1(self, ms: _ModeStep, x: np.ndarray, col: int, j: int, E: np.ndarray):
+    def _root1(self, ms: _ModeStep, x: np.ndarray, col: int, j: int, E: np.ndarray, s0: np.ndarray):
         """:meth:`_roots` of one row in Python floats (the same arithmetic and
         decisions; a fraction of the overhead)."""
         h = float(x[-1]) / ms.substeps
-        i_c = ms.layout.off_events + ms.substeps * ms.layout.n_events + col
+        i_c = ms.layout.off_events + ms.layout.n_events + col
         a, b = max(j - 1, 0) * h, j * h
+        t0 = a  # the boundary the one-sub-step calls start from
         fa = float(E[j - 1, col]) if j > 0 else 0.0
         fb = float(E[j, col])
         xx = x.copy()
+        xx[: len(s0)] = s0
+        fn = ms.sub_fn()
         if j == 0 or fa <= 0:  # immediate, or already crossed at the bracket start: take it
             tau = 0.0 if j == 0 else a
-            xx[-1] = tau
-            y = ms.fn(xx)
+            xx[-1] = 0.0
+            y = fn(xx)
             return tau, (y if np.isfinite(y).all() else None)
         tol_t = 1e-12 * max(1.0, float(x[-1]))
         g = 0.1 * float(ms.tol[col])
         side = 0
         yb = None
-        fn = ms.fn
         for _ in range(100):
             c = (a * fb - b * fa) / (fb - fa)
             if not (a < c < b):
                 c = 0.5 * (a + b)
-            xx[-1] = c
+            xx[-1] = c - t0
             y = fn(xx)
             fc = float(y[i_c])
             if not math.isfinite(y.sum()):
@@ -941,7 +974,7 @@ class Simulator:
             if b - a <= tol_t:
                 break
         if yb is None:  # the b side was never evaluated afresh
-            xx[-1] = b
+            xx[-1] = b - t0
             y = fn(xx)
             return b, (y if np.isfinite(y).all() else None)
         return b, yb
@@ -952,11 +985,11 @@ class Simulator:
         col = ms.touch_col.get((contact, feature))
         if col is None:
             return True
-        y = ms.fn(self._pack(q, v, u, 0.01 * self.dt))
+        y = ms.sub_fn()(self._pack(q, v, u, 0.01 * self.dt))  # one sub-step of 1 % of dt
         if not np.isfinite(y).all():
             return True
-        E = y[ms.sl_e].reshape(ms.substeps + 1, -1)
-        return bool(E[-1, col] >= E[0, col])
+        o, ne = ms.layout.off_events, ms.layout.n_events
+        return bool(y[o + ne + col] >= y[o + col])
 
     def _check(self, y: np.ndarray, ms: _ModeStep) -> str | None:
         if not math.isfinite(y.sum()) and not np.isfinite(y).all():
@@ -1101,9 +1134,10 @@ class Simulator:
         n = self.robot.nq
         X = np.empty((K, 2 * n + self.robot.nu + 1))
         X[:, :n], X[:, n : 2 * n], X[:, 2 * n : -1], X[:, -1] = Q, V, U, 0.01 * self.dt
-        Y = ms.fn.batch(X) if K > 1 else ms.fn(X[0])[None, :]
-        E = Y[:, ms.sl_e].reshape(K, ms.substeps + 1, -1)
-        return ~np.isfinite(Y).all(axis=1) | (E[:, -1, col] >= E[:, 0, col])
+        fn = ms.sub_fn()  # one sub-step of 1 % of dt
+        Y = fn.batch(X) if K > 1 else fn(X[0])[None, :]
+        o, ne = ms.layout.off_events, ms.layout.n_events
+        return ~np.isfinite(Y).all(axis=1) | (Y[:, o + ne + col] >= Y[:, o + col])
 
     def _try_wedge(self, ms: _ModeStep, sp, q, v, te: float, prev: str):
         """A wheel rolling on segment A touches its concave neighbour B: the
