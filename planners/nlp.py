@@ -29,6 +29,13 @@ from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS, Transcription
 __all__ = ["SUCCESS_TOL", "cache_info", "clear_cache", "initial_guess", "solve"]
 
 DEFAULT_REGULARIZATION = 1e-6
+# proximal weight of feasibility tasks (objective "zero"): their Hessian is ~0
+# on the null space of the Jacobian, so IPOPT's inertia test fails at every
+# iteration and each step costs two factorizations; w ||x - x0||^2 (scaled x)
+# makes the step unique and the first factorization good. The solution is the
+# feasible point nearest the initial point, whatever w (measured: double
+# pendulum 5 iterations either way, 12 -> 6 factorizations, solve time -45 %)
+DEFAULT_PROXIMAL = 0.1
 SUCCESS_TOL = 1e-6  # a solution must satisfy every constraint and bound to this (unscaled)
 _OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 _MAX_CACHE = 32
@@ -346,7 +353,8 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
           warm_start: Result | None = None, *, constraint_level: str = "all", tol: float = 1e-8,
           max_iter: int = 3000, verbose: bool = False, jit: bool = False,
           ipopt_options: dict | None = None, top_violations: int = 10,
-          regularization: float | None = None, rate_regularization: float | None = None) -> Result:
+          regularization: float | None = None, rate_regularization: float | None = None,
+          proximal: float | None = None) -> Result:
     """Plan a trajectory for ``task`` by direct collocation and IPOPT.
 
     Args:
@@ -377,6 +385,11 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
         rate_regularization: weight of ``integral of sum_i (du_i/dt /
             limit_i)^2 dt`` (damps the trapezoid's alternating input mode);
             None = the task's choice, else 0.
+        proximal: weight w of ``w * ||x - x0||^2`` (NLP variables, scaled;
+            x0 the initial point) added to the objective IPOPT sees; None =
+            ``DEFAULT_PROXIMAL`` for a task with objective ``"zero"`` (a
+            feasibility problem: the plan is then the feasible point nearest
+            the initial guess, and IPOPT needs no inertia correction), else 0.
 
     Returns:
         A frozen :class:`Result`; ``success`` False when IPOPT fails or any
@@ -409,7 +422,10 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
         rate_regularization = task.rate_regularization if task.rate_regularization is not None else 0.0
     if not (rate_regularization >= 0 and math.isfinite(rate_regularization)):
         raise ValueError(f"rate_regularization={rate_regularization!r} must be finite and >= 0")
-    p = tr.parameters(task, regularization, rate_regularization)
+    if proximal is None:
+        proximal = DEFAULT_PROXIMAL if isinstance(task.objective, str) and task.objective == "zero" else 0.0
+    if not (proximal >= 0 and math.isfinite(proximal)):
+        raise ValueError(f"proximal={proximal!r} must be finite and >= 0")
     if tr.fully_fixed_start:
         _check_initial(task)
 
@@ -420,13 +436,17 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     setup = (0.0 if hit else e.build_time) + t_solver
 
     S = tr.S
-    args: dict[str, Any] = dict(lbx=lbx / S, ubx=ubx / S, lbg=lbg, ubg=ubg, p=p)
+    args: dict[str, Any] = dict(lbx=lbx / S, ubx=ubx / S, lbg=lbg, ubg=ubg)
     if warm_dual:
-        args.update(x0=warm_start._raw["x"] / S, lam_x0=warm_start._raw["lam_x"], lam_g0=warm_start._raw["lam_g"])
+        x0 = warm_start._raw["x"]
+        args.update(lam_x0=warm_start._raw["lam_x"], lam_g0=warm_start._raw["lam_g"])
     elif warm_start is not None:
-        args["x0"] = np.clip(_from_result(task, tr, warm_start), lbx, ubx) / S
+        x0 = np.clip(_from_result(task, tr, warm_start), lbx, ubx)
     else:
-        args["x0"] = np.clip(initial_guess(task, tr), lbx, ubx) / S
+        x0 = np.clip(initial_guess(task, tr), lbx, ubx)
+    args["x0"] = x0 / S
+    p = tr.parameters(task, regularization, rate_regularization, proximal, x0)
+    args["p"] = p
     t_solve = time.perf_counter()
     with _interruptible():
         sol = solver(**args)

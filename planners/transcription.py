@@ -157,9 +157,11 @@ class Transcription:
         self._nx = 0
         self._ng = 0
         self._scales: list[np.ndarray] = []
-        # parameters: phase durations (used for fixed phases), horizon, mu
+        # parameters: phase durations (used for fixed phases), horizon, mu, the
+        # weights of the regularization, of its rate and of the proximal term;
+        # then the proximal term's reference point (scaled, one per variable)
         K = self.nphase
-        self.p = ca.SX.sym("p", K + 4)
+        self.p = ca.SX.sym("p", K + 5)
         self._build(task)
 
     # ---------------------------------------------------------------- helpers
@@ -409,6 +411,13 @@ class Transcription:
         self.g = ca.vertcat(*self._gparts) if self._gparts else ca.SX(0, 1)
         self.f_task = ca.SX(sum(objective_terms) if objective_terms else ca.SX(0))
         self.f = self.f_task + self.p[K + 2] * sum(reg_terms) + self.p[K + 3] * sum(rate_terms)
+        # proximal term w * ||x - x_ref||^2 (scaled variables): positive
+        # curvature on the flat directions of a feasibility problem, whose
+        # Hessian is otherwise ~0 on the null space of the Jacobian
+        xref = ca.SX.sym("x_ref", self._nx)
+        if self._nx:
+            self.f = self.f + self.p[K + 4] * ca.sumsqr(self.x - xref)
+        self.p = ca.vertcat(self.p, xref)
         del self._xparts, self._gparts
 
     # -------------------------------------------------------------- sub-builders
@@ -587,11 +596,22 @@ class Transcription:
         arr = np.broadcast_to(np.asarray(value, float), (len(b.rows), len(b.nodes)))
         x[b.start:b.start + b.size] = arr.T.reshape(-1)
 
-    def parameters(self, task: Task, regularization: float = 0.0, rate_regularization: float = 0.0) -> np.ndarray:
-        """NLP parameters: phase durations, horizon, mu, regularization weights."""
-        p = np.zeros(self.nphase + 4)
+    def parameters(self, task: Task, regularization: float = 0.0, rate_regularization: float = 0.0,
+                   proximal: float = 0.0, reference: np.ndarray | None = None) -> np.ndarray:
+        """NLP parameters: phase durations, horizon, mu, regularization weights,
+        the proximal weight and its reference point ``reference`` (physical
+        values, length ``nx``; None = zeros, allowed only with ``proximal=0``)."""
+        p = np.zeros(self.nphase + 5 + self.nx)
         p[self.nphase + 2] = regularization
         p[self.nphase + 3] = rate_regularization
+        p[self.nphase + 4] = proximal
+        if reference is not None:
+            ref = np.asarray(reference, float).ravel()
+            if ref.size != self.nx:
+                raise ValueError(f"reference has {ref.size} entries; the NLP has {self.nx} variables")
+            p[self.nphase + 5:] = ref / np.where(self.S != 0, self.S, 1.0)
+        elif proximal != 0.0:
+            raise ValueError("a proximal weight needs a reference point")
         for k, ph in enumerate(task.phases):
             p[k] = ph.duration if ph.duration is not None else 0.0
         p[self.nphase] = task.horizon

@@ -274,3 +274,25 @@ def test_names_and_bad_input():
         dataclasses.replace(task, objective="fastest")
     with pytest.raises(ValueError, match="feature"):
         dataclasses.replace(task, clearances=(Clearance("wheel", ("seg7",)),))
+
+
+def test_proximal_term_picks_the_feasible_point_nearest_the_guess():
+    """A feasibility task (objective "zero"): with the default proximal term
+    the plan is feasible, its task objective is 0, and it is no farther from
+    the initial guess (NLP scaling) than the plan without the term; a
+    negative weight is refused."""
+    from planners import nlp as _nlp
+
+    task = dataclasses.replace(tasks.get("wheel_ramp", nodes=21), objective="zero")
+    r_prox = solve(task)
+    r_flat = solve(task, proximal=0.0)
+    assert r_prox.success and r_flat.success, (r_prox.summary(), r_flat.summary())
+    assert r_prox.objective == 0.0
+    e, _ = _nlp._entry(task, "trapezoid", "all")
+    lbx, ubx, _, _ = e.tr.bounds(task)
+    x0 = np.clip(_nlp.initial_guess(task, e.tr), lbx, ubx) / e.tr.S
+    d_prox = np.linalg.norm(r_prox._raw["x"] / e.tr.S - x0)
+    d_flat = np.linalg.norm(r_flat._raw["x"] / e.tr.S - x0)
+    assert d_prox <= d_flat * (1 + 1e-9)
+    with pytest.raises(ValueError, match="proximal"):
+        solve(task, proximal=-1.0)
