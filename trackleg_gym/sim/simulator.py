@@ -662,9 +662,7 @@ class Simulator:
                 and not (ms.layout.n_events and (y[ms.sl_e] < ms.tol_flat).any())):
             q, v, mode, t, evs, fail = y[:n], y[n : 2 * n], ms.mode, state.t + self.dt, [], None
         else:  # an event or a failure: the general path
-            out = self._advance_many(x[None, :], [ms], np.array([float(state.t)]))
-            q, v, t = out.Q[0], out.V[0], float(out.T[0])
-            ms, y, evs, fail = out.ms[0], out.Y[0], out.events[0], out.failure[0]
+            q, v, t, ms, y, evs, fail = self._advance_one(x, ms, float(state.t), y)
             mode = ms.mode
         if y is None:  # failed, and the forces at the last good state are not finite either
             cf = {}
@@ -831,6 +829,80 @@ class Simulator:
                             f"terrain feature at a time in this model, so a wheel pressed into a corner "
                             f"cannot rest there")
         return msg
+
+    def _advance_one(self, x: np.ndarray, ms: _ModeStep, t: float, y: np.ndarray | None = None):
+        """:meth:`_advance_many` of one state in plain Python (the same steps
+        and decisions, a fraction of the overhead). ``y``: ``ms.fn(x)`` if
+        already evaluated. Returns (q, v, t, mode step, y, events, failure)."""
+        n = self.robot.nq
+        x = x.copy()
+        events: list = []
+        held: set[tuple[str, str]] = set()
+        lifted: dict[str, tuple[str, float]] = {}
+
+        def fail(xf, msf, msg):
+            xx = xf.copy()
+            xx[-1] = 0.0
+            yf = msf.fn(xx)
+            return xf[:n].copy(), xf[n : 2 * n].copy(), t, msf, (yf if np.isfinite(yf).all() else None), events, msg
+
+        for _ in range(_MAX_EVENTS_PER_STEP):
+            if y is None:
+                y = ms.fn(x)
+            if not (math.isfinite(y.sum()) and y[ms.i_res] <= _RES_TOL):
+                return fail(x, ms, self._check(y, ms) or "non-finite values")
+            ne = ms.layout.n_events
+            if ne:
+                E = y[ms.sl_e].reshape(ms.substeps + 1, ne)
+                trig = E < -ms.tol
+                if held:
+                    trig[:, [ms.hold_col[h] for h in held if h in ms.hold_col]] = False
+                rows_hit = trig.any(axis=1)
+            if not ne or not rows_hit.any():
+                return y[:n], y[n : 2 * n], t + float(x[-1]), ms, y, events, None
+            # first triggering boundary and the event crossing first there (as in _advance_many)
+            j = int(np.argmax(rows_hit))
+            c = np.nonzero(trig[j])[0]
+            if j == 0:
+                col = int(c[np.argmin(E[0, c] / ms.tol[c])])
+            else:
+                g0, g1 = E[j - 1, c], E[j, c]
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    frac = np.where(g0 > 0, g0 / np.maximum(g0 - g1, 1e-300), 0.0)
+                col = int(c[np.argmin(frac)])
+            s0 = x[: 2 * n] if j <= 1 else y[ms.layout.bound(j - 1)]
+            tau, yb = self._root1(ms, x, col, j, E, s0)
+            if yb is None:
+                return fail(x, ms, f"numerical failure while locating a {ms.specs[col].kind} event")
+            qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
+            te = t + tau
+            res = self._apply(ms, col, qe, ve, te)
+            t = te
+            if isinstance(res, str):
+                xe = x.copy()
+                xe[:n], xe[n : 2 * n] = qe, ve
+                return fail(xe, ms, res)
+            qn, vn, target, new_evs, probe = res
+            rem = max(0.0, float(x[-1]) - tau)
+            if probe is not None and not self._separates(target, qn, vn, x[2 * n : -1], *probe):
+                # released, the contact would sink back at once: held, tensile, for this step
+                sp = ms.specs[col]
+                held.add((sp.contact, sp.kind))
+                x[:n], x[n : 2 * n], x[-1] = qe, ve, rem
+            else:
+                for e in new_evs:
+                    if e.kind == "lift-off":
+                        lifted[e.contact] = (e.feature, e.time)
+                    elif e.kind == "touch-down":
+                        lf = lifted.get(e.contact)
+                        if lf is not None and lf[0] == e.feature and e.time - lf[1] <= _RETOUCH_TIME:
+                            held.add((e.contact, "lift-off"))  # back on it at once: stays in contact
+                events.extend(ContactEvent(e.time, e.contact, e.feature, e.kind, e.previous, qn.copy(), vn.copy())
+                              for e in new_evs)
+                ms = target
+                x[:n], x[n : 2 * n], x[-1] = qn, vn, rem
+            y = None
+        return fail(x, ms, self._zeno_message(events))
 
     def _fail_row(self, out: _Advanced, i: int, x: np.ndarray, ms: _ModeStep, msg: str) -> None:
         """Record a failure: keep the state at the start of the failed call."""
