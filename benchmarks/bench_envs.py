@@ -16,10 +16,13 @@ The peer, measured the same way in the same process: Gymnasium's
 against MuJoCo's scalar env; TrackLeg envs run at the same control period
 (dt = 0.05 s). Run::
 
-    .venv/bin/python benchmarks/bench_envs.py [--seconds 2] [--warmup 1] [--ids TrackedEllipse,...]
+    .venv/bin/python benchmarks/bench_envs.py [--seconds 2] [--warmup 1] [--ids TrackedEllipse,...] [--repeat 3]
 
 The machine here has 2 cores and is shared: compare the ratios of one run, not
-absolute figures across runs.
+absolute figures across runs. Each cell's ratio is against the peer measured
+just before and after its row; with ``--repeat R`` every row is measured R
+times and each cell shows the median (figures and ratio), so a burst of load
+from other processes moves one repetition, not the result.
 """
 
 from __future__ import annotations
@@ -128,6 +131,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="SubprocVecEnv workers")
     ap.add_argument("--batch", default=",".join(map(str, BATCH_SIZES)), help="batched sizes N")
     ap.add_argument("--warmup", type=float, default=1.0, help="s of stepping before each measurement")
+    ap.add_argument("--repeat", type=int, default=1, help="measure each row this many times; print medians")
     args, _ = ap.parse_known_args(argv)  # run_all.py passes every benchmark the same flags
     global WARMUP
     WARMUP = args.warmup
@@ -154,19 +158,28 @@ def main(argv=None) -> int:
     print(f"{'':24s} {'':>12s} " + " ".join(f"{'steps/s  sim-s/s (x mj)':>22s}" for _ in cols))
     for name in args.ids.split(","):
         env_id = f"TrackLeg/{name}-v0"
-        peer = [bench_scalar(mj_make, args.seconds)[1]] if mj_sim else []
-        row = [bench_scalar(lambda env_id=env_id: gym.make(env_id), args.seconds)]
-        row.append(bench_subproc(env_id, args.workers, args.seconds))
-        for n in sizes:
-            row.append(bench_batched(env_id, n, args.seconds))
-        if mj_sim:
-            peer.append(bench_scalar(mj_make, args.seconds)[1])
-        ref = float(np.mean(peer)) if peer else None
+        reps = []  # per repetition: (peer sim-s/s, [(steps/s, sim-s/s) per column])
+        for _ in range(max(1, args.repeat)):
+            peer = [bench_scalar(mj_make, args.seconds)[1]] if mj_sim else []
+            row = [bench_scalar(lambda env_id=env_id: gym.make(env_id), args.seconds)]
+            row.append(bench_subproc(env_id, args.workers, args.seconds))
+            for n in sizes:
+                row.append(bench_batched(env_id, n, args.seconds))
+            if mj_sim:
+                peer.append(bench_scalar(mj_make, args.seconds)[1])
+            reps.append((float(np.mean(peer)) if peer else None, row))
+        ref = float(np.median([r for r, _ in reps])) if mj_sim else None
         cells = []
-        for steps, simss in row:
-            ratio = f"{simss / ref:5.2f}x" if ref else "  -  "
+        for c in range(len(cols)):
+            steps = float(np.median([row[c][0] for _, row in reps]))
+            simss = float(np.median([row[c][1] for _, row in reps]))
+            ratio = f"{np.median([row[c][1] / r for r, row in reps]):5.2f}x" if ref else "  -  "
             cells.append(f"{steps:8.0f} {simss:7.1f} {ratio}")
         print(f"{name:24s} {ref or 0:12.1f} " + " ".join(f"{c:>22s}" for c in cells), flush=True)
+        if len(reps) > 1 and ref:
+            spread = [f"{min(row[c][1] / r for r, row in reps):.2f}-{max(row[c][1] / r for r, row in reps):.2f}x"
+                      for c in range(len(cols))]
+            print(f"{'  (range over repeats)':37s} " + " ".join(f"{x:>22s}" for x in spread), flush=True)
     return 0
 
 

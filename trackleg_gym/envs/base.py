@@ -153,7 +153,10 @@ class Task:
         each env's from its own generator: uniform in [goal_low, goal_high],
         plus the start's achieved goal ``ach`` (N, ng) where ``goal_relative``."""
         lo, hi = np.asarray(self.goal_low, float), np.asarray(self.goal_high, float)
-        return lo + (hi - lo) * u + np.where(self.goal_relative, ach, 0.0)
+        g = lo + (hi - lo) * u
+        if any(self.goal_relative):  # (adding 0.0 elsewhere changes nothing: g is never -0.0)
+            g = g + np.where(self.goal_relative, ach, 0.0)
+        return g
 
     def goal_obs_entries(self, core: Core) -> list[ObsEntry]:
         """Observation entries of the goal, relative to the robot."""
@@ -468,8 +471,13 @@ class Core:
         self._esl = self.evaluator.sl
         # the evaluator's input after (q, v) for current(): no goal, free contacts, no force, no action
         self._limits_list = self.limits.tolist()
-        self._projector = None  # the default mode's start-state projection (_initial_one)
-        # the goal draw needs the start's achieved goal (else _initial_one skips computing it)
+        sl = self._esl
+        self._i_pot, self._sl_below, self._sl_obs = sl["pot"].start, sl["below"], sl["obs"]
+        if [sl[k].start - self._i_pot for k in ("at_goal", "rest", "fall", "away", "effort")] != [1, 2, 3, 4, 5]:
+            raise RuntimeError("evaluator layout changed: step_one reads pot..effort as one slice")
+        self._projector = None  # the default mode's start-state projection (_initial_plain)
+        self._default_lists = (self._default_state[0].tolist(), self._default_state[1].tolist())
+        # the goal draw needs the start's achieved goal (else _initial_plain skips computing it)
         self._goal_needs_ach = type(task).sample_goal is not Task.sample_goal or any(task.goal_relative)
         self._no_ach = np.zeros((1, self.ng))
         self._mode_one_ids: dict[int, tuple] = {}
@@ -695,9 +703,23 @@ class Core:
         mode = self.default_mode
         nb, ng = self.body_index.size, self.ng
         noise = self.start_noise
-        Q = np.repeat(self._default_state[0][None], N, axis=0)
-        V = np.repeat(self._default_state[1][None], N, axis=0)
-        if noise > 0:
+        one = None
+        if N == 1 and noise > 0 and self._body_all:  # one env: the same arithmetic in Python floats
+            r = rngs[0].random(2 * nb + ng).tolist()
+            q0, v0 = self._default_lists
+            x = [q0[j] + noise * (-1.0 + 2.0 * r[j]) for j in range(nb)]
+            x += [v0[j] + noise * (-1.0 + 2.0 * r[nb + j]) for j in range(nb)]
+            if self._projector is None:
+                self._projector = _shared("proj", self.robot, mode)
+            one = self._projector.one(x)
+            if one is not None:
+                Q, V = one
+                U = np.array([r[2 * nb :]])
+        if one is not None:
+            pass
+        elif noise > 0:
+            Q = np.repeat(self._default_state[0][None], N, axis=0)
+            V = np.repeat(self._default_state[1][None], N, axis=0)
             n = 2 * nb + ng
             R = rngs[0].random(n)[None] if N == 1 else np.array([g.random(n) for g in rngs])
             # = noise * uniform(-1, 1, 2 nb), then uniform(size=ng), of each generator
@@ -713,6 +735,8 @@ class Core:
                 self._projector = _shared("proj", self.robot, mode)
             Q, V = self._projector(Q, V)
         else:
+            Q = np.repeat(self._default_state[0][None], N, axis=0)
+            V = np.repeat(self._default_state[1][None], N, axis=0)
             U = np.array([g.uniform(size=ng) for g in rngs]).reshape(N, ng)
         if self._goal_needs_ach:
             ach = self.current(Q, V).ach
@@ -1101,24 +1125,25 @@ class Core:
         X = np.array(ql + vl + state.goal[0].tolist() + feat_list + [f[1] for f in fl] + al)
         y = self.evaluator.fn(X)
         # --- evaluation, as _evaluate_one
-        t, sl = self.task, self._esl
+        t = self.task
         yl = y.tolist()
-        pot = yl[sl["pot"].start]
+        i = self._i_pot  # pot, at_goal, rest, fall, away, effort are consecutive outputs
+        pot, at_goal, rest, fall, away, eff = yl[i : i + 6]
         failure = None
         if self._rod_links:
-            below = yl[sl["below"]]
+            below = yl[self._sl_below]
             if max(below) > 0.5:
                 failure = f"forbidden contact: the {self._rod_links[int(np.argmax(np.array(below) > 0.5))]} rod touches the terrain"
-        if failure is None and yl[sl["fall"].start] > 0.5:
+        if failure is None and fall > 0.5:
             failure = f"fall: {t.fall_reason}"
-        if failure is None and yl[sl["away"].start] > 0.5:
+        if failure is None and away > 0.5:
             failure = f"left the terrain: |x| > {_X_LIMIT:g} m"
         failed = failure is not None
-        ok = yl[sl["at_goal"].start] > 0.5 and yl[sl["rest"].start] > 0.5 and not failed
+        ok = at_goal > 0.5 and rest > 0.5 and not failed
         hold = int(state.hold[0]) + 1 if ok else 0
         success = hold >= self.hold_steps
         progress = pot - float(state.potential[0])
-        effort = (-t.effort_weight * self.dt) * yl[sl["effort"].start]
+        effort = (-t.effort_weight * self.dt) * eff
         r_success = t.success_bonus * success
         r_failure = -t.failure_penalty * failed
         reward = progress + effort + r_success + r_failure
@@ -1147,7 +1172,7 @@ class Core:
             "reward_progress": progress, "reward_effort": effort,
             "reward_success": float(r_success), "reward_failure": float(r_failure),
         }
-        return y[sl["obs"]].astype(np.float32), reward, success or failed, False, info_out
+        return y[self._sl_obs].astype(np.float32), reward, success or failed, False, info_out
 
     def _slow_one(self, state: EnvState, al: list, nclip: int, tr: tuple) -> tuple:
         """:meth:`step_one` on the general path (a failure or a non-finite

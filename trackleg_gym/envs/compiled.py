@@ -379,6 +379,19 @@ class Projector:
     """Gauss-Newton steps of the compiled one-call projection; states whose
     residual is still >= tol after them continue on the iterative path."""
 
+    def one(self, x: list, tol: float = 1e-12):
+        """Project one state ``x = q + v`` (a list of 2 nq floats) in the one
+        compiled call: ((1, nq), (1, nq)) arrays, or None when the state
+        needs the general path of :meth:`__call__` (wheel contact
+        coordinates to set, or not converged)."""
+        if self._wheels:
+            return None
+        n = self.n
+        y = self.f_proj(np.array(x, float))
+        if not (math.isfinite(y.sum()) and y[2 * n] < tol):
+            return None
+        return y[None, :n].copy(), y[None, n : 2 * n].copy()
+
     @staticmethod
     def _call(fn, X):
         return fn(X[0])[None] if X.shape[0] == 1 else fn.batch(X)
