@@ -675,7 +675,7 @@ class Simulator:
             viol = tuple(c for c, rr in ratio.items() if rr > self.friction)
         return SimState(t, q, v, mode), StepInfo(cf, evs, fail, ratio, viol)
 
-    def _advance_many(self, X: np.ndarray, mss: list, T0: np.ndarray) -> _Advanced:
+    def _advance_many(self, X: np.ndarray, mss: list, T0: np.ndarray, Y0: np.ndarray | None = None) -> _Advanced:
         """Integrate K states (rows of X = [q, v, u, dt]) over their dt with
         contact events, in batched compiled calls: per round, one call per
         mode; rows whose event functions trigger get their earliest crossing
@@ -701,7 +701,10 @@ class Simulator:
             nxt: list[int] = []
             for ms, idx in groups.values():
                 idx = np.asarray(idx)
-                Y = ms.fn.batch(X[idx])
+                if Y0 is not None:  # the first round's values, already evaluated (one mode)
+                    Y, Y0 = Y0, None
+                else:
+                    Y = ms.fn.batch(X[idx])
                 ns, ne = ms.substeps, ms.layout.n_events
                 ok = np.isfinite(Y.sum(axis=1)) & (Y[:, ms.i_res] <= _RES_TOL)
                 for r in np.nonzero(~ok)[0]:
@@ -739,22 +742,21 @@ class Simulator:
                     frac = np.where(g0 > 0, g0 / np.maximum(g0 - g1, 1e-300), 0.0)
                     score = np.where((jj == 0)[:, None], g1 / ms.tol, frac)
                 cols = np.argmin(np.where(t_j, score, np.inf), axis=1)
-                tau, Yb = self._roots(ms, X[idx[rows]], cols, jj, E[rows],
+                tau, YB, fine = self._roots(ms, X[idx[rows]], cols, jj, E[rows],
                                       ms.start_states(X[idx[rows]], Y[rows], jj))
                 # the events, one batched call per event column; then the release probes, one per
                 # (target mode, released contact)
                 applied: dict[int, Any] = {}
-                by_col: dict[int, list[int]] = {}
-                for k, r in enumerate(rows):
-                    if Yb[k] is None:
-                        self._fail_row(out, int(idx[r]), X[idx[r]], ms,
-                                       f"numerical failure while locating a {ms.specs[int(cols[k])].kind} event")
-                    else:
-                        by_col.setdefault(int(cols[k]), []).append(k)
-                for col, ks in by_col.items():
-                    Qe = np.array([Yb[k][:n] for k in ks])
-                    Ve = np.array([Yb[k][n : 2 * n] for k in ks])
+                for k in np.nonzero(~fine)[0].tolist():
+                    r = rows[k]
+                    self._fail_row(out, int(idx[r]), X[idx[r]], ms,
+                                   f"numerical failure while locating a {ms.specs[int(cols[k])].kind} event")
+                kf = np.nonzero(fine)[0]
+                for col in np.unique(cols[kf]).tolist():
+                    ks = kf[cols[kf] == col]
+                    Qe, Ve = YB[ks, :n], YB[ks, n : 2 * n]
                     TE = out.T[idx[rows[ks]]] + tau[ks]
+                    ks = ks.tolist()
                     for k, res in zip(ks, self._apply_many(ms, col, Qe, Ve, TE)):
                         applied[k] = res
                 probes: dict[tuple, list[int]] = {}
@@ -777,7 +779,7 @@ class Simulator:
                     out.T[i] = te
                     if isinstance(res, str):
                         xe = X[i].copy()
-                        xe[:n], xe[n : 2 * n] = Yb[k][:n], Yb[k][n : 2 * n]
+                        xe[:n], xe[n : 2 * n] = YB[k, :n], YB[k, n : 2 * n]
                         self._fail_row(out, i, xe, ms, res)
                         continue
                     qn, vn, target, new_evs, probe = res
@@ -787,7 +789,7 @@ class Simulator:
                         # can do this, cf. Painleve): keep it, tensile, for this step
                         sp = ms.specs[int(cols[k])]
                         held[i].add((sp.contact, sp.kind))
-                        qn, vn = Yb[k][:n], Yb[k][n : 2 * n]
+                        qn, vn = YB[k, :n], YB[k, n : 2 * n]
                     else:
                         for e in new_evs:
                             if e.kind == "lift-off":
@@ -920,13 +922,15 @@ class Simulator:
         function per row, between the sub-step boundaries ``jj - 1`` and
         ``jj`` of each row's interval: each trial time ``c`` is one sub-step
         of length ``c - t_{jj-1}`` from the boundary state ``S0`` (rows
-        ``[q; v]``, see ``_ModeStep.start_states``). Returns (tau, y at tau
-        on the crossed side in the one-sub-step layout, None if non-finite)
-        per row."""
+        ``[q; v]``, see ``_ModeStep.start_states``). Returns tau (R,), y at
+        tau on the crossed side in the one-sub-step layout (R, ny1), and
+        whether that y is finite (R,)."""
         R = X.shape[0]
         if R == 1:
             t1, y1 = self._root1(ms, X[0], int(cols[0]), int(jj[0]), E[0], S0[0])
-            return np.array([t1]), [y1]
+            if y1 is None:
+                return np.array([t1]), np.zeros((1, ms.sub_fn().ny)), np.zeros(1, bool)
+            return np.array([t1]), y1[None, :], np.ones(1, bool)
         fn = ms.sub_fn()
         h = X[:, -1] / ms.substeps
         i_last = ms.layout.off_events + ms.layout.n_events
@@ -936,7 +940,6 @@ class Simulator:
         ar = np.arange(R)
         fa = np.where(jj > 0, E[ar, np.maximum(jj - 1, 0), cols], 0.0)
         fb = E[ar, jj, cols]
-        Yb: list = [None] * R
         tau = np.zeros(R)
         todo = jj > 0
         done0 = ~todo  # immediate (at the interval start)
@@ -995,8 +998,7 @@ class Simulator:
             ybad[ev_rows] = ~np.isfinite(Ye).all(axis=1)
         good_b = fresh_b & ~ybad
         tau[good_b] = b[good_b]
-        Yb = [None if ybad[i] else YB[i] for i in range(R)]
-        return tau, Yb
+        return tau, YB, ~ybad
 
     def _root1(self, ms: _ModeStep, x: np.ndarray, col: int, j: int, E: np.ndarray, s0: np.ndarray):
         """:meth:`_roots` of one row in Python floats (the same arithmetic and
@@ -1303,7 +1305,7 @@ class Simulator:
                 inc[gi[:, None], ms.contact_index] = True
             bi = ix[bad]
             if bi.size:
-                out = self._advance_many(X[bi], [ms] * bi.size, np.zeros(bi.size))
+                out = self._advance_many(X[bi], [ms] * bi.size, np.zeros(bi.size), Y[bad])
                 Q2[bi], V2[bi] = out.Q, out.V
                 by_ms: dict[int, tuple[_ModeStep, list[int]]] = {}
                 for k, i in enumerate(bi.tolist()):
