@@ -8,7 +8,10 @@ Measures simulated seconds per wall-clock second (higher is better):
   accuracy of the physics tests), single state (``Simulator.step``) and batched
   (``Simulator.step_batch``, N = 1, 64, 1024); peak memory of the N = 1024
   run (tracemalloc over three batched steps, measured apart from the timing:
-  Python and numpy allocations);
+  Python and numpy allocations). Batches of >= 16 rows run on the SIMD lane
+  kernel (trackleg_gym/sim/lanes.py; 4 states per instruction, vector sin/cos),
+  compiled in the warm-up on first use (tens of seconds per mode for the big
+  robots; cached afterwards); ``TRACKLEG_LANES=0`` measures the scalar batch;
 * ``mujoco``: Gymnasium's ``InvertedDoublePendulum-v5`` environment
   (``gym.make``, dt = 0.05 s = 5 x 0.01 s MuJoCo steps), zero action, reset on
   termination; and its raw ``env.unwrapped.step``;
@@ -174,8 +177,11 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=1.0, help="wall time per measurement")
     ap.add_argument("--robots", default=",".join(robots.names()), help="comma-separated catalog names")
     args = ap.parse_args()
+    from trackleg_gym.sim import compiled
+
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores; "
-          f"control period {DT} s")
+          f"control period {DT} s; batch threads {compiled._default_threads()}, "
+          f"lane kernel {compiled._lane_width() or 'off'} lanes (>= {compiled.LANE_MIN_ROWS} rows)")
     mj = bench_mujoco(args.seconds)
     pm = bench_pymunk(args.seconds)
     ref = mj.get("env")

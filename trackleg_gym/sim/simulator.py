@@ -6,13 +6,21 @@ under a zero-order-hold input (``step``), or many states at once
 physics engine): RK4 sub-steps with a KKT solve per stage, then a projection
 onto the closed-form position constraints and onto ``A(q) v = 0``, all in one
 compiled call per contact mode (:mod:`trackleg_gym.sim.integrator`). Contact
-events (:mod:`trackleg_gym.sim.events`) are located in time by root finding on
-re-integrated sub-steps and handled by a mode switch (with a plastic impact on
-touch-down). Two situations the one-feature-per-contact modes cannot express
-are handled inside a step: a lift-off after which the contact would sink back
-at once (no-slip contacts can be inconsistent, cf. Painleve) keeps the contact,
-tensile, until release is consistent; a wheel pressed into a concave corner is
-held there by :mod:`trackleg_gym.sim.wedge`.
+events (:mod:`trackleg_gym.sim.events`) are located in time by root finding
+(Illinois) inside the sub-step where the event function changes sign, by
+one-sub-step calls from that sub-step's start, and handled by a mode switch
+(with a plastic impact on touch-down). Two situations the
+one-feature-per-contact modes cannot express are handled inside a step: a
+lift-off after which the contact would sink back at once (no-slip contacts can
+be inconsistent, cf. Painleve) keeps the contact, tensile, until release is
+consistent, and so does a contact that touches the feature it left again
+within :data:`_RETOUCH_TIME` (1 us; chatter at one instant); a wheel pressed
+into a concave corner is held there by :mod:`trackleg_gym.sim.wedge`.
+
+Batches: rows without events take one compiled call per mode (the SIMD lane
+kernel of :mod:`trackleg_gym.sim.lanes` for 16 rows or more); rows with
+events are handled per (mode, event) group, each mode entry, root-search
+iteration and release probe one compiled call for the whole group.
 """
 
 from __future__ import annotations
@@ -682,6 +690,8 @@ class Simulator:
         (first triggering sub-step, then the event crossing first by linear
         interpolation there) located by a lock-step Illinois search; the
         event is applied and the rest of the interval goes to the next round.
+        ``Y0``: the first round's step values of all rows (one mode), if
+        already evaluated.
         """
         K = X.shape[0]
         n = self.robot.nq
