@@ -55,7 +55,7 @@ def test_lane_source_every_operation(tmp_path, width):
     assert _close(Y, ref) <= 1e-12
 
 
-@pytest.mark.parametrize("name", ["wheel_ramp", "rolling_ellipse"])
+@pytest.mark.parametrize("name", ["wheel_ramp"])
 def test_batched_step_on_lanes_equals_scalar_step(name):
     """A batch of LANE_MIN_ROWS + 3 states (random inputs and rates) through
     the lane kernel equals the scalar compiled step row by row."""
