@@ -169,6 +169,8 @@ def _compare_vector_scalar(env_id, N, T, mode, seed=10):
 def test_vector_env_equals_scalar_envs_next_step():
     ends, _ = _compare_vector_scalar(TDP, N=3, T=40, mode=AutoresetMode.NEXT_STEP)
     assert ends >= 3  # falls and autoresets were part of it
+    ends, _ = _compare_vector_scalar(TDP, N=1, T=30, mode=AutoresetMode.NEXT_STEP)  # the one-env path
+    assert ends >= 1
 
 
 def test_vector_env_equals_scalar_envs_with_contact_events_same_step():
@@ -453,6 +455,34 @@ def test_tracking_a_recorded_rollout(tmp_path):
                 (ref.t, ref.q, ref.v, ref.u[:3]), {"t": ref.t}, 42):
         with pytest.raises(ValueError):
             gym.make(TE, reference=bad)
+
+
+def test_observations_along_a_trajectory_equal_the_env_s():
+    from trackleg_gym.envs import observations_along
+
+    ref, acts = _recorded_reference(steps=20)
+    env = gym.make(TE, reference=ref)
+    obs, _ = env.reset(seed=5)  # perturbed start: the trajectory leaves the reference
+    core = env.unwrapped.core
+    O, Q, V, M = [obs], [env.unwrapped.state["q"]], [env.unwrapped.state["v"]], [env.unwrapped.state["mode"]]
+    rng = np.random.default_rng(0)
+    A = [a + 0.3 * rng.uniform(-1, 1, a.shape) for a in acts[:15]]
+    for a in A:
+        o, *_ = env.step(a)
+        st = env.unwrapped.state
+        O.append(o), Q.append(st["q"]), V.append(st["v"]), M.append(st["mode"])
+    U = np.clip(np.array(A, float), -1, 1) * core.limits
+    got = observations_along(env, ref, np.array(Q), np.array(V), M, U)
+    np.testing.assert_allclose(got, np.array(O), rtol=0, atol=1e-6)
+    # without u the observed contact forces are those under zero input: only the normal forces differ
+    no_u = observations_along(core, ref, np.array(Q), np.array(V), M)
+    normal = [i for i, n in enumerate(core.obs_names) if n.startswith("normal_")]
+    keep = [i for i in range(core.n_obs) if i not in normal]
+    np.testing.assert_allclose(no_u[:, keep], np.array(O)[:, keep], rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="tracking env"):
+        observations_along(gym.make(TE), ref, np.array(Q), np.array(V))
+    with pytest.raises(ValueError, match="must both be"):
+        observations_along(env, ref, np.array(Q)[:, :2], np.array(V))
 
 
 def test_vector_tracking_matches_scalar():

@@ -25,6 +25,7 @@ __all__ = [
     "TrackLegEnv",
     "TrackLegVectorEnv",
     "make_sb3",
+    "observations_along",
     "register_envs",
 ]
 
@@ -37,6 +38,7 @@ _LAZY = {
     "make_sb3": "sb3",
     "Reference": "tracking",
     "ReferenceTable": "tracking",
+    "observations_along": "tracking",
     "GoalPD": "controllers",
 }
 

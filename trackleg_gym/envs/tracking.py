@@ -27,6 +27,7 @@ from .compiled import KinState
 __all__ = [
     "Reference",
     "ReferenceTable",
+    "observations_along",
     "tracking_entries",
     "tracking_error",
     "tracking_obs",
@@ -284,3 +285,82 @@ def tracking_error(core: Core, state: EnvState, cur: Current) -> np.ndarray:
 def tracking_reward(core: Core, state: EnvState, cur: Current) -> np.ndarray:
     """``dt * exp(-E)`` (N,)."""
     return core.dt * np.exp(-tracking_error(core, state, cur))
+
+
+def _tracking_core(env) -> Core:
+    if isinstance(env, str):
+        import gymnasium as gym
+
+        env = gym.make(env, tracking=True)
+    core = env if isinstance(env, Core) else getattr(getattr(env, "unwrapped", env), "core", None)
+    if not isinstance(core, Core):
+        raise ValueError(f"env = {env!r} is not accepted: need a TrackLeg env (wrapped or not), its Core, or an env id")
+    if not core.tracking:
+        raise ValueError("observations_along needs a tracking env: gym.make(id, reference=...) or tracking=True")
+    return core
+
+
+def observations_along(env, reference, q, v, modes=None, u=None) -> np.ndarray:
+    """The tracking env's observations along a given trajectory.
+
+    Row k is the observation the env returns at control step k of an episode
+    that follows ``reference`` (from its reset, k = 0) when its state is
+    ``(q[k], v[k])`` in contact mode ``modes[k]``: the same compiled
+    evaluator and reference features as stepping the env. The contact
+    forces observed are those at each state under the input of the step that
+    led to it (``u[k - 1]``; zero at k = 0, as at a reset), as the simulator
+    reports them.
+
+    Args:
+        env: a tracking env (``gym.make(id, reference=...)`` or
+            ``tracking=True``, wrapped or not), its ``Core``, or an env id
+            (made with ``tracking=True``).
+        reference: a :class:`Reference` (anything :meth:`Reference.coerce`
+            accepts) or a :class:`ReferenceTable` of this env.
+        q, v: (T, nq) states at steps 0..T-1, ordered as ``robot.coordinates``.
+        modes: T contact modes (anything ``robot.mode`` accepts), one mode
+            for all, or None (the reference's start mode).
+        u: (T - 1, nu) controls, N or N m (row k drives step k -> k + 1), or
+            None (zero).
+
+    Returns:
+        (T, n_obs) float32 observations, clipped to the observation space.
+
+    Raises:
+        ValueError: a non-tracking env, or arrays of the wrong shape or not finite.
+    """
+    core = _tracking_core(env)
+    r = core.robot
+    Q, V = np.asarray(q, float), np.asarray(v, float)
+    if Q.ndim != 2 or Q.shape[1] != core.nq or V.shape != Q.shape or Q.shape[0] < 1:
+        raise ValueError(f"q {Q.shape} and v {V.shape} must both be (T, {core.nq}) with T >= 1, "
+                         f"ordered as {r.coordinates}")
+    if not (np.isfinite(Q).all() and np.isfinite(V).all()):
+        raise ValueError("q and v must be finite")
+    T = Q.shape[0]
+    table = reference if isinstance(reference, ReferenceTable) else ReferenceTable.build(
+        core, Reference.coerce(reference, r))
+    if modes is None or not isinstance(modes, (list, tuple)):
+        m = table.mode if modes is None else r.mode(modes)
+        mlist = [core.sim.mode(m)] * T
+    else:
+        if len(modes) != T:
+            raise ValueError(f"modes has {len(modes)} entries; need T = {T}")
+        mlist = [core.sim.mode(m) for m in modes]
+    U = np.zeros((T, core.nu))
+    if u is not None:
+        ua = np.asarray(u, float)
+        if ua.shape != (T - 1, core.nu) or not np.isfinite(ua).all():
+            raise ValueError(f"u {ua.shape} must be ({T - 1}, {core.nu}) and finite, ordered as {r.actuators}")
+        U[1:] = ua
+    forces = core.sim.contact_forces_batch(Q, V, U, mlist)
+    state = EnvState(q=Q, v=V, modes=mlist, t=np.arange(T) * core.dt, steps=np.arange(T),
+                     goal=np.repeat(table.goal[None], T, axis=0), potential=np.zeros(T),
+                     hold=np.zeros(T, int), forces=forces, clipped=np.zeros(T, int),
+                     ref_ids=np.zeros(T, int), feat=core.features(mlist))
+    saved = core.tables
+    try:
+        core.tables = [table]
+        return core.observe(state)
+    finally:
+        core.tables = saved

@@ -133,6 +133,8 @@ class TrackLegVectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._state: EnvState | None = None
         self._autoreset = np.zeros(self.num_envs, bool)
+        # one env without a reference: the scalar env's one-pass step (Core.step_one)
+        self._one = self.num_envs == 1 and not self.core.tracking
 
     # ------------------------------------------------------------------ reset
     def _seeds(self, seed) -> list:
@@ -157,7 +159,7 @@ class TrackLegVectorEnv(VectorEnv):
             rid = int(self._state.ref_ids[i]) if self._state is not None else self._default_ref
             rids.append(rid if rid >= 0 else self._default_ref)
             rngs.append(self._rng(int(i), seeds[k]))
-        return self.core.initial_batch(rngs, opts, rids)
+        return self.core.initial_batch(rngs, opts, rids, sim_states=self._one)
 
     def reset(self, *, seed: int | Sequence[int | None] | None = None,
               options: dict[str, Any] | None = None):
@@ -238,7 +240,10 @@ class TrackLegVectorEnv(VectorEnv):
         if n_step:
             prev = S if step_idx is None else S.take(step_idx)
             rows = slice(None) if step_idx is None else step_idx
-            new, res = self.core.advance(prev, A[rows], clipped[rows], batched=True)
+            if self._one and step_idx is None and S.sim_states is not None:
+                new, res = S, self._step_one(S, A, clipped)
+            else:
+                new, res = self.core.advance(prev, A[rows], clipped[rows], batched=True)
             res.truncated |= (new.steps >= self.max_episode_steps) & ~res.terminated
         if step_idx is None:
             self._state = S = new
@@ -283,6 +288,16 @@ class TrackLegVectorEnv(VectorEnv):
             self._autoreset = done
         self._maybe_prune()
         return obs, rewards, terminated, truncated, infos
+
+    def _step_one(self, S: EnvState, A: np.ndarray, clipped: np.ndarray) -> StepResult:
+        """One env: :meth:`Core.step_one` on ``S`` (in place; ``A`` already
+        clipped, so the clip count is added here) as a StepResult."""
+        o, r, te, tr, info = self.core.step_one(S, A[0])
+        S.clipped[0] += clipped[0]
+        terms = {k: np.array([info[f"reward_{k}"]]) for k in _term_names(self.core)}
+        return StepResult(obs=o[None], reward=np.array([r]), terms=terms, terminated=np.array([te]),
+                          truncated=np.array([tr]), success=np.array([info["is_success"]]),
+                          failure=[info["failure"]], events=[info["events"]])
 
     # ------------------------------------------------------------------ infos
     def _infos(self, S: EnvState, res: StepResult | None, clipped: np.ndarray,
