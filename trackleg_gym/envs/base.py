@@ -715,14 +715,13 @@ class Core:
             if one is not None:
                 Q, V = one
                 U = np.array([r[2 * nb :]])
-        if one is not None:
+        if one is not None:  # done above
             pass
-        elif noise > 0:
+        elif noise > 0:  # = noise * uniform(-1, 1, 2 nb), then uniform(size=ng), of each generator
             Q = np.repeat(self._default_state[0][None], N, axis=0)
             V = np.repeat(self._default_state[1][None], N, axis=0)
             n = 2 * nb + ng
             R = rngs[0].random(n)[None] if N == 1 else np.array([g.random(n) for g in rngs])
-            # = noise * uniform(-1, 1, 2 nb), then uniform(size=ng), of each generator
             D = noise * (-1.0 + 2.0 * R[:, : 2 * nb])
             U = R[:, 2 * nb :]
             if self._body_all:
