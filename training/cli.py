@@ -18,7 +18,8 @@ def _expert(args):
 def _demos(args) -> int:
     from .demos import DemoConfig, generate
 
-    cfg = DemoConfig(args.env_id, expert=_expert(args), lookahead=tuple(args.lookahead))
+    cfg = DemoConfig(args.env_id, expert=_expert(args), lookahead=tuple(args.lookahead),
+                     reference_hold=args.reference_hold)
     try:
         rep = generate(args.env_id, args.episodes, args.out, seed=args.seed, workers=args.workers,
                        executor=args.executor, progress=not args.no_progress, config=cfg)
@@ -67,7 +68,7 @@ def _train_dagger(args) -> int:
     ds = load_demos(args.demos)
     _check_env(args, ds)
     cfg = DaggerConfig(iterations=args.iterations, rollouts=args.rollouts, relabel_every=args.relabel_every,
-                       relabel=args.relabel,
+                       relabel=args.relabel, onpolicy_weight=args.onpolicy_weight,
                        beta0=args.beta0, noise=args.noise, mode="dart" if args.dart else "dagger",
                        bc=_bc_config(args), retrain_steps=args.retrain_steps, workers=args.workers,
                        expert=_expert(args))
@@ -97,7 +98,12 @@ def _train_rl(args) -> int:
 def _evaluate(args) -> int:
     from .evaluate import evaluate, write_json
 
-    rep = evaluate(args.env_id, args.controller, episodes=args.episodes, seed=args.seed,
+    from .demos import DEFAULT_LOOKAHEAD, tracking_env_kwargs
+
+    kw = (tracking_env_kwargs(DEFAULT_LOOKAHEAD, reference_hold=args.reference_hold)
+          if args.reference_hold is not None else None)
+    rep = evaluate(args.env_id, args.controller, episodes=args.episodes, seed=args.seed, workers=args.workers,
+                   env_kwargs=kw,
                    expert=_expert(args), plot=args.plot, gif=args.gif, progress=not args.no_progress)
     print(rep.summary())
     for k, v in rep.files.items():
@@ -149,6 +155,9 @@ def register(subparsers) -> None:
     p.add_argument("--executor", default="local", choices=("local", "ray"))
     p.add_argument("--lookahead", type=int, nargs="+", default=[1, 5, 10],
                    help="tracking look-ahead steps (default 1 5 10)")
+    p.add_argument("--reference-hold", type=float, default=1.0,
+                   help="s the tracking episode goes on after the reference ends (default %(default)s); "
+                        "policies and evaluation inherit it")
     _planner_args(p)
     _common(p)
     p.set_defaults(func=_demos)
@@ -173,7 +182,10 @@ def register(subparsers) -> None:
     d.add_argument("--relabel-every", type=int, default=2)
     d.add_argument("--relabel", default="track", choices=("track", "goal"),
                    help="expert label: a short re-plan back onto the reference (track) or to the goal")
-    d.add_argument("--beta0", type=float, default=0.5)
+    d.add_argument("--beta0", type=float, default=0.5,
+                   help="the expert acts with probability beta0^(i-1) in round i (default %(default)s)")
+    d.add_argument("--onpolicy-weight", type=float, default=0.5,
+                   help="least share of the relabelled samples in the training set (default %(default)s)")
     d.add_argument("--noise", type=float, default=0.0, help="std of action noise (normalized units)")
     d.add_argument("--dart", action="store_true", help="roll out the expert with noise (DART)")
     d.add_argument("--retrain-steps", type=int, default=None)
@@ -204,6 +216,9 @@ def register(subparsers) -> None:
     e.add_argument("--json", default=None, help="write the report here")
     e.add_argument("--plot", default=None, help="PNG of trajectories against their references")
     e.add_argument("--gif", default=None, help="GIF of the first episode")
+    e.add_argument("--workers", type=int, default=1, help="processes (seeds split in blocks)")
+    e.add_argument("--reference-hold", type=float, default=None,
+                   help="s the episode goes on after the reference (default: the policy's, else 1)")
     _planner_args(e)
     _common(e, HELD_OUT_SEED)
     e.set_defaults(func=_evaluate)

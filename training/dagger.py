@@ -13,7 +13,8 @@ aggregate dataset and the policy is trained further on all of it.
 Who acts during a rollout:
 
 * ``mode="dagger"`` (default): the learner, except with probability
-  ``beta0 ** i`` in iteration ``i`` (i >= 1) the expert's label is executed;
+  ``beta0 ** (i - 1)`` in iteration ``i`` (i >= 1; the first round is the
+  expert's) the expert's label is executed;
 * ``mode="dart"``: the expert (its label), as in DART: the data stays on
   the expert's distribution, widened by the noise.
 
@@ -47,7 +48,8 @@ class DaggerConfig:
         iterations: aggregation rounds.
         rollouts: episodes per round.
         relabel_every: relabel every k-th visited state.
-        beta0: expert-execution probability base (dagger mode).
+        beta0: expert-execution probability base (dagger mode): ``beta0 ** (i - 1)``
+            in round i, so round 1 rolls out the expert (as in Ross et al.).
         noise: std of Gaussian noise on executed actions (normalized units).
         mode: "dagger" or "dart".
         bc: the initial behaviour cloning (on the demos).
@@ -57,6 +59,9 @@ class DaggerConfig:
             evaluation seeds).
         workers: processes for the rollouts (re-planning dominates).
         expert: planner settings for the re-plans.
+        onpolicy_weight: the rolled-out (relabelled) samples are repeated
+            so that they make up at least this fraction of the training set
+            (the demos are many more).
         relabel: "track" (a short-horizon re-plan back onto the reference,
             :meth:`~training.experts.Expert.track`) or "goal" (a re-plan to the
             goal over the rest of the reference, :meth:`~training.experts.Expert.replan`).
@@ -74,8 +79,11 @@ class DaggerConfig:
     workers: int = 1
     expert: ExpertSettings = ExpertSettings()
     relabel: str = "track"
+    onpolicy_weight: float = 0.5
 
     def __post_init__(self):
+        if not 0 <= self.onpolicy_weight < 1:
+            raise ValueError(f"onpolicy_weight={self.onpolicy_weight} must be in [0, 1)")
         if self.relabel not in ("track", "goal"):
             raise ValueError(f"relabel={self.relabel!r}: accepted 'track', 'goal'")
         if self.mode not in ("dagger", "dart"):
@@ -207,7 +215,8 @@ def collect_rollout(args) -> dict[str, Any]:
     success = False
     while True:
         label = None
-        if k % every == 0 or mode == "dart":
+        expert_acts = mode == "dart" or policy is None or rng.uniform() < beta
+        if k % every == 0 or expert_acts:
             t1 = time.perf_counter()
             label, _ = expert_label(expert, env, ref_res, goal, dt, relabel)
             t_label += time.perf_counter() - t1
@@ -216,11 +225,10 @@ def collect_rollout(args) -> dict[str, Any]:
             elif k % every == 0:
                 O.append(obs.copy())
                 L.append(label)
-        if mode == "dart" or policy is None:
-            a = label if label is not None else (policy.act(obs) if policy is not None else np.zeros(robot.nu))
+        if expert_acts and label is not None:
+            a = label
         else:
-            use_expert = label is not None and rng.uniform() < beta
-            a = label if use_expert else policy.act(obs)
+            a = policy.act(obs) if policy is not None else np.zeros(robot.nu)
         a = np.asarray(a, np.float32)
         if noise > 0:
             a = np.clip(a + rng.normal(0.0, noise, a.shape), -1.0, 1.0).astype(np.float32)
@@ -272,7 +280,7 @@ def train_dagger(demos, config: DaggerConfig = DaggerConfig(), policy: Policy | 
 def _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, rounds, progress):
     """One DAgger round: roll out, relabel, aggregate, retrain. Returns (policy, next seed)."""
     t0 = time.perf_counter()
-    beta = config.beta0 ** it if config.mode == "dagger" else 1.0
+    beta = config.beta0 ** (it - 1) if config.mode == "dagger" else 1.0
     payload = policy.to_payload()
     picks = rng.integers(0, len(eps), size=config.rollouts)
     jobs = []
@@ -297,7 +305,15 @@ def _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, roun
     aggO.append(newO)
     aggL.append(newL)
     cfg = dataclasses.replace(config.bc, steps=steps, seed=config.bc.seed + it)
-    policy, h = train_bc(np.concatenate(aggO), np.concatenate(aggL), config=cfg, policy=policy,
+    # the on-policy samples are few beside the demos: repeat them so they make
+    # up at least `onpolicy_weight` of the training set
+    nd, nn_ = len(aggO[0]), sum(len(o) for o in aggO[1:])
+    rep = 1
+    if nn_ and config.onpolicy_weight > 0:
+        rep = max(1, int(np.ceil(config.onpolicy_weight / (1 - config.onpolicy_weight) * nd / nn_)))
+    trainO = np.concatenate([aggO[0]] + aggO[1:] * rep)
+    trainL = np.concatenate([aggL[0]] + aggL[1:] * rep)
+    policy, h = train_bc(trainO, trainL, config=cfg, policy=policy,
                          progress=progress)
     rounds.append({"round": it, "beta": beta, "new_samples": int(len(newO)),
                    "samples": int(sum(len(o) for o in aggO)),

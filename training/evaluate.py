@@ -138,6 +138,7 @@ def evaluate(
     gif: str | Path | None = None,
     plot_episodes: int = 5,
     progress: bool = False,
+    workers: int = 1,
 ) -> EvalReport:
     """Run held-out episodes (see the module doc).
 
@@ -152,6 +153,10 @@ def evaluate(
         plot: PNG of the first ``plot_episodes`` trajectories against their references.
         gif: GIF of the first episode (reference as a ghost).
         progress: a tqdm bar.
+        workers: processes; the seeds are split into that many consecutive
+            blocks (the first, with the plot and GIF, runs here). Each
+            block's expert warm-starts from its own solved goals, so plans
+            (and figures) can differ slightly from a one-process run.
 
     Raises:
         ValueError: bad arguments (unknown controller, a policy of another env, ...).
@@ -162,6 +167,11 @@ def evaluate(
 
     if int(episodes) < 1:
         raise ValueError(f"episodes={episodes} must be >= 1")
+    if int(workers) < 1:
+        raise ValueError(f"workers={workers} must be >= 1")
+    if int(workers) > 1 and int(episodes) > 1:
+        return _evaluate_parallel(env_id, controller, int(episodes), int(seed), expert, env_kwargs, plot, gif,
+                                  plot_episodes, progress, min(int(workers), int(episodes)))
     ctrl, name, pol = resolve_controller(controller)
     if pol is not None and pol.env_id and pol.env_id != env_id:
         raise ValueError(f"the policy was trained on {pol.env_id!r}, not {env_id!r}")
@@ -251,6 +261,47 @@ def evaluate(
         tracking_rms_mean=float(np.mean([e.tracking_rms for e in planned])) if planned else float("nan"),
         effort_mean=float(np.mean([e.effort for e in planned])) if planned else float("nan"),
         seconds=time.perf_counter() - t0, per_episode=tuple(stats), files=files,
+    )
+
+
+def _evaluate_block(args) -> EvalReport:
+    env_id, controller, episodes, seed, expert, env_kwargs = args
+    import torch
+
+    torch.set_num_threads(1)
+    return evaluate(env_id, controller, episodes=episodes, seed=seed, expert=expert, env_kwargs=env_kwargs)
+
+
+def _evaluate_parallel(env_id, controller, episodes, seed, expert, env_kwargs, plot, gif, plot_episodes,
+                       progress, workers) -> EvalReport:
+    from concurrent.futures import ProcessPoolExecutor
+    import multiprocessing as mp
+
+    from .policy import Policy
+
+    if isinstance(controller, Policy):
+        raise ValueError("evaluate with workers > 1 takes a policy file or a baseline name, not a Policy object")
+    t0 = time.perf_counter()
+    sizes = [episodes // workers + (1 if i < episodes % workers else 0) for i in range(workers)]
+    starts = [seed + sum(sizes[:i]) for i in range(workers)]
+    with ProcessPoolExecutor(workers - 1, mp_context=mp.get_context("spawn")) as ex:
+        futs = [ex.submit(_evaluate_block, (env_id, controller, n, s, expert, env_kwargs))
+                for n, s in zip(sizes[1:], starts[1:])]
+        first = evaluate(env_id, controller, episodes=sizes[0], seed=starts[0], expert=expert,
+                         env_kwargs=env_kwargs, plot=plot, gif=gif, plot_episodes=plot_episodes,
+                         progress=progress)
+        reps = [first] + [f.result() for f in futs]
+    stats = [e for r in reps for e in r.per_episode]
+    planned = [e for e in stats if e.planned]
+    fe = np.array([e.final_error for e in planned]) if planned else np.array([np.nan])
+    return EvalReport(
+        env_id=env_id, controller=first.controller, episodes=int(episodes), seed=int(seed),
+        success_rate=float(np.mean([e.success for e in planned])) if planned else 0.0,
+        plan_failures=len(stats) - len(planned),
+        final_error_mean=float(np.mean(fe)), final_error_median=float(np.median(fe)),
+        tracking_rms_mean=float(np.mean([e.tracking_rms for e in planned])) if planned else float("nan"),
+        effort_mean=float(np.mean([e.effort for e in planned])) if planned else float("nan"),
+        seconds=time.perf_counter() - t0, per_episode=tuple(stats), files=first.files,
     )
 
 

@@ -434,7 +434,7 @@ class ExpertSettings:
     max_iter: int = 500
     horizon_scale: float = 1.0
     warm_start: bool = True
-    track_max_iter: int = 100
+    track_max_iter: int = 30
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
