@@ -26,6 +26,7 @@ in the unused lanes.
 
 from __future__ import annotations
 
+import math
 import subprocess
 from pathlib import Path
 
@@ -96,7 +97,7 @@ _LANE_EXPR2 = {
 
 
 def _const(c: float) -> str:
-    if c != c:
+    if math.isnan(c):
         return "(0.0 / 0.0)"
     if c in (float("inf"), float("-inf")):
         return "(1.0 / 0.0)" if c > 0 else "(-1.0 / 0.0)"
@@ -147,7 +148,7 @@ def lane_source(fun: ca.Function, width: int, name: str = "tl_lanes", parallel_m
                          f"{fun.n_in()} and {fun.n_out()}")
     if not fun.is_a("SXFunction"):
         fun = fun.expand()
-    nx, ny = fun.nnz_in(0), fun.nnz_out(0)
+    nx = fun.nnz_in(0)
     if fun.sparsity_in(0).nnz() != fun.numel_in(0):
         raise ValueError("lane_source needs a dense input")
     sp_out = fun.sparsity_out(0)
