@@ -380,3 +380,20 @@ def test_tracking_replan_from_a_point_of_the_plan_follows_the_plan(dataset):
     assert res1.success, res1.status
     np.testing.assert_allclose(res1.q[-1][pinned], end.q[pinned], atol=1e-6)
     np.testing.assert_allclose(res1.q[0], q1, atol=1e-9)
+
+
+def test_ugv_goal_task_ends_with_both_front_wheels_on_the_upper_level():
+    """The env's success is FW1 and FW2 on the upper level (seg2): the expert's
+    task must end in that contact mode, from the env's start mode."""
+    from training.experts import Expert
+
+    env = gym.make("TrackLeg/ArticulatedUGV-v0")
+    env.reset(seed=0)
+    st = env.unwrapped.state
+    ex = Expert("TrackLeg/ArticulatedUGV-v0", robot=env.unwrapped.robot)
+    task = ex.task(st["goal"], st["q"], st["v"], st["mode"])
+    modes = task.modes()
+    assert modes[0] == str(env.unwrapped.robot.mode(st["mode"]))
+    last = env.unwrapped.robot.mode(modes[-1])
+    assert str(last) == "BW1@seg0,FW1@seg2,FW2@seg2", last
+    assert len(modes) == 3 and task.horizon == pytest.approx(6.0)
