@@ -4,6 +4,7 @@ the cost per IPOPT iteration as the node count grows.
     .venv/bin/python benchmarks/bench_planner.py                 # everything
     .venv/bin/python benchmarks/bench_planner.py --repeats 5 --skip-peer --skip-scaling
     .venv/bin/python benchmarks/bench_planner.py --json out/bench_planner.json
+    .venv/bin/python benchmarks/bench_planner.py --skip-table        # scaling only
 
 Part 1: each Table I task at the paper's node count, ``--repeats`` solves
 from the default initial guess (the compiled NLP reused; set-up reported
@@ -15,9 +16,11 @@ task with at most ``--peer-max-iter`` iterations; the ratio column is
 peer time / default time.
 
 Part 2: the tracked ellipse at N = 51 ... 801 nodes, each in a fresh
-subprocess: iterations, time per iteration (and per node), peak resident
-memory (VmHWM) and the set-up time; the memory of a process that only
-imports the planner is printed as the baseline.
+subprocess: iterations, time per iteration (and per node; the fastest of
+three solves of the cached NLP), peak resident memory (VmHWM) and the set-up
+time; the memory of a process that only imports the planner is printed as
+the baseline, and the least-squares exponents k of time per iteration ~ N^k
+and memory over the baseline ~ N^k (k = 1: linear).
 
 Single thread: OMP/OpenBLAS/MKL threads are set to 1 before CasADi loads.
 """
@@ -45,9 +48,12 @@ def _child(nodes: int) -> None:
     if nodes > 0:
         t0 = time.perf_counter()
         r = solve(tasks.get("tracked_ellipse"), nodes=nodes)
-        r = solve(tasks.get("tracked_ellipse"), nodes=nodes)  # cached: solve time alone
+        setup = time.perf_counter() - t0 - r.solve_time
+        # cached NLP: the solve time alone, the fastest of three (other load on the machine only adds)
+        rs = [solve(tasks.get("tracked_ellipse"), nodes=nodes) for _ in range(3)]
+        r = min(rs, key=lambda x: x.solve_time)
         out.update(success=bool(r.success), iterations=r.iterations, solve_time=r.solve_time,
-                   setup_time=time.perf_counter() - t0 - 2 * r.solve_time)
+                   setup_time=setup)
     out["maxrss_mb"] = _peak_rss_mb()
     print(json.dumps(out))
 
@@ -127,6 +133,16 @@ def scaling(sizes: list[int]) -> list[dict]:
         a, b = rows[0], rows[-1]
         print(f"  time per iteration grew {b['ms_per_iter'] / a['ms_per_iter']:.1f}x for "
               f"{b['nodes'] / a['nodes']:.1f}x the nodes")
+        # least-squares exponent of ms/iter ~ nodes^k and of the memory over the baseline (k = 1: linear)
+        import numpy as np
+
+        ln = np.log([r["nodes"] for r in rows])
+        k_t = np.polyfit(ln, np.log([r["ms_per_iter"] for r in rows]), 1)[0]
+        over = [max(r["over_base_mb"], 1e-3) for r in rows]
+        k_m = np.polyfit(ln, np.log(over), 1)[0]
+        print(f"  fitted exponent: time per iteration ~ nodes^{k_t:.2f}, peak memory over baseline ~ nodes^{k_m:.2f}")
+        for r in rows:
+            r["fit_exponent_time"], r["fit_exponent_memory"] = float(k_t), float(k_m)
     return rows
 
 
@@ -136,6 +152,7 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-peer", action="store_true")
     ap.add_argument("--peer-max-iter", type=int, default=500)
     ap.add_argument("--skip-scaling", action="store_true")
+    ap.add_argument("--skip-table", action="store_true", help="only the scaling part")
     ap.add_argument("--sizes", default="51,101,201,401,801")
     ap.add_argument("--json", default=None)
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
@@ -143,7 +160,7 @@ def main(argv=None) -> int:
     if a.child is not None:
         _child(a.child)
         return 0
-    out = {"table1": table1(a.repeats, not a.skip_peer, a.peer_max_iter)}
+    out = {} if a.skip_table else {"table1": table1(a.repeats, not a.skip_peer, a.peer_max_iter)}
     if not a.skip_scaling:
         out["scaling"] = scaling([int(s) for s in a.sizes.split(",")])
     if a.json:
