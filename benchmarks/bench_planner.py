@@ -71,13 +71,15 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def table1(repeats: int, peer: bool, peer_max_iter: int) -> list[dict]:
+def table1(repeats: int, peer: bool, peer_max_iter: int, only: list[str] | None = None) -> list[dict]:
     from planners import solve, tasks
 
     rows = []
     print(f"{'task':<24} {'nodes':>5} {'iter':>5} {'median_s':>9} {'min_s':>8} {'setup_s':>8} {'paper_s':>8} "
           f"{'x_paper':>8} {'goal_s':>7} {'met':>4} | {'peer_s':>8} {'peer_it':>7} {'peer/ours':>9}")
     for name in tasks.table1():
+        if only and name not in only:
+            continue
         task = tasks.get(name)
         times, res = [], None
         setup = None
@@ -153,6 +155,7 @@ def main(argv=None) -> int:
     ap.add_argument("--peer-max-iter", type=int, default=500)
     ap.add_argument("--skip-scaling", action="store_true")
     ap.add_argument("--skip-table", action="store_true", help="only the scaling part")
+    ap.add_argument("--tasks", default=None, help="comma-separated Table I tasks (default: all five)")
     ap.add_argument("--sizes", default="51,101,201,401,801")
     ap.add_argument("--json", default=None)
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
@@ -160,7 +163,14 @@ def main(argv=None) -> int:
     if a.child is not None:
         _child(a.child)
         return 0
-    out = {} if a.skip_table else {"table1": table1(a.repeats, not a.skip_peer, a.peer_max_iter)}
+    only = a.tasks.split(",") if a.tasks else None
+    if only:
+        from planners import tasks
+
+        bad = [t for t in only if t not in tasks.table1()]
+        if bad:
+            raise SystemExit(f"--tasks: {bad} not among the Table I tasks {tasks.table1()}")
+    out = {} if a.skip_table else {"table1": table1(a.repeats, not a.skip_peer, a.peer_max_iter, only)}
     if not a.skip_scaling:
         out["scaling"] = scaling([int(s) for s in a.sizes.split(",")])
     if a.json:

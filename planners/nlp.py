@@ -76,6 +76,19 @@ def _entry(task: Task, method: str, level: str) -> tuple[_Entry, bool]:
     return e, False
 
 
+# Measured (wheeled bicycle, 101 nodes: KKT 11,780 rows, 53k + 22k nonzeros,
+# MUMPS factor 0.89M reals with the METIS order it picks): 17 iterations, 27
+# numeric factorizations (inertia corrections in iterations 1-6, also with the
+# phase durations fixed at the optimum, so not caused by them) of ~23 ms CPU
+# each, 0.13 s of symbolic analysis per solve, 0.11 s of function evaluations.
+# Tried and not taken (iterations / effect): mumps_pivot_order AMD 19, AMF 17
+# (analysis 0.05 s, total -8 %, within the noise of a loaded machine), SCOTCH /
+# PORD / QAMD 17 (no gain); mumps scaling off 24-27; mu_strategy monotone 25;
+# mu_oracle probing 23, loqo 46; mumps_pivtol 1e-8 30; fast_step_computation
+# 17 (-10 %), with AMF 36; constr_mult_init_max 0: 16 (23 factorizations);
+# bound_push/frac 1e-4: 15 (24); both 31; spral 17 iterations but 15x slower;
+# the HSL solvers are not in this build. The primal optimum as the guess still
+# takes 16 iterations: the guess is not what limits.
 def _ipopt_options(tol: float, max_iter: int, verbose: bool, warm: bool, jit: bool,
                    extra: dict | None) -> dict:
     o: dict[str, Any] = {
