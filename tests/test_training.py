@@ -109,7 +109,7 @@ def test_generate_rejects_bad_arguments(tmp_path):
     with pytest.raises(ValueError, match="episodes"):
         demos.generate(ENV, 0, tmp_path)
     with pytest.raises(ValueError, match="no planner expert"):
-        demos.generate("TrackLeg/ArticulatedUGV-v0", 1, tmp_path)
+        demos.generate("CartPole-v1", 1, tmp_path)  # every TrackLeg id has an expert now
 
 
 def test_a_directory_of_another_env_is_refused(dataset, tmp_path):
