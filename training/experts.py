@@ -4,7 +4,9 @@ An :class:`Expert` knows, for one environment id, how to turn the goal the
 env drew and a start state into a :class:`planners.Task` (the same kind of
 task as the paper's, with the env's goal as its final condition), how long a
 horizon that goal needs, and how to re-plan from a state the learner visited
-(DAgger), warm-started from the reference's remaining part.
+(DAgger): back onto the reference over a short receding horizon
+(:meth:`Expert.track`, the default label) or to the goal over the rest of
+the reference (:meth:`Expert.replan`), warm-started from the reference.
 
 Start states are pinned exactly, at rest or not: the coordinates (and
 velocities) that the mode's position constraints ``phi(q) = 0`` (and velocity
