@@ -61,6 +61,12 @@ _RETOUCH_TIME = 1e-6
 """A contact that touches the feature it lifted off within this time (s)
 stays in contact for the rest of the control step (no lift-off/touch-down
 chatter at one instant, which would otherwise end in the Zeno failure)."""
+_ONE_BY_ONE_ROWS = _compiled.LANE_MIN_ROWS - 1
+"""Event rows of one mode (and event root searches) are handled one by one
+(:meth:`Simulator._advance_one`, :meth:`Simulator._root1`) rather than in
+lock-step batches when there are at most this many: batches this small run on
+the scalar kernel anyway (no SIMD lanes), so one by one makes the same
+decisions on the same bits with less Python bookkeeping."""
 _RES_TOL = 1e-8  # max |phi| after projection before it counts as a failure
 _STATE_TOL = 1e-8  # initial_state: accepted |phi| (m, rad) and |A v|
 _PENETRATION_TOL = 1e-6  # initial_state: accepted penetration (m)
@@ -644,10 +650,20 @@ class Simulator:
             raise ValueError(f"modes has {len(modes)} entries; expected {N}")
         if N and isinstance(modes, (list, tuple)) and modes.count(modes[0]) == N:  # the common case: one mode for all (identity first)
             return {self.mode(modes[0]): np.arange(N)}
-        gl: dict[Mode, list[int]] = {}
+        # group by object identity first (a batch's rows share a few mode objects), then
+        # normalize one representative per group; groups whose modes normalize alike merge
+        by_id: dict[int, list[int]] = {}
         for i, m in enumerate(modes):
-            gl.setdefault(self.mode(m), []).append(i)
-        return {m: np.asarray(ix) for m, ix in gl.items()}
+            ix = by_id.get(id(m))
+            if ix is None:
+                by_id[id(m)] = [i]
+            else:
+                ix.append(i)
+        gl: dict[Mode, list[list[int]]] = {}
+        for ix in by_id.values():  # in order of first row, as a per-row pass would insert them
+            gl.setdefault(self.mode(modes[ix[0]]), []).append(ix)
+        return {m: (np.asarray(parts[0]) if len(parts) == 1 else np.sort(np.concatenate(parts)))
+                for m, parts in gl.items()}
 
     # --------------------------------------------------------------- step
     def step(self, state: SimState, u) -> tuple[SimState, StepInfo]:
@@ -695,6 +711,17 @@ class Simulator:
         """
         K = X.shape[0]
         n = self.robot.nq
+        if K <= _ONE_BY_ONE_ROWS:
+            # a few rows: one by one costs less than the batched bookkeeping (and decides the same;
+            # with fewer than LANE_MIN_ROWS rows both evaluate on the scalar kernel)
+            out = _Advanced(np.empty((K, n)), np.empty((K, n)), np.array(T0, float), list(mss), [None] * K,
+                            [[] for _ in range(K)], [None] * K)
+            for k in range(K):
+                q, v, t, msk, y, evs, fail = self._advance_one(X[k], mss[k], float(T0[k]),
+                                                               None if Y0 is None else Y0[k])
+                out.Q[k], out.V[k], out.T[k] = q, v, t
+                out.ms[k], out.Y[k], out.events[k], out.failure[k] = msk, y, evs, fail
+            return out
         X = X.copy()
         T = np.array(T0, float)
         out = _Advanced(np.empty((K, n)), np.empty((K, n)), T, list(mss), [None] * K,
@@ -936,11 +963,18 @@ class Simulator:
         tau on the crossed side in the one-sub-step layout (R, ny1), and
         whether that y is finite (R,)."""
         R = X.shape[0]
-        if R == 1:
-            t1, y1 = self._root1(ms, X[0], int(cols[0]), int(jj[0]), E[0], S0[0])
-            if y1 is None:
-                return np.array([t1]), np.zeros((1, ms.sub_fn().ny)), np.zeros(1, bool)
-            return np.array([t1]), y1[None, :], np.ones(1, bool)
+        if R <= _ONE_BY_ONE_ROWS:  # row by row: the same arithmetic on the same (scalar) kernel
+            tau = np.empty(R)
+            YB = np.zeros((R, ms.sub_fn().ny))
+            fine = np.ones(R, bool)
+            for k in range(R):
+                t1, y1 = self._root1(ms, X[k], int(cols[k]), int(jj[k]), E[k], S0[k])
+                tau[k] = t1
+                if y1 is None:
+                    fine[k] = False
+                else:
+                    YB[k] = y1
+            return tau, YB, fine
         fn = ms.sub_fn()
         h = X[:, -1] / ms.substeps
         i_last = ms.layout.off_events + ms.layout.n_events
