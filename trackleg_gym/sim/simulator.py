@@ -729,8 +729,18 @@ class Simulator:
         held: list[set[tuple[str, str]]] = [set() for _ in range(K)]
         lifted: list[dict[str, tuple[str, float]]] = [{} for _ in range(K)]  # contact -> (feature, time)
         pending = np.arange(K)
-        for _ in range(_MAX_EVENTS_PER_STEP):
+        for rnd in range(_MAX_EVENTS_PER_STEP):
             if pending.size == 0:
+                return out
+            if rnd and pending.size <= _ONE_BY_ONE_ROWS:
+                # the last few rows (no later batch can reach LANE_MIN_ROWS): one by one, with
+                # what the rounds so far recorded and the rest of the event budget
+                for i in pending.tolist():
+                    q, v, t, msk, y, _, fail = self._advance_one(
+                        X[i], out.ms[i], float(out.T[i]), None, out.events[i], held[i], lifted[i],
+                        _MAX_EVENTS_PER_STEP - rnd)
+                    out.Q[i], out.V[i], out.T[i] = q, v, t
+                    out.ms[i], out.Y[i], out.failure[i] = msk, y, fail
                 return out
             groups: dict[int, tuple[_ModeStep, list[int]]] = {}
             for i in pending:
@@ -869,15 +879,20 @@ class Simulator:
                             f"cannot rest there")
         return msg
 
-    def _advance_one(self, x: np.ndarray, ms: _ModeStep, t: float, y: np.ndarray | None = None):
+    def _advance_one(self, x: np.ndarray, ms: _ModeStep, t: float, y: np.ndarray | None = None,
+                     events: list | None = None, held: set[tuple[str, str]] | None = None,
+                     lifted: dict[str, tuple[str, float]] | None = None, budget: int = _MAX_EVENTS_PER_STEP):
         """:meth:`_advance_many` of one state in plain Python (the same steps
         and decisions, a fraction of the overhead). ``y``: ``ms.fn(x)`` if
-        already evaluated. Returns (q, v, t, mode step, y, events, failure)."""
+        already evaluated; ``events``, ``held``, ``lifted``, ``budget``: the
+        row's record so far when :meth:`_advance_many` hands it over (events
+        are appended to ``events``). Returns (q, v, t, mode step, y, events,
+        failure)."""
         n = self.robot.nq
         x = x.copy()
-        events: list = []
-        held: set[tuple[str, str]] = set()
-        lifted: dict[str, tuple[str, float]] = {}
+        events = [] if events is None else events
+        held = set() if held is None else held
+        lifted = {} if lifted is None else lifted
 
         def fail(xf, msf, msg):
             xx = xf.copy()
@@ -885,7 +900,7 @@ class Simulator:
             yf = msf.fn(xx)
             return xf[:n].copy(), xf[n : 2 * n].copy(), t, msf, (yf if np.isfinite(yf).all() else None), events, msg
 
-        for _ in range(_MAX_EVENTS_PER_STEP):
+        for _ in range(budget):
             if y is None:
                 y = ms.fn(x)
             if not (math.isfinite(y.sum()) and y[ms.i_res] <= _RES_TOL):
