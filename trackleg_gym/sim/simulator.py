@@ -227,6 +227,7 @@ class _ModeStep:
         self.sl_e = slice(lay.off_events, lay.off_bounds)
         self.contact_index = [robot.contacts.index(c) for c in self.active]
         self.tol_flat = -np.tile(self.tol, substeps + 1)
+        self.tol_list = [float(v) for v in self.tol]
         self.hold_col = {(sp.contact, sp.kind): k for k, sp in enumerate(self.specs)
                          if sp.kind in ("lift-off", "wedge-release", "wedge-slide")}
         self.touch_col = {(sp.contact, sp.feature): k for k, sp in enumerate(self.specs)
@@ -907,23 +908,29 @@ class Simulator:
                 return fail(x, ms, self._check(y, ms) or "non-finite values")
             ne = ms.layout.n_events
             if ne:
-                E = y[ms.sl_e].reshape(ms.substeps + 1, ne)
-                trig = E < -ms.tol
-                if held:
-                    trig[:, [ms.hold_col[h] for h in held if h in ms.hold_col]] = False
-                rows_hit = trig.any(axis=1)
-            if not ne or not rows_hit.any():
+                ye = y[ms.sl_e]
+                hit = np.flatnonzero(ye < ms.tol_flat)  # (boundary, column) pairs, boundary-major
+                if held and hit.size:
+                    hc = [ms.hold_col[h] for h in held if h in ms.hold_col]
+                    if hc:
+                        hit = hit[~np.isin(hit % ne, hc)]
+            if not ne or not hit.size:
                 return y[:n], y[n : 2 * n], t + float(x[-1]), ms, y, events, None
-            # first triggering boundary and the event crossing first there (as in _advance_many)
-            j = int(np.argmax(rows_hit))
-            c = np.nonzero(trig[j])[0]
+            # first triggering boundary and the event crossing first there (as in _advance_many;
+            # in Python floats: the same divisions and comparisons, ties to the lowest column)
+            hl = hit.tolist()
+            j = hl[0] // ne
+            lo = j * ne
+            c = [p - lo for p in hl if p < lo + ne]
+            el = ye.tolist()
             if j == 0:
-                col = int(c[np.argmin(E[0, c] / ms.tol[c])])
+                tl = ms.tol_list
+                sc = [el[k] / tl[k] for k in c]
             else:
-                g0, g1 = E[j - 1, c], E[j, c]
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    frac = np.where(g0 > 0, g0 / np.maximum(g0 - g1, 1e-300), 0.0)
-                col = int(c[np.argmin(frac)])
+                o = lo - ne
+                sc = [(el[o + k] / max(el[o + k] - el[lo + k], 1e-300) if el[o + k] > 0 else 0.0) for k in c]
+            col = c[sc.index(min(sc))]
+            E = ye.reshape(ms.substeps + 1, ne)
             s0 = x[: 2 * n] if j <= 1 else y[ms.layout.bound(j - 1)]
             tau, yb = self._root1(ms, x, col, j, E, s0)
             if yb is None:
