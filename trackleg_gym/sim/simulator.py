@@ -909,16 +909,15 @@ class Simulator:
             ne = ms.layout.n_events
             if ne:
                 ye = y[ms.sl_e]
-                hit = np.flatnonzero(ye < ms.tol_flat)  # (boundary, column) pairs, boundary-major
-                if held and hit.size:
-                    hc = [ms.hold_col[h] for h in held if h in ms.hold_col]
+                hl = np.flatnonzero(ye < ms.tol_flat).tolist()  # (boundary, column) pairs, boundary-major
+                if held and hl:
+                    hc = {ms.hold_col[h] for h in held if h in ms.hold_col}
                     if hc:
-                        hit = hit[~np.isin(hit % ne, hc)]
-            if not ne or not hit.size:
+                        hl = [p for p in hl if p % ne not in hc]
+            if not ne or not hl:
                 return y[:n], y[n : 2 * n], t + float(x[-1]), ms, y, events, None
             # first triggering boundary and the event crossing first there (as in _advance_many;
             # in Python floats: the same divisions and comparisons, ties to the lowest column)
-            hl = hit.tolist()
             j = hl[0] // ne
             lo = j * ne
             c = [p - lo for p in hl if p < lo + ne]
