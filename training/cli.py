@@ -69,6 +69,7 @@ def _train_dagger(args) -> int:
     _check_env(args, ds)
     cfg = DaggerConfig(iterations=args.iterations, rollouts=args.rollouts, relabel_every=args.relabel_every,
                        relabel=args.relabel, onpolicy_weight=args.onpolicy_weight,
+                       learner_first=args.learner_first,
                        beta0=args.beta0, noise=args.noise, mode="dart" if args.dart else "dagger",
                        bc=_bc_config(args), retrain_steps=args.retrain_steps, workers=args.workers,
                        expert=_expert(args))
@@ -184,6 +185,8 @@ def register(subparsers) -> None:
                    help="expert label: a short re-plan back onto the reference (track) or to the goal")
     d.add_argument("--beta0", type=float, default=0.5,
                    help="the expert acts with probability beta0^(i-1) in round i (default %(default)s)")
+    d.add_argument("--learner-first", action="store_true",
+                   help="beta0^i in round i: the learner acts from round 1")
     d.add_argument("--onpolicy-weight", type=float, default=0.5,
                    help="least share of the relabelled samples in the training set (default %(default)s)")
     d.add_argument("--noise", type=float, default=0.0, help="std of action noise (normalized units)")

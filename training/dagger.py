@@ -59,6 +59,8 @@ class DaggerConfig:
             evaluation seeds).
         workers: processes for the rollouts (re-planning dominates).
         expert: planner settings for the re-plans.
+        learner_first: ``beta0 ** i`` in round i instead (the learner acts
+            from round 1; the session-2 schedule).
         onpolicy_weight: the rolled-out (relabelled) samples are repeated
             so that they make up at least this fraction of the training set
             (the demos are many more).
@@ -80,6 +82,7 @@ class DaggerConfig:
     expert: ExpertSettings = ExpertSettings()
     relabel: str = "track"
     onpolicy_weight: float = 0.5
+    learner_first: bool = False
 
     def __post_init__(self):
         if not 0 <= self.onpolicy_weight < 1:
@@ -280,7 +283,7 @@ def train_dagger(demos, config: DaggerConfig = DaggerConfig(), policy: Policy | 
 def _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, rounds, progress):
     """One DAgger round: roll out, relabel, aggregate, retrain. Returns (policy, next seed)."""
     t0 = time.perf_counter()
-    beta = config.beta0 ** (it - 1) if config.mode == "dagger" else 1.0
+    beta = (config.beta0 ** (it if config.learner_first else it - 1)) if config.mode == "dagger" else 1.0
     payload = policy.to_payload()
     picks = rng.integers(0, len(eps), size=config.rollouts)
     jobs = []
