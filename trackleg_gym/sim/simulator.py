@@ -20,7 +20,10 @@ into a concave corner is held there by :mod:`trackleg_gym.sim.wedge`.
 Batches: rows without events take one compiled call per mode (the SIMD lane
 kernel of :mod:`trackleg_gym.sim.lanes` for 16 rows or more); rows with
 events are handled per (mode, event) group, each mode entry, root-search
-iteration and release probe one compiled call for the whole group.
+iteration and release probe one compiled call for the whole group; groups of
+fewer than ``LANE_MIN_ROWS`` rows (which would run on the scalar kernel anyway)
+go row by row through the single-state path, which makes the same decisions on
+the same bits with less Python bookkeeping.
 """
 
 from __future__ import annotations
