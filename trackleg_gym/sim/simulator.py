@@ -1242,7 +1242,12 @@ class Simulator:
             for k in np.nonzero(ok)[0]:
                 evs = [ContactEvent(float(TE[k]), sp.contact, sp.feature, "touch-down", prev)] if jolt[k] else []
                 out[k] = (Qn[k], Vn[k], target, evs, None)
-            rest = np.nonzero(~ok)[0]
+            # the impact pulls on another contact only (A itself holds): _try_wedge's active set
+            ia = target.active.index(sp.contact)
+            redo = ~ok & (Res <= _RES_TOL) & fin & (Imp[:, ia, 1] >= -tol)
+            for k in np.nonzero(redo)[0]:
+                out[k] = self._apply(ms, col, Q[k], V[k], float(TE[k]))
+            rest = np.nonzero(~ok & ~redo)[0]
         if rest.size:
             md2 = dict(md)
             if sp.kind == "lift-off":
@@ -1286,18 +1291,34 @@ class Simulator:
         plastic impact into the wedge (A no-slip, B normal; sim.wedge). Taken
         if no contact's normal impulse comes out tensile; else None (then A
         is released as for any touch-down)."""
-        target = _mode_step(self.robot, self.terrain, ms.mode, self.substeps, self.backend,
-                            (sp.contact, sp.feature))
-        qn, vn, imp_a, res = target.enter(q, v)
-        if res > _RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
-            return None
-        tol = 1e-9 * (1.0 + float(np.abs(imp_a).max(initial=0.0)))
-        if (imp_a[:, 1] < -tol).any():
+        contacts = self.robot.contacts
+        md = ms.mode.as_dict()
+        lifts: list[ContactEvent] = []
+        for _ in range(len(contacts)):
+            mode = Mode(tuple((c, md[c]) for c in contacts if c in md))
+            target = _mode_step(self.robot, self.terrain, mode, self.substeps, self.backend,
+                                (sp.contact, sp.feature))
+            qn, vn, imp_a, res = target.enter(q, v)
+            if res > _RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
+                return None
+            tol = 1e-9 * (1.0 + float(np.abs(imp_a).max(initial=0.0)))
+            pulling = [c for k, c in enumerate(target.active) if imp_a[k, 1] < -tol]
+            if not pulling:
+                break
+            if sp.contact in pulling:  # A itself lets go: not a wedge
+                return None
+            # active set: the impact may not pull on another contact; that one lifts off and the
+            # wedge is tried again without it (else the wheel chatters between A and B while the
+            # other contact lifts off and touches down in between)
+            for c in pulling:
+                lifts.append(ContactEvent(te, c, md[c], "lift-off", md[c]))
+                md.pop(c)
+        else:
             return None
         # a new contact only if the impact changed the velocity (else: re-entered at a step start)
         jolt = float(np.abs(vn - v).max(initial=0.0)) > 1e-9 * (1.0 + float(np.abs(v).max(initial=0.0)))
-        evs = [ContactEvent(te, sp.contact, sp.feature, "touch-down", prev)] if jolt else []
-        return qn, vn, target, evs, None
+        evs = [ContactEvent(te, sp.contact, sp.feature, "touch-down", prev)] if jolt or lifts else []
+        return qn, vn, target, evs + lifts, None
 
     # -------------------------------------------------------------- batch
     def step_batch(self, Q, V, U, modes=None):

@@ -13,7 +13,9 @@ A the wheel cannot roll, so it is held in the corner; B's tangential force is
 left out, which keeps the wedge statically determinate. The simulator enters it
 when a wheel rolling on A touches B through a plastic impact that leaves A's
 normal impulse compressive (otherwise A is released, as for the foot of a ramp
-reached at speed), and leaves it when B's normal force turns tensile (back to
+reached at speed; another contact whose impulse comes out tensile lifts off and
+the wedge is entered without it, the impact's active set), and leaves it when
+B's normal force turns tensile (back to
 rolling on A) or A's does (the wheel goes on rolling on B). The state keeps the
 mode "contact@A": a wedge is re-entered, without an impulse and without an
 event record, at the start of each control step while the wheel stays pressed
