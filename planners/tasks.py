@@ -49,6 +49,7 @@ __all__ = [
     "names",
     "register",
     "table1",
+    "ugv_climb_pose",
 ]
 
 OBJECTIVES = ("zero", "effort", "base_velocity")
@@ -720,12 +721,12 @@ def _articulated_ugv(rkw, ahead=0.3, horizon=4.0, nodes=(26, 25), mu=None):
     )
 
 
-def _ugv_guess(robot: Robot, horizon: float) -> tuple:
-    """Key frames for the step climb (Fig. 11): at the switch FW1 sits on the
-    step 0.15 m past the edge, the thigh points 10 deg down from the hip to
-    it, BW1 is on the ground and the shank points back down to FW2 on the
-    lower ground (150 deg below horizontal); at the end the shank has swung
-    clockwise over the top to 30 deg above horizontal, ahead of FW1."""
+def ugv_climb_pose(robot: Robot, knee_abs_deg: float) -> dict[str, float]:
+    """A key-frame pose of the UGV's step climb (Fig. 11): FW1 on the step
+    0.15 m past the edge, the thigh 10 deg down from the hip to it, BW1 on the
+    ground, and the shank at ``knee_abs_deg`` from horizontal (-150: back down
+    to FW2 on the lower ground; -330: swung clockwise over the top, 30 deg
+    above horizontal ahead of FW1; -360: level)."""
     p = robot.parameters
     r, Lb, Lt = p["wheel_radius"], p["base_length"], p["thigh_length"]
     fw1 = (p["step_x"] + 0.15, p["step_height"] + r)
@@ -733,12 +734,15 @@ def _ugv_guess(robot: Robot, horizon: float) -> tuple:
     hip = (fw1[0] - Lt * math.cos(th_abs), fw1[1] - Lt * math.sin(th_abs))
     theta = math.asin(max(-0.9, min(0.9, (hip[1] - r) / Lb)))
     x = hip[0] - 0.5 * Lb * math.cos(theta)
-    hip_rel = th_abs - theta
-    knee_1 = math.radians(-150.0) - th_abs
-    knee_2 = math.radians(-330.0) - th_abs
-    mid = {"x": x, "theta": theta, "hip": hip_rel, "knee": knee_1}
-    end = {"x": x, "theta": theta, "hip": hip_rel, "knee": knee_2}
-    return ((0.0, {}), (horizon / 2, mid), (horizon, end))
+    return {"x": x, "theta": theta, "hip": th_abs - theta,
+            "knee": math.radians(knee_abs_deg) - th_abs}
+
+
+def _ugv_guess(robot: Robot, horizon: float) -> tuple:
+    """Key frames for the step climb: the shank back down at the switch,
+    swung over the top at the end (see :func:`ugv_climb_pose`)."""
+    return ((0.0, {}), (horizon / 2, ugv_climb_pose(robot, -150.0)),
+            (horizon, ugv_climb_pose(robot, -330.0)))
 
 
 def _split(total: int, weights: Sequence[int]) -> tuple[int, ...]:

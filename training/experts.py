@@ -322,23 +322,15 @@ _UGV_SCHEDULE = ("BW1@seg0,FW2@seg0", "BW1@seg0,FW1@seg2", "BW1@seg0,FW1@seg2,FW
 
 
 def _ugv_guess(robot, horizon: float, split: tuple[float, float]) -> tuple:
-    """Key frames of the three-phase step climb: the Table I frames (FW1 on
-    the step 0.15 m past the edge at the first switch, the shank swung
-    clockwise over the top at the second, see ``planners.tasks``) and at the
-    end the shank level, FW2 on the upper level one shank length ahead of FW1."""
-    p = robot.parameters
-    r, Lb, Lt = p["wheel_radius"], p["base_length"], p["thigh_length"]
-    fw1 = (p["step_x"] + 0.15, p["step_height"] + r)
-    th_abs = math.radians(-10.0)
-    hip = (fw1[0] - Lt * math.cos(th_abs), fw1[1] - Lt * math.sin(th_abs))
-    theta = math.asin(max(-0.9, min(0.9, (hip[1] - r) / Lb)))
-    x = hip[0] - 0.5 * Lb * math.cos(theta)
-    hip_rel = th_abs - theta
+    """Key frames of the three-phase step climb: the Table I frames
+    (:func:`planners.tasks.ugv_climb_pose`: the shank back down at the first
+    switch, swung clockwise over the top at the second) and at the end the
+    shank level, FW2 on the upper level one shank length ahead of FW1."""
+    from planners.tasks import ugv_climb_pose
+
     t1, t2 = split
-    mid = {"x": x, "theta": theta, "hip": hip_rel, "knee": math.radians(-150.0) - th_abs}
-    over = {"x": x, "theta": theta, "hip": hip_rel, "knee": math.radians(-330.0) - th_abs}
-    down = {"x": x, "theta": theta, "hip": hip_rel, "knee": math.radians(-360.0) - th_abs}
-    return ((0.0, {}), (t1, mid), (t2, over), (horizon, down))
+    return ((0.0, {}), (t1, ugv_climb_pose(robot, -150.0)), (t2, ugv_climb_pose(robot, -330.0)),
+            (horizon, ugv_climb_pose(robot, -360.0)))
 
 
 def _build_articulated_ugv(robot, mode, goal, horizon, nodes):
