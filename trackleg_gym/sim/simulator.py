@@ -71,6 +71,9 @@ lock-step batches when there are at most this many: batches this small run on
 the scalar kernel anyway (no SIMD lanes), so one by one makes the same
 decisions on the same bits with less Python bookkeeping."""
 _RES_TOL = 1e-8  # max |phi| after projection before it counts as a failure
+_FAST_BOUND = 1e290
+"""Simulator.step's fast path takes outputs within +-this (finite, and no sum of
+fewer than 1e18 of them overflows); others go the plain way."""
 _STATE_TOL = 1e-8  # initial_state: accepted |phi| (m, rad) and |A v|
 _PENETRATION_TOL = 1e-6  # initial_state: accepted penetration (m)
 
@@ -240,6 +243,30 @@ class _ModeStep:
         self._sub = None if substeps > 1 else self.fn
         self._key = key
         self._backend = backend
+        self.n = n
+        self.q_shape, self.u_shape = (n,), (robot.nu,)
+        self.fast = self._fast_call()
+
+    def _fast_call(self) -> tuple | None:
+        """What :meth:`Simulator.step`'s no-event path needs to call the
+        compiled step without per-call allocations (C backend only; None
+        otherwise): (C entry point, input pointer, output pointer, input
+        buffer, output buffer, lower bounds, bool scratch, output length).
+
+        The lower bounds ``lo`` make one comparison ``y >= lo`` (all true)
+        stand for "no event triggers" (``lo`` = the event tolerances in the
+        event columns) and, with ``max(y) <= _FAST_BOUND``, for "every value
+        finite and no sum of them overflows" (``lo`` = ``-_FAST_BOUND``
+        elsewhere): a sufficient condition for the plain path's test, so a
+        step that passes it is exactly a step the plain path would take
+        without events; anything else goes the plain way."""
+        fn = self.fn
+        lib = getattr(fn, "_lib", None)
+        if lib is None:
+            return None
+        lo = np.full(fn.ny, -_FAST_BOUND)
+        lo[self.sl_e] = self.tol_flat
+        return (fn._eval, fn._xp, fn._yp, fn._x, fn._y, lo, np.empty(fn.ny, dtype=bool), fn.ny)
 
     def sub_fn(self) -> _compiled.CompiledFunction:
         """The step function with one sub-step (``x = [q, v, u, h]``; same
@@ -446,6 +473,13 @@ def _vector(name: str, x, size: int) -> np.ndarray:
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name} = {a} is not finite")
     return a
+
+
+_F64 = np.dtype(np.float64)
+_add_reduce = np.add.reduce
+_max_reduce = np.maximum.reduce
+_greater_equal = np.greater_equal
+_count_nonzero = np.count_nonzero
 
 
 # ---------------------------------------------------------------- simulator
@@ -681,11 +715,41 @@ class Simulator:
         Raises:
             ValueError: a wrong-shaped or non-finite ``u``.
         """
-        u = self._control(u)
-        ms = self._ms(state.mode)
-        n = self.robot.nq
-        x = self._pack(state.q, state.v, u, self.dt)
-        y = ms.fn(x)
+        mode, q0, v0 = state.mode, state.q, state.v
+        y = None
+        ms = self._ms(mode) if type(mode) is Mode else None
+        fast = ms.fast if ms is not None else None
+        if (fast is not None and type(u) is np.ndarray and u.dtype == _F64 and u.shape == ms.u_shape
+                and type(q0) is np.ndarray and type(v0) is np.ndarray and q0.shape == ms.q_shape
+                and v0.shape == ms.q_shape):
+            # the common case, without allocations: write [q, v, u, dt] into the compiled
+            # function's input buffer, call it, copy its output once (q, v are views of the copy)
+            ev, xp, yp, xb, yb, lo, bb, ny = fast
+            n = ms.n
+            xb[:n] = q0
+            xb[n : 2 * n] = v0
+            xb[2 * n : -1] = u
+            xb[-1] = self.dt
+            if math.isfinite(_add_reduce(xb)):  # else: the plain path's checks (u raises there)
+                ev(xp, yp)
+                y = yb.copy()
+                if (_count_nonzero(_greater_equal(y, lo, out=bb)) == ny and _max_reduce(y) <= _FAST_BOUND
+                        and y[ms.i_res] <= _RES_TOL):
+                    it = iter(y[ms.sl_f].tolist())
+                    cf = dict(zip(ms.active, zip(it, it)))
+                    ratio, viol = None, ()
+                    if self.friction is not None:
+                        ratio = {c: (abs(ft) / fn if fn > 0 else math.inf) for c, (ft, fn) in cf.items()}
+                        viol = tuple(c for c, rr in ratio.items() if rr > self.friction)
+                    return (SimState(state.t + self.dt, y[:n], y[n : 2 * n], ms.mode),
+                            StepInfo(cf, [], None, ratio, viol))
+                x = xb.copy()  # an event or a failure (or an output beyond the bound): decided below
+        if y is None:  # the plain path (any other input; checks and raises as before)
+            u = self._control(u)
+            ms = self._ms(state.mode)
+            x = self._pack(state.q, state.v, u, self.dt)
+            y = ms.fn(x)
+        n = ms.n
         if (math.isfinite(y.sum()) and y[ms.i_res] <= _RES_TOL
                 and not (ms.layout.n_events and (y[ms.sl_e] < ms.tol_flat).any())):
             q, v, mode, t, evs, fail = y[:n], y[n : 2 * n], ms.mode, state.t + self.dt, [], None
