@@ -71,9 +71,12 @@ lock-step batches when there are at most this many: batches this small run on
 the scalar kernel anyway (no SIMD lanes), so one by one makes the same
 decisions on the same bits with less Python bookkeeping."""
 _RES_TOL = 1e-8  # max |phi| after projection before it counts as a failure
-_FAST_BOUND = 1e290
-"""Simulator.step's fast path takes outputs within +-this (finite, and no sum of
-fewer than 1e18 of them overflows); others go the plain way."""
+_FAST_SCALE = 2.0**60
+"""Simulator.step's fast path takes an output y only if ``y . (2**60, ...)`` is
+finite: then every y_i is finite and below 2 * max_float / 2**60 (~3e290) in
+magnitude (an overflowed term or partial sum stays inf or NaN, even with fused
+multiply-adds), so no sum of fewer than 1e17 of them overflows; others go the
+plain way."""
 _STATE_TOL = 1e-8  # initial_state: accepted |phi| (m, rad) and |A v|
 _PENETRATION_TOL = 1e-6  # initial_state: accepted penetration (m)
 
@@ -251,22 +254,24 @@ class _ModeStep:
         """What :meth:`Simulator.step`'s no-event path needs to call the
         compiled step without per-call allocations (C backend only; None
         otherwise): (C entry point, input pointer, output pointer, input
-        buffer, output buffer, lower bounds, bool scratch, output length).
+        buffer, output buffer, lower bounds, bool scratch, output length,
+        scale vector).
 
-        The lower bounds ``lo`` make one comparison ``y >= lo`` (all true)
-        stand for "no event triggers" (``lo`` = the event tolerances in the
-        event columns) and, with ``max(y) <= _FAST_BOUND``, for "every value
-        finite and no sum of them overflows" (``lo`` = ``-_FAST_BOUND``
-        elsewhere): a sufficient condition for the plain path's test, so a
-        step that passes it is exactly a step the plain path would take
-        without events; anything else goes the plain way."""
+        ``y . scale`` finite (:data:`_FAST_SCALE`) stands for "every value
+        finite and no sum of them overflows", one comparison ``y >= lo`` (all
+        true) for "no event triggers" (``lo`` = the event tolerances in the
+        event columns, -inf elsewhere): together a sufficient condition for
+        the plain path's test, so a step that passes them is exactly a step
+        the plain path would take without events; anything else goes the
+        plain way."""
         fn = self.fn
         lib = getattr(fn, "_lib", None)
         if lib is None:
             return None
-        lo = np.full(fn.ny, -_FAST_BOUND)
+        lo = np.full(fn.ny, -math.inf)
         lo[self.sl_e] = self.tol_flat
-        return (fn._eval, fn._xp, fn._yp, fn._x, fn._y, lo, np.empty(fn.ny, dtype=bool), fn.ny)
+        return (fn._eval, fn._xp, fn._yp, fn._x, fn._y, lo, np.empty(fn.ny, dtype=bool), fn.ny,
+                np.full(fn.ny, _FAST_SCALE))
 
     def sub_fn(self) -> _compiled.CompiledFunction:
         """The step function with one sub-step (``x = [q, v, u, h]``; same
@@ -476,8 +481,7 @@ def _vector(name: str, x, size: int) -> np.ndarray:
 
 
 _F64 = np.dtype(np.float64)
-_add_reduce = np.add.reduce
-_max_reduce = np.maximum.reduce
+_tuple_new = tuple.__new__  # a NamedTuple from all its fields, without its Python __new__
 _greater_equal = np.greater_equal
 _count_nonzero = np.count_nonzero
 
@@ -717,23 +721,26 @@ class Simulator:
         """
         mode, q0, v0 = state.mode, state.q, state.v
         y = None
-        ms = self._ms(mode) if type(mode) is Mode else None
+        last = self._ms_last  # (:meth:`_ms` inlined: the mode step of the last mode, by identity)
+        ms = last[1] if last[0] is mode else (self._ms(mode) if type(mode) is Mode else None)
         fast = ms.fast if ms is not None else None
         if (fast is not None and type(u) is np.ndarray and u.dtype == _F64 and u.shape == ms.u_shape
                 and type(q0) is np.ndarray and type(v0) is np.ndarray and q0.shape == ms.q_shape
                 and v0.shape == ms.q_shape):
             # the common case, without allocations: write [q, v, u, dt] into the compiled
             # function's input buffer, call it, copy its output once (q, v are views of the copy)
-            ev, xp, yp, xb, yb, lo, bb, ny = fast
+            ev, xp, yp, xb, yb, lo, bb, ny, scale = fast
             n = ms.n
             xb[:n] = q0
             xb[n : 2 * n] = v0
             xb[2 * n : -1] = u
             xb[-1] = self.dt
-            if math.isfinite(_add_reduce(xb)):  # else: the plain path's checks (u raises there)
+            # a finite u (a non-finite sum of finite values, or a non-finite q or v, takes the plain
+            # path's checks; u raises there)
+            if math.isfinite(sum(u.tolist())):
                 ev(xp, yp)
                 y = yb.copy()
-                if (_count_nonzero(_greater_equal(y, lo, out=bb)) == ny and _max_reduce(y) <= _FAST_BOUND
+                if (math.isfinite(y.dot(scale)) and _count_nonzero(_greater_equal(y, lo, out=bb)) == ny
                         and y[ms.i_res] <= _RES_TOL):
                     it = iter(y[ms.sl_f].tolist())
                     cf = dict(zip(ms.active, zip(it, it)))
@@ -741,8 +748,8 @@ class Simulator:
                     if self.friction is not None:
                         ratio = {c: (abs(ft) / fn if fn > 0 else math.inf) for c, (ft, fn) in cf.items()}
                         viol = tuple(c for c, rr in ratio.items() if rr > self.friction)
-                    return (SimState(state.t + self.dt, y[:n], y[n : 2 * n], ms.mode),
-                            StepInfo(cf, [], None, ratio, viol))
+                    return (_tuple_new(SimState, (state.t + self.dt, y[:n], y[n : 2 * n], ms.mode)),
+                            _tuple_new(StepInfo, (cf, [], None, ratio, viol)))
                 x = xb.copy()  # an event or a failure (or an output beyond the bound): decided below
         if y is None:  # the plain path (any other input; checks and raises as before)
             u = self._control(u)
