@@ -133,6 +133,33 @@ def test_step_batch_matches_step_across_modes_and_events():
     assert saw_event
 
 
+def test_fast_step_path_equals_plain_path():
+    """Simulator.step takes an allocation-free path for float64 arrays (the common case) and the
+    plain, checking path for anything else (here: lists): both give the same states, modes,
+    forces, events and friction ratios bit for bit, along a rollout with touch-downs and
+    lift-offs (the UGV under random torques)."""
+    r = robots.load("articulated_ugv")
+    s = sim.Simulator(r, dt=0.05, friction=0.8)
+    rng = np.random.default_rng(3)
+    st_fast = st_plain = s.initial_state(*r.default_state())
+    kinds = set()
+    for _ in range(40):
+        u = rng.uniform(-1, 1, r.nu) * r.effort_limits
+        a, ia = s.step(st_fast, u)
+        b, ib = s.step(st_plain, u.tolist())
+        assert a.t == b.t and a.mode == b.mode
+        assert a.q.tobytes() == b.q.tobytes() and a.v.tobytes() == b.v.tobytes()
+        assert ia.contact_forces == ib.contact_forces and ia.cone_ratio == ib.cone_ratio
+        assert [(e.kind, e.contact, e.feature, e.time) for e in ia.events] == \
+               [(e.kind, e.contact, e.feature, e.time) for e in ib.events]
+        assert ia.failure == ib.failure
+        kinds |= {e.kind for e in ia.events}
+        if ia.failure:
+            break
+        st_fast, st_plain = a, b
+    assert kinds, "the rollout should cross at least one contact event"
+
+
 def test_casadi_backend_matches_c(wheel):
     st_c = sim.Simulator(wheel, dt=0.02, backend="c")
     st_ca = sim.Simulator(wheel, dt=0.02, backend="casadi")
