@@ -546,9 +546,8 @@ class Core:
             self._mode_ids[id(mode)] = (mode, row)  # keeps the mode alive, so its id stays unique
         return row
 
-    def features(self, modes, prev_modes=None, prev_feat=None) -> np.ndarray:
-        """Feature index per contact (-1 = free), (N, n_contacts), float.
-        (``prev_modes``, ``prev_feat``: accepted for compatibility, unused.)"""
+    def features(self, modes) -> np.ndarray:
+        """Feature index per contact (-1 = free), (N, n_contacts), float."""
         N = len(modes)
         if N == 1:
             return self.mode_row(modes[0])[0][None]
@@ -1060,7 +1059,7 @@ class Core:
     def _advanced(self, prev: EnvState, a: np.ndarray, clipped: np.ndarray, tr: tuple):
         """:meth:`advance` from the transition's result ``tr``."""
         q2, v2, modes2, forces, failures, events, sim_states = tr
-        feat = self.features(modes2, prev.modes, prev.feat)
+        feat = self.features(modes2)
         new = EnvState(q=q2, v=v2, modes=modes2, t=prev.t + self.dt, steps=prev.steps + 1,
                        goal=prev.goal, potential=prev.potential, hold=prev.hold, forces=forces,
                        clipped=prev.clipped + clipped, ref_ids=prev.ref_ids, feat=feat,
