@@ -24,7 +24,7 @@ import numpy as np
 from .diagnostics import violations
 from .result import Result
 from .tasks import Task
-from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS, Transcription
+from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS, Transcription, can_eliminate
 
 __all__ = ["SUCCESS_TOL", "cache_info", "clear_cache", "initial_guess", "solve"]
 
@@ -61,13 +61,15 @@ def cache_info() -> dict[str, int]:
     return {"entries": len(_CACHE), "solvers": sum(len(e.solvers) for e in _CACHE.values())}
 
 
-def _entry(task: Task, method: str, level: str) -> tuple[_Entry, bool]:
-    key = (task.structure_key(), method, level)
+def _entry(task: Task, method: str, level: str, eliminate: bool | None = None) -> tuple[_Entry, bool]:
+    if eliminate is None:
+        eliminate = can_eliminate(task)[0]
+    key = (task.structure_key(), method, level, eliminate)
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key], True
     t0 = time.perf_counter()
-    tr = Transcription(task, method, level)
+    tr = Transcription(task, method, level, eliminate=eliminate)
     g_fun = ca.Function("g", [tr.x, tr.p], [tr.g, tr.f_task])
     e = _Entry(tr, time.perf_counter() - t0, g_fun)
     _CACHE[key] = e
@@ -238,9 +240,9 @@ def initial_guess(task: Task, tr: Transcription) -> np.ndarray:
             U[j] = np.clip(sol[:r.nu], -r.effort_limits, r.effort_limits)
             L[j] = sol[r.nu:]
         for nm, arr in (("q", Q), ("v", V), ("a", Acc), ("u", U), ("lam", L)):
-            tr.set(x, nm, pv.k, arr.T)
+            tr.set_full(x, nm, pv.k, arr.T)
             if tr.hs:
-                tr.set(x, nm, pv.k, 0.5 * (arr[:-1] + arr[1:]).T, mid=True)
+                tr.set_full(x, nm, pv.k, 0.5 * (arr[:-1] + arr[1:]).T, mid=True)
         if pv.free:
             tr.set(x, "duration", pv.k, D)
         for (k, ci, feat, lo, hi, b, fpt, P) in tr.cone_specs:
@@ -353,9 +355,9 @@ def _from_result(task: Task, tr: Transcription, res: Result) -> np.ndarray:
         tl = np.linspace(0, 1, lam.shape[0])
         L = np.array([np.interp(np.linspace(0, 1, pv.N), tl, lam[:, i]) for i in range(lam.shape[1])]) if lam.size else np.zeros((0, pv.N))
         for nm, arr in (("q", s.q.T), ("v", s.v.T), ("a", s.a.T), ("u", s.u.T), ("lam", L)):
-            tr.set(x, nm, pv.k, arr)
+            tr.set_full(x, nm, pv.k, arr)
             if tr.hs:
-                tr.set(x, nm, pv.k, 0.5 * (arr[:, :-1] + arr[:, 1:]), mid=True)
+                tr.set_full(x, nm, pv.k, 0.5 * (arr[:, :-1] + arr[:, 1:]), mid=True)
         if pv.free:
             tr.set(x, "duration", pv.k, t1 - t0)
     return x
@@ -367,7 +369,7 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
           max_iter: int = 3000, verbose: bool = False, jit: bool = False,
           ipopt_options: dict | None = None, top_violations: int = 10,
           regularization: float | None = None, rate_regularization: float | None = None,
-          proximal: float | None = None) -> Result:
+          proximal: float | None = None, eliminate_contacts: bool | None = None) -> Result:
     """Plan a trajectory for ``task`` by direct collocation and IPOPT.
 
     Args:
@@ -403,6 +405,13 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
             ``DEFAULT_PROXIMAL`` for a task with objective ``"zero"`` (a
             feasibility problem: the plan is then the feasible point nearest
             the initial guess, and IPOPT needs no inertia correction), else 0.
+        eliminate_contacts: substitute the wheel contact coordinates
+            ``phi_W, arc_W`` by their closed forms (:mod:`planners.reduction`)
+            instead of carrying them as variables; None = wherever it applies
+            (every phase has every wheel on a segment, and no bound or final
+            value names a contact coordinate); True raises ValueError where it
+            does not. The result has the full coordinates and multipliers
+            either way.
 
     Returns:
         A frozen :class:`Result`; ``success`` False when IPOPT fails or any
@@ -424,7 +433,9 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     if warm_start is not None and not isinstance(warm_start, Result):
         raise TypeError(f"warm_start must be a planners Result, not {type(warm_start).__name__}")
     task = task.with_nodes(nodes)
-    e, hit = _entry(task, transcription, constraint_level)
+    if eliminate_contacts not in (None, True, False):
+        raise ValueError(f"eliminate_contacts={eliminate_contacts!r} must be None, True or False")
+    e, hit = _entry(task, transcription, constraint_level, eliminate_contacts)
     tr = e.tr
     lbx, ubx, lbg, ubg = tr.bounds(task)
     if regularization is None:
@@ -443,7 +454,7 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
         _check_initial(task)
 
     warm_dual = warm_start is not None and warm_start._raw.get("key") == (task.structure_key(), transcription,
-                                                                            constraint_level)
+                                                                            constraint_level, tr.eliminate)
     opts = _ipopt_options(tol, max_iter, verbose, warm_dual, jit, ipopt_options)
     solver, t_solver, shit = _solver(e, opts)
     setup = (0.0 if hit else e.build_time) + t_solver
@@ -522,19 +533,19 @@ def _package(task, tr, x, sol, st, status, success, f, viol, worst, setup, cache
         D = float(tr.view(x, "duration", pv.k)[0, 0]) if pv.free else float(task.phases[pv.k].duration)
         ts.append(t0 + np.linspace(0.0, D, pv.N))
         ptimes.append((t0, t0 + D))
-        qs.append(tr.view(x, "q", pv.k).T)
-        vs.append(tr.view(x, "v", pv.k).T)
-        as_.append(tr.view(x, "a", pv.k).T)
-        us.append(tr.view(x, "u", pv.k).T)
-        lams.append(tr.view(x, "lam", pv.k).T.copy())
+        qs.append(tr.view_full(x, "q", pv.k).T)
+        vs.append(tr.view_full(x, "v", pv.k).T)
+        as_.append(tr.view_full(x, "a", pv.k).T)
+        us.append(tr.view_full(x, "u", pv.k).T)
+        lams.append(tr.view_full(x, "lam", pv.k).T.copy())
         phs.append(np.full(pv.N, pv.k))
         if tr.hs:
-            mids.append({nm: tr.view(x, nm, pv.k, mid=True).T.copy() for nm in ("q", "v", "a", "u", "lam")})
+            mids.append({nm: tr.view_full(x, nm, pv.k, mid=True).T.copy() for nm in ("q", "v", "a", "u", "lam")})
         t0 += D
     ncmax = max(l.shape[1] for l in lams)
     lam = np.vstack([np.hstack([l, np.full((l.shape[0], ncmax - l.shape[1]), np.nan)]) for l in lams])
     raw = dict(x=x, lam_x=np.asarray(sol["lam_x"]).ravel(), lam_g=np.asarray(sol["lam_g"]).ravel(),
-               key=(task.structure_key(), method, level))
+               key=(task.structure_key(), method, level, tr.eliminate))
     return Result(
         task=task.name, success=success, status=status, objective=f,
         iterations=int(st.get("iter_count", -1)), solve_time=float(t_solve),

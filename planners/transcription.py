@@ -60,9 +60,10 @@ import numpy as np
 
 from trackleg_gym.model.robot import Dynamics, Robot
 
+from .reduction import ContactElimination, eliminable
 from .tasks import NodeVars, Task, _body_kind
 
-__all__ = ["CONSTRAINT_LEVELS", "TRANSCRIPTIONS", "Block", "Transcription"]
+__all__ = ["CONSTRAINT_LEVELS", "TRANSCRIPTIONS", "Block", "Transcription", "can_eliminate"]
 
 TRANSCRIPTIONS = ("trapezoid", "hermite-simpson")
 CONSTRAINT_LEVELS = ("first", "all")
@@ -107,7 +108,10 @@ class _PhaseVars:
     A: ca.SX
     U: ca.SX
     L: ca.SX
-    mid: dict = field(default_factory=dict)   # Q, V, A, U, L at midpoints (H-S)
+    mid: dict = field(default_factory=dict)   # Q, V, A, U, L at midpoints (H-S), NLP variables
+    mid_full: dict = field(default_factory=dict)  # the same in full coordinates and multipliers
+    red: ContactElimination | None = None     # the reduced model (contact coordinates eliminated)
+    vidx: list = field(default_factory=list)  # full index of each row of the q, v, a variables
     gam: ca.SX | None = None                  # stabilization corrections
     dlt: ca.SX | None = None
     psi: dict = field(default_factory=dict)   # (clearance index, feature) -> SX (1, N)
@@ -117,6 +121,24 @@ class _PhaseVars:
 
 def _fmt_node(c: float) -> str:
     return f"{c:g}"
+
+
+def can_eliminate(task: Task) -> tuple[bool, str]:
+    """Whether the wheel contact coordinates of ``task`` can be eliminated
+    (:mod:`planners.reduction`), and if not, why: every phase must have every
+    wheel on a segment, and no bound or final value may name a contact
+    coordinate (initial values of them are implied by the body's)."""
+    r = task.robot
+    if not r.wheels:
+        return False, "has no wheels"
+    for k, ph in enumerate(task.phases):
+        if not eliminable(r, ph.mode, task.terrain):
+            return False, f"phase {k} ({ph.mode}) has a wheel off every segment"
+    contact = {f"{p}_{w.name}" for w in r.wheels for p in ("phi", "arc")}
+    named = sorted(contact & (set(task.bounds) | set(task.final)))
+    if named:
+        return False, f"bounds or final values name contact coordinates {named}"
+    return True, ""
 
 
 class Transcription:
@@ -135,13 +157,23 @@ class Transcription:
             directions, e.g. internal forces of closed chains, unique).
         xblocks, gblocks: :class:`Block` layout of x and g.
         method, level: transcription and constraint level.
+        eliminate: True when the wheel contact coordinates are eliminated
+            (:mod:`planners.reduction`): the ``q``, ``v``, ``a`` variables then
+            hold the body coordinates only and ``lam`` the reduced multipliers
+            (per wheel: rolling, height); :meth:`view_full` and
+            :meth:`set_full` convert from and to the full model's.
     """
 
-    def __init__(self, task: Task, method: str = "trapezoid", level: str = "all", scale_variables: bool = True):
+    def __init__(self, task: Task, method: str = "trapezoid", level: str = "all", scale_variables: bool = True,
+                 eliminate: bool | None = None):
         if method not in TRANSCRIPTIONS:
             raise ValueError(f"transcription {method!r} is not one of {TRANSCRIPTIONS}")
         if level not in CONSTRAINT_LEVELS:
             raise ValueError(f"constraint_level {level!r} is not one of {CONSTRAINT_LEVELS}")
+        ok, why = can_eliminate(task)
+        if eliminate and not ok:
+            raise ValueError(f"eliminate_contacts=True: task {task.name!r} {why}")
+        self.eliminate = ok if eliminate is None else bool(eliminate)
         self.method, self.level = method, level
         self.scale_variables = scale_variables
         self.hs = method == "hermite-simpson"
@@ -216,7 +248,8 @@ class Transcription:
         live = [i for i in range(nq) if i not in self.frozen]
         live_q = [f"q[{coords[i]}]" for i in live]
         live_v = [f"v[{coords[i]}]" for i in live]
-        fully_fixed_start = task.start_at_rest and len(task.initial) == nq
+        need = [coords[i] for i in body_idx] if self.eliminate else coords
+        fully_fixed_start = task.start_at_rest and all(c in task.initial for c in need)
         self.fully_fixed_start = fully_fixed_start
         self.cone_specs: list[tuple] = []  # (phase, clearance index, feature, lo, hi)
         objective_terms = []
@@ -227,25 +260,60 @@ class Transcription:
 
         for k, ph in enumerate(task.phases):
             dyn = r.dynamics(ph.mode, task.terrain)
-            nc = dyn.nc
+            red = ContactElimination(r, ph.mode, task.terrain) if self.eliminate else None
             N = ph.nodes
-            lsym = ca.SX.sym("lam", nc)
-            lam_rows = self._lam_names(dyn)
             nodes = list(range(N))
             mids = [j + 0.5 for j in range(N - 1)]
-            Q = self._var("q", k, coords, nodes)
-            V = self._var("v", k, coords, nodes)
-            Acc = self._var("a", k, coords, nodes)
+            # the model the dynamics, integration and manifold rows are written
+            # in: the full one, or the reduced one without the wheel contact
+            # coordinates (planners.reduction); task constraints, clearances and
+            # the objective always see the full coordinates and multipliers
+            if red is None:
+                mq, mv, ma = qs, vs, asym
+                nqm, nc = nq, dyn.nc
+                vcoords, vidx = coords, list(range(nq))
+                lam_rows = self._lam_names(dyn)
+                E = dyn.expr
+                pos_rows = list(dyn.position_rows)
+            else:
+                mq, mv = red.symbols
+                ma = ca.SX.sym("ab", red.nb)
+                nqm, nc = red.nb, red.nc
+                vcoords, vidx = red.body_names, red.body_idx
+                lam_rows = list(red.lam_names)
+                E = red.expr
+                pos_rows = list(red.position_rows)
+            lsym = ca.SX.sym("lam", nc)
+            lsym_f = lsym if red is None else ca.SX.sym("lamf", dyn.nc)
+            live = [j for j, i in enumerate(vidx) if i not in self.frozen]
+            live_q = [f"q[{vcoords[j]}]" for j in live]
+            live_v = [f"v[{vcoords[j]}]" for j in live]
+            Qx = self._var("q", k, vcoords, nodes)
+            Vx = self._var("v", k, vcoords, nodes)
+            Ax = self._var("a", k, vcoords, nodes)
             U = self._var("u", k, acts, nodes, u_scale)
-            L = self._var("lam", k, lam_rows, nodes, lam_scale)
+            Lx = self._var("lam", k, lam_rows, nodes, lam_scale)
+
+            def full(Qv, Vv, Av, Lv, n):
+                if red is None:
+                    return Qv, Vv, Av, Lv
+                mp = (lambda F: F.map(n)) if n > 1 else (lambda F: F)
+                return (mp(red.embed_q)(Qv), mp(red.embed_v)(Qv, Vv), mp(red.embed_a)(Qv, Vv, Av),
+                        mp(red.full_lam)(Qv, Lv))
+
+            Q, V, Acc, L = full(Qx, Vx, Ax, Lx, N)
             pv = _PhaseVars(k, dyn, N, Q, V, Acc, U, L)
+            pv.red, pv.vidx = red, vidx
             if self.hs:
                 pv.mid = dict(
-                    Q=self._var("q", k, coords, mids), V=self._var("v", k, coords, mids),
-                    A=self._var("a", k, coords, mids), U=self._var("u", k, acts, mids, u_scale),
+                    Q=self._var("q", k, vcoords, mids), V=self._var("v", k, vcoords, mids),
+                    A=self._var("a", k, vcoords, mids), U=self._var("u", k, acts, mids, u_scale),
                     L=self._var("lam", k, lam_rows, mids, lam_scale),
                 )
-            nphi = dyn.expr["phi"].numel()
+                m_ = pv.mid
+                fm = full(m_["Q"], m_["V"], m_["A"], m_["L"], N - 1)
+                pv.mid_full = dict(Q=fm[0], V=fm[1], A=fm[2], U=m_["U"], L=fm[3])
+            nphi = E["phi"].numel()
             if self.level == "all":
                 pv.gam = self._var("gamma", k, [f"position row {i}" for i in range(nphi)], mids)
                 pv.dlt = self._var("delta", k, lam_rows, mids)
@@ -258,23 +326,23 @@ class Transcription:
             h = pv.T / (N - 1)
 
             # --- node functions (eq. 1-3 at acceleration level)
-            E = dyn.expr
             M, hv, A, bias = E["M"], E["h"], E["A"], E["bias"]
-            res_dyn = ca.mtimes(M, asym) + hv - ca.mtimes(ca.DM(r.B), usym) - ca.mtimes(A.T, lsym)
-            res_acc = ca.mtimes(A, asym) + bias
-            f_dyn = ca.Function(f"dyn{k}", [qs, vs, asym, usym, lsym], [ca.vertcat(res_dyn, res_acc)])
-            f_phi = ca.Function(f"phi{k}", [qs], [E["phi"]])
-            f_Av = ca.Function(f"Av{k}", [qs, vs], [ca.mtimes(A, vs)])
+            Bm = ca.DM(r.B) if red is None else E["B"]
+            res_dyn = ca.mtimes(M, ma) + hv - ca.mtimes(Bm, usym) - ca.mtimes(A.T, lsym)
+            res_acc = ca.mtimes(A, ma) + bias
+            f_dyn = ca.Function(f"dyn{k}", [mq, mv, ma, usym, lsym], [ca.vertcat(res_dyn, res_acc)])
+            f_phi = ca.Function(f"phi{k}", [mq], [E["phi"]])
+            f_Av = ca.Function(f"Av{k}", [mq, mv], [ca.mtimes(A, mv)])
 
             def at(F, X, n):
                 return F.map(n)(*X) if n > 1 else F(*X)
 
             def dyn_blocks(vals, cols):
-                self._con("dynamics", k, vals[:nq, :], coords, cols)
+                self._con("dynamics", k, vals[:nqm, :], vcoords, cols)
                 if nc:
-                    self._con("acceleration constraint", k, vals[nq:, :], lam_rows, cols)
+                    self._con("acceleration constraint", k, vals[nqm:, :], lam_rows, cols)
 
-            dyn_blocks(at(f_dyn, (Q, V, Acc, U, L), N), nodes)
+            dyn_blocks(at(f_dyn, (Qx, Vx, Ax, U, Lx), N), nodes)
             if self.hs:
                 m_ = pv.mid
                 dyn_blocks(at(f_dyn, (m_["Q"], m_["V"], m_["A"], m_["U"], m_["L"]), N - 1), mids)
@@ -283,23 +351,23 @@ class Transcription:
             if self.hs:
                 m_ = pv.mid
                 self._con("Hermite interpolation", k,
-                          (m_["Q"] - (Q[:, :-1] + Q[:, 1:]) / 2 - h / 8 * (V[:, :-1] - V[:, 1:]))[live, :],
+                          (m_["Q"] - (Qx[:, :-1] + Qx[:, 1:]) / 2 - h / 8 * (Vx[:, :-1] - Vx[:, 1:]))[live, :],
                           live_q, mids)
                 self._con("Hermite interpolation", k,
-                          (m_["V"] - (V[:, :-1] + V[:, 1:]) / 2 - h / 8 * (Acc[:, :-1] - Acc[:, 1:]))[live, :],
+                          (m_["V"] - (Vx[:, :-1] + Vx[:, 1:]) / 2 - h / 8 * (Ax[:, :-1] - Ax[:, 1:]))[live, :],
                           live_v, mids)
-                dq = Q[:, 1:] - Q[:, :-1] - h / 6 * (V[:, :-1] + 4 * m_["V"] + V[:, 1:])
-                dv = V[:, 1:] - V[:, :-1] - h / 6 * (Acc[:, :-1] + 4 * m_["A"] + Acc[:, 1:])
+                dq = Qx[:, 1:] - Qx[:, :-1] - h / 6 * (Vx[:, :-1] + 4 * m_["V"] + Vx[:, 1:])
+                dv = Vx[:, 1:] - Vx[:, :-1] - h / 6 * (Ax[:, :-1] + 4 * m_["A"] + Ax[:, 1:])
                 qname = "Simpson integration"
             else:
-                dq = Q[:, 1:] - Q[:, :-1] - h / 2 * (V[:, :-1] + V[:, 1:])
-                dv = V[:, 1:] - V[:, :-1] - h / 2 * (Acc[:, :-1] + Acc[:, 1:])
+                dq = Qx[:, 1:] - Qx[:, :-1] - h / 2 * (Vx[:, :-1] + Vx[:, 1:])
+                dv = Vx[:, 1:] - Vx[:, :-1] - h / 2 * (Ax[:, :-1] + Ax[:, 1:])
                 qname = "trapezoid integration"
             if self.level == "all":
                 gsym, dsym = ca.SX.sym("g", nphi), ca.SX.sym("d", nc)
-                f_corr = ca.Function(f"corr{k}", [qs, gsym, dsym],
-                                     [ca.mtimes(ca.jacobian(E["phi"], qs).T, gsym), ca.mtimes(A.T, dsym)])
-                cq, cv = at(f_corr, (Q[:, 1:], pv.gam, pv.dlt), N - 1)
+                f_corr = ca.Function(f"corr{k}", [mq, gsym, dsym],
+                                     [ca.mtimes(ca.jacobian(E["phi"], mq).T, gsym), ca.mtimes(A.T, dsym)])
+                cq, cv = at(f_corr, (Qx[:, 1:], pv.gam, pv.dlt), N - 1)
                 dq = dq - cq
                 dv = dv - cv
             self._con(qname, k, dq[live, :], live_q, mids)
@@ -318,10 +386,10 @@ class Transcription:
             # at a switch with every node held, the rows of contacts that persist
             # (same feature, or a wheel free in both modes) already hold at the
             # previous phase's last node: holding them again would be redundant
-            skip = self._persistent_rows(task, k) if (self.level == "all" and k > 0) else set()
+            skip = self._persistent_rows(task, k, red) if (self.level == "all" and k > 0) else set()
             for nm, F, rows_all, sel_nodes, args in (
-                    ("position constraint", f_phi, list(dyn.position_rows), hold_phi, lambda c: (Q[:, c],)),
-                    ("velocity constraint", f_Av, list(range(nc)), hold_v, lambda c: (Q[:, c], V[:, c]))):
+                    ("position constraint", f_phi, pos_rows, hold_phi, lambda c: (Qx[:, c],)),
+                    ("velocity constraint", f_Av, list(range(nc)), hold_v, lambda c: (Qx[:, c], Vx[:, c]))):
                 if not rows_all or not sel_nodes:
                     continue
                 first, rest_nodes = [j for j in sel_nodes if j == 0], [j for j in sel_nodes if j > 0]
@@ -335,23 +403,33 @@ class Transcription:
                     self._con(nm, k, at(F, args(sel_nodes), len(sel_nodes)), [lam_rows[i] for i in rows_all],
                               sel_nodes)
 
+            # --- contact points stay on the real segment (not its extension):
+            # bounds on arc_W in the full form, rows on its closed form here
+            if red is not None:
+                for wname, feat, f_arc, length in red.arcs:
+                    self._con("contact on segment", k, at(f_arc, (Qx,), N), [f"arc_{wname} on {feat}"], nodes,
+                              0.0, length)
+                    if self.hs:
+                        self._con("contact on segment", k, at(f_arc, (pv.mid["Q"],), N - 1),
+                                  [f"arc_{wname} on {feat}"], mids, 0.0, length)
+
             # --- friction cone (optional, beyond the paper)
             if task.mu is not None and dyn.contact_rows:
                 musym = ca.SX.sym("mu")
-                fexp, fnames = self._friction_rows(dyn, qs, lsym, musym)
-                f_fr = ca.Function(f"fric{k}", [qs, lsym, musym], [fexp])
+                fexp, fnames = self._friction_rows(dyn, qs, lsym_f, musym)
+                f_fr = ca.Function(f"fric{k}", [qs, lsym_f, musym], [fexp])
                 self._con("friction cone", k, at(f_fr, (Q, L, ca.repmat(self.p[K + 1], 1, N)), N),
                           fnames, nodes, -np.inf, 0.0)
 
             # --- task constraints
-            node_syms = NodeVars(r, dyn, k, qs, vs, asym, usym, lsym)
+            node_syms = NodeVars(r, dyn, k, qs, vs, asym, usym, lsym_f)
             for ci, c in enumerate(task.constraints):
                 sel = self._select(c.where, c.phases, k, N)
                 if not sel:
                     continue
                 ex = ca.SX(c.expr(node_syms))
                 ex = ca.vec(ex)
-                f_c = ca.Function(f"c{k}_{ci}", [qs, vs, asym, usym, lsym], [ex])
+                f_c = ca.Function(f"c{k}_{ci}", [qs, vs, asym, usym, lsym_f], [ex])
                 cols = (Q[:, sel], V[:, sel], Acc[:, sel], U[:, sel], L[:, sel])
                 val = at(f_c, cols, len(sel))
                 rows = [c.name] if ex.numel() == 1 else [f"{c.name}[{i}]" for i in range(ex.numel())]
@@ -379,10 +457,10 @@ class Transcription:
                 reg_terms.append(h / 2 * ca.sum2(Rn[:, :-1] + Rn[:, 1:]))
             integrand = self._integrand(task, node_syms)
             if integrand is not None:
-                f_L = ca.Function(f"L{k}", [qs, vs, asym, usym, lsym], [integrand])
+                f_L = ca.Function(f"L{k}", [qs, vs, asym, usym, lsym_f], [integrand])
                 Ln = at(f_L, (Q, V, Acc, U, L), N)
                 if self.hs:
-                    m_ = pv.mid
+                    m_ = pv.mid_full
                     Lm = at(f_L, (m_["Q"], m_["V"], m_["A"], m_["U"], m_["L"]), N - 1)
                     objective_terms.append(h / 6 * (ca.sum2(Ln[:, :-1] + Ln[:, 1:]) + 4 * ca.sum2(Lm)))
                 else:
@@ -392,9 +470,10 @@ class Transcription:
         for k in range(1, self.nphase):
             a, b = self.phases[k - 1], self.phases[k]
             keep = [i for i in body_idx if i not in self.frozen]
-            ma, mb = a.dyn.mode.as_dict(), b.dyn.mode.as_dict()
+            mda, mdb = a.dyn.mode.as_dict(), b.dyn.mode.as_dict()
             for w in wheel_names:
-                if ma.get(w) == mb.get(w) or mb.get(w) is None:
+                # (eliminated contact coordinates are functions of the body ones)
+                if (mda.get(w) == mdb.get(w) or mdb.get(w) is None) and not self.eliminate:
                     keep += [r.index(f"phi_{w}"), r.index(f"arc_{w}")]
             keep = sorted(keep)
             self._con("continuity", k, b.Q[keep, 0] - a.Q[keep, -1], [f"q[{coords[i]}]" for i in keep], [0])
@@ -440,13 +519,19 @@ class Transcription:
             names[i] = lab
         return names
 
-    def _persistent_rows(self, task: Task, k: int) -> set[int]:
-        """Rows of A (phase k's mode) of contacts unchanged from phase k - 1."""
+    def _persistent_rows(self, task: Task, k: int, red: ContactElimination | None = None) -> set[int]:
+        """Rows of A (phase k's mode; of the reduced model ``red`` if given) of
+        contacts unchanged from phase k - 1."""
         r = self.robot
         dyn = r.dynamics(task.phases[k].mode, task.terrain)
         prev = r.mode(task.phases[k - 1].mode, task.terrain).as_dict()
         cur = dyn.mode.as_dict()
         out: set[int] = set()
+        if red is not None:
+            for rc in red.contact_rows:
+                if prev.get(rc.contact) == rc.feature:
+                    out.update(rc.rows)
+            return out
         for cr in dyn.contact_rows:
             if prev.get(cr.contact) == cr.feature:
                 out.update(cr.rows)
@@ -596,6 +681,39 @@ class Transcription:
         arr = np.broadcast_to(np.asarray(value, float), (len(b.rows), len(b.nodes)))
         x[b.start:b.start + b.size] = arr.T.reshape(-1)
 
+    def view_full(self, x: np.ndarray, name: str, phase: int, mid: bool = False) -> np.ndarray:
+        """As :meth:`view`, but ``q``, ``v``, ``a`` (nq, nodes) and ``lam``
+        (the full model's nc, nodes) of the full model also when the contact
+        coordinates are eliminated (reconstructed in closed form)."""
+        pv = self.phases[phase]
+        red = pv.red
+        if red is None or name not in ("q", "v", "a", "lam"):
+            return self.view(x, name, phase, mid)
+        Qb = self.view(x, "q", phase, mid)
+        n = Qb.shape[1]
+        mp = (lambda F: F.map(n)) if n > 1 else (lambda F: F)
+        if name == "q":
+            out = mp(red.embed_q)(Qb)
+        elif name == "v":
+            out = mp(red.embed_v)(Qb, self.view(x, "v", phase, mid))
+        elif name == "a":
+            out = mp(red.embed_a)(Qb, self.view(x, "v", phase, mid), self.view(x, "a", phase, mid))
+        else:
+            out = mp(red.full_lam)(Qb, self.view(x, "lam", phase, mid))
+        return np.asarray(out).reshape(-1, n)
+
+    def set_full(self, x: np.ndarray, name: str, phase: int, value, mid: bool = False) -> None:
+        """As :meth:`set`, with ``q``, ``v``, ``a`` and ``lam`` given in the full
+        model's rows (converted when the contact coordinates are eliminated:
+        the body rows, and the reduced multipliers ``reduce_lam @ lam``)."""
+        red = self.phases[phase].red
+        if red is None or name not in ("q", "v", "a", "lam"):
+            return self.set(x, name, phase, value, mid)
+        arr = np.atleast_2d(np.asarray(value, float))
+        if name == "lam":
+            return self.set(x, name, phase, red.reduce_lam @ arr, mid)
+        return self.set(x, name, phase, arr[red.body_idx], mid)
+
     def parameters(self, task: Task, regularization: float = 0.0, rate_regularization: float = 0.0,
                    proximal: float = 0.0, reference: np.ndarray | None = None) -> np.ndarray:
         """NLP parameters: phase durations, horizon, mu, regularization weights,
@@ -633,9 +751,12 @@ class Transcription:
         for pv in self.phases:
             k, N = pv.k, pv.N
             mids = [False, True] if self.hs else [False]
+            vidx = pv.vidx
+            row = {i: j for j, i in enumerate(vidx)}  # full index -> row of the q, v, a blocks
+            nr = len(vidx)
             for mid in mids:
                 n = N - 1 if mid else N
-                for nm, lo, hi in (("q", qlo, qhi), ("u", -lim, lim)):
+                for nm, lo, hi in (("q", qlo[vidx], qhi[vidx]), ("u", -lim, lim)):
                     b = self.xblock(nm, k, mid)
                     lo_, hi_ = np.repeat(lo[None], n, 0).ravel(), np.repeat(hi[None], n, 0).ravel()
                     lbx[b.start:b.start + b.size], ubx[b.start:b.start + b.size] = lo_, hi_
@@ -643,10 +764,11 @@ class Transcription:
                 for nm in ("v", "a"):
                     b = self.xblock(nm, k, mid)
                     for i in self.frozen:
-                        idx = b.start + i + self.nq * np.arange(len(b.nodes))
+                        idx = b.start + row[i] + nr * np.arange(len(b.nodes))
                         lbx[idx] = ubx[idx] = 0.0
-            # contact points stay on the real segment (not its extension)
-            for cr in pv.dyn.contact_rows:
+            # contact points stay on the real segment (not its extension; when
+            # eliminated, rows "contact on segment" do this)
+            for cr in (pv.dyn.contact_rows if pv.red is None else ()):
                 if cr.kind != "wheel_segment":
                     continue
                 seg = task.terrain.features[cr.feature].segment
@@ -660,23 +782,25 @@ class Transcription:
             bq, bv = self.xblock("q", k), self.xblock("v", k)
             if k == 0:
                 for c, val in task.initial.items():
-                    j = bq.start + r.index(c)
+                    if r.index(c) not in row:
+                        continue  # an eliminated contact coordinate: implied by the body's
+                    j = bq.start + row[r.index(c)]
                     lbx[j] = ubx[j] = val
                 if task.start_at_rest:
-                    lbx[bv.start:bv.start + self.nq] = ubx[bv.start:bv.start + self.nq] = 0.0
+                    lbx[bv.start:bv.start + nr] = ubx[bv.start:bv.start + nr] = 0.0
             if k == last:
                 for c, val in task.final.items():
-                    j = bq.start + (N - 1) * self.nq + r.index(c)
+                    j = bq.start + (N - 1) * nr + row[r.index(c)]
                     lbx[j] = ubx[j] = val
                 if task.end_at_rest:
-                    j = bv.start + (N - 1) * self.nq
-                    lbx[j:j + self.nq] = ubx[j:j + self.nq] = 0.0
+                    j = bv.start + (N - 1) * nr
+                    lbx[j:j + nr] = ubx[j:j + nr] = 0.0
             if task.switch == "rest":
                 if k > 0:
-                    lbx[bv.start:bv.start + self.nq] = ubx[bv.start:bv.start + self.nq] = 0.0
+                    lbx[bv.start:bv.start + nr] = ubx[bv.start:bv.start + nr] = 0.0
                 if k < last:
-                    j = bv.start + (N - 1) * self.nq
-                    lbx[j:j + self.nq] = ubx[j:j + self.nq] = 0.0
+                    j = bv.start + (N - 1) * nr
+                    lbx[j:j + nr] = ubx[j:j + nr] = 0.0
             if pv.free:
                 b = self.xblock("duration", k)
                 lbx[b.start] = task.phases[k].min_duration
