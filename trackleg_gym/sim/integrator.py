@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..model.recursive import bias_forward, recursive_terms
 from ..model.robot import Dynamics
 from . import events as _events
 
@@ -137,7 +138,8 @@ def kkt_solve(M: ca.SX, A: ca.SX, f: ca.SX, bias: ca.SX) -> tuple[ca.SX, ca.SX]:
     return qdd, mu + bias
 
 
-def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
+def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None,
+                      M: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
     """``(qdd, lam)`` of eq. (1)-(3) with the massless wheel contact
     coordinates eliminated first (same solution as :func:`kkt_solve`, fewer
     operations).
@@ -149,12 +151,18 @@ def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None) -> tup
     ``P = I - A_c (A_c^T A_c)^-1 A_c^T``. With ``lam = N mu`` the body
     coordinates ``b`` solve a KKT system with the positive definite ``M_bb``
     and the rows ``N^T (A_b qdd_b + bias) = 0``; then
-    ``qdd_c = -(A_c^T A_c)^-1 A_c^T (A_b qdd_b + bias)``. A free wheel's rows
+    ``qdd_c = -(A_c^T A_c)^-1 A_c^T (A_b qdd_b + bias)``. For the wheels'
+    four-row blocks (two contact-coordinate rows ``A_1``, regular, and the two
+    force rows) the basis is ``N = [-(A_1^-T A_2^T); I]`` instead (the force
+    rows' multipliers as coordinates; fewer operations, the same solution) and
+    ``qdd_c = -A_1^-1 (A_b qdd_b + bias)_1``. A free wheel's rows
     (its contact coordinates frozen) give ``qdd_c = 0``, ``lam = 0``.
+    ``bias`` and ``M`` default to the model's expressions (``dyn.expr``).
     """
     r = dyn.robot
     e = dyn.expr
-    M, A = e["M"], e["A"]
+    A = e["A"]
+    M = e["M"] if M is None else M
     bias = e["bias"] if bias is None else bias
     n, m = r.nq, dyn.nc
     cidx = [r.index(f"{p}_{w.name}") for w in r.wheels for p in ("phi", "arc")]
@@ -174,9 +182,26 @@ def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None) -> tup
         w = next(w for w in r.wheels if w.name == cr.contact)
         C = [r.index(f"phi_{w.name}"), r.index(f"arc_{w.name}")]
         Ac = A[R, C]
+        fr = [R.index(k) for k in cr.force_rows]
+        top = [k for k in range(len(R)) if k not in fr]
+        if len(R) == 4 and len(top) == 2:
+            # the null space of A_c^T with the force rows as its coordinates: A_c = [A1; A2]
+            # (A1 = the two contact-coordinate rows, regular: [[r, -1], [dtan/dphi, 0]] rolling,
+            # the identity pivoting), N = P [-(A1^-T A2^T); I] (P the row order), lam = N mu
+            # with mu the force rows' multipliers; qdd_c from the A1 rows (consistent system)
+            A1, A2 = Ac[top, :], Ac[fr, :]
+            A1inv = ca.inv(A1)  # 2 x 2, explicit (structural zeros kept)
+            T = -ca.mtimes(A1inv.T, A2.T)  # 2 x 2: the contact-coordinate rows' multipliers
+            N = ca.SX(len(R), 2)
+            N[top, :] = T
+            N[fr, :] = ca.SX.eye(2)
+            rows_b.append(Ab[fr, :] + ca.mtimes(T.T, Ab[top, :]))
+            rows_bias.append(br[fr] + ca.mtimes(T.T, br[top]))
+            blocks.append((cr, N, C, ("rows", A1inv, top), Ab, br))
+            continue
         Ginv = ca.inv(ca.mtimes(Ac.T, Ac))  # 2 x 2, explicit
         P = ca.SX.eye(len(R)) - ca.mtimes(ca.mtimes(Ac, Ginv), Ac.T)
-        N = P[:, [R.index(k) for k in cr.force_rows]]
+        N = P[:, fr]
         rows_b.append(ca.mtimes(N.T, Ab))
         rows_bias.append(ca.mtimes(N.T, br))
         blocks.append((cr, N, C, (Ac, Ginv), Ab, br))
@@ -209,8 +234,12 @@ def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None) -> tup
             lw = ca.mtimes(N, mu_c)
             for j, row in enumerate(cr.rows):
                 lam[row] = lw[j]
-            Ac, Ginv = G
-            ac = -ca.mtimes(Ginv, ca.mtimes(Ac.T, ca.mtimes(Ab, ab) + br))
+            if G[0] == "rows":
+                _, A1inv, top = G
+                ac = -ca.mtimes(A1inv, ca.mtimes(Ab[top, :], ab) + br[top])
+            else:
+                Ac, Ginv = G
+                ac = -ca.mtimes(Ginv, ca.mtimes(Ac.T, ca.mtimes(Ab, ab) + br))
             qdd[C[0]], qdd[C[1]] = ac[0], ac[1]
         k0 += nb
     # rows not in any contact (free wheels: contact-coordinate rates frozen): lam = 0, qdd_c = 0
@@ -218,12 +247,16 @@ def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None) -> tup
 
 
 def _stage_function(dyn: Dynamics) -> ca.Function:
+    """One KKT stage ``(q, v, u) -> (qdd, lam)``, with ``M`` and ``h`` of the
+    recursive formulation and ``Adot v`` by a forward derivative
+    (:mod:`trackleg_gym.model.recursive`: the model's values, fewer
+    operations)."""
     r = dyn.robot
     q, v = r.symbols
     u = ca.SX.sym("u", r.nu)
-    e = dyn.expr
-    f = ca.mtimes(ca.DM(r.B), u) - e["h"] if r.nu else -e["h"]
-    qdd, lam = reduced_kkt_solve(dyn, f)
+    M, h = recursive_terms(r)
+    f = ca.mtimes(ca.DM(r.B), u) - h if r.nu else -h
+    qdd, lam = reduced_kkt_solve(dyn, f, bias_forward(dyn), M)
     return ca.Function("tl_stage", [q, v, u], ca.cse([ca.densify(qdd), ca.densify(lam)]))
 
 
@@ -410,8 +443,8 @@ def build_enter_function(dyn: Dynamics, ev: _events.EventSet, iterations: int = 
     else:
         res = ca.SX(0)
     # plastic impact at qk: reduced KKT with f = M v, bias = 0
-    kk = ca.Function("kk", [q, v], list(reduced_kkt_solve(dyn, ca.mtimes(dyn.expr["M"], v),
-                                                            ca.SX.zeros(dyn.nc, 1))))
+    M, _ = recursive_terms(r)
+    kk = ca.Function("kk", [q, v], list(reduced_kkt_solve(dyn, ca.mtimes(M, v), ca.SX.zeros(dyn.nc, 1), M)))
     v1, lam = kk(qk, vi)
     lam_s = ca.SX.sym("lam", dyn.nc)
     imp = ca.Function("imp", [q, lam_s], [ev.forces(q, lam_s)])(qk, lam) if ev.n_forces else ca.SX(0, 1)

@@ -188,7 +188,7 @@ def _code_hash() -> str:
     if _CODE_HASH is None:
         root = Path(__file__).resolve().parent.parent
         h = hashlib.sha256()
-        for rel in ("sim/integrator.py", "sim/events.py", "sim/compiled.py", "model/robot.py",
+        for rel in ("sim/integrator.py", "sim/events.py", "sim/compiled.py", "model/robot.py", "model/recursive.py",
                     "model/spec.py", "geometry.py", "terrain.py"):
             p = root / rel
             if p.exists():

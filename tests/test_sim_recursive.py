@@ -1,0 +1,95 @@
+"""The simulator's recursive mass matrix and bias forces
+(trackleg_gym/model/recursive.py) equal the Lagrangian model's (eq. 1, 5, 14),
+and its forward-derivative constraint bias equals the model's Adot v (eq. 3),
+on random states of every catalog robot, both track models, every mode the
+UGV and the bicycles use."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from trackleg_gym import robots
+from trackleg_gym.model.recursive import bias_forward, recursive_terms
+
+CASES = [(name, {}) for name in robots.names()] + [
+    ("tracked_ellipse", {"track_model": "consistent"}),
+    ("tracked_double_pendulum", {"track_model": "consistent"}),
+    ("tracked_bicycle", {"track_model": "consistent"}),
+]
+
+
+def _close(a, b, tol=1e-12):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.max(np.abs(a - b), initial=0.0)) <= tol * (1.0 + float(np.max(np.abs(b), initial=0.0)))
+
+
+@pytest.mark.parametrize("name, kw", CASES)
+def test_recursive_mass_matrix_and_bias_forces_equal_lagrangian(name, kw):
+    r = robots.load(name, **kw)
+    q, v = r.symbols
+    M, h = recursive_terms(r, check=False)  # compared here, independently of the built-in check
+    e = r.dynamics().expr
+    f_rec = ca.Function("rec", [q, v], [M, h])
+    f_lag = ca.Function("lag", [q, v], [e["M"], e["h"]])
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        qq = rng.uniform(-3.0, 3.0, r.nq)
+        vv = rng.uniform(-5.0, 5.0, r.nq)
+        Mr, hr = (np.asarray(x) for x in f_rec(qq, vv))
+        Ml, hl = (np.asarray(x) for x in f_lag(qq, vv))
+        assert _close(Mr, Ml), (name, np.max(np.abs(Mr - Ml)))
+        assert _close(hr, hl), (name, np.max(np.abs(hr - hl)))
+        assert np.max(np.abs(hl)) > 1e-3  # a meaningful comparison (gravity, velocity products)
+
+
+MODES = {
+    "articulated_ugv": ["BW1@seg0,FW2@seg0", "BW1@seg0,FW1@seg0,FW2@seg0", "flight", "BW1@seg0", "BW1@seg0,FW1@v2"],
+    "wheeled_bicycle": [None, "flight"],
+    "tracked_bicycle": [None, "flight"],
+    "wheel_ramp": [None],
+    "tracked_ellipse": [None],
+}
+
+
+@pytest.mark.parametrize("name, mode", [(n, m) for n, ms in MODES.items() for m in ms])
+def test_forward_constraint_bias_equals_model(name, mode):
+    r = robots.load(name)
+    dyn = r.dynamics(mode)
+    q, v = r.symbols
+    f = ca.Function("b", [q, v], [bias_forward(dyn), dyn.expr["bias"]])
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        b1, b2 = (np.asarray(x) for x in f(rng.uniform(-3, 3, r.nq), rng.uniform(-5, 5, r.nq)))
+        assert b1.shape == b2.shape
+        assert _close(b1, b2), (name, mode, np.max(np.abs(b1 - b2)))
+
+
+def test_recursive_check_catches_a_wrong_model():
+    # the built-in check compares against the Lagrangian expressions: a robot whose Lagrangian
+    # h is altered must be refused
+    r = robots.load("tracked_double_pendulum")
+    q, v = r.symbols
+    r._h = r._h + 1e-6 * q[0]
+    with pytest.raises(RuntimeError, match="differs"):
+        recursive_terms(r)
+
+
+@pytest.mark.parametrize("name, mode", [(n, m) for n, ms in MODES.items() for m in ms])
+def test_compiled_stage_equals_model_kkt_solve(name, mode):
+    # the simulator's stage (recursive M, h, forward bias, structured elimination of the wheel
+    # contact coordinates) against the model's dense KKT solve (numpy) of eq. 1-3
+    from trackleg_gym.sim.integrator import _stage_function
+
+    r = robots.load(name)
+    dyn = r.dynamics(mode)
+    st = _stage_function(dyn)
+    rng = np.random.default_rng(11)
+    q0, _ = r.default_state()
+    for _ in range(5):
+        q = dyn.init_contact_coordinates(q0 + rng.uniform(-0.3, 0.3, r.nq))
+        v = rng.uniform(-2, 2, r.nq)
+        u = rng.uniform(-1, 1, r.nu) * r.effort_limits
+        qdd, lam = (np.asarray(x).ravel() for x in st(q, v, u))
+        qdd_m, lam_m = dyn.forward(q, v, u)
+        assert np.allclose(qdd, qdd_m, rtol=1e-9, atol=1e-9 * (1 + np.abs(qdd_m).max())), (name, mode)
+        assert np.allclose(lam, lam_m, rtol=1e-9, atol=1e-9 * (1 + np.abs(lam_m).max(initial=0))), (name, mode)
