@@ -67,8 +67,8 @@ def test_forward_constraint_bias_equals_model(name, mode):
 def test_recursive_check_catches_a_wrong_model():
     # the built-in check compares against the Lagrangian expressions: a robot whose Lagrangian
     # h is altered must be refused
-    r = robots.load("tracked_double_pendulum")
-    q, v = r.symbols
+    r = robots.load("tracked_double_pendulum")  # a fresh robot (load builds a new one)
+    q, _ = r.symbols
     r._h = r._h + 1e-6 * q[0]
     with pytest.raises(RuntimeError, match="differs"):
         recursive_terms(r)

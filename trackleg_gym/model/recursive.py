@@ -40,7 +40,7 @@ import weakref
 import casadi as ca
 import numpy as np
 
-from .robot import G, Dynamics, Robot
+from .robot import Dynamics, G, Robot
 
 __all__ = ["bias_forward", "recursive_terms"]
 
