@@ -49,7 +49,10 @@ __all__ = ["StepLayout", "build_enter_function", "build_step_function", "chol_fa
 
 def chol_factor(H: ca.SX) -> list[list]:
     """Lower Cholesky factor of a symmetric positive definite SX matrix as a
-    nested list (None for structural zeros, which are skipped).
+    nested list (None for structural zeros, which are skipped), with the
+    reciprocals ``1 / L_jj`` on the diagonal: one division per column, every
+    other division a multiplication (divisions cost a SIMD lane kernel about
+    ten multiplications each).
 
     A non positive definite ``H`` gives NaN (square root of a negative
     number), which the simulator reports as a numerical failure.
@@ -61,14 +64,14 @@ def chol_factor(H: ca.SX) -> list[list]:
         for k in range(j):
             if L[j][k] is not None:
                 s = s - L[j][k] ** 2
-        d = ca.sqrt(s)
-        L[j][j] = d
+        d_inv = ca.sqrt(1.0 / s)  # (not 1 / sqrt(s): CasADi turns x * (1 / y) back into x / y)
+        L[j][j] = d_inv
         for i in range(j + 1, n):
             s = H[i, j]
             for k in range(j):
                 if L[i][k] is not None and L[j][k] is not None:
                     s = s - L[i][k] * L[j][k]
-            L[i][j] = s / d if _nz(s) else None
+            L[i][j] = s * d_inv if _nz(s) else None
     return L
 
 
@@ -87,7 +90,7 @@ def _forward(L: list[list], B: ca.SX) -> ca.SX:
             for k in range(i):
                 if L[i][k] is not None and _nz(y[k]):
                     s = s - L[i][k] * y[k]
-            y[i] = s / L[i][i]
+            y[i] = s * L[i][i]  # (the diagonal holds 1 / L_ii)
         cols.append(ca.vertcat(*y))
     return ca.horzcat(*cols)
 
@@ -103,7 +106,7 @@ def _backward(L: list[list], Y: ca.SX) -> ca.SX:
             for k in range(i + 1, n):
                 if L[k][i] is not None and _nz(x[k]):
                     s = s - L[k][i] * x[k]
-            x[i] = s / L[i][i]
+            x[i] = s * L[i][i]
         cols.append(ca.vertcat(*x))
     return ca.horzcat(*cols)
 
@@ -136,6 +139,13 @@ def kkt_solve(M: ca.SX, A: ca.SX, f: ca.SX, bias: ca.SX) -> tuple[ca.SX, ca.SX]:
     mu = chol_solve(S, -bias - ca.mtimes(W.T, y))
     qdd = _backward(L, y + ca.mtimes(W, mu))
     return qdd, mu + bias
+
+
+def _inv2(A: ca.SX) -> ca.SX:
+    """Inverse of a 2 x 2 SX matrix (adjugate times one reciprocal of the determinant)."""
+    a, b, c, d = A[0, 0], A[0, 1], A[1, 0], A[1, 1]
+    r = 1.0 / (a * d - b * c)
+    return ca.vertcat(ca.horzcat(d * r, -b * r), ca.horzcat(-c * r, a * r))
 
 
 def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None,
@@ -190,7 +200,7 @@ def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None,
             # the identity pivoting), N = P [-(A1^-T A2^T); I] (P the row order), lam = N mu
             # with mu the force rows' multipliers; qdd_c from the A1 rows (consistent system)
             A1, A2 = Ac[top, :], Ac[fr, :]
-            A1inv = ca.inv(A1)  # 2 x 2, explicit (structural zeros kept)
+            A1inv = _inv2(A1)
             T = -ca.mtimes(A1inv.T, A2.T)  # 2 x 2: the contact-coordinate rows' multipliers
             N = ca.SX(len(R), 2)
             N[top, :] = T
