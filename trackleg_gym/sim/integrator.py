@@ -141,6 +141,24 @@ def kkt_solve(M: ca.SX, A: ca.SX, f: ca.SX, bias: ca.SX) -> tuple[ca.SX, ca.SX]:
     return qdd, mu + bias
 
 
+def _min_degree(idx: list[int], M: ca.SX) -> list[int]:
+    """``idx`` in a greedy minimum-degree elimination order of the structural
+    sparsity of ``M[idx, idx]`` (ties: the earlier index): the wheels' axle
+    coordinates, which couple only to their chain, come first, so the
+    symbolic Cholesky factor and the solves with it keep more structural zeros."""
+    nb = {i: {j for j in idx if j != i and not M[i, j].is_zero()} for i in idx}
+    order: list[int] = []
+    left = list(idx)
+    while left:
+        i = min(left, key=lambda k: (len(nb[k]), idx.index(k)))
+        left.remove(i)
+        order.append(i)
+        for j in nb[i]:  # fill-in among its neighbours
+            nb[j] |= nb[i] - {j}
+            nb[j].discard(i)
+    return order
+
+
 def _inv2(A: ca.SX) -> ca.SX:
     """Inverse of a 2 x 2 SX matrix (adjugate times one reciprocal of the determinant)."""
     a, b, c, d = A[0, 0], A[0, 1], A[1, 0], A[1, 1]
@@ -176,7 +194,7 @@ def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None,
     bias = e["bias"] if bias is None else bias
     n, m = r.nq, dyn.nc
     cidx = [r.index(f"{p}_{w.name}") for w in r.wheels for p in ("phi", "arc")]
-    bidx = [i for i in range(n) if i not in cidx]
+    bidx = _min_degree([i for i in range(n) if i not in cidx], M)
     rows_b, rows_bias, blocks = [], [], []
     used_rows: set[int] = set()
     for cr in dyn.contact_rows:

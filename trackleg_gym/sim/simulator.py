@@ -480,6 +480,25 @@ def _vector(name: str, x, size: int) -> np.ndarray:
     return a
 
 
+def _event(time: float, contact: str, feature: str, kind: str, previous: str | None) -> ContactEvent:
+    """A :class:`ContactEvent` without state, built without the frozen
+    dataclass's ``__init__`` (a few times cheaper; equal to
+    ``ContactEvent(time, contact, feature, kind, previous)``)."""
+    e = _object_new(ContactEvent)
+    e.__dict__.update(time=time, contact=contact, feature=feature, kind=kind, previous=previous, q=None, v=None)
+    return e
+
+
+def _set_state(evs: list, q: np.ndarray, v: np.ndarray) -> list:
+    """Give the events just created by an event action (fresh objects, not
+    shared) the state after the change (copies of q, v), in place."""
+    for e in evs:
+        d = e.__dict__
+        d["q"], d["v"] = q.copy(), v.copy()
+    return evs
+
+
+_object_new = object.__new__
 _F64 = np.dtype(np.float64)
 _tuple_new = tuple.__new__  # a NamedTuple from all its fields, without its Python __new__
 _greater_equal = np.greater_equal
@@ -817,9 +836,14 @@ class Simulator:
                     out.Q[i], out.V[i], out.T[i] = q, v, t
                     out.ms[i], out.Y[i], out.failure[i] = msk, y, fail
                 return out
+            pl = pending.tolist()
+            ms0 = out.ms[pl[0]]
             groups: dict[int, tuple[_ModeStep, list[int]]] = {}
-            for i in pending:
-                groups.setdefault(id(out.ms[i]), (out.ms[i], []))[1].append(int(i))
+            if all(out.ms[i] is ms0 for i in pl):  # the common case: one mode
+                groups[id(ms0)] = (ms0, pl)
+            else:
+                for i in pl:
+                    groups.setdefault(id(out.ms[i]), (out.ms[i], []))[1].append(i)
             nxt: list[int] = []
             for ms, idx in groups.values():
                 idx = np.asarray(idx)
@@ -835,7 +859,7 @@ class Simulator:
                 if ne:
                     E = Y[:, ms.sl_e].reshape(len(idx), ns + 1, ne)
                     trig = E < -ms.tol
-                    for r, i in enumerate(idx):
+                    for r, i in enumerate(idx.tolist()):
                         if held[i]:
                             trig[r][:, [ms.hold_col[h] for h in held[i] if h in ms.hold_col]] = False
                     hit = ok & trig.any(axis=(1, 2))
@@ -892,20 +916,22 @@ class Simulator:
                     sep = self._separates_many(target, np.array([applied[k][0] for k in ks]),
                                                np.array([applied[k][1] for k in ks]), U_, *probe)
                     separates.update(zip(ks, sep.tolist()))
-                rows_i = idx[rows].tolist()
-                tau_l = tau.tolist()
+                ri = idx[rows]
+                rows_i = ri.tolist()
+                if applied:  # event times, and the rest of each row's interval
+                    ka = np.fromiter(applied, int, len(applied))
+                    out.T[ri[ka]] += tau[ka]
+                rem_l = np.maximum(0.0, X[ri, -1] - tau).tolist()
                 moved_i, moved_q, moved_v, moved_rem = [], [], [], []
                 for k, res in applied.items():
                     i = rows_i[k]
-                    te = float(out.T[i]) + tau_l[k]
-                    out.T[i] = te
                     if isinstance(res, str):
                         xe = X[i].copy()
                         xe[:n], xe[n : 2 * n] = YB[k, :n], YB[k, n : 2 * n]
                         self._fail_row(out, i, xe, ms, res)
                         continue
                     qn, vn, target, new_evs, probe = res
-                    rem = max(0.0, float(X[i, -1]) - tau_l[k])
+                    rem = rem_l[k]
                     if probe is not None and not separates[k]:
                         # released, the contact would sink back at once (no-slip contacts
                         # can do this, cf. Painleve): keep it, tensile, for this step
@@ -923,8 +949,7 @@ class Simulator:
                                     # (held, tensile if need be) for the rest of this step
                                     held[i].add((e.contact, "lift-off"))
                         if new_evs:
-                            out.events[i].extend(ContactEvent(e.time, e.contact, e.feature, e.kind, e.previous,
-                                                              qn.copy(), vn.copy()) for e in new_evs)
+                            out.events[i].extend(_set_state(new_evs, qn, vn))
                         out.ms[i] = target
                     moved_i.append(i)
                     moved_q.append(qn)
@@ -1031,8 +1056,7 @@ class Simulator:
                         lf = lifted.get(e.contact)
                         if lf is not None and lf[0] == e.feature and e.time - lf[1] <= _RETOUCH_TIME:
                             held.add((e.contact, "lift-off"))  # back on it at once: stays in contact
-                events.extend(ContactEvent(e.time, e.contact, e.feature, e.kind, e.previous, qn.copy(), vn.copy())
-                              for e in new_evs)
+                events.extend(_set_state(new_evs, qn, vn))
                 ms = target
                 x[:n], x[n : 2 * n], x[-1] = qn, vn, rem
             y = None
@@ -1226,13 +1250,13 @@ class Simulator:
         if sp.kind == "wedge-release":  # B lets go: roll on A
             target = self._ms(ms.mode)
             qn, vn, _, _ = target.enter(q, v)
-            return qn, vn, target, [ContactEvent(te, sp.contact, sp.feature, "lift-off", sp.feature)], \
+            return qn, vn, target, [_event(te, sp.contact, sp.feature, "lift-off", sp.feature)], \
                 (sp.contact, sp.feature)
         if sp.kind == "wedge-slide":  # A lets go: roll on B
             md[sp.contact] = sp.feature
             target = self._ms(Mode(tuple((c, md[c]) for c in contacts if c in md)))
             qn, vn, _, _ = target.enter(q, v)
-            return qn, vn, target, [ContactEvent(te, sp.contact, sp.feature, "feature-change", prev)], \
+            return qn, vn, target, [_event(te, sp.contact, sp.feature, "feature-change", prev)], \
                 (sp.contact, prev)
         if sp.kind == "touch-down" and prev is not None and self._is_concave(prev, sp.feature):
             out = self._try_wedge(ms, sp, q, v, te, prev)
@@ -1241,10 +1265,10 @@ class Simulator:
         evs = []
         if sp.kind == "lift-off":
             md.pop(sp.contact, None)
-            evs.append(ContactEvent(te, sp.contact, sp.feature, "lift-off", prev))
+            evs.append(_event(te, sp.contact, sp.feature, "lift-off", prev))
         else:
             md[sp.contact] = sp.feature
-            evs.append(ContactEvent(te, sp.contact, sp.feature, sp.kind, prev))
+            evs.append(_event(te, sp.contact, sp.feature, sp.kind, prev))
         probe = (sp.contact, sp.feature) if sp.kind == "lift-off" else None
         for _ in range(len(contacts) + 1):
             mode = Mode(tuple((c, md[c]) for c in contacts if c in md))  # valid by construction
@@ -1266,7 +1290,7 @@ class Simulator:
             if not pulling:
                 return qn, vn, target, evs, probe
             for c in pulling:
-                evs.append(ContactEvent(te, c, md[c], "lift-off", md[c]))
+                evs.append(_event(te, c, md[c], "lift-off", md[c]))
                 md.pop(c)
         return f"impact active set did not settle at t = {te:.6g} s"
 
@@ -1286,6 +1310,7 @@ class Simulator:
         K = len(Q)
         if sp.kind == "terrain-end" or K == 1:
             return [self._apply(ms, col, Q[k], V[k], float(TE[k])) for k in range(K)]
+        TEl = np.asarray(TE, float).tolist()
         md = ms.mode.as_dict()
         prev = md.get(sp.contact)
         contacts = self.robot.contacts
@@ -1299,7 +1324,7 @@ class Simulator:
                 target = self._ms(Mode(tuple((c, md[c]) for c in contacts if c in md)))
                 kind, prev_e, probe = "feature-change", prev, (sp.contact, prev)
             Qn, Vn, _, _ = target.enter_batch(Q, V)
-            return [(Qn[k], Vn[k], target, [ContactEvent(float(TE[k]), sp.contact, sp.feature, kind, prev_e)],
+            return [(Qn[k], Vn[k], target, [_event(TEl[k], sp.contact, sp.feature, kind, prev_e)],
                      probe) for k in range(K)]
         rest = np.arange(K)
         if sp.kind == "touch-down" and prev is not None and self._is_concave(prev, sp.feature):
@@ -1311,7 +1336,7 @@ class Simulator:
             ok = (Res <= _RES_TOL) & fin & ~(Imp[:, :, 1] < -tol[:, None]).any(axis=1)
             jolt = np.abs(Vn - V).max(axis=1, initial=0.0) > 1e-9 * (1.0 + np.abs(V).max(axis=1, initial=0.0))
             for k in np.nonzero(ok)[0]:
-                evs = [ContactEvent(float(TE[k]), sp.contact, sp.feature, "touch-down", prev)] if jolt[k] else []
+                evs = [_event(TEl[k], sp.contact, sp.feature, "touch-down", prev)] if jolt[k] else []
                 out[k] = (Qn[k], Vn[k], target, evs, None)
             # the impact pulls on another contact only (A itself holds): _try_wedge's active set
             ia = target.active.index(sp.contact)
@@ -1337,7 +1362,7 @@ class Simulator:
                 ok &= ~((Imp[:, :, 1] < -tol[:, None]) & others).any(axis=1)
             for j, k in enumerate(rest):
                 if ok[j]:
-                    out[k] = (Qn[j], Vn[j], target, [ContactEvent(float(TE[k]), sp.contact, sp.feature, kind, prev)],
+                    out[k] = (Qn[j], Vn[j], target, [_event(TEl[k], sp.contact, sp.feature, kind, prev)],
                               probe)
                 else:
                     out[k] = self._apply(ms, col, Q[k], V[k], float(TE[k]))
@@ -1382,13 +1407,13 @@ class Simulator:
             # wedge is tried again without it (else the wheel chatters between A and B while the
             # other contact lifts off and touches down in between)
             for c in pulling:
-                lifts.append(ContactEvent(te, c, md[c], "lift-off", md[c]))
+                lifts.append(_event(te, c, md[c], "lift-off", md[c]))
                 md.pop(c)
         else:
             return None
         # a new contact only if the impact changed the velocity (else: re-entered at a step start)
         jolt = float(np.abs(vn - v).max(initial=0.0)) > 1e-9 * (1.0 + float(np.abs(v).max(initial=0.0)))
-        evs = [ContactEvent(te, sp.contact, sp.feature, "touch-down", prev)] if jolt or lifts else []
+        evs = [_event(te, sp.contact, sp.feature, "touch-down", prev)] if jolt or lifts else []
         return qn, vn, target, evs + lifts, None
 
     # -------------------------------------------------------------- batch
@@ -1450,12 +1475,20 @@ class Simulator:
         evs: list[list[ContactEvent]] = [[] for _ in range(N)]
         fails: list[str | None] = [None] * N
         modes2 = list(mlist)
+        whole = len(groups) == 1  # one mode: its rows are all rows, in order
         for m, ix in groups.items():
             ms = self._ms(m)
-            Y = ms.fn.batch(X[ix])
+            Y = ms.fn.batch(X if whole else X[ix])
             bad = ~np.isfinite(Y.sum(axis=1)) | (Y[:, ms.i_res] > _RES_TOL)
             if ms.layout.n_events:
                 bad |= (Y[:, ms.sl_e] < ms.tol_flat).any(axis=1)
+            if whole and not bad.any():  # no event, no failure: plain copies
+                Q2[:] = Y[:, :n]
+                V2[:] = Y[:, n : 2 * n]
+                if ms.active:
+                    F[:, ms.contact_index] = Y[:, ms.sl_f].reshape(N, len(ms.active), 2)
+                    inc[:, ms.contact_index] = True
+                continue
             good = ~bad
             gi = ix[good]
             Q2[gi] = Y[good, : n]
