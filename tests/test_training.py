@@ -397,3 +397,52 @@ def test_ugv_goal_task_ends_with_both_front_wheels_on_the_upper_level():
     last = env.unwrapped.robot.mode(modes[-1])
     assert str(last) == "BW1@seg0,FW1@seg2,FW2@seg2", last
     assert len(modes) == 3 and task.horizon == pytest.approx(6.0)
+
+
+def test_tvlqr_label_is_the_reference_control_on_the_reference(dataset):
+    """On the reference (zero state error) the TVLQR label is the plan's own
+    normalized control; off it, the label moves against the error along the
+    gain (the feedback -K e, linear in e: +e and -e are symmetric about it)."""
+    from training.baselines import TVLQR, PlanSamples
+    from training.dagger import tvlqr_label
+
+    ep = next(dataset.episodes())
+    env = gym.make(ENV, **dataset.meta.env_kwargs)
+    robot = env.unwrapped.robot
+    mode = str(ep.plan_mode[0])
+    env.reset(seed=0, options={"reference": ep.reference(), "state": (ep.ref_q[0], ep.ref_v[0], mode)})
+    ctrl = TVLQR().bind(env, PlanSamples.from_episode(ep, env.unwrapped.dt))
+    lim = robot.effort_limits
+    np.testing.assert_allclose(tvlqr_label(ctrl), np.clip(ep.ref_u[0] / lim, -1, 1), atol=1e-6)
+    # a small perturbation of the state, through the env's own state
+    q, v = env.unwrapped.state["q"], env.unwrapped.state["v"]
+    dq = np.zeros(robot.nq)
+    dq[robot.index("theta")] = 1e-3
+    dyn = robot.dynamics(mode)
+    labels = []
+    for sgn in (1.0, -1.0):
+        q1, v1 = dyn.project(q + sgn * dq, v)
+        env.reset(seed=0, options={"reference": ep.reference(), "state": (q1, v1, mode)})
+        labels.append(tvlqr_label(ctrl))
+        e = np.concatenate([env.unwrapped.state["q"] - ep.ref_q[0], env.unwrapped.state["v"] - ep.ref_v[0]])
+        np.testing.assert_allclose(labels[-1], np.clip((ep.ref_u[0] - ctrl._K[0] @ e) / lim, -1, 1), atol=1e-6)
+    assert np.abs(labels[0] - labels[1]).max() > 1e-6  # the feedback acts
+    np.testing.assert_allclose(0.5 * (labels[0] + labels[1]), ep.ref_u[0] / lim, atol=1e-4)
+
+
+def test_tvlqr_labelled_rollout_of_the_expert_reaches_the_goal(dataset):
+    """The TVLQR label as the executed expert (DART mode, no noise) tracks the
+    plan from the env's perturbed start to the goal (the TVLQR baseline's
+    success on the tracked ellipse), and the labels are what it executed."""
+    from training.dagger import DaggerConfig, collect_rollout
+
+    ep = next(dataset.episodes())
+    out = collect_rollout((ENV, dict(dataset.meta.env_kwargs), ExpertSettings(), None, ep, 7, 1.0, 0.0,
+                           "dart", 1, "tvlqr"))
+    assert out["success"]
+    assert out["relabel_failures"] == 0
+    assert out["labels"].shape == (out["steps"], 1) and np.all(np.abs(out["labels"]) <= 1)
+    with pytest.raises(ValueError, match="relabel"):
+        DaggerConfig(relabel="lqr")
+    with pytest.raises(ValueError, match="track_nodes"):
+        ExpertSettings(track_nodes=2)

@@ -12,7 +12,8 @@ def _expert(args):
     from .experts import ExpertSettings
 
     return ExpertSettings(nodes=getattr(args, "nodes", None),
-                          transcription=getattr(args, "transcription", "trapezoid"))
+                          transcription=getattr(args, "transcription", "trapezoid"),
+                          track_nodes=getattr(args, "track_nodes", None))
 
 
 def _demos(args) -> int:
@@ -60,6 +61,20 @@ def _train_bc(args) -> int:
     return 0
 
 
+def _tvlqr_weights(text):
+    from .baselines import TVLQRWeights
+
+    if text is None:
+        return TVLQRWeights()
+    try:
+        vals = [float(x) for x in text.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != 4 or not all(v > 0 for v in vals):
+        raise ValueError(f"--tvlqr-weights {text!r}: need four positive numbers POS,ANGLE,VEL,EFFORT")
+    return TVLQRWeights(*vals)
+
+
 def _train_dagger(args) -> int:
     from .dagger import DaggerConfig, train_dagger
     from .dataset import load_demos
@@ -72,7 +87,8 @@ def _train_dagger(args) -> int:
                        learner_first=args.learner_first,
                        beta0=args.beta0, noise=args.noise, mode="dart" if args.dart else "dagger",
                        bc=_bc_config(args), retrain_steps=args.retrain_steps, workers=args.workers,
-                       expert=_expert(args))
+                       expert=_expert(args), final_steps=args.final_steps, save_samples=args.save_samples,
+                       tvlqr=_tvlqr_weights(args.tvlqr_weights))
     init = load_policy(args.init) if args.init else None
     import logging
 
@@ -143,6 +159,7 @@ def _bc_args(p):
 
 def register(subparsers) -> None:
     """Add ``demos``, ``train`` and ``evaluate`` to the ``trackleg`` command."""
+    from .dagger import RELABELS
     from .evaluate import HELD_OUT_SEED
 
     p = subparsers.add_parser("demos", help="plan expert demonstrations into a dataset",
@@ -181,8 +198,17 @@ def register(subparsers) -> None:
     d.add_argument("--iterations", type=int, default=4)
     d.add_argument("--rollouts", type=int, default=16, help="episodes per iteration")
     d.add_argument("--relabel-every", type=int, default=2)
-    d.add_argument("--relabel", default="track", choices=("track", "goal"),
-                   help="expert label: a short re-plan back onto the reference (track) or to the goal")
+    d.add_argument("--relabel", default="track", choices=RELABELS,
+                   help="expert label: a short re-plan back onto the reference (track), to the goal, "
+                        "or the plan plus TVLQR feedback (tvlqr)")
+    d.add_argument("--track-nodes", type=int, default=None,
+                   help="nodes of a tracking re-plan label (default: per env)")
+    d.add_argument("--tvlqr-weights", default=None, metavar="POS,ANGLE,VEL,EFFORT",
+                   help="TVLQR weights of the tvlqr label (training.baselines.TVLQRWeights; default "
+                        "0.1,0.2,0.5,1.0; a larger effort gives softer gains)")
+    d.add_argument("--final-steps", type=int, default=0,
+                   help="gradient steps of a last fit on the whole aggregate (default %(default)s)")
+    d.add_argument("--save-samples", default=None, help="write the relabelled samples to this .npz")
     d.add_argument("--beta0", type=float, default=0.5,
                    help="the expert acts with probability beta0^(i-1) in round i (default %(default)s)")
     d.add_argument("--learner-first", action="store_true",

@@ -20,6 +20,18 @@ Who acts during a rollout:
 
 Either way Gaussian noise of std ``noise`` (in normalized action units) can be
 added to the executed action (DART's noise injection); labels are clean.
+
+The label (``relabel``):
+
+* ``"track"``: a short-horizon tracking re-plan back onto the reference
+  (:meth:`training.experts.Expert.track`);
+* ``"goal"``: a re-plan to the goal over the rest of the reference
+  (:meth:`training.experts.Expert.replan`);
+* ``"tvlqr"``: the plan plus time-varying LQR feedback around it
+  (:class:`training.baselines.TVLQR` on the reference, bound once per
+  rollout): the planner's plan stays the expert, a label is a
+  matrix-vector product instead of a re-plan, and the learner distills at
+  least the TVLQR tracker.
 """
 
 from __future__ import annotations
@@ -32,12 +44,16 @@ from typing import Any
 
 import numpy as np
 
+from .baselines import TVLQR, PlanSamples, TVLQRWeights
 from .bc import BCConfig, train_bc
 from .dataset import Dataset, load_demos
 from .experts import Expert, ExpertSettings, holding_control, mean_controls
 from .policy import Policy
 
-__all__ = ["DaggerConfig", "DaggerHistory", "train_dagger", "collect_rollout"]
+__all__ = ["DaggerConfig", "DaggerHistory", "train_dagger", "collect_rollout", "tvlqr_label", "RELABELS"]
+
+#: the accepted label kinds (see the module doc)
+RELABELS = ("track", "goal", "tvlqr")
 
 
 @dataclass(frozen=True)
@@ -65,8 +81,14 @@ class DaggerConfig:
             so that they make up at least this fraction of the training set
             (the demos are many more).
         relabel: "track" (a short-horizon re-plan back onto the reference,
-            :meth:`~training.experts.Expert.track`) or "goal" (a re-plan to the
-            goal over the rest of the reference, :meth:`~training.experts.Expert.replan`).
+            :meth:`~training.experts.Expert.track`), "goal" (a re-plan to the
+            goal over the rest of the reference, :meth:`~training.experts.Expert.replan`)
+            or "tvlqr" (the reference's control plus TVLQR feedback, see the module doc).
+        final_steps: gradient steps of a last fit on the whole aggregate after
+            the last round (0 = none).
+        tvlqr: the TVLQR weights of the ``"tvlqr"`` label.
+        save_samples: write the relabelled samples (``obs``, ``labels``,
+            ``round``) to this .npz after every round (None = do not).
     """
 
     iterations: int = 4
@@ -83,12 +105,17 @@ class DaggerConfig:
     relabel: str = "track"
     onpolicy_weight: float = 0.5
     learner_first: bool = False
+    final_steps: int = 0
+    tvlqr: TVLQRWeights = TVLQRWeights()
+    save_samples: str | None = None
 
     def __post_init__(self):
         if not 0 <= self.onpolicy_weight < 1:
             raise ValueError(f"onpolicy_weight={self.onpolicy_weight} must be in [0, 1)")
-        if self.relabel not in ("track", "goal"):
-            raise ValueError(f"relabel={self.relabel!r}: accepted 'track', 'goal'")
+        if self.relabel not in RELABELS:
+            raise ValueError(f"relabel={self.relabel!r}: accepted {', '.join(map(repr, RELABELS))}")
+        if self.final_steps < 0:
+            raise ValueError(f"final_steps={self.final_steps} must be >= 0")
         if self.mode not in ("dagger", "dart"):
             raise ValueError(f"mode={self.mode!r}: accepted 'dagger', 'dart'")
         if self.iterations < 0 or self.rollouts < 1 or self.relabel_every < 1:
@@ -188,15 +215,38 @@ def expert_label(expert: Expert, env, reference_result, goal, dt: float, relabel
     return np.clip(u / robot.effort_limits, -1.0, 1.0).astype(np.float32), res
 
 
+def tvlqr_label(controller: TVLQR) -> np.ndarray:
+    """The TVLQR label at the bound env's current state: the reference's
+    control plus the feedback ``-K_k (x - x_ref_k)``, normalized and clipped
+    (:meth:`training.baselines.TVLQR.act`; the observation is not used)."""
+    return controller.act(None)
+
+
+def _tvlqr_for(env, ep, dt: float, weights: TVLQRWeights = TVLQRWeights()) -> TVLQR:
+    """A TVLQR bound to ``env`` on the episode's reference, cached per worker
+    by episode seed and weights (the gains depend on the reference only)."""
+    cache = _WORKER.setdefault("tvlqr", {})
+    key = (int(ep.seed), id(env), weights)
+    ctrl = cache.get(key)
+    if ctrl is None:
+        if len(cache) > 64:
+            cache.clear()
+        ctrl = TVLQR(weights).bind(env, PlanSamples.from_episode(ep, dt))
+        cache[key] = ctrl
+    return ctrl
+
+
 def collect_rollout(args) -> dict[str, Any]:
     """One rollout (module-level, for worker processes).
 
     ``args = (env_id, env_kwargs, expert_settings, policy_payload or None,
-    episode (dataset Episode), seed, beta, noise, mode, relabel_every, relabel)``.
+    episode (dataset Episode), seed, beta, noise, mode, relabel_every[, relabel[,
+    tvlqr weights]])``.
     Returns {"obs", "labels", "relabel_failures", "success", "steps", "label_seconds"}.
     """
     (env_id, env_kwargs, expert_settings, payload, ep, seed, beta, noise, mode, every, *rest) = args
     relabel = rest[0] if rest else "track"
+    weights = rest[1] if len(rest) > 1 else TVLQRWeights()
     env, expert = _rollout_state(env_id, env_kwargs, expert_settings)
     import torch
 
@@ -211,6 +261,7 @@ def collect_rollout(args) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     obs, info = env.reset(seed=int(seed), options={"reference": ref})
     goal = np.asarray(info["goal"], float)
+    lqr = _tvlqr_for(env, ep, dt, weights) if relabel == "tvlqr" else None
     O, L = [], []
     fails = 0
     k = 0
@@ -221,11 +272,14 @@ def collect_rollout(args) -> dict[str, Any]:
         expert_acts = mode == "dart" or policy is None or rng.uniform() < beta
         if k % every == 0 or expert_acts:
             t1 = time.perf_counter()
-            label, _ = expert_label(expert, env, ref_res, goal, dt, relabel)
+            if lqr is not None:
+                label = tvlqr_label(lqr)
+            else:
+                label, _ = expert_label(expert, env, ref_res, goal, dt, relabel)
             t_label += time.perf_counter() - t1
             if label is None:
                 fails += 1
-            elif k % every == 0:
+            else:  # every label made is kept (also those made only for the expert to act)
                 O.append(obs.copy())
                 L.append(label)
         if expert_acts and label is not None:
@@ -276,8 +330,40 @@ def train_dagger(demos, config: DaggerConfig = DaggerConfig(), policy: Policy | 
         for it in range(1, config.iterations + 1):
             policy, seed = _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, rounds,
                                   progress)
+            if config.save_samples:
+                _save_samples(config.save_samples, aggO[1:], aggL[1:])
+    if config.final_steps and len(aggO) > 1:
+        t0 = time.perf_counter()
+        trainO, trainL = _training_set(aggO, aggL, config.onpolicy_weight)
+        cfg = dataclasses.replace(config.bc, steps=config.final_steps, seed=config.bc.seed + 1000)
+        policy, h = train_bc(trainO, trainL, config=cfg, policy=policy, progress=progress)
+        rounds.append({"round": "final", "samples": int(sum(len(o) for o in aggO)), "train_loss": h.train_loss[-1],
+                       "seconds": time.perf_counter() - t0})
     policy.metadata.setdefault("training", []).append({"algo": config.mode, "rounds": rounds})
     return policy, DaggerHistory(tuple(rounds))
+
+
+def _training_set(aggO, aggL, weight: float):
+    """The demos (``aggO[0]``) and the relabelled samples (the rest): the
+    on-policy samples are few beside the demos, so they are repeated to make
+    up at least ``weight`` of the training set."""
+    nd, nn_ = len(aggO[0]), sum(len(o) for o in aggO[1:])
+    rep = 1
+    if nn_ and weight > 0:
+        rep = max(1, int(np.ceil(weight / (1 - weight) * nd / nn_)))
+    return np.concatenate([aggO[0]] + aggO[1:] * rep), np.concatenate([aggL[0]] + aggL[1:] * rep)
+
+
+def _save_samples(path, obs_rounds, label_rounds) -> None:
+    """The relabelled samples so far, atomically (temporary name, then rename)."""
+    from pathlib import Path
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    rnd = np.concatenate([np.full(len(o), i + 1, np.int32) for i, o in enumerate(obs_rounds)])
+    np.savez(tmp, obs=np.concatenate(obs_rounds), labels=np.concatenate(label_rounds), round=rnd)
+    tmp.replace(path)
 
 
 def _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, rounds, progress):
@@ -289,7 +375,7 @@ def _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, roun
     jobs = []
     for r, j in enumerate(picks):
         jobs.append((ds.meta.env_id, dict(ds.meta.env_kwargs), config.expert, payload, eps[int(j)],
-                     seed, beta, config.noise, config.mode, config.relabel_every, config.relabel))
+                     seed, beta, config.noise, config.mode, config.relabel_every, config.relabel, config.tvlqr))
         seed += 1
     outs = []
     bar = None
@@ -308,14 +394,7 @@ def _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, roun
     aggO.append(newO)
     aggL.append(newL)
     cfg = dataclasses.replace(config.bc, steps=steps, seed=config.bc.seed + it)
-    # the on-policy samples are few beside the demos: repeat them so they make
-    # up at least `onpolicy_weight` of the training set
-    nd, nn_ = len(aggO[0]), sum(len(o) for o in aggO[1:])
-    rep = 1
-    if nn_ and config.onpolicy_weight > 0:
-        rep = max(1, int(np.ceil(config.onpolicy_weight / (1 - config.onpolicy_weight) * nd / nn_)))
-    trainO = np.concatenate([aggO[0]] + aggO[1:] * rep)
-    trainL = np.concatenate([aggL[0]] + aggL[1:] * rep)
+    trainO, trainL = _training_set(aggO, aggL, config.onpolicy_weight)
     policy, h = train_bc(trainO, trainL, config=cfg, policy=policy,
                          progress=progress)
     rounds.append({"round": it, "beta": beta, "new_samples": int(len(newO)),

@@ -419,6 +419,8 @@ class ExpertSettings:
             back to the default guess when that fails).
         track_max_iter: IPOPT iteration limit of a tracking re-plan
             (:meth:`Expert.track`).
+        track_nodes: node count of a tracking re-plan (None = the env's
+            ``GoalTask.track_nodes``).
     """
 
     nodes: int | None = None
@@ -429,6 +431,11 @@ class ExpertSettings:
     horizon_scale: float = 1.0
     warm_start: bool = True
     track_max_iter: int = 30
+    track_nodes: int | None = None
+
+    def __post_init__(self):
+        if self.track_nodes is not None and self.track_nodes < 3:
+            raise ValueError(f"track_nodes={self.track_nodes}: need >= 3 (or None for the env's default)")
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -601,7 +608,7 @@ class Expert:
             # a receding horizon alone keeps putting the stop off
             horizon = min(spec.track_horizon, max(t_end - float(t), spec.track_min_horizon))
         H = float(horizon)
-        n = int(nodes or spec.track_nodes)
+        n = int(nodes or self.settings.track_nodes or spec.track_nodes)
         try:
             warm = result_window(reference, float(t), H, n)
         except ValueError:
