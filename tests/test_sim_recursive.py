@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from trackleg_gym import robots
-from trackleg_gym.model.recursive import bias_forward, recursive_terms
+from trackleg_gym.model.recursive import bias_forward, constraint_terms, recursive_terms
 
 CASES = [(name, {}) for name in robots.names()] + [
     ("tracked_ellipse", {"track_model": "consistent"}),
@@ -93,3 +93,34 @@ def test_compiled_stage_equals_model_kkt_solve(name, mode):
         qdd_m, lam_m = dyn.forward(q, v, u)
         assert np.allclose(qdd, qdd_m, rtol=1e-9, atol=1e-9 * (1 + np.abs(qdd_m).max())), (name, mode)
         assert np.allclose(lam, lam_m, rtol=1e-9, atol=1e-9 * (1 + np.abs(lam_m).max(initial=0))), (name, mode)
+
+
+@pytest.mark.parametrize("name, mode", [(n, m) for n, ms in MODES.items() for m in ms])
+def test_recursive_constraint_rows_equal_model(name, mode):
+    # the wheels' contact rows (eq. 4) written from the tree recursion against the model's
+    # jacobian(A v, v) and its jacobian(A v, q) v
+    r = robots.load(name)
+    dyn = r.dynamics(mode)
+    q, v = r.symbols
+    A, b = constraint_terms(dyn)
+    f = ca.Function("c", [q, v], [A, b, dyn.expr["A"], dyn.expr["bias"]])
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        A1, b1, A2, b2 = (np.asarray(x) for x in f(rng.uniform(-3, 3, r.nq), rng.uniform(-5, 5, r.nq)))
+        assert A1.shape == A2.shape and b1.shape == b2.shape
+        assert _close(A1, A2), (name, mode, np.max(np.abs(A1 - A2)))
+        assert _close(b1, b2), (name, mode, np.max(np.abs(b1 - b2)))
+
+
+def test_recursive_constraint_rows_of_a_wedge_equal_its_own():
+    from trackleg_gym.sim.wedge import WedgeDynamics
+
+    r = robots.load("articulated_ugv")
+    dyn = WedgeDynamics(r.dynamics("BW1@seg0,FW1@seg0"), "FW1", "seg1")
+    q, v = r.symbols
+    A, b = constraint_terms(dyn)
+    f = ca.Function("w", [q, v], [A, b, dyn.expr["A"], dyn.expr["bias"]])
+    rng = np.random.default_rng(8)
+    for _ in range(5):
+        A1, b1, A2, b2 = (np.asarray(x) for x in f(rng.uniform(-3, 3, r.nq), rng.uniform(-5, 5, r.nq)))
+        assert _close(A1, A2) and _close(b1, b2)

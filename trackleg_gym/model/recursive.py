@@ -28,7 +28,8 @@ fewer:
   Lagrangian ``h`` because each ``J_i`` is the gradient of a position.
 
 The massless wheel contact coordinates (``phi_W``, ``arc_W``) have zero rows
-and columns in both. :func:`recursive_terms` checks the result against the
+and columns in both. :func:`constraint_terms` writes the wheels' contact rows
+of ``A`` and their bias ``Adot v`` (eq. 3-4) from the same recursion. :func:`recursive_terms` checks the result against the
 Lagrangian expressions at random states (an internal invariant: a mismatch is
 a bug here and raises).
 """
@@ -42,7 +43,7 @@ import numpy as np
 
 from .robot import Dynamics, G, Robot
 
-__all__ = ["bias_forward", "recursive_terms"]
+__all__ = ["bias_forward", "constraint_terms", "recursive_terms"]
 
 _CHECK_TOL = 1e-10
 """Relative agreement with the Lagrangian M and h that :func:`recursive_terms`
@@ -50,6 +51,16 @@ requires at its random check states."""
 
 
 _CACHE: weakref.WeakKeyDictionary[Robot, tuple[ca.SX, ca.SX]] = weakref.WeakKeyDictionary()
+_TREE: weakref.WeakKeyDictionary[Robot, dict] = weakref.WeakKeyDictionary()
+
+
+def _turn(theta, vec) -> ca.SX:
+    """R(theta) vec for a constant 2-vector (structural zeros for a zero vector)."""
+    x, y = float(vec[0]), float(vec[1])
+    if x == 0.0 and y == 0.0:
+        return ca.SX.zeros(2, 1)
+    c, s = ca.cos(theta), ca.sin(theta)
+    return ca.vertcat(x * c - y * s, x * s + y * c)
 
 
 def _cross(a, b):
@@ -111,40 +122,70 @@ def recursive_terms(robot: Robot, check: bool = True) -> tuple[ca.SX, ca.SX]:
         if ln in track_links and spec.track_model == "paper":
             Jt[0, trans.index(robot._track_index[track_links[ln].name])] += 1.0
         D[ln] = Jt
+    # segment vectors in the world frame: d[ln] = p_ln - p_parent (the joint origin turned by the
+    # parent's angle), r[ln] = c_ln - p_ln (the centre of mass turned by the link's angle)
+    jorig = {j.child: j.origin for j in spec.joints}
+    d: dict[str, ca.SX] = {}
+    r: dict[str, ca.SX] = {}
+    for ln in order:
+        th = pose[ln][1]
+        r[ln] = _turn(th, links[ln].com)
+        if parent[ln] is not None:
+            d[ln] = _turn(pose[parent[ln]][1], jorig[ln])
     # velocities and velocity-product accelerations (q_dd = 0) of frame origins and centres
     Om: dict[str, ca.SX] = {}
     a_org: dict[str, ca.SX] = {}
-    a_com: dict[str, ca.SX] = {}
+    F: dict[str, ca.SX] = {}
     for ln in order:
-        p = pose[ln][0]
         par = parent[ln]
         if par is None:
             Om[ln] = v[rotc[ln]]
             a_org[ln] = ca.SX.zeros(2, 1)
         else:
             Om[ln] = Om[par] + v[rotc[ln]]
-            a_org[ln] = a_org[par] - Om[par] ** 2 * (p - pose[par][0])
-        a_com[ln] = a_org[ln] - Om[ln] ** 2 * (com[ln] - p)
+            a_org[ln] = a_org[par] - Om[par] ** 2 * d[ln]
+        a_com = a_org[ln] - Om[ln] ** 2 * r[ln]
+        F[ln] = links[ln].mass * (a_com + ca.vertcat(0, G))
     M = ca.SX.zeros(n, n)
     h = ca.SX.zeros(n, 1)
-    F = {ln: links[ln].mass * (a_com[ln] + ca.vertcat(0, G)) for ln in order}
-    # rotational rows
+    # composite quantities about each frame origin, children first: subtree mass, first moment
+    # s_b = sum m_i (c_i - p_b), J_b = sum m_i |c_i - p_b|^2 + I_i, force sum, moment
+    # h_b = sum (c_i - p_b) x F_i (|d| and |r| are constants: rotations keep lengths)
+    msub: dict[str, float] = {}
     s_l: dict[str, ca.SX] = {}
+    J_l: dict[str, ca.SX] = {}
+    Fs: dict[str, ca.SX] = {}
+    hr: dict[str, ca.SX] = {}
+    for b in reversed(order):
+        lk = links[b]
+        cl = np.asarray(lk.com, float)
+        mb = lk.mass
+        s_b = mb * r[b]
+        J_b = ca.SX(mb * float(cl @ cl) + lk.inertia)
+        F_b = F[b]
+        h_b = _cross(r[b], F[b])
+        for ch in children[b]:
+            dc = d[ch]
+            do = np.asarray(jorig[ch], float)
+            s_b = s_b + s_l[ch] + msub[ch] * dc
+            J_b = J_b + J_l[ch] + 2.0 * (dc[0] * s_l[ch][0] + dc[1] * s_l[ch][1]) + msub[ch] * float(do @ do)
+            F_b = F_b + Fs[ch]
+            h_b = h_b + hr[ch] + _cross(dc, Fs[ch])
+            mb += msub[ch]
+        msub[b], s_l[b], J_l[b], Fs[b], hr[b] = mb, s_b, J_b, F_b, h_b
+    # rotational rows
     for b in order:
-        pb = pose[b][0]
-        rel = {i: com[i] - pb for i in sub[b]}
-        s = sum((links[i].mass * rel[i] for i in sub[b]), ca.SX.zeros(2, 1))
-        J = sum(links[i].mass * (rel[i][0] ** 2 + rel[i][1] ** 2) + links[i].inertia for i in sub[b])
-        s_l[b] = s
+        s, J = s_l[b], J_l[b]
         kb = rotc[b]
         M[kb, kb] = J
-        a = parent[b]
-        while a is not None:  # ancestors of b
+        a, dd = parent[b], d.get(b)
+        while a is not None:  # ancestors of b; dd = p_b - p_a
             ka = rotc[a]
-            d = pb - pose[a][0]
-            M[ka, kb] = M[kb, ka] = J + d[0] * s[0] + d[1] * s[1]
+            M[ka, kb] = M[kb, ka] = J + dd[0] * s[0] + dd[1] * s[1]
+            if parent[a] is not None:
+                dd = dd + d[a]
             a = parent[a]
-        h[kb] = sum((_cross(rel[i], F[i]) for i in sub[b]), ca.SX(0))
+        h[kb] = hr[b]
         # translational-rotational: sum_i m_i D_i[:, t] . S (c_i - p_b), S r = (-r_y, r_x)
         for ti, t in enumerate(trans):
             cols = {tuple(D[i][:, ti]) for i in sub[b]}
@@ -152,7 +193,9 @@ def recursive_terms(robot: Robot, check: bool = True) -> tuple[ca.SX, ca.SX]:
                 dx, dy = next(iter(cols))
                 val = -dx * s[1] + dy * s[0]
             else:
-                val = sum(links[i].mass * (-D[i][0, ti] * rel[i][1] + D[i][1, ti] * rel[i][0]) for i in sub[b])
+                pb = pose[b][0]
+                val = sum(links[i].mass * (-D[i][0, ti] * (com[i][1] - pb[1]) + D[i][1, ti] * (com[i][0] - pb[0]))
+                          for i in sub[b])
             M[t, kb] = M[kb, t] = val
     # translational rows
     for ti, t in enumerate(trans):
@@ -166,6 +209,11 @@ def recursive_terms(robot: Robot, check: bool = True) -> tuple[ca.SX, ca.SX]:
     if check:
         _check(robot, M, h)
     _CACHE[robot] = (M, h)
+    # for constraint_terms: the true (not paper-adjusted) translational Jacobian of each frame origin
+    Dorig = {ln: np.asarray(ca.Function("jo", [q], [ca.jacobian(pose[ln][0], q)[:, trans]])(z), float)
+             .reshape(2, len(trans)) for ln in order}
+    _TREE[robot] = {"parent": parent, "rotc": rotc, "d": d, "Om": Om, "a_org": a_org, "trans": trans,
+                    "Dorig": Dorig}
     return M, h
 
 
@@ -182,6 +230,105 @@ def _check(robot: Robot, M: ca.SX, h: ca.SX) -> None:
             if err > _CHECK_TOL * (1.0 + float(np.max(np.abs(b), initial=0.0))):
                 raise RuntimeError(f"{robot.name}: recursive {name} differs from the Lagrangian one by "
                                    f"{err:.3e} (internal invariant)")
+
+
+def constraint_terms(dyn) -> tuple[ca.SX, ca.SX]:
+    """The constraint Jacobian ``A`` and bias ``Adot v`` of eq. (3) with the
+    wheels' rows written from the tree recursion (the model's values, fewer
+    operations); other rows (ellipses, wedges, free wheels) are the model's
+    ``A`` rows and their forward-derivative bias.
+
+    A wheel ``W`` on link ``w`` (centre ``c = p_w``, angle ``th``, radius
+    ``r``) touches at ``c + rho``, ``rho = R(th) r (cos phi, sin phi)``; every
+    rotational coordinate ``k`` of its chain turns the contact point about
+    ``p_k``, so the contact rows (eq. 4: points coincide) have columns
+    ``S (c + rho - p_k)``, ``S rho`` for ``phi_W``, ``-t`` for ``arc_W``
+    (segment tangent ``t``) and the constant translational columns, with bias
+    ``a_w - omega^2 rho`` (``a_w`` the centre's velocity-product acceleration,
+    ``omega`` the contact frame's rate: the link's plus ``v_phi``); the
+    tangent row ``t1 x t`` (``t1 = S rho / r``) has ``-(t1 . t)`` in the same
+    angle columns and bias ``-(t1 x t) omega^2``; the arc row
+    ``r v_phi - v_arc`` (or, on a vertex, ``v_phi``, ``v_arc``) is constant.
+
+    Args:
+        dyn: a contact mode's dynamics (or a wedge's, same attributes).
+
+    Returns:
+        (A (nc, nq), bias (nc, 1)).
+    """
+    r = dyn.robot
+    q, v = r.symbols
+    n, nc = r.nq, dyn.nc
+    A_m = dyn.expr["A"]
+    if nc == 0:
+        return A_m, ca.SX(0, 1)
+    recursive_terms(r)
+    T = _TREE[r]
+    parent, rotc, dseg, Om, a_org = T["parent"], T["rotc"], T["d"], T["Om"], T["a_org"]
+    trans, Dorig = T["trans"], T["Dorig"]
+    pose = r._pose
+    rows_A: list = [A_m[k, :] for k in range(nc)]
+    rows_b: list = [None] * nc
+    feats = dyn.terrain.features
+    for cr in dyn.contact_rows:
+        if cr.kind not in ("wheel_segment", "wheel_vertex"):
+            continue
+        w = next(w for w in r.wheels if w.name == cr.contact)
+        iphi, iarc = r.index(f"phi_{w.name}"), r.index(f"arc_{w.name}")
+        wl = w.link
+        th = pose[wl][1]
+        cth, sth = ca.cos(th), ca.sin(th)
+        cph, sph = ca.cos(q[iphi]), ca.sin(q[iphi])
+        rho = ca.vertcat(w.radius * (cth * cph - sth * sph), w.radius * (sth * cph + cth * sph))
+        om = Om[wl] + v[iphi]
+        rx, ry = ca.SX(1, n), ca.SX(1, n)
+        a, dd = wl, None  # dd = p_w - p_a
+        while a is not None:
+            u = rho if dd is None else dd + rho
+            rx[0, rotc[a]] = -u[1]
+            ry[0, rotc[a]] = u[0]
+            if parent[a] is not None:
+                dd = dseg[a] if dd is None else dd + dseg[a]
+            a = parent[a]
+        for ti, t in enumerate(trans):
+            if Dorig[wl][0, ti]:
+                rx[0, t] = float(Dorig[wl][0, ti])
+            if Dorig[wl][1, ti]:
+                ry[0, t] = float(Dorig[wl][1, ti])
+        rx[0, iphi] = -rho[1]
+        ry[0, iphi] = rho[0]
+        bx = a_org[wl] - om**2 * rho
+        r0, r1, kx, ky = cr.rows
+        if cr.kind == "wheel_segment":
+            tv = feats[cr.feature].segment.tangent_vec
+            t2x, t2y = float(tv[0]), float(tv[1])
+            rx[0, iarc] = -t2x
+            ry[0, iarc] = -t2y
+            t1x, t1y = -rho[1] / w.radius, rho[0] / w.radius  # (S rho / r: exact in exact arithmetic)
+            kap = -(t1x * t2x + t1y * t2y)
+            rt = ca.SX(1, n)
+            a = wl
+            while a is not None:
+                rt[0, rotc[a]] = kap
+                a = parent[a]
+            rt[0, iphi] = kap
+            rows_A[r1] = rt
+            rows_b[r1] = -(t1x * t2y - t1y * t2x) * om**2
+            ra = ca.SX(1, n)
+            ra[0, iphi] = w.radius
+            ra[0, iarc] = -1.0
+            rows_A[r0] = ra
+            rows_b[r0] = ca.SX(0)
+        else:
+            rows_b[r0] = rows_b[r1] = ca.SX(0)
+        rows_A[kx], rows_A[ky] = rx, ry
+        rows_b[kx], rows_b[ky] = bx[0], bx[1]
+    others = [k for k in range(nc) if rows_b[k] is None]
+    if others:
+        bo = ca.jtimes(ca.mtimes(A_m[others, :], v), q, v)
+        for j, k in enumerate(others):
+            rows_b[k] = bo[j]
+    return ca.vertcat(*rows_A), ca.vertcat(*rows_b)
 
 
 def bias_forward(dyn: Dynamics) -> ca.SX:

@@ -21,7 +21,7 @@ every mode constrains those directions): ``mu = lam - Adot v`` solves
 ``qdd = H^-1 (B u - h + A^T mu)``; both solves are symbolic Cholesky
 factorizations that skip structural zeros. After the last sub-step ``q`` is
 projected onto the closed-form constraints ``phi(q) = 0`` (two Gauss-Newton
-iterations, minimum-norm) and ``v`` onto ``A(q) v = 0``; ``res`` is the
+iterations, minimum-norm, with the first iterate's Jacobian) and ``v`` onto ``A(q) v = 0``; ``res`` is the
 remaining ``max |phi|``. ``lam1`` and ``forces`` (tangential, normal per
 active contact) are evaluated at the projected end state under ``u``. ``E``
 holds the event functions (:mod:`trackleg_gym.sim.events`) at the start of
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..model.recursive import bias_forward, recursive_terms
+from ..model.recursive import constraint_terms, recursive_terms
 from ..model.robot import Dynamics
 from . import events as _events
 
@@ -167,7 +167,7 @@ def _inv2(A: ca.SX) -> ca.SX:
 
 
 def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None,
-                      M: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
+                      M: ca.SX | None = None, A: ca.SX | None = None) -> tuple[ca.SX, ca.SX]:
     """``(qdd, lam)`` of eq. (1)-(3) with the massless wheel contact
     coordinates eliminated first (same solution as :func:`kkt_solve`, fewer
     operations).
@@ -185,11 +185,11 @@ def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None,
     rows' multipliers as coordinates; fewer operations, the same solution) and
     ``qdd_c = -A_1^-1 (A_b qdd_b + bias)_1``. A free wheel's rows
     (its contact coordinates frozen) give ``qdd_c = 0``, ``lam = 0``.
-    ``bias`` and ``M`` default to the model's expressions (``dyn.expr``).
+    ``bias``, ``M`` and ``A`` default to the model's expressions (``dyn.expr``).
     """
     r = dyn.robot
     e = dyn.expr
-    A = e["A"]
+    A = e["A"] if A is None else A
     M = e["M"] if M is None else M
     bias = e["bias"] if bias is None else bias
     n, m = r.nq, dyn.nc
@@ -275,32 +275,47 @@ def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None,
 
 
 def _stage_function(dyn: Dynamics) -> ca.Function:
-    """One KKT stage ``(q, v, u) -> (qdd, lam)``, with ``M`` and ``h`` of the
-    recursive formulation and ``Adot v`` by a forward derivative
+    """One KKT stage ``(q, v, u) -> (qdd, lam)``, with ``M``, ``h``, ``A``
+    and ``Adot v`` of the recursive formulation
     (:mod:`trackleg_gym.model.recursive`: the model's values, fewer
     operations)."""
     r = dyn.robot
     q, v = r.symbols
     u = ca.SX.sym("u", r.nu)
     M, h = recursive_terms(r)
+    A, bias = constraint_terms(dyn)
     f = ca.mtimes(ca.DM(r.B), u) - h if r.nu else -h
-    qdd, lam = reduced_kkt_solve(dyn, f, bias_forward(dyn), M)
+    qdd, lam = reduced_kkt_solve(dyn, f, bias, M, A)
     return ca.Function("tl_stage", [q, v, u], ca.cse([ca.densify(qdd), ca.densify(lam)]))
+
+
+def _phi_q(dyn: Dynamics) -> ca.SX:
+    """``dphi/dq``: the position rows of the recursive ``A`` (the gradients of
+    ``phi``, in its order; ``dyn.position_rows``), fewer operations than the
+    model's ``phi_q``."""
+    if not dyn.position_rows:
+        return dyn.expr["phi_q"]
+    return constraint_terms(dyn)[0][list(dyn.position_rows), :]
 
 
 def _projection_function(dyn: Dynamics, iterations: int = 2) -> ca.Function:
     r = dyn.robot
     q, _ = r.symbols
-    phi_f = ca.Function("tl_phi", [q], [dyn.expr["phi"], dyn.expr["phi_q"]])
-    A_f = ca.Function("tl_A", [q], [dyn.expr["A"]])
+    phi_f = ca.Function("tl_phi", [q], [dyn.expr["phi"], _phi_q(dyn)])
+    A_f = ca.Function("tl_A", [q], [constraint_terms(dyn)[0]])
     qi = ca.SX.sym("qi", r.nq)
     vi = ca.SX.sym("vi", r.nq)
     qk = qi
     npos = dyn.expr["phi"].shape[0]
     if npos:
-        for _ in range(iterations):
-            ph, J = phi_f(qk)
-            qk = qk - ca.mtimes(J.T, chol_solve(ca.mtimes(J, J.T), ph))
+        # Gauss-Newton (minimum norm) with the first iterate's Jacobian and factor throughout: the
+        # step starts within the integration error of phi = 0, where this converges as fast
+        ph, J = phi_f(qk)
+        L = chol_factor(ca.mtimes(J, J.T))
+        for it in range(iterations):
+            if it:
+                ph = phi_f(qk)[0]
+            qk = qk - ca.mtimes(J.T, _backward(L, _forward(L, ph)))
         res = ca.mmax(ca.fabs(phi_f(qk)[0]))
     else:
         res = ca.SX(0)
@@ -461,7 +476,7 @@ def build_enter_function(dyn: Dynamics, ev: _events.EventSet, iterations: int = 
         # keep the angle within pi of its previous value
         qs[iphi] = phi_new + 2 * np.pi * ca.floor((qi[iphi] - phi_new) / (2 * np.pi) + 0.5)
     qk = ca.vertcat(*qs)
-    phi_f = ca.Function("tl_phi", [q], [dyn.expr["phi"], dyn.expr["phi_q"]])
+    phi_f = ca.Function("tl_phi", [q], [dyn.expr["phi"], _phi_q(dyn)])
     npos = dyn.expr["phi"].shape[0]
     if npos:
         for _ in range(iterations):
@@ -472,7 +487,8 @@ def build_enter_function(dyn: Dynamics, ev: _events.EventSet, iterations: int = 
         res = ca.SX(0)
     # plastic impact at qk: reduced KKT with f = M v, bias = 0
     M, _ = recursive_terms(r)
-    kk = ca.Function("kk", [q, v], list(reduced_kkt_solve(dyn, ca.mtimes(M, v), ca.SX.zeros(dyn.nc, 1), M)))
+    kk = ca.Function("kk", [q, v], list(reduced_kkt_solve(dyn, ca.mtimes(M, v), ca.SX.zeros(dyn.nc, 1), M,
+                                                            constraint_terms(dyn)[0])))
     v1, lam = kk(qk, vi)
     lam_s = ca.SX.sym("lam", dyn.nc)
     imp = ca.Function("imp", [q, lam_s], [ev.forces(q, lam_s)])(qk, lam) if ev.n_forces else ca.SX(0, 1)
