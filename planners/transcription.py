@@ -407,11 +407,14 @@ class Transcription:
             # bounds on arc_W in the full form, rows on its closed form here
             if red is not None:
                 for wname, feat, f_arc, length in red.arcs:
+                    lo, hi = self._arc_limits(task, k, wname, feat, length)
+                    if lo == -np.inf and hi == np.inf:
+                        continue
                     self._con("contact on segment", k, at(f_arc, (Qx,), N), [f"arc_{wname} on {feat}"], nodes,
-                              0.0, length)
+                              lo, hi)
                     if self.hs:
                         self._con("contact on segment", k, at(f_arc, (pv.mid["Q"],), N - 1),
-                                  [f"arc_{wname} on {feat}"], mids, 0.0, length)
+                                  [f"arc_{wname} on {feat}"], mids, lo, hi)
 
             # --- friction cone (optional, beyond the paper)
             if task.mu is not None and dyn.contact_rows:
@@ -542,6 +545,35 @@ class Transcription:
             if w not in prev:
                 out.update(rest[2 * n:2 * n + 2])
         return out
+
+    def _arc_limits(self, task: Task, k: int, wheel: str, feat: str, length: float) -> tuple[float, float]:
+        """Bounds (lo, hi) on a rolling wheel's arc length along segment ``feat``
+        in phase k, without the sides that other rows already imply: at a
+        concave vertex (a valley) the wheel's clearance from the adjacent
+        segment in the same phase keeps its contact point on this segment
+        (centre at r from this line and at least r from the other: its foot
+        point lies on this side of the vertex). The outer ends of the
+        terrain's first and last segments, which only mark the model's
+        extent (x = -1000 m, +1000 m; ``trackleg_gym.terrain``), are not
+        imposed: their rows, with slacks near 1000 m, cost IPOPT iterations
+        (measured, wheeled bicycle: 15 without, 32 with)."""
+        segs = task.terrain.segments
+        feats = task.terrain.features
+        i = feats[feat].index
+        lo, hi = 0.0, float(length)
+
+        def implied(vertex_index: int, other: int) -> bool:
+            v = feats.get(f"v{vertex_index}")
+            if v is None or v.convex:
+                return False
+            return any(cl.body == wheel and f"seg{other}" in cl.features and (cl.phases is None or k in cl.phases)
+                       and cl.margin >= 0 for cl in task.clearances)
+
+        if i == 0 or implied(i, i - 1):
+            lo = -np.inf
+        if i == len(segs) - 1 or implied(i + 1, i + 1):
+            hi = np.inf
+        return lo, hi
 
     def _select(self, where: str, phases, k: int, N: int) -> list[int]:
         last = self.nphase - 1
