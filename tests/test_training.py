@@ -446,3 +446,29 @@ def test_tvlqr_labelled_rollout_of_the_expert_reaches_the_goal(dataset):
         DaggerConfig(relabel="lqr")
     with pytest.raises(ValueError, match="track_nodes"):
         ExpertSettings(track_nodes=2)
+
+
+def test_tracking_relabel_warm_started_from_the_previous_label_gives_the_same_label(dataset):
+    """A tracking re-plan warm-started from the previous step's re-plan (IPOPT's
+    primal-dual warm start) converges to the same optimum as one started from
+    the reference window: the same label, in no more iterations."""
+    from training.dagger import _plan_result_from_episode, expert_label
+    from training.experts import Expert
+
+    ep = next(dataset.episodes())
+    env = gym.make(ENV, **dataset.meta.env_kwargs)
+    robot = env.unwrapped.robot
+    ref = _plan_result_from_episode(ep, robot)
+    ex = Expert(ENV, robot=robot)
+    obs, info = env.reset(seed=11, options={"reference": demos.reference_from_result(ref)})
+    goal = np.asarray(info["goal"], float)
+    prev = None
+    for k in range(4):
+        cold, r0 = expert_label(ex, env, ref, goal, env.unwrapped.dt)
+        warm, r1 = expert_label(ex, env, ref, goal, env.unwrapped.dt, previous=prev)
+        assert cold is not None and warm is not None, (r0.status, r1.status)
+        np.testing.assert_allclose(warm, cold, atol=1e-5)
+        if prev is not None:
+            assert r1.iterations <= r0.iterations
+        prev = r1
+        obs, *_ = env.step(cold)

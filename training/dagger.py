@@ -190,19 +190,22 @@ def _plan_result_from_episode(ep, robot):
                   actuators=tuple(robot.actuators), violations=(), max_violation=0.0, robot=robot)
 
 
-def expert_label(expert: Expert, env, reference_result, goal, dt: float, relabel: str = "track"):
+def expert_label(expert: Expert, env, reference_result, goal, dt: float, relabel: str = "track",
+                 previous=None):
     """The expert's normalized action at the env's current state, or None if
     the re-plan failed. Returns (action or None, plan result).
 
     ``relabel="track"``: a short-horizon tracking re-plan
     (:meth:`~training.experts.Expert.track`; where its window spans a mode
     switch, the goal re-plan); ``"goal"``: a re-plan to the goal over the rest
-    of the reference (:meth:`~training.experts.Expert.replan`)."""
+    of the reference (:meth:`~training.experts.Expert.replan`). ``previous``:
+    the tracking re-plan of an earlier label of the same rollout, a warm
+    start (:meth:`~training.experts.Expert.track`)."""
     st = env.unwrapped.state
     res = None
     if relabel == "track":
         try:
-            res = expert.track(st["q"], st["v"], st["mode"], st["t"], reference_result)
+            res = expert.track(st["q"], st["v"], st["mode"], st["t"], reference_result, previous=previous)
         except ValueError:
             res = None
     if res is None:
@@ -262,6 +265,8 @@ def collect_rollout(args) -> dict[str, Any]:
     obs, info = env.reset(seed=int(seed), options={"reference": ref})
     goal = np.asarray(info["goal"], float)
     lqr = _tvlqr_for(env, ep, dt, weights) if relabel == "tvlqr" else None
+    warm_previous = rest[2] if len(rest) > 2 else True
+    previous = None
     O, L = [], []
     fails = 0
     k = 0
@@ -275,7 +280,9 @@ def collect_rollout(args) -> dict[str, Any]:
             if lqr is not None:
                 label = tvlqr_label(lqr)
             else:
-                label, _ = expert_label(expert, env, ref_res, goal, dt, relabel)
+                label, res = expert_label(expert, env, ref_res, goal, dt, relabel,
+                                          previous=previous if warm_previous else None)
+                previous = res if res is not None and res.success else None
             t_label += time.perf_counter() - t1
             if label is None:
                 fails += 1

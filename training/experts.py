@@ -576,7 +576,7 @@ class Expert:
         return res
 
     def track(self, q, v, mode, t: float, reference, horizon: float | None = None,
-              nodes: int | None = None):
+              nodes: int | None = None, previous=None):
         """A short-horizon tracking re-plan (DAgger relabelling, the default).
 
         From the visited state (q, v) at episode time ``t``, the minimum-effort
@@ -589,6 +589,12 @@ class Expert:
         a re-plan to the goal over the shrinking rest of the horizon it stays
         feasible near the reference's end. Warm start: the reference on
         ``[t, t + horizon]``.
+
+        ``previous``: the tracking re-plan of an earlier step of the same
+        rollout. When its NLP has this one's structure (same mode, nodes and
+        horizon), the solver starts from its solution and multipliers
+        (IPOPT's warm start; the planner's default-guess construction is
+        skipped), otherwise from the reference window.
 
         Returns:
             A planner Result (check ``success``).
@@ -633,6 +639,10 @@ class Expert:
         # one attempt, warm-started: a state the reference cannot be regained
         # from within the horizon is infeasible, and proving that from the
         # default guess too costs more than the label is worth
+        if previous is not None and getattr(previous, "success", False):
+            key = getattr(previous, "_raw", {}).get("key")
+            if key is not None and key[0] == task.structure_key():
+                warm = previous
         return self._solve(task, warm, max_iter=self.settings.track_max_iter)
 
     def _goal_names(self):
