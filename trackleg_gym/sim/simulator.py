@@ -485,7 +485,8 @@ def _event(time: float, contact: str, feature: str, kind: str, previous: str | N
     dataclass's ``__init__`` (a few times cheaper; equal to
     ``ContactEvent(time, contact, feature, kind, previous)``)."""
     e = _object_new(ContactEvent)
-    e.__dict__.update(time=time, contact=contact, feature=feature, kind=kind, previous=previous, q=None, v=None)
+    _object_setattr(e, "__dict__", {"time": time, "contact": contact, "feature": feature, "kind": kind,
+                                    "previous": previous, "q": None, "v": None})
     return e
 
 
@@ -499,6 +500,7 @@ def _set_state(evs: list, q: np.ndarray, v: np.ndarray) -> list:
 
 
 _object_new = object.__new__
+_object_setattr = object.__setattr__
 _F64 = np.dtype(np.float64)
 _tuple_new = tuple.__new__  # a NamedTuple from all its fields, without its Python __new__
 _greater_equal = np.greater_equal
@@ -1360,10 +1362,10 @@ class Simulator:
                 tol = 1e-9 * (1.0 + np.abs(Imp[:, :, 1]).max(axis=1))
                 others = np.array([c != sp.contact for c in target.active])
                 ok &= ~((Imp[:, :, 1] < -tol[:, None]) & others).any(axis=1)
-            for j, k in enumerate(rest):
-                if ok[j]:
-                    out[k] = (Qn[j], Vn[j], target, [_event(TEl[k], sp.contact, sp.feature, kind, prev)],
-                              probe)
+            c_, f_ = sp.contact, sp.feature
+            for k, okj, qj, vj in zip(rest.tolist(), ok.tolist(), Qn, Vn):
+                if okj:
+                    out[k] = (qj, vj, target, [_event(TEl[k], c_, f_, kind, prev)], probe)
                 else:
                     out[k] = self._apply(ms, col, Q[k], V[k], float(TE[k]))
         return out
