@@ -9,7 +9,8 @@ Measures simulated seconds per wall-clock second (higher is better):
   (``Simulator.step_batch``, N = 1, 64, 1024); peak memory of the N = 1024
   run (tracemalloc over three batched steps, measured apart from the timing:
   Python and numpy allocations). Batches of >= 16 rows run on the SIMD lane
-  kernel (trackleg_gym/sim/lanes.py; 4 states per instruction, vector sin/cos),
+  kernel (trackleg_gym/sim/lanes.py; 8 states per instruction with AVX-512, else
+  4; vector sin/cos),
   compiled in the warm-up on first use (tens of seconds per mode for the big
   robots; cached afterwards); ``TRACKLEG_LANES=0`` measures the scalar batch;
 * ``mujoco``: Gymnasium's ``InvertedDoublePendulum-v5`` environment
@@ -201,7 +202,7 @@ def main() -> None:
         before = bench_mujoco(args.seconds).get("env") if ref else None
         o = bench_robot(name.strip(), args.seconds)
         row_ref = 0.5 * (before + bench_mujoco(args.seconds)["env"]) if ref else None
-        x = (lambda v: f"{v / row_ref:6.1f}") if row_ref else (lambda v: "   n/a")
+        x = (lambda v, rr=row_ref: f"{v / rr:6.1f}") if row_ref else (lambda v: "   n/a")
         print(f"{o['name']:24s} {o['nq']:3d} {o['substeps']:3d} {row_ref or 0:6.0f} {o['single']:9.0f} "
               f"{o['single_us']:8.1f} "
               f"{x(o['single'])} {o['batch1']:9.0f} {o['batch64']:9.0f} {o['batch1024']:9.0f} "
