@@ -124,3 +124,34 @@ def test_recursive_constraint_rows_of_a_wedge_equal_its_own():
     for _ in range(5):
         A1, b1, A2, b2 = (np.asarray(x) for x in f(rng.uniform(-3, 3, r.nq), rng.uniform(-5, 5, r.nq)))
         assert _close(A1, A2) and _close(b1, b2)
+
+
+def test_batched_event_rounds_equal_single_steps_on_the_ugv():
+    # 24 UGV states falling onto the front wheel FW1 at different times (lock-step event rounds of
+    # _advance_many on the lane kernel, LANE_MIN_ROWS <= 24): each row ends as its own single step
+    # does (mode, events, state to the lane kernel's rounding)
+    from trackleg_gym import sim
+
+    r = robots.load("articulated_ugv")
+    s = sim.Simulator(r, dt=0.05)
+    q0, v0 = r.default_state()
+    st = s.initial_state(q0, v0)
+    for _ in range(5):  # FW1 touches down at about 0.29 s
+        st, _ = s.step(st, np.zeros(r.nu))
+    N = 24
+    rng = np.random.default_rng(4)
+    U = rng.uniform(-1.0, 1.0, (N, r.nu)) * 0.3 * r.effort_limits
+    U[::2] *= 0.02  # these touch down; the others' torques lift FW2 first
+    Q2, V2, m2, infos = s.step_batch(np.tile(st.q, (N, 1)), np.tile(st.v, (N, 1)), U, [st.mode] * N)
+    kinds = set()
+    for i in range(N):
+        st1, info = s.step(st, U[i])
+        assert m2[i] == st1.mode and infos.failure[i] == info.failure
+        assert [(e.kind, e.contact, e.feature) for e in infos.events[i]] == \
+            [(e.kind, e.contact, e.feature) for e in info.events]
+        for a, b in zip(infos.events[i], info.events):
+            assert abs(a.time - (b.time - st.t)) < 1e-9 and np.abs(a.q - b.q).max() < 1e-8  # batch clock: 0
+        np.testing.assert_allclose(Q2[i], st1.q, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(V2[i], st1.v, rtol=0, atol=1e-7)
+        kinds |= {e.kind for e in info.events}
+    assert "touch-down" in kinds

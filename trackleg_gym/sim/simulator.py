@@ -822,8 +822,9 @@ class Simulator:
         T = np.array(T0, float)
         out = _Advanced(np.empty((K, n)), np.empty((K, n)), T, list(mss), [None] * K,
                         [[] for _ in range(K)], [None] * K)
-        held: list[set[tuple[str, str]]] = [set() for _ in range(K)]
-        lifted: list[dict[str, tuple[str, float]]] = [{} for _ in range(K)]  # contact -> (feature, time)
+        # per row, created when first needed: held contacts, and contact -> (feature, time) lifted off
+        held: dict[int, set[tuple[str, str]]] = {}
+        lifted: dict[int, dict[str, tuple[str, float]]] = {}
         pending = np.arange(K)
         for rnd in range(_MAX_EVENTS_PER_STEP):
             if pending.size == 0:
@@ -833,7 +834,8 @@ class Simulator:
                 # what the rounds so far recorded and the rest of the event budget
                 for i in pending.tolist():
                     q, v, t, msk, y, _, fail = self._advance_one(
-                        X[i], out.ms[i], float(out.T[i]), None, out.events[i], held[i], lifted[i],
+                        X[i], out.ms[i], float(out.T[i]), None, out.events[i], held.setdefault(i, set()),
+                        lifted.setdefault(i, {}),
                         _MAX_EVENTS_PER_STEP - rnd)
                     out.Q[i], out.V[i], out.T[i] = q, v, t
                     out.ms[i], out.Y[i], out.failure[i] = msk, y, fail
@@ -861,9 +863,10 @@ class Simulator:
                 if ne:
                     E = Y[:, ms.sl_e].reshape(len(idx), ns + 1, ne)
                     trig = E < -ms.tol
-                    for r, i in enumerate(idx.tolist()):
-                        if held[i]:
-                            trig[r][:, [ms.hold_col[h] for h in held[i] if h in ms.hold_col]] = False
+                    if held:
+                        for r, i in enumerate(idx.tolist()):
+                            if held.get(i):
+                                trig[r][:, [ms.hold_col[h] for h in held[i] if h in ms.hold_col]] = False
                     hit = ok & trig.any(axis=(1, 2))
                 else:
                     hit = np.zeros(len(idx), bool)
@@ -925,6 +928,7 @@ class Simulator:
                     out.T[ri[ka]] += tau[ka]
                 rem_l = np.maximum(0.0, X[ri, -1] - tau).tolist()
                 moved_i, moved_q, moved_v, moved_rem = [], [], [], []
+                ev_rows: list[tuple[int, list, int]] = []  # (row, its new events, index in moved_*)
                 for k, res in applied.items():
                     i = rows_i[k]
                     if isinstance(res, str):
@@ -938,30 +942,36 @@ class Simulator:
                         # released, the contact would sink back at once (no-slip contacts
                         # can do this, cf. Painleve): keep it, tensile, for this step
                         sp = ms.specs[int(cols[k])]
-                        held[i].add((sp.contact, sp.kind))
+                        held.setdefault(i, set()).add((sp.contact, sp.kind))
                         qn, vn = YB[k, :n], YB[k, n : 2 * n]
                     else:
                         for e in new_evs:
                             if e.kind == "lift-off":
-                                lifted[i][e.contact] = (e.feature, e.time)
+                                lifted.setdefault(i, {})[e.contact] = (e.feature, e.time)
                             elif e.kind == "touch-down":
-                                lf = lifted[i].get(e.contact)
+                                lf = lifted[i].get(e.contact) if i in lifted else None
                                 if lf is not None and lf[0] == e.feature and e.time - lf[1] <= _RETOUCH_TIME:
                                     # back on the feature it left a moment ago: it stays in contact
                                     # (held, tensile if need be) for the rest of this step
-                                    held[i].add((e.contact, "lift-off"))
+                                    held.setdefault(i, set()).add((e.contact, "lift-off"))
                         if new_evs:
-                            out.events[i].extend(_set_state(new_evs, qn, vn))
+                            ev_rows.append((i, new_evs, len(moved_i)))
                         out.ms[i] = target
                     moved_i.append(i)
                     moved_q.append(qn)
                     moved_v.append(vn)
                     moved_rem.append(rem)
                 if moved_i:
-                    X[moved_i, :n] = moved_q
-                    X[moved_i, n : 2 * n] = moved_v
+                    Qm, Vm = np.array(moved_q), np.array(moved_v)  # fresh arrays: the events' states
+                    X[moved_i, :n] = Qm
+                    X[moved_i, n : 2 * n] = Vm
                     X[moved_i, -1] = moved_rem
                     nxt.extend(moved_i)
+                    for i, new_evs, m in ev_rows:  # the state after the change, a row of Qm, Vm
+                        for j, e in enumerate(new_evs):
+                            d = e.__dict__
+                            d["q"], d["v"] = (Qm[m], Vm[m]) if j == 0 else (Qm[m].copy(), Vm[m].copy())
+                        out.events[i].extend(new_evs)
             pending = np.asarray(nxt, int)
         for i in pending:
             self._fail_row(out, int(i), X[i], out.ms[i], self._zeno_message(out.events[int(i)]))
