@@ -223,12 +223,16 @@ def test_one_dagger_iteration_runs(bc_policy, dataset):
 
     pol, _ = bc_policy
     cfg = DaggerConfig(iterations=1, rollouts=1, relabel_every=10, bc=BCConfig(hidden=(32, 32), steps=200),
-                       retrain_steps=200, workers=1)
+                       retrain_steps=200, workers=1, final_steps=300)
     new, hist = train_dagger(dataset, cfg, policy=pol.clone())
-    (r,) = hist.rounds
+    r, final = hist.rounds
     assert r["new_samples"] >= 5 and r["samples"] > len(dataset.arrays()[0])
     assert r["relabel_failures"] <= r["new_samples"] // 2
+    assert final["round"] == "final" and final["samples"] == r["samples"]
     assert new.metadata["training"][-1]["algo"] == "dagger"
+    assert [t["algo"] for t in new.metadata["training"]][-3:] == ["bc", "bc", "dagger"]
+    # the final fit is a new network, with the normalization of the aggregate
+    assert not np.allclose(new.obs_mean.numpy(), pol.obs_mean.numpy())
 
 
 def test_dart_noise_rolls_out_the_expert(bc_policy, dataset):

@@ -206,8 +206,9 @@ def register(subparsers) -> None:
     d.add_argument("--tvlqr-weights", default=None, metavar="POS,ANGLE,VEL,EFFORT",
                    help="TVLQR weights of the tvlqr label (training.baselines.TVLQRWeights; default "
                         "0.1,0.2,0.5,1.0; a larger effort gives softer gains)")
-    d.add_argument("--final-steps", type=int, default=0,
-                   help="gradient steps of a last fit on the whole aggregate (default %(default)s)")
+    d.add_argument("--final-steps", type=int, default=20000,
+                   help="gradient steps of a last fit of a new network on the whole aggregate "
+                        "(default %(default)s; 0 = the last round's policy)")
     d.add_argument("--save-samples", default=None, help="write the relabelled samples to this .npz")
     d.add_argument("--beta0", type=float, default=0.5,
                    help="the expert acts with probability beta0^(i-1) in round i (default %(default)s)")

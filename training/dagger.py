@@ -84,8 +84,9 @@ class DaggerConfig:
             :meth:`~training.experts.Expert.track`), "goal" (a re-plan to the
             goal over the rest of the reference, :meth:`~training.experts.Expert.replan`)
             or "tvlqr" (the reference's control plus TVLQR feedback, see the module doc).
-        final_steps: gradient steps of a last fit on the whole aggregate after
-            the last round (0 = none).
+        final_steps: gradient steps of a last fit of a new network on the
+            whole aggregate after the last round (0 = none: the last round's
+            policy is returned).
         tvlqr: the TVLQR weights of the ``"tvlqr"`` label.
         save_samples: write the relabelled samples (``obs``, ``labels``,
             ``round``) to this .npz after every round (None = do not).
@@ -105,7 +106,7 @@ class DaggerConfig:
     relabel: str = "track"
     onpolicy_weight: float = 0.5
     learner_first: bool = False
-    final_steps: int = 0
+    final_steps: int = 20000
     tvlqr: TVLQRWeights = TVLQRWeights()
     save_samples: str | None = None
 
@@ -340,10 +341,17 @@ def train_dagger(demos, config: DaggerConfig = DaggerConfig(), policy: Policy | 
             if config.save_samples:
                 _save_samples(config.save_samples, aggO[1:], aggL[1:])
     if config.final_steps and len(aggO) > 1:
+        # a fresh network (and normalization) fitted to the whole aggregate:
+        # the rounds' continued fits (a restarted learning-rate schedule each
+        # round) end at a several times higher loss
         t0 = time.perf_counter()
         trainO, trainL = _training_set(aggO, aggL, config.onpolicy_weight)
-        cfg = dataclasses.replace(config.bc, steps=config.final_steps, seed=config.bc.seed + 1000)
-        policy, h = train_bc(trainO, trainL, config=cfg, policy=policy, progress=progress)
+        cfg = dataclasses.replace(config.bc, steps=config.final_steps)
+        meta = {k: v for k, v in policy.metadata.items() if k != "training"}
+        previous = list(policy.metadata.get("training", []))
+        policy, h = train_bc(trainO, trainL, ds.meta.env_id, ds.meta.env_kwargs, cfg, progress=progress,
+                             metadata=meta)
+        policy.metadata["training"] = previous + policy.metadata.get("training", [])
         rounds.append({"round": "final", "samples": int(sum(len(o) for o in aggO)), "train_loss": h.train_loss[-1],
                        "seconds": time.perf_counter() - t0})
     policy.metadata.setdefault("training", []).append({"algo": config.mode, "rounds": rounds})

@@ -85,7 +85,7 @@ def run(out: str | Path, env_id: str = "TrackLeg/TrackedEllipse-v0", episodes: i
         # step, the learner from round 1, plain aggregation)
         cfg = DaggerConfig(iterations=dagger_iterations, rollouts=dagger_rollouts, workers=workers,
                            bc=BCConfig(steps=bc_steps), relabel="goal", relabel_every=1,
-                           learner_first=True, onpolicy_weight=0.0)
+                           learner_first=True, onpolicy_weight=0.0, final_steps=0)
         policy, dh = train_dagger(ds, cfg, policy=bc.clone(), progress=progress)
         policy.save(out / "dagger.pt")
         summary["dagger"] = list(dh.rounds)
