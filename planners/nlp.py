@@ -24,7 +24,7 @@ import numpy as np
 from .diagnostics import violations
 from .result import Result
 from .tasks import Task
-from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS, Transcription, can_eliminate
+from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS, Transcription, resolve_elimination
 
 __all__ = ["SUCCESS_TOL", "cache_info", "clear_cache", "initial_guess", "solve"]
 
@@ -61,9 +61,8 @@ def cache_info() -> dict[str, int]:
     return {"entries": len(_CACHE), "solvers": sum(len(e.solvers) for e in _CACHE.values())}
 
 
-def _entry(task: Task, method: str, level: str, eliminate: bool | None = None) -> tuple[_Entry, bool]:
-    if eliminate is None:
-        eliminate = can_eliminate(task)[0]
+def _entry(task: Task, method: str, level: str, eliminate: bool | str | None = None) -> tuple[_Entry, bool]:
+    eliminate = resolve_elimination(task, eliminate)
     key = (task.structure_key(), method, level, eliminate)
     if key in _CACHE:
         _CACHE.move_to_end(key)
@@ -369,7 +368,7 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
           max_iter: int = 3000, verbose: bool = False, jit: bool = False,
           ipopt_options: dict | None = None, top_violations: int = 10,
           regularization: float | None = None, rate_regularization: float | None = None,
-          proximal: float | None = None, eliminate_contacts: bool | None = None) -> Result:
+          proximal: float | None = None, eliminate_contacts: bool | str | None = None) -> Result:
     """Plan a trajectory for ``task`` by direct collocation and IPOPT.
 
     Args:
@@ -405,12 +404,16 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
             ``DEFAULT_PROXIMAL`` for a task with objective ``"zero"`` (a
             feasibility problem: the plan is then the feasible point nearest
             the initial guess, and IPOPT needs no inertia correction), else 0.
-        eliminate_contacts: substitute the wheel contact coordinates
-            ``phi_W, arc_W`` by their closed forms (:mod:`planners.reduction`)
-            instead of carrying them as variables; None = wherever it applies
-            (every phase has every wheel on a segment, and no bound or final
-            value names a contact coordinate); True raises ValueError where it
-            does not. The result has the full coordinates and multipliers
+        eliminate_contacts: substitute coordinates by closed forms
+            (:mod:`planners.reduction`) instead of carrying them as
+            variables: ``"contacts"`` the wheel contact coordinates ``phi_W,
+            arc_W`` (every phase has every wheel on a segment, no bound or
+            final value names them); ``"rolling"`` also the wheel axle angles
+            (the rolling rows integrated; a free leaf axle of a model cyclic in
+            it); None = the deepest that applies (see
+            :func:`~planners.transcription.can_eliminate`); True = the same,
+            raising ValueError where none applies; False or ``"none"`` = the
+            full model. The result has the full coordinates and multipliers
             either way.
 
     Returns:
@@ -433,8 +436,6 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     if warm_start is not None and not isinstance(warm_start, Result):
         raise TypeError(f"warm_start must be a planners Result, not {type(warm_start).__name__}")
     task = task.with_nodes(nodes)
-    if eliminate_contacts not in (None, True, False):
-        raise ValueError(f"eliminate_contacts={eliminate_contacts!r} must be None, True or False")
     e, hit = _entry(task, transcription, constraint_level, eliminate_contacts)
     tr = e.tr
     lbx, ubx, lbg, ubg = tr.bounds(task)
@@ -454,7 +455,7 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
         _check_initial(task)
 
     warm_dual = warm_start is not None and warm_start._raw.get("key") == (task.structure_key(), transcription,
-                                                                            constraint_level, tr.eliminate)
+                                                                            constraint_level, tr.elimination)
     opts = _ipopt_options(tol, max_iter, verbose, warm_dual, jit, ipopt_options)
     solver, t_solver, shit = _solver(e, opts)
     setup = (0.0 if hit else e.build_time) + t_solver
@@ -545,7 +546,7 @@ def _package(task, tr, x, sol, st, status, success, f, viol, worst, setup, cache
     ncmax = max(l.shape[1] for l in lams)
     lam = np.vstack([np.hstack([l, np.full((l.shape[0], ncmax - l.shape[1]), np.nan)]) for l in lams])
     raw = dict(x=x, lam_x=np.asarray(sol["lam_x"]).ravel(), lam_g=np.asarray(sol["lam_g"]).ravel(),
-               key=(task.structure_key(), method, level, tr.eliminate))
+               key=(task.structure_key(), method, level, tr.elimination))
     return Result(
         task=task.name, success=success, status=status, objective=f,
         iterations=int(st.get("iter_count", -1)), solve_time=float(t_solve),

@@ -41,7 +41,7 @@ import numpy as np
 
 from trackleg_gym.model.robot import Dynamics, Robot
 
-__all__ = ["ContactElimination", "ReducedRows", "eliminable"]
+__all__ = ["ContactElimination", "ReducedRows", "RollingElimination", "eliminable", "rolling_eliminable"]
 
 
 @dataclass(frozen=True)
@@ -104,7 +104,11 @@ class ContactElimination:
 
     def __init__(self, robot: Robot, mode, terrain):
         if not eliminable(robot, mode, terrain):
-            raise ValueError(f"contact elimination needs every wheel on a segment; mode {mode!r} has not")
+            md = robot.mode(mode, terrain).as_dict()
+            off = [f"{w.name} ({md.get(w.name) or 'in the air'})" for w in robot.wheels
+                   if md.get(w.name) is None or terrain.features[md[w.name]].kind != "segment"]
+            raise ValueError(f"contact elimination needs every wheel on a segment; in mode {mode!r} "
+                             f"{', '.join(off) or 'no wheel'} is not")
         dyn: Dynamics = robot.dynamics(mode, terrain)
         self.robot, self.dyn = robot, dyn
         nq = robot.nq
@@ -248,3 +252,209 @@ class ContactElimination:
         lam_e = ca.vertcat(*lam_parts) if lam_parts else ca.SX(0, 1)
         self.full_lam = ca.Function("full_lam", [qb, lr], [lam_e])
         self._lr = lr
+
+    # ------------------------------------------------------------ conversion
+    nconst = 0  # per-phase constants of the embedding (RollingElimination: one per wheel)
+
+    def to_full(self, Q, V, A, U, L, C, n: int):
+        """Full (q, v, a, lam) of ``n`` columns of reduced variables (SX or numbers)."""
+        mp = (lambda F: F.map(n)) if n > 1 else (lambda F: F)
+        return (mp(self.embed_q)(Q), mp(self.embed_v)(Q, V), mp(self.embed_a)(Q, V, A), mp(self.full_lam)(Q, L))
+
+    def from_full(self, q: np.ndarray, v: np.ndarray, a: np.ndarray, lam: np.ndarray):
+        """Reduced (q, v, a, lam) columns and the constants (nconst,) from full
+        columns (rows = the full model's): the body rows, ``reduce_lam @ lam``."""
+        b = self.body_idx
+        return q[b], v[b], a[b], self.reduce_lam @ lam, np.zeros(0)
+
+
+def rolling_eliminable(robot: Robot, mode, terrain) -> bool:
+    """True when :class:`RollingElimination` applies: every wheel on a
+    segment, each on a free leaf axle joint, the model cyclic in the axles."""
+    if not eliminable(robot, mode, terrain):
+        return False
+    if any(_axle_joint(robot, w.link) is None for w in robot.wheels):
+        return False
+    try:
+        RollingElimination(robot, mode, terrain)
+    except ValueError:
+        return False
+    return True
+
+
+def _axle_joint(robot: Robot, link: str):
+    """The revolute joint that carries wheel link ``link`` if it is a leaf (no
+    child link) without limits, else None."""
+    j = next((j for j in robot.spec.joints if j.child == link), None)
+    if j is None or j.lower is not None or j.upper is not None:
+        return None
+    if any(k.parent == link for k in robot.spec.joints):
+        return None
+    return j
+
+
+class RollingElimination(ContactElimination):
+    """A :class:`ContactElimination` that also integrates the rolling rows.
+
+    On a straight segment the rolling row ``r omega_W + t . c_W' = 0`` is
+    integrable: ``r theta_W + t . c_W = C_W``, a constant per wheel and phase.
+    When a wheel's axle joint is a leaf and the model is cyclic in it (a disc
+    with its centre of mass on the axle: M and h do not depend on the axle
+    angle), the axle angle is eliminated too::
+
+        axle_W = (C_W - t . c_W) / r - theta_W|axle=0
+
+    leaving per wheel only the height row. The reduced equations are
+    ``T^T (M (T a + Tdot v) + h - B u - A^T lam) = 0`` (``T = dq_b/dq``; the
+    rolling rows' forces drop out since ``A_roll T = 0``), with M, B now
+    configuration dependent. The rolling multiplier (the tangential force)
+    follows from the eliminated axle's equation,
+    ``lam_roll = -(M a + h - B u)[axle] / A[roll, axle]``.
+
+    Attributes (beyond :class:`ContactElimination`'s): stage1 (the
+    :class:`ContactElimination` of the mode), wheels (names, one constant
+    each), nconst, constants: Function q (full) -> C (nconst,), and
+    embed_q takes (q, C); embed_v, embed_a, full_lam take
+    (q, v), (q, v, a), (q, v, a, u, lam).
+    """
+
+    def __init__(self, robot: Robot, mode, terrain):  # noqa: C901 - one derivation
+        ce = ContactElimination(robot, mode, terrain)
+        self.stage1 = ce
+        self.robot, self.dyn = robot, ce.dyn
+        feats = terrain.features
+        md = ce.dyn.mode.as_dict()
+        qb, vb = ce.symbols
+        nb = ce.nb
+        axles = []
+        for w in robot.wheels:
+            j = _axle_joint(robot, w.link)
+            if j is None:
+                raise ValueError(f"rolling elimination: wheel {w.name!r} has no free leaf axle joint")
+            axles.append(ce.body_names.index(j.name))
+        keep = [i for i in range(nb) if i not in axles]
+        self.body_idx = [ce.body_idx[i] for i in keep]
+        self.body_names = [ce.body_names[i] for i in keep]
+        self.nb = len(keep)
+        self.wheels = [w.name for w in robot.wheels]
+        self.nconst = len(axles)
+        q2, v2, a2 = ca.SX.sym("q2", self.nb), ca.SX.sym("v2", self.nb), ca.SX.sym("a2", self.nb)
+        Csym = ca.SX.sym("C", self.nconst)
+        u = ca.SX.sym("u", robot.nu)
+        self.symbols = (q2, v2)
+
+        rng = np.random.default_rng(1)
+        E1 = ce.expr
+        f_Mh = ca.Function("Mh1", [qb, vb], [E1["M"], E1["h"]])
+        x1, v1 = rng.normal(size=nb), rng.normal(size=nb)
+        x2 = x1.copy()
+        x2[axles] += rng.normal(size=len(axles))
+        Ma, ha = f_Mh(x1, v1)
+        Mb, hb = f_Mh(x2, v1)
+        if np.max(np.abs(np.asarray(Ma - Mb))) > 1e-12 or np.max(np.abs(np.asarray(ha - hb))) > 1e-12:
+            raise ValueError("rolling elimination: the model is not cyclic in the wheel axle angles")
+
+        # q_b(q2, C): body coordinates, axle angles from the integrated rolling rows
+        parts = [ca.SX(0)] * nb
+        for j, i in enumerate(keep):
+            parts[i] = q2[j]
+        q_b0 = ca.vertcat(*parts)  # axle angles 0 (M, h, A do not depend on them)
+        qf, _ = robot.symbols
+        emb0 = ce.embed_q(q_b0)
+        consts = []
+        for n_, (w, ia) in enumerate(zip(robot.wheels, axles)):
+            seg = feats[md[w.name]].segment
+            tvec = seg.tangent_vec
+            c, th = robot.link_pose_expr(w.link)
+            f_ct = ca.Function("ct", [qf], [c, th])
+            c0, th0 = f_ct(emb0)
+            # theta_W = th0 + axle (checked), c_W independent of the axle
+            e1 = np.zeros(nb)
+            e1[ia] = 1.0
+            fq = ca.Function("cth", [qb], [ca.vertcat(*f_ct(ce.embed_q(qb)))])
+            d = np.asarray(fq(x1 + e1) - fq(x1)).ravel()
+            if np.max(np.abs(d[:2])) > 1e-12 or abs(d[2] - 1.0) > 1e-12:
+                raise ValueError(f"rolling elimination: wheel {w.name!r}'s angle is not theta + axle")
+            roll0 = tvec[0] * c0[0] + tvec[1] * c0[1]
+            parts[ia] = (Csym[n_] - roll0) / w.radius - th0
+            cq, thq = f_ct(qf)
+            consts.append(w.radius * thq + tvec[0] * cq[0] + tvec[1] * cq[1])
+        q_b = ca.vertcat(*parts)
+        self.constants = ca.Function("rolling_constants", [qf], [ca.vertcat(*consts)])
+        v_b = ca.jtimes(q_b, q2, v2)  # C is constant in a phase; T does not depend on C
+        a_b = ca.jtimes(q_b, q2, a2) + ca.jtimes(v_b, q2, v2)
+        zC = np.zeros(self.nconst)
+        v_b = ca.substitute([v_b], [Csym], [ca.DM(zC)])[0]
+        a_b = ca.substitute([a_b], [Csym], [ca.DM(zC)])[0]
+        T = ca.jacobian(q_b, q2)
+        T = ca.substitute([T], [Csym], [ca.DM(zC)])[0]
+        Tdv = ca.jtimes(v_b, q2, v2)  # Tdot v
+        f_E1 = ca.Function("E1", [qb, vb], [E1["M"], E1["h"]])
+        M1, h1 = f_E1(q_b0, v_b)
+        B1 = E1["B"]
+        self.expr = {"M": ca.mtimes([T.T, M1, T]), "h": ca.mtimes(T.T, ca.mtimes(M1, Tdv) + h1),
+                     "B": ca.mtimes(T.T, B1)}
+
+        # rows: heights (and ellipse rows) of stage 1; rolling rows of wheels drop
+        f_rows = ca.Function("rows1", [qb, vb], [ca.mtimes(E1["A"], vb)])
+        Av1 = f_rows(q_b0, v_b)
+        f_phi1 = ca.Function("phi1", [qb], [E1["phi"]])
+        phi1 = f_phi1(q_b0)
+        vel, pos, pos_rows, names, crs, P = [], [], [], [], [], []
+        roll_of = {}
+        for rc in ce.contact_rows:
+            rows = []
+            for i1 in rc.rows:
+                if rc.kind == "wheel_segment" and i1 == rc.rows[0]:
+                    roll_of[rc.contact] = i1
+                    continue
+                vel.append(Av1[i1])
+                names.append(ce.lam_names[i1])
+                P.append(ce.reduce_lam[i1])
+                if i1 in ce.position_rows:
+                    pos.append(phi1[ce.position_rows.index(i1)])
+                    pos_rows.append(len(vel) - 1)
+                rows.append(len(vel) - 1)
+            crs.append(ReducedRows(rc.contact, rc.feature, tuple(rows), rc.kind, rc.full_rows))
+        self.nc = len(vel)
+        self.contact_rows, self.position_rows, self.lam_names = crs, pos_rows, names
+        self.reduce_lam = np.array(P).reshape(self.nc, ce.dyn.nc)
+        Av = ca.vertcat(*vel) if vel else ca.SX(0, 1)
+        A = ca.jacobian(Av, v2) if vel else ca.SX(0, self.nb)
+        phi = ca.vertcat(*pos) if pos else ca.SX(0, 1)
+        self.expr.update({"A": A, "bias": ca.mtimes(ca.jacobian(ca.mtimes(A, v2), q2), v2), "phi": phi,
+                          "phi_q": ca.jacobian(phi, q2)})
+
+        # multipliers: stage 1's, with each wheel's rolling one from its axle's row
+        lam2 = ca.SX.sym("lam2", self.nc)
+        A1 = ca.Function("A1", [qb], [E1["A"]])(q_b0)
+        res1 = ca.mtimes(M1, a_b) + h1 - ca.mtimes(B1, u)
+        lam1 = [None] * ce.nc
+        for j, i1 in enumerate(i for rc in ce.contact_rows for i in rc.rows
+                               if not (rc.kind == "wheel_segment" and i == rc.rows[0])):
+            lam1[i1] = lam2[j]
+        A1n = np.asarray(ca.Function("A1n", [q2], [A1])(rng.normal(size=self.nb)))
+        for w, ia in zip(robot.wheels, axles):
+            ir = roll_of[w.name]
+            col = A1n[:, ia]
+            if np.any(np.delete(col, ir) != 0) or col[ir] == 0:
+                raise ValueError(f"rolling elimination: wheel {w.name!r}'s axle enters other rows")
+            # (A1^T lam1)[axle] = A1[roll, axle] lam_roll = res1[axle]
+            lam1[ir] = res1[ia] / A1[ir, ia]
+        lam_full = ce.full_lam(q_b0, ca.vertcat(*lam1))
+        self.embed_q = ca.Function("embed_q", [q2, Csym], [ce.embed_q(q_b)])
+        self.embed_v = ca.Function("embed_v", [q2, v2], [ce.embed_v(q_b0, v_b)])
+        self.embed_a = ca.Function("embed_a", [q2, v2, a2], [ce.embed_a(q_b0, v_b, a_b)])
+        self.full_lam = ca.Function("full_lam", [q2, v2, a2, u, lam2], [lam_full])
+        self.arcs = [(wn, ft, ca.Function(f"arc_{wn}", [q2], [f(q_b0)]), L) for wn, ft, f, L in ce.arcs]
+
+    def to_full(self, Q, V, A, U, L, C, n: int):
+        mp = (lambda F: F.map(n)) if n > 1 else (lambda F: F)
+        Cn = ca.repmat(C, 1, n) if n > 1 else C
+        return (mp(self.embed_q)(Q, Cn), mp(self.embed_v)(Q, V), mp(self.embed_a)(Q, V, A),
+                mp(self.full_lam)(Q, V, A, U, L))
+
+    def from_full(self, q, v, a, lam):
+        b = self.body_idx
+        C = np.asarray(self.constants(q[:, 0] if np.ndim(q) == 2 else q)).ravel()
+        return q[b], v[b], a[b], self.reduce_lam @ lam, C

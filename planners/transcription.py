@@ -60,10 +60,11 @@ import numpy as np
 
 from trackleg_gym.model.robot import Dynamics, Robot
 
-from .reduction import ContactElimination, eliminable
+from .reduction import ContactElimination, RollingElimination, _axle_joint, eliminable, rolling_eliminable
 from .tasks import NodeVars, Task, _body_kind
 
-__all__ = ["CONSTRAINT_LEVELS", "TRANSCRIPTIONS", "Block", "Transcription", "can_eliminate"]
+__all__ = ["CONSTRAINT_LEVELS", "ELIMINATIONS", "TRANSCRIPTIONS", "Block", "Transcription", "can_eliminate",
+           "resolve_elimination"]
 
 TRANSCRIPTIONS = ("trapezoid", "hermite-simpson")
 CONSTRAINT_LEVELS = ("first", "all")
@@ -123,12 +124,41 @@ def _fmt_node(c: float) -> str:
     return f"{c:g}"
 
 
-def can_eliminate(task: Task) -> tuple[bool, str]:
-    """Whether the wheel contact coordinates of ``task`` can be eliminated
-    (:mod:`planners.reduction`), and if not, why: every phase must have every
-    wheel on a segment, and no bound or final value may name a contact
-    coordinate (initial values of them are implied by the body's)."""
+ELIMINATIONS = ("none", "contacts", "rolling")
+
+
+def can_eliminate(task: Task, level: str = "contacts") -> tuple[bool, str]:
+    """Whether ``task`` admits the elimination ``level``
+    (:mod:`planners.reduction`), and if not, why.
+
+    ``"contacts"`` (the wheel contact coordinates): every phase must have
+    every wheel on a segment, and no bound or final value may name a contact
+    coordinate (initial values of them are implied by the body's).
+    ``"rolling"`` (also the wheel axle angles, by the integrated rolling
+    rows): in addition each wheel on a free leaf axle of a model cyclic in
+    it, no bound or final value naming an axle, and axles named in the
+    initial values only with the whole start fixed.
+    """
+    if level not in ELIMINATIONS:
+        raise ValueError(f"elimination {level!r} is not one of {ELIMINATIONS}")
+    if level == "none":
+        return True, ""
     r = task.robot
+    if level == "rolling":
+        ok, why = can_eliminate(task, "contacts")
+        if not ok:
+            return ok, why
+        for k, ph in enumerate(task.phases):
+            if not rolling_eliminable(r, ph.mode, task.terrain):
+                return False, f"phase {k} ({ph.mode}): a wheel axle is not a free leaf joint of a model cyclic in it"
+        axles = {_axle_joint(r, w.link).name for w in r.wheels}
+        named = sorted(axles & (set(task.bounds) | set(task.final)))
+        if named:
+            return False, f"bounds or final values name wheel axles {named}"
+        body = [c for c in r.coordinates if not (c.startswith("phi_") or c.startswith("arc_"))]
+        if axles & set(task.initial) and not (task.start_at_rest and all(c in task.initial for c in body)):
+            return False, "initial values name a wheel axle without fixing the whole start"
+        return True, ""
     if not r.wheels:
         return False, "has no wheels"
     for k, ph in enumerate(task.phases):
@@ -139,6 +169,32 @@ def can_eliminate(task: Task) -> tuple[bool, str]:
     if named:
         return False, f"bounds or final values name contact coordinates {named}"
     return True, ""
+
+
+def resolve_elimination(task: Task, eliminate: bool | str | None) -> str:
+    """The elimination level (one of ``ELIMINATIONS``) that ``eliminate``
+    asks for: None = the deepest that applies; True = the deepest, which
+    must be at least ``"contacts"``; False = ``"none"``; a level by name (it
+    must apply).
+
+    Raises:
+        ValueError: the asked level does not apply to ``task``, or a bad value.
+    """
+    if eliminate is None or eliminate is True:
+        for lev in ("rolling", "contacts"):
+            if can_eliminate(task, lev)[0]:
+                return lev
+        if eliminate is True:
+            raise ValueError(f"eliminate_contacts=True: task {task.name!r} {can_eliminate(task)[1]}")
+        return "none"
+    if eliminate is False:
+        return "none"
+    if eliminate not in ELIMINATIONS:
+        raise ValueError(f"eliminate_contacts={eliminate!r} must be None, True, False or one of {ELIMINATIONS}")
+    ok, why = can_eliminate(task, eliminate)
+    if not ok:
+        raise ValueError(f"eliminate_contacts={eliminate!r}: task {task.name!r} {why}")
+    return eliminate
 
 
 class Transcription:
@@ -157,23 +213,24 @@ class Transcription:
             directions, e.g. internal forces of closed chains, unique).
         xblocks, gblocks: :class:`Block` layout of x and g.
         method, level: transcription and constraint level.
-        eliminate: True when the wheel contact coordinates are eliminated
-            (:mod:`planners.reduction`): the ``q``, ``v``, ``a`` variables then
-            hold the body coordinates only and ``lam`` the reduced multipliers
-            (per wheel: rolling, height); :meth:`view_full` and
+        elimination: one of ``ELIMINATIONS`` (:mod:`planners.reduction`):
+            ``"contacts"``: the ``q``, ``v``, ``a`` variables hold the body
+            coordinates only and ``lam`` the reduced multipliers (per wheel:
+            rolling, height); ``"rolling"``: the wheel axles are eliminated
+            too (one ``rolling constant`` variable per wheel and phase), ``lam``
+            holds the heights' multipliers. :meth:`view_full` and
             :meth:`set_full` convert from and to the full model's.
+        eliminate: ``elimination != "none"``.
     """
 
     def __init__(self, task: Task, method: str = "trapezoid", level: str = "all", scale_variables: bool = True,
-                 eliminate: bool | None = None):
+                 eliminate: bool | str | None = None):
         if method not in TRANSCRIPTIONS:
             raise ValueError(f"transcription {method!r} is not one of {TRANSCRIPTIONS}")
         if level not in CONSTRAINT_LEVELS:
             raise ValueError(f"constraint_level {level!r} is not one of {CONSTRAINT_LEVELS}")
-        ok, why = can_eliminate(task)
-        if eliminate and not ok:
-            raise ValueError(f"eliminate_contacts=True: task {task.name!r} {why}")
-        self.eliminate = ok if eliminate is None else bool(eliminate)
+        self.elimination = resolve_elimination(task, eliminate)
+        self.eliminate = self.elimination != "none"
         self.method, self.level = method, level
         self.scale_variables = scale_variables
         self.hs = method == "hermite-simpson"
@@ -260,7 +317,8 @@ class Transcription:
 
         for k, ph in enumerate(task.phases):
             dyn = r.dynamics(ph.mode, task.terrain)
-            red = ContactElimination(r, ph.mode, task.terrain) if self.eliminate else None
+            red = {"none": None, "contacts": ContactElimination, "rolling": RollingElimination}[self.elimination]
+            red = red(r, ph.mode, task.terrain) if red is not None else None
             N = ph.nodes
             nodes = list(range(N))
             mids = [j + 0.5 for j in range(N - 1)]
@@ -294,14 +352,16 @@ class Transcription:
             U = self._var("u", k, acts, nodes, u_scale)
             Lx = self._var("lam", k, lam_rows, nodes, lam_scale)
 
-            def full(Qv, Vv, Av, Lv, n):
+            # the rolling constants C_W (rolling elimination): one per wheel and phase
+            Cx = (self._var("rolling constant", k, [f"C[{w}]" for w in red.wheels], [0])
+                  if red is not None and red.nconst else ca.SX(0, 1))
+
+            def full(Qv, Vv, Av, Uv, Lv, n):
                 if red is None:
                     return Qv, Vv, Av, Lv
-                mp = (lambda F: F.map(n)) if n > 1 else (lambda F: F)
-                return (mp(red.embed_q)(Qv), mp(red.embed_v)(Qv, Vv), mp(red.embed_a)(Qv, Vv, Av),
-                        mp(red.full_lam)(Qv, Lv))
+                return red.to_full(Qv, Vv, Av, Uv, Lv, Cx, n)
 
-            Q, V, Acc, L = full(Qx, Vx, Ax, Lx, N)
+            Q, V, Acc, L = full(Qx, Vx, Ax, U, Lx, N)
             pv = _PhaseVars(k, dyn, N, Q, V, Acc, U, L)
             pv.red, pv.vidx = red, vidx
             if self.hs:
@@ -311,7 +371,7 @@ class Transcription:
                     L=self._var("lam", k, lam_rows, mids, lam_scale),
                 )
                 m_ = pv.mid
-                fm = full(m_["Q"], m_["V"], m_["A"], m_["L"], N - 1)
+                fm = full(m_["Q"], m_["V"], m_["A"], m_["U"], m_["L"], N - 1)
                 pv.mid_full = dict(Q=fm[0], V=fm[1], A=fm[2], U=m_["U"], L=fm[3])
             nphi = E["phi"].numel()
             if self.level == "all":
@@ -715,23 +775,16 @@ class Transcription:
 
     def view_full(self, x: np.ndarray, name: str, phase: int, mid: bool = False) -> np.ndarray:
         """As :meth:`view`, but ``q``, ``v``, ``a`` (nq, nodes) and ``lam``
-        (the full model's nc, nodes) of the full model also when the contact
-        coordinates are eliminated (reconstructed in closed form)."""
+        (the full model's nc, nodes) of the full model also when coordinates
+        are eliminated (reconstructed in closed form)."""
         pv = self.phases[phase]
         red = pv.red
         if red is None or name not in ("q", "v", "a", "lam"):
             return self.view(x, name, phase, mid)
-        Qb = self.view(x, "q", phase, mid)
-        n = Qb.shape[1]
-        mp = (lambda F: F.map(n)) if n > 1 else (lambda F: F)
-        if name == "q":
-            out = mp(red.embed_q)(Qb)
-        elif name == "v":
-            out = mp(red.embed_v)(Qb, self.view(x, "v", phase, mid))
-        elif name == "a":
-            out = mp(red.embed_a)(Qb, self.view(x, "v", phase, mid), self.view(x, "a", phase, mid))
-        else:
-            out = mp(red.full_lam)(Qb, self.view(x, "lam", phase, mid))
+        parts = [self.view(x, nm, phase, mid) for nm in ("q", "v", "a", "u", "lam")]
+        n = parts[0].shape[1]
+        C = self.view(x, "rolling constant", phase) if red.nconst else np.zeros((0, 1))
+        out = red.to_full(*parts, ca.DM(C), n)[("q", "v", "a", "lam").index(name)]
         return np.asarray(out).reshape(-1, n)
 
     def set_full(self, x: np.ndarray, name: str, phase: int, value, mid: bool = False) -> None:
@@ -744,6 +797,9 @@ class Transcription:
         arr = np.atleast_2d(np.asarray(value, float))
         if name == "lam":
             return self.set(x, name, phase, red.reduce_lam @ arr, mid)
+        if name == "q" and red.nconst and not mid:
+            # the rolling constants from the first node
+            self.set(x, "rolling constant", phase, np.asarray(red.constants(arr[:, 0])).reshape(-1, 1))
         return self.set(x, name, phase, arr[red.body_idx], mid)
 
     def parameters(self, task: Task, regularization: float = 0.0, rate_regularization: float = 0.0,
@@ -818,6 +874,14 @@ class Transcription:
                         continue  # an eliminated contact coordinate: implied by the body's
                     j = bq.start + row[r.index(c)]
                     lbx[j] = ubx[j] = val
+                if pv.red is not None and pv.red.nconst and self.fully_fixed_start:
+                    # the initial axle angles fix the rolling constants
+                    q0, _ = r.default_state(task.phases[0].mode)
+                    for c, val in task.initial.items():
+                        q0[r.index(c)] = val
+                    b = self.xblock("rolling constant", 0)
+                    lbx[b.start:b.start + b.size] = ubx[b.start:b.start + b.size] = np.asarray(
+                        pv.red.constants(q0)).ravel()
                 if task.start_at_rest:
                     lbx[bv.start:bv.start + nr] = ubx[bv.start:bv.start + nr] = 0.0
             if k == last:
