@@ -29,6 +29,7 @@ the same bits with less Python bookkeeping.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import hashlib
 import math
 import weakref
@@ -1510,7 +1511,18 @@ class Simulator:
                 inc[gi[:, None], ms.contact_index] = True
             bi = ix[bad]
             if bi.size:
-                out = self._advance_many(X[bi], [ms] * bi.size, np.zeros(bi.size), Y[bad])
+                every = whole and bi.size == N  # (then no copies of X and Y: _advance_many copies X)
+                # many rows: no cyclic garbage collection while the event records are built (they
+                # are not cyclic; collections triggered by their allocations scan the whole heap)
+                gc_off = bi.size >= _compiled.LANE_MIN_ROWS and gc.isenabled()
+                if gc_off:
+                    gc.disable()
+                try:
+                    out = self._advance_many(X if every else X[bi], [ms] * bi.size, np.zeros(bi.size),
+                                             Y if every else Y[bad])
+                finally:
+                    if gc_off:
+                        gc.enable()
                 Q2[bi], V2[bi] = out.Q, out.V
                 by_ms: dict[int, tuple[_ModeStep, list[int]]] = {}
                 for k, i in enumerate(bi.tolist()):
