@@ -14,14 +14,17 @@ Inside: ``substeps`` classic Runge-Kutta (order 4) sub-steps on
 
     M qdd - A^T lam = B u - h,        A qdd = -Adot v
 
-by the exact range-space reduction with ``H = M + A^T A`` (positive definite
-although ``M`` is singular in the massless wheel contact coordinates, because
-every mode constrains those directions): ``mu = lam - Adot v`` solves
-``(A H^-1 A^T) mu = -Adot v - A H^-1 (B u - h)`` and
-``qdd = H^-1 (B u - h + A^T mu)``; both solves are symbolic Cholesky
-factorizations that skip structural zeros. After the last sub-step ``q`` is
-projected onto the closed-form constraints ``phi(q) = 0`` (two Gauss-Newton
-iterations, minimum-norm, with the first iterate's Jacobian) and ``v`` onto ``A(q) v = 0``; ``res`` is the
+with ``M``, ``h``, ``A`` and ``Adot v`` of the tree recursion
+(:mod:`trackleg_gym.model.recursive`; the Lagrangian model's values in fewer
+operations, tests/test_sim_recursive.py) by :func:`reduced_kkt_solve`: the
+massless wheel contact coordinates eliminated through their own constraint
+rows, then the range-space (Schur complement) solve on the body coordinates
+in a minimum-degree order (:func:`kkt_solve` is the plain form with
+``H = M + A^T A``); every solve is a symbolic Cholesky factorization that
+skips structural zeros. After the last sub-step ``q`` is projected onto the
+closed-form constraints ``phi(q) = 0`` (two Gauss-Newton iterations,
+minimum-norm, with the first iterate's Jacobian) and ``v`` onto
+``A(q) v = 0``; ``res`` is the
 remaining ``max |phi|``. ``lam1`` and ``forces`` (tangential, normal per
 active contact) are evaluated at the projected end state under ``u``. ``E``
 holds the event functions (:mod:`trackleg_gym.sim.events`) at the start of
