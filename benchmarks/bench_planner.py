@@ -9,9 +9,11 @@ the cost per IPOPT iteration as the node count grows.
 Part 1: each Table I task at the paper's node count, ``--repeats`` solves
 from the default initial guess (the compiled NLP reused; set-up reported
 apart), median solve time, beside the paper's time (i7-8550U, MATLAB) and
-its 10x goal. The peer measured in the same run is the paper's own
-formulation in this code (trapezoid, position/velocity constraints at the
-first node of each phase only, ``constraint_level="first"``), one solve per
+its 10x goal (``--eliminate none`` times the full model, with the wheel
+contact coordinates and axles as variables). The peer measured in the same
+run is the paper's own formulation in this code (trapezoid, full
+coordinates, position/velocity constraints at the first node of each phase
+only, ``constraint_level="first"``), one solve per
 task with at most ``--peer-max-iter`` iterations; the ratio column is
 peer time / default time.
 
@@ -71,8 +73,10 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def table1(repeats: int, peer: bool, peer_max_iter: int, only: list[str] | None = None) -> list[dict]:
+def table1(repeats: int, peer: bool, peer_max_iter: int, only: list[str] | None = None,
+           eliminate: str | None = None) -> list[dict]:
     from planners import solve, tasks
+    from planners.transcription import can_eliminate
 
     rows = []
     print(f"{'task':<24} {'nodes':>5} {'iter':>5} {'median_s':>9} {'min_s':>8} {'setup_s':>8} {'paper_s':>8} "
@@ -81,10 +85,12 @@ def table1(repeats: int, peer: bool, peer_max_iter: int, only: list[str] | None 
         if only and name not in only:
             continue
         task = tasks.get(name)
+        # an elimination the task does not admit: the default (the full model there)
+        el = eliminate if eliminate is None or can_eliminate(task, eliminate)[0] else None
         times, res = [], None
         setup = None
         for _ in range(repeats):
-            res = solve(task)
+            res = solve(task, eliminate_contacts=el)
             if setup is None:
                 setup = res.setup_time
             times.append(res.solve_time)
@@ -93,7 +99,7 @@ def table1(repeats: int, peer: bool, peer_max_iter: int, only: list[str] | None 
                    objective=res.objective, median_s=med, min_s=min(times), setup_s=setup,
                    paper_s=task.paper_time, speedup=task.paper_time / med, goal_s=task.paper_time / 10)
         if peer:
-            p = solve(task, constraint_level="first", max_iter=peer_max_iter)
+            p = solve(task, constraint_level="first", max_iter=peer_max_iter, eliminate_contacts=False)
             row.update(peer_s=p.solve_time, peer_iterations=p.iterations, peer_success=bool(p.success),
                        peer_ratio=p.solve_time / med)
         rows.append(row)
@@ -158,6 +164,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tasks", default=None, help="comma-separated Table I tasks (default: all five)")
     ap.add_argument("--sizes", default="51,101,201,401,801")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--eliminate", default=None, choices=("none", "contacts", "rolling"),
+                    help="solve(eliminate_contacts=...) of the timed solves (default: the deepest that applies)")
     ap.add_argument("--child", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child is not None:
@@ -170,7 +178,8 @@ def main(argv=None) -> int:
         bad = [t for t in only if t not in tasks.table1()]
         if bad:
             raise SystemExit(f"--tasks: {bad} not among the Table I tasks {tasks.table1()}")
-    out = {} if a.skip_table else {"table1": table1(a.repeats, not a.skip_peer, a.peer_max_iter, only)}
+    out = {} if a.skip_table else {"table1": table1(a.repeats, not a.skip_peer, a.peer_max_iter, only,
+                                                    a.eliminate)}
     if not a.skip_scaling:
         out["scaling"] = scaling([int(s) for s in a.sizes.split(",")])
     if a.json:
