@@ -20,8 +20,11 @@ Measures simulated seconds per wall-clock second (higher is better):
   reaches 5e-4 relative error on the closed form, see tests/test_sim_wheel.py).
 
 Ratios are printed against MuJoCo's environment, measured again before and after each
-robot's row (the row uses the mean, so load from other processes on a shared machine
-affects both sides alike). Run::
+robot's row (``xMJ``, ``xMJ1024``: the row uses the mean, so load from other processes
+on a shared machine that stays for the row affects both sides alike), and against the
+same env stepped interleaved with each measurement (``xMJi``, ``xMJi1024``: ten
+alternating chunks of ``seconds / 10`` each, so load that changes within seconds
+affects both sides alike too). Run::
 
     .venv/bin/python benchmarks/bench_sim.py [--seconds 1.0] [--robots wheel_ramp,...]
 """
@@ -52,6 +55,44 @@ def _timed(fn, seconds: float, warmup: int = 1) -> tuple[int, float]:
         el = time.perf_counter() - t0
         if el >= seconds:
             return n, el
+
+
+class _Peer:
+    """MuJoCo's ``InvertedDoublePendulum-v5`` env (as in :func:`bench_mujoco`),
+    stepped in chunks between ours by :func:`_interleaved`."""
+
+    def __init__(self):
+        import gymnasium as gym
+
+        self.env = gym.make("InvertedDoublePendulum-v5")
+        self.env.reset(seed=0)
+        self.a = np.zeros(self.env.action_space.shape)
+        self.dt = self.env.unwrapped.dt
+        for _ in range(100):
+            self.step()
+
+    def step(self):
+        _, _, term, trunc, _ = self.env.step(self.a)
+        if term or trunc:
+            self.env.reset()
+
+
+def _interleaved(fn, seconds: float, peer: _Peer | None, rounds: int = 10):
+    """(calls, elapsed) of ``fn`` over ``seconds`` and the peer's rate
+    (sim-s/s), measured in ``rounds`` alternating chunks of ``seconds /
+    rounds`` each: load from other processes that changes within a second
+    affects both sides alike (None for the peer without one)."""
+    if peer is None:
+        n, el = _timed(fn, seconds, warmup=0)
+        return n, el, None
+    n = pn = 0
+    el = pel = 0.0
+    for _ in range(rounds):
+        k, e = _timed(peer.step, seconds / rounds, warmup=0)
+        pn, pel = pn + k, pel + e
+        k, e = _timed(fn, seconds / rounds, warmup=0)
+        n, el = n + k, el + e
+    return n, el, pn * peer.dt / pel
 
 
 def bench_mujoco(seconds: float) -> dict[str, float]:
@@ -134,7 +175,7 @@ def _batch_runner(s, q0, v0, mode, N: int, per_episode: int):
     return batch, bx
 
 
-def bench_robot(name: str, seconds: float, batches=(1, 64, 1024)) -> dict:
+def bench_robot(name: str, seconds: float, batches=(1, 64, 1024), peer: _Peer | None = None) -> dict:
     r = robots.load(name)
     s = sim.Simulator(r, dt=DT)
     q0, v0 = r.default_state()
@@ -151,16 +192,19 @@ def bench_robot(name: str, seconds: float, batches=(1, 64, 1024)) -> dict:
             st = st0
         box["st"] = st
 
-    n, el = _timed(single, seconds, warmup=2 * per_episode)
+    for _ in range(2 * per_episode):  # warm up (compiles each contact mode on first use)
+        single()
+    n, el, peer_rate = _interleaved(single, seconds, peer)
     out = {"name": name, "nq": r.nq, "substeps": s.substeps, "backend": s.compiled_backend(),
            "single": n * DT / el, "single_us": el / n * 1e6, "events_single": box["events"],
-           "fail_single": box["fail"]}
+           "fail_single": box["fail"], "peer_single": peer_rate}
     for N in batches:
         batch, bx = _batch_runner(s, q0, v0, st0.mode, N, per_episode)
 
         for _ in range(per_episode if N <= 64 else 1):
             batch()
-        nb, elb = _timed(batch, seconds)
+        nb, elb, peer_rate = _interleaved(batch, seconds, peer)
+        out[f"peer{N}"] = peer_rate
         tracemalloc.start()  # separately: tracing slows allocations down
         for _ in range(3):
             batch()
@@ -195,21 +239,27 @@ def main() -> None:
     if ref:
         print("(the peer's env.step is measured again before and after each row; the row's ratios use "
               "their mean, so load from other processes affects both sides alike)")
+    peer = _Peer() if ref else None
     hdr = (f"{'robot':24s} {'nq':>3s} {'sub':>3s} {'peer':>6s} {'single':>9s} {'us/step':>8s} {'xMJ':>6s} "
-           f"{'N=1':>9s} {'N=64':>9s} {'N=1024':>9s} {'xMJ1024':>8s} {'peakMB':>7s} {'events':>6s}")
+           f"{'N=1':>9s} {'N=64':>9s} {'N=1024':>9s} {'xMJ1024':>8s} {'peakMB':>7s} {'events':>6s} "
+           f"{'xMJi':>6s} {'xMJi1024':>8s}")
     print(hdr)
     for name in args.robots.split(","):
         before = bench_mujoco(args.seconds).get("env") if ref else None
-        o = bench_robot(name.strip(), args.seconds)
+        o = bench_robot(name.strip(), args.seconds, peer=peer)
         row_ref = 0.5 * (before + bench_mujoco(args.seconds)["env"]) if ref else None
         x = (lambda v, rr=row_ref: f"{v / rr:6.1f}") if row_ref else (lambda v: "   n/a")
+        xi = ((lambda v, p: f"{v / p:6.1f}") if peer else (lambda v, p: "   n/a"))
         print(f"{o['name']:24s} {o['nq']:3d} {o['substeps']:3d} {row_ref or 0:6.0f} {o['single']:9.0f} "
               f"{o['single_us']:8.1f} "
               f"{x(o['single'])} {o['batch1']:9.0f} {o['batch64']:9.0f} {o['batch1024']:9.0f} "
               f"{x(o['batch1024']):>8s} {o['batch1024_peak_mb']:7.1f} "
-              f"{o['events_single'] + o['batch1024_events']:6d}", flush=True)
+              f"{o['events_single'] + o['batch1024_events']:6d} "
+              f"{xi(o['single'], o['peer_single'])} {xi(o['batch1024'], o['peer1024']):>8s}", flush=True)
     print("units: simulated seconds per wall-clock second; peer = MuJoCo's env.step around the row; "
-          "xMJ = ratio to it; events = contact events seen (single + N=1024 runs)")
+          "xMJ = ratio to it; events = contact events seen (single + N=1024 runs); xMJi = ratio to "
+          "the peer measured interleaved with ours (10 alternating chunks of each measurement: "
+          "robust to load that changes within seconds)")
 
 
 if __name__ == "__main__":
