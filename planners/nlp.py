@@ -77,19 +77,34 @@ def _entry(task: Task, method: str, level: str, eliminate: bool | str | None = N
     return e, False
 
 
-# Measured (wheeled bicycle, 101 nodes: KKT 11,780 rows, 53k + 22k nonzeros,
-# MUMPS factor 0.89M reals with the METIS order it picks): 17 iterations, 27
-# numeric factorizations (inertia corrections in iterations 1-6, also with the
-# phase durations fixed at the optimum, so not caused by them) of ~23 ms CPU
-# each, 0.13 s of symbolic analysis per solve, 0.11 s of function evaluations.
-# Tried and not taken (iterations / effect): mumps_pivot_order AMD 19, AMF 17
-# (analysis 0.05 s, total -8 %, within the noise of a loaded machine), SCOTCH /
-# PORD / QAMD 17 (no gain); mumps scaling off 24-27; mu_strategy monotone 25;
-# mu_oracle probing 23, loqo 46; mumps_pivtol 1e-8 30; fast_step_computation
-# 17 (-10 %), with AMF 36; constr_mult_init_max 0: 16 (23 factorizations);
-# bound_push/frac 1e-4: 15 (24); both 31; spral 17 iterations but 15x slower;
-# the HSL solvers are not in this build. The primal optimum as the guess still
-# takes 16 iterations: the guess is not what limits.
+# Measured (wheeled bicycle, 101 nodes), the full model (eliminate_contacts=
+# False: KKT 11,780 rows, MUMPS factor 0.89M reals with the METIS order it
+# picks): 17 iterations, 27 numeric factorizations (inertia corrections in
+# iterations 1-6, also with the phase durations fixed at the optimum, so not
+# caused by them) of ~23 ms CPU each, 0.13 s of symbolic analysis per solve,
+# 0.11 s of function evaluations.
+# Tried and not taken there (iterations / effect): mumps_pivot_order AMD 19,
+# AMF 17 (analysis 0.05 s, total -8 %, within the noise of a loaded machine),
+# SCOTCH / PORD / QAMD 17 (no gain); mumps scaling off 24-27; mu_strategy
+# monotone 25; mu_oracle probing 23, loqo 46; mumps_pivtol 1e-8 30;
+# fast_step_computation 17 (-10 %), with AMF 36; constr_mult_init_max 0: 16
+# (23 factorizations); bound_push/frac 1e-4: 15 (24); both 31; spral 17
+# iterations but 15x slower; the HSL solvers are not in this build.
+# What did help is a smaller NLP (planners.reduction; CPU seconds of the
+# IPOPT call, median of 5, on the loaded 2-core machine):
+#   full model                      17 it, 1.1-1.6 s
+#   contact coordinates eliminated  15 it, 0.33 s (KKT 7,758 rows incl. the
+#       slacks, factor 0.42M reals; 24 factorizations of ~10 ms; the arc
+#       bounds kept only where no clearance implies them: 18 -> 15 it)
+#   axles eliminated too (default)  15 it, 0.21-0.30 s (KKT 5,786 rows, factor
+#       0.24M reals, 22 factorizations of ~7 ms; with the guess ending each
+#       phase on the next mode's contacts: 21 -> 15 it)
+# Where it goes now (IPOPT timing statistics, CPU): ~67 % MUMPS
+# (factorizations, 7 of the 22 inertia corrections in the first iterations,
+# which neither mu_init, the first
+# Hessian perturbation, its growth or decay factors nor the pivot order
+# remove reliably), ~20 % function evaluations (Hessian 1.5 ms, Jacobian
+# 1.1 ms per call), the rest IPOPT's own vector work.
 def _ipopt_options(tol: float, max_iter: int, verbose: bool, warm: bool, jit: bool,
                    extra: dict | None) -> dict:
     o: dict[str, Any] = {

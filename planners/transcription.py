@@ -41,6 +41,15 @@ are (nearly) redundant and the Jacobian nearly rank-deficient. ``"all"``
 has exactly the right number of conditions and converges on all of them
 (4, 5, 41, 17, 18 iterations), so it is the default.
 
+Eliminated coordinates (``eliminate``, :mod:`planners.reduction`): where
+every wheel rolls on a segment, the wheel contact coordinates ``phi_W,
+arc_W`` are closed-form functions of the body's and need not be variables
+(``"contacts"``), and on a free leaf axle the axle angle follows from the
+integrated rolling row and one constant per wheel and phase (``"rolling"``,
+the default where it applies). The rows above are then written in the
+reduced model; task constraints, clearances and objectives still see the
+full coordinates and multipliers, as expressions of the variables.
+
 Phases: body coordinates continuous at each boundary; a wheel's contact
 coordinates ``phi_W, arc_W`` continuous only when the wheel keeps its
 contact feature (a wheel that makes a new contact meets the new feature at
