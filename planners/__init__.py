@@ -10,7 +10,9 @@
     result.t, result.q, result.v, result.u, result.lam, result.interpolate(1.3)
 
 The NLP consumes the same symbolic expressions as the simulator
-(``robot.dynamics(mode).expr``), see :mod:`planners.transcription`.
+(``robot.dynamics(mode).expr``), see :mod:`planners.transcription`; where
+the wheels roll on segments it writes them in fewer coordinates
+(:mod:`planners.reduction`, ``solve(..., eliminate_contacts=...)``).
 """
 
 from __future__ import annotations
@@ -19,10 +21,11 @@ from . import tasks
 from .nlp import cache_info, clear_cache, initial_guess, solve
 from .result import PlanningError, Result, Sample, Violation
 from .tasks import Clearance, Constraint, NodeVars, Phase, Task
-from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS, Transcription
+from .transcription import CONSTRAINT_LEVELS, ELIMINATIONS, TRANSCRIPTIONS, Transcription
 
 __all__ = [
     "CONSTRAINT_LEVELS",
+    "ELIMINATIONS",
     "TRANSCRIPTIONS",
     "Clearance",
     "Constraint",

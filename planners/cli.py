@@ -27,7 +27,7 @@ import numpy as np
 from . import tasks
 from .nlp import solve
 from .result import Result
-from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS
+from .transcription import CONSTRAINT_LEVELS, ELIMINATIONS, TRANSCRIPTIONS
 
 __all__ = ["register", "table1_rows", "write_outputs"]
 
@@ -44,6 +44,9 @@ def register(subparsers) -> None:
     p.add_argument("--nodes", type=int, default=None, help="total collocation nodes (default: the task's)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="task or robot parameter override, e.g. --set distance=5 (repeatable)")
+    p.add_argument("--eliminate", choices=("auto",) + ELIMINATIONS, default="auto",
+                   help="coordinates substituted by closed forms (planners.reduction): the wheel contact "
+                        "coordinates, also the wheel axles (rolling), none; auto = the deepest that applies")
     p.set_defaults(func=_plan)
 
     t = subparsers.add_parser("table1", help="solve the paper's Table I tasks and compare times",
@@ -83,7 +86,8 @@ def _plan(args) -> int:
         kw[k.strip()] = _parse_value(v.strip())
     task = tasks.get(args.task, **kw)
     res = solve(task, nodes=args.nodes, transcription=args.transcription,
-                constraint_level=args.constraint_level, verbose=args.verbose)
+                constraint_level=args.constraint_level, verbose=args.verbose,
+                eliminate_contacts=None if args.eliminate == "auto" else args.eliminate)
     print(res.summary())
     if args.out:
         for path in write_outputs(res, args.out, gif=args.gif):

@@ -184,3 +184,16 @@ def test_rolling_plan_rolls_without_slip_and_warm_starts(bicycle, plans):
     assert warm.success
     again = solve(bicycle, nodes=NODES, eliminate_contacts="rolling", warm_start=res)
     assert again.success and again.iterations <= 3
+
+
+def test_plan_command_takes_the_elimination(capsys):
+    """``trackleg plan --eliminate`` reaches solve (a level the task does not
+    admit is refused by name, exit status 2; argparse refuses unknown levels)."""
+    from trackleg_gym.cli import main
+
+    assert main(["plan", "wheeled_bicycle", "--nodes", "13", "--eliminate", "contacts"]) == 0
+    assert "wheeled_bicycle: solved" in capsys.readouterr().out
+    assert main(["plan", "wheel_ramp", "--nodes", "9", "--eliminate", "rolling"]) == 2
+    assert "wheel_ramp" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["plan", "wheeled_bicycle", "--eliminate", "axles"])
