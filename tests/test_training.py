@@ -476,3 +476,23 @@ def test_tracking_relabel_warm_started_from_the_previous_label_gives_the_same_la
             assert r1.iterations <= r0.iterations
         prev = r1
         obs, *_ = env.step(cold)
+
+
+def test_wheel_expert_plan_starts_at_the_env_start():
+    """The planner eliminates the wheel contact coordinates (and ignores
+    initial values given for them): the expert must pin the body's pose, so
+    the plan starts where the env's reset put the robot (it was 11.7 m off
+    when the pivoted QR pinned phi_wheel and arc_wheel instead of x)."""
+    from training.experts import Expert, pinned_start
+
+    env = gym.make("TrackLeg/WheelRamp-v0")
+    env.reset(seed=3)
+    st = env.unwrapped.state
+    robot = env.unwrapped.robot
+    initial, _, _ = pinned_start(robot, st["mode"], st["q"], st["v"])
+    assert not any(c.startswith(("phi_", "arc_")) for c in initial), initial
+    res, _ = Expert("TrackLeg/WheelRamp-v0", robot=robot).plan(st["goal"], st["q"], st["v"], st["mode"])
+    assert res.success, res.status
+    body = [robot.index(c) for c in ("x", "y", "theta")]
+    np.testing.assert_allclose(res.q[0][body], st["q"][body], atol=1e-8)
+    np.testing.assert_allclose(res.v[0], st["v"], atol=1e-8)

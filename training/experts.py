@@ -11,7 +11,8 @@ the reference (:meth:`Expert.replan`), warm-started from the reference.
 Start states are pinned exactly, at rest or not: the coordinates (and
 velocities) that the mode's position constraints ``phi(q) = 0`` (and velocity
 constraints ``A v = 0``) determine are left free, chosen by a pivoted QR of
-``phi_q`` (and ``A``) at the state, so the pinned values and the constraints
+``phi_q`` (and ``A``) at the state, the wheel contact coordinates first (the
+planner eliminates those and ignores initial values given for them), so the pinned values and the constraints
 at the first node are independent (no redundant equality rows for IPOPT),
 and by the implicit function theorem they fix the state uniquely.
 
@@ -72,10 +73,19 @@ class ProjectedOn:
         return (p[0] - self.origin[0]) * self.direction[0] + (p[1] - self.origin[1]) * self.direction[1]
 
 
-def _dependent(J: np.ndarray) -> list[int]:
-    """Columns a pivoted QR picks to be solved for (rank of J of them)."""
+def _contact_columns(robot) -> list[int]:
+    """The wheel contact coordinates (``phi_<wheel>``, ``arc_<wheel>``)."""
+    return [i for i, c in enumerate(robot.coordinates) if c.startswith("phi_") or c.startswith("arc_")]
+
+
+def _dependent(J: np.ndarray, prefer=()) -> list[int]:
+    """Columns a pivoted QR picks to be solved for (rank of J of them);
+    the columns ``prefer`` are scaled up so that they are picked first."""
     if J.size == 0 or J.shape[0] == 0:
         return []
+    J = np.array(J, float)
+    if len(prefer):
+        J[:, list(prefer)] *= 1e3
     _, R, piv = scipy.linalg.qr(J, pivoting=True)
     d = np.abs(np.diag(R))
     rank = int(np.sum(d > 1e-9 * max(1.0, d[0]))) if d.size else 0
@@ -94,8 +104,12 @@ def pinned_start(robot, mode, q, v) -> tuple[dict[str, float], tuple[int, ...], 
     v = np.asarray(v, float)
     _, Jphi = dyn.functions["phi"](q)
     Jphi = np.asarray(Jphi).reshape(-1, robot.nq)
-    dep_q = set(_dependent(Jphi))
-    dep_v = set(_dependent(dyn.A(q)))
+    # the wheel contact coordinates are the ones to solve for: the planner
+    # eliminates them by their closed forms where it can, and then ignores
+    # initial values given for them (the body's pose would be left free)
+    contact = _contact_columns(robot)
+    dep_q = set(_dependent(Jphi, contact))
+    dep_v = set(_dependent(dyn.A(q), contact))
     initial = {c: float(q[i]) for i, c in enumerate(robot.coordinates) if i not in dep_q}
     iv = tuple(i for i in range(robot.nq) if i not in dep_v)
     return initial, iv, v[list(iv)]
@@ -491,7 +505,7 @@ class Expert:
         # phase's mode at the start pose (the pivot structure, not the values).
         fdyn = robot.dynamics(phases[-1].mode)
         qf = fdyn.init_contact_coordinates(np.asarray(q0, float))
-        dep = set(_dependent(fdyn.A(qf)))
+        dep = set(_dependent(fdyn.A(qf), _contact_columns(robot)))
         ia = tuple(i for i in range(robot.nq) if i not in dep)
         cons = cons + (Constraint("end in equilibrium", AccelerationsOf(ia), 0.0, 0.0, "end"),)
         guess = self.spec.guess(robot, mode, T) if self.spec.guess is not None else ()
