@@ -268,18 +268,28 @@ class ContactElimination:
         return q[b], v[b], a[b], self.reduce_lam @ lam, np.zeros(0)
 
 
+_ROLLING_OK: dict[tuple, bool] = {}
+
+
 def rolling_eliminable(robot: Robot, mode, terrain) -> bool:
     """True when :class:`RollingElimination` applies: every wheel on a
-    segment, each on a free leaf axle joint, the model cyclic in the axles."""
+    segment, each on a free leaf axle joint, the model cyclic in the axles
+    (the answer is cached per robot spec, mode and terrain: the check builds
+    the reduced model)."""
     if not eliminable(robot, mode, terrain):
         return False
     if any(_axle_joint(robot, w.link) is None for w in robot.wheels):
         return False
-    try:
-        RollingElimination(robot, mode, terrain)
-    except ValueError:
-        return False
-    return True
+    key = (robot.spec, str(robot.mode(mode, terrain)), terrain)
+    if key not in _ROLLING_OK:
+        try:
+            RollingElimination(robot, mode, terrain)
+            _ROLLING_OK[key] = True
+        except ValueError:
+            _ROLLING_OK[key] = False
+        if len(_ROLLING_OK) > 256:
+            _ROLLING_OK.pop(next(iter(_ROLLING_OK)))
+    return _ROLLING_OK[key]
 
 
 def _axle_joint(robot: Robot, link: str):
