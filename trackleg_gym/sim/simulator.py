@@ -72,6 +72,13 @@ lock-step batches when there are at most this many: batches this small run on
 the scalar kernel anyway (no SIMD lanes), so one by one makes the same
 decisions on the same bits with less Python bookkeeping."""
 _RES_TOL = 1e-8  # max |phi| after projection before it counts as a failure
+_MAX_HALVINGS = 12
+"""A step call whose projection does not converge to ``_RES_TOL`` (or whose
+state is not finite) is retried over half its interval, up to this many times
+in one control step (down to dt / 4096 for one interval), before it counts as
+a failure: under violent inputs (rates of hundreds of rad/s) the RK4 error of
+a full sub-step can exceed what the projection's Gauss-Newton iterations
+remove."""
 _FAST_SCALE = 2.0**60
 """Simulator.step's fast path takes an output y only if ``y . (2**60, ...)`` is
 finite: then every y_i is finite and below 2 * max_float / 2**60 (~3e290) in
@@ -858,9 +865,16 @@ class Simulator:
                     Y = ms.fn.batch(X[idx])
                 ns, ne = ms.substeps, ms.layout.n_events
                 ok = np.isfinite(Y.sum(axis=1)) & (Y[:, ms.i_res] <= _RES_TOL)
-                for r in np.nonzero(~ok)[0]:
-                    i = idx[r]
-                    self._fail_row(out, i, X[i], ms, self._check(Y[r], ms) or "non-finite values")
+                for r in np.nonzero(~ok)[0].tolist():
+                    # the projection did not converge (or not finite): this row goes on one by one
+                    # (halving retries, :meth:`_advance_one`), with its record so far, exactly as the
+                    # single-state path would
+                    i = int(idx[r])
+                    q, v, t, msk, y, _, fail = self._advance_one(
+                        X[i], ms, float(out.T[i]), Y[r], out.events[i], held.setdefault(i, set()),
+                        lifted.setdefault(i, {}), _MAX_EVENTS_PER_STEP - rnd)
+                    out.Q[i], out.V[i], out.T[i] = q, v, t
+                    out.ms[i], out.Y[i], out.failure[i] = msk, y, fail
                 if ne:
                     E = Y[:, ms.sl_e].reshape(len(idx), ns + 1, ne)
                     trig = E < -ms.tol
@@ -1013,10 +1027,23 @@ class Simulator:
             yf = msf.fn(xx)
             return xf[:n].copy(), xf[n : 2 * n].copy(), t, msf, (yf if np.isfinite(yf).all() else None), events, msg
 
-        for _ in range(budget):
+        rest = 0.0  # time still to integrate after this call's interval (halving retries)
+        halvings = 0
+        calls = 0
+        while calls < budget:
             if y is None:
                 y = ms.fn(x)
             if not (math.isfinite(y.sum()) and y[ms.i_res] <= _RES_TOL):
+                if halvings < _MAX_HALVINGS and float(x[-1]) > 0.0:
+                    # the projection did not converge (or the state is not finite): the
+                    # integration error of this interval is too large for the projection's
+                    # Gauss-Newton iterations; retry its first half, the rest after it
+                    h = 0.5 * float(x[-1])
+                    rest += float(x[-1]) - h
+                    x[-1] = h
+                    halvings += 1
+                    y = None
+                    continue
                 return fail(x, ms, self._check(y, ms) or "non-finite values")
             ne = ms.layout.n_events
             if ne:
@@ -1027,6 +1054,12 @@ class Simulator:
                     if hc:
                         hl = [p for p in hl if p % ne not in hc]
             if not ne or not hl:
+                if rest > 0.0:  # a halved interval done: on to the rest of the step
+                    t += float(x[-1])
+                    x[:n], x[n : 2 * n], x[-1] = y[:n], y[n : 2 * n], rest
+                    rest = 0.0
+                    y = None
+                    continue
                 return y[:n], y[n : 2 * n], t + float(x[-1]), ms, y, events, None
             # first triggering boundary and the event crossing first there (as in _advance_many;
             # in Python floats: the same divisions and comparisons, ties to the lowest column)
@@ -1055,7 +1088,9 @@ class Simulator:
                 xe[:n], xe[n : 2 * n] = qe, ve
                 return fail(xe, ms, res)
             qn, vn, target, new_evs, probe = res
-            rem = max(0.0, float(x[-1]) - tau)
+            rem = max(0.0, float(x[-1]) - tau) + rest
+            rest = 0.0
+            calls += 1
             if probe is not None and not self._separates(target, qn, vn, x[2 * n : -1], *probe):
                 # released, the contact would sink back at once: held, tensile, for this step
                 sp = ms.specs[col]
