@@ -142,7 +142,8 @@ def can_eliminate(task: Task, level: str = "contacts") -> tuple[bool, str]:
 
     ``"contacts"`` (the wheel contact coordinates): every phase must have
     every wheel on a segment, and no bound or final value may name a contact
-    coordinate (initial values of them are implied by the body's).
+    coordinate, and initial values of them only with every body coordinate
+    fixed too (they are then implied by the body's).
     ``"rolling"`` (also the wheel axle angles, by the integrated rolling
     rows): in addition each wheel on a free leaf axle of a model cyclic in
     it, no bound or final value naming an axle, and axles named in the
@@ -177,6 +178,13 @@ def can_eliminate(task: Task, level: str = "contacts") -> tuple[bool, str]:
     named = sorted(contact & (set(task.bounds) | set(task.final)))
     if named:
         return False, f"bounds or final values name contact coordinates {named}"
+    # initial contact coordinates are implied by the body's only where the body's
+    # start is fixed; otherwise they would pin it and eliminating them would
+    # silently drop that condition
+    body = [c for c in r.coordinates if c not in contact]
+    named = sorted(contact & set(task.initial))
+    if named and not all(c in task.initial for c in body):
+        return False, f"initial values name contact coordinates {named} without fixing every body coordinate"
     return True, ""
 
 

@@ -8,8 +8,11 @@ and equations of motion.
 
 from __future__ import annotations
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
+
 import pytest
 
 from planners import solve, tasks
@@ -102,6 +105,13 @@ def test_which_tasks_admit_elimination(bicycle):
         solve(bicycle, nodes=8, eliminate_contacts="axles")
     with pytest.raises(ValueError, match="FW1 .in the air"):
         ContactElimination(ugv.robot, ugv.phases[0].mode, ugv.terrain)
+    # a start that pins a contact coordinate but leaves a body coordinate free:
+    # eliminating would drop that pin, so the default keeps the full model
+    initial = {c: v for c, v in bicycle.initial.items() if c != "theta"}
+    loose = dataclasses.replace(bicycle, initial=initial)
+    ok, why = can_eliminate(loose, "contacts")
+    assert not ok and "arc_front" in why and "body coordinate" in why
+    assert resolve_elimination(loose, None) == "none"
 
 
 @pytest.fixture(scope="module")
