@@ -923,7 +923,9 @@ class Simulator:
                     Qe, Ve = YB[ks, :n], YB[ks, n : 2 * n]
                     TE = out.T[idx[rows[ks]]] + tau[ks]
                     ks = ks.tolist()
-                    for k, res in zip(ks, self._apply_many(ms, col, Qe, Ve, TE)):
+                    Ue = X[idx[rows[ks]], 2 * n : -1]
+                    He = [held.get(int(idx[rows[k]])) for k in ks]
+                    for k, res in zip(ks, self._apply_many(ms, col, Qe, Ve, TE, Ue, He)):
                         applied[k] = res
                 probes: dict[tuple, list[int]] = {}
                 for k, res in applied.items():
@@ -1081,7 +1083,7 @@ class Simulator:
                 return fail(x, ms, f"numerical failure while locating a {ms.specs[col].kind} event")
             qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
             te = t + tau
-            res = self._apply(ms, col, qe, ve, te)
+            res = self._apply(ms, col, qe, ve, te, x[2 * n : -1], held)
             t = te
             if isinstance(res, str):
                 xe = x.copy()
@@ -1284,11 +1286,21 @@ class Simulator:
             return f"constraint projection did not converge in mode {ms.mode}: |phi| = {y[ms.i_res]:.3e}"
         return None
 
-    def _apply(self, ms: _ModeStep, col: int, q, v, te: float):
+    def _apply(self, ms: _ModeStep, col: int, q, v, te: float, u: np.ndarray | None = None,
+               held: set | None = None):
         """Apply event ``col`` of ``ms`` at (q, v). Returns (q, v, target
         mode step, events, probe) or a failure message; ``probe`` is None or
-        the (contact, feature) just released, to check that it separates."""
+        the (contact, feature) just released, to check that it separates.
+        ``u``: the step's input (with it, a touch-down whose impact pulls on
+        other contacts takes a consistent active set, see
+        :meth:`_impact_active_set`). ``held``: the row's held (contact, kind)
+        pairs; a contact held in contact (``(c, "lift-off")``: it touched the
+        feature it had just left again) is not released by an impact's
+        active set either, it stays, tensile if need be, for the rest of the
+        step (else a cascade of touch-downs and impact lift-offs at one
+        instant can go on without end)."""
         sp = ms.specs[col]
+        stay = {c for c, k in held if k == "lift-off"} if held else set()
         md = ms.mode.as_dict()
         prev = md.get(sp.contact)
         contacts = self.robot.contacts
@@ -1334,13 +1346,53 @@ class Simulator:
                 return qn, vn, target, evs, probe
             # active set: an impact may not pull on another contact
             tol = 1e-9 * (1.0 + max(abs(b) for _, b in imp.values()))
-            pulling = [c for c, (_, fn) in imp.items() if fn < -tol and c != sp.contact]
+            pulling = [c for c, (_, fn) in imp.items() if fn < -tol and c != sp.contact and c not in stay]
             if not pulling:
                 return qn, vn, target, evs, probe
+            if u is not None and len(evs) == 1:
+                found = self._impact_active_set(sp, md, q, v, te, u, stay)
+                if found is not None:
+                    return (*found[:3], evs + found[3], probe)
             for c in pulling:
                 evs.append(_event(te, c, md[c], "lift-off", md[c]))
                 md.pop(c)
         return f"impact active set did not settle at t = {te:.6g} s"
+
+    def _impact_active_set(self, sp, md: dict, q, v, te: float, u: np.ndarray, stay: set):
+        """A touch-down of ``sp.contact`` whose plastic impact with every
+        current contact kept pulls on some of them: the largest set ``S`` of
+        the other contacts (in contact order) such that the impact onto ``S``
+        plus the touching contact pulls on none of them and every contact
+        left out separates from its feature afterwards (the release probe of
+        :meth:`_separates`). Both conditions together are the complementarity
+        of a simultaneous plastic impact (impulse >= 0, separating velocity
+        >= 0, one of them zero); dropping every pulled contact at once, the
+        rule without ``u``, can leave a dropped contact approaching its
+        feature, which touches down again at the same instant, pulls on
+        another, and so on (an event cascade at one instant that ends in the
+        Zeno failure). The contacts in ``stay`` are kept whatever their
+        impulse. Returns (q, v, target mode step, lift-off events) or None if
+        no such set exists (then the caller's rule applies)."""
+        from itertools import combinations
+
+        contacts = self.robot.contacts
+        others = [c for c in contacts if c in md and c != sp.contact and c not in stay]
+        fixed = tuple(c for c in contacts if c in md and c in stay and c != sp.contact)
+        for size in range(len(others) - 1, -1, -1):
+            for keep in combinations(others, size):
+                md2 = {c: md[c] for c in (*keep, *fixed, sp.contact)}
+                mode = Mode(tuple((c, md2[c]) for c in contacts if c in md2))
+                target = self._ms(mode)
+                qn, vn, imp_a, res = target.enter(q, v)
+                if res > _RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
+                    continue
+                tol = 1e-9 * (1.0 + float(np.abs(imp_a[:, 1]).max(initial=0.0)))
+                if any(imp_a[k, 1] < -tol for k, c in enumerate(target.active) if c != sp.contact and c not in stay):
+                    continue
+                dropped = [c for c in others if c not in keep]
+                if all(self._separates(target, qn, vn, u, c, md[c]) for c in dropped):
+                    return qn, vn, target, [_event(te, c, md[c], "lift-off", md[c]) for c in dropped]
+        return None
 
     def _is_concave(self, a: str, b: str) -> bool:
         key = (a, b)
@@ -1349,7 +1401,8 @@ class Simulator:
             c = self._concave[key] = concave_neighbours(self.terrain, a, b)
         return c
 
-    def _apply_many(self, ms: _ModeStep, col: int, Q: np.ndarray, V: np.ndarray, TE) -> list:
+    def _apply_many(self, ms: _ModeStep, col: int, Q: np.ndarray, V: np.ndarray, TE,
+                    U: np.ndarray | None = None, H: list | None = None) -> list:
         """:meth:`_apply` of one event on K states at once (the mode entries
         in one compiled call); rows the batched path cannot settle (an entry
         far from the new constraints, an impact that pulls on another
@@ -1357,7 +1410,7 @@ class Simulator:
         sp = ms.specs[col]
         K = len(Q)
         if sp.kind == "terrain-end" or K == 1:
-            return [self._apply(ms, col, Q[k], V[k], float(TE[k])) for k in range(K)]
+            return [self._apply(ms, col, Q[k], V[k], float(TE[k]), None if U is None else U[k], None if H is None else H[k]) for k in range(K)]
         TEl = np.asarray(TE, float).tolist()
         md = ms.mode.as_dict()
         prev = md.get(sp.contact)
@@ -1390,7 +1443,7 @@ class Simulator:
             ia = target.active.index(sp.contact)
             redo = ~ok & (Res <= _RES_TOL) & fin & (Imp[:, ia, 1] >= -tol)
             for k in np.nonzero(redo)[0]:
-                out[k] = self._apply(ms, col, Q[k], V[k], float(TE[k]))
+                out[k] = self._apply(ms, col, Q[k], V[k], float(TE[k]), None if U is None else U[k], None if H is None else H[k])
             rest = np.nonzero(~ok & ~redo)[0]
         if rest.size:
             md2 = dict(md)
@@ -1413,7 +1466,7 @@ class Simulator:
                 if okj:
                     out[k] = (qj, vj, target, [_event(TEl[k], c_, f_, kind, prev)], probe)
                 else:
-                    out[k] = self._apply(ms, col, Q[k], V[k], float(TE[k]))
+                    out[k] = self._apply(ms, col, Q[k], V[k], float(TE[k]), None if U is None else U[k], None if H is None else H[k])
         return out
 
     def _separates_many(self, ms: _ModeStep, Q, V, U, contact: str, feature: str) -> np.ndarray:
