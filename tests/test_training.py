@@ -496,3 +496,20 @@ def test_wheel_expert_plan_starts_at_the_env_start():
     body = [robot.index(c) for c in ("x", "y", "theta")]
     np.testing.assert_allclose(res.q[0][body], st["q"][body], atol=1e-8)
     np.testing.assert_allclose(res.v[0], st["v"], atol=1e-8)
+
+
+def test_dagger_fresh_rounds_with_tvlqr_labels(bc_policy, dataset):
+    """``fresh_rounds``: each round fits a new network of the configured
+    width (not the BC policy's) with its own normalization; TVLQR labels
+    cost no re-plan and never fail."""
+    from training.dagger import DaggerConfig, train_dagger
+
+    pol, _ = bc_policy
+    cfg = DaggerConfig(iterations=1, rollouts=1, relabel="tvlqr", relabel_every=1, fresh_rounds=True,
+                       bc=BCConfig(hidden=(16, 16), steps=200), retrain_steps=200, final_steps=0, workers=1)
+    new, hist = train_dagger(dataset, cfg, policy=pol.clone())
+    (r,) = hist.rounds
+    assert r["relabel_failures"] == 0 and r["new_samples"] == r["rollout_steps"] >= 10
+    assert pol.config.hidden == (32, 32) and new.config.hidden == (16, 16)
+    X, _ = dataset.arrays()
+    assert np.all(np.isfinite(new.act(X[:20])))

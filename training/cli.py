@@ -88,7 +88,7 @@ def _train_dagger(args) -> int:
                        beta0=args.beta0, noise=args.noise, mode="dart" if args.dart else "dagger",
                        bc=_bc_config(args), retrain_steps=args.retrain_steps, workers=args.workers,
                        expert=_expert(args), final_steps=args.final_steps, save_samples=args.save_samples,
-                       tvlqr=_tvlqr_weights(args.tvlqr_weights))
+                       tvlqr=_tvlqr_weights(args.tvlqr_weights), fresh_rounds=args.fresh_rounds)
     init = load_policy(args.init) if args.init else None
     import logging
 
@@ -209,6 +209,8 @@ def register(subparsers) -> None:
     d.add_argument("--final-steps", type=int, default=20000,
                    help="gradient steps of a last fit of a new network on the whole aggregate "
                         "(default %(default)s; 0 = the last round's policy)")
+    d.add_argument("--fresh-rounds", action="store_true",
+                   help="fit a new network (and normalization) to the aggregate every round")
     d.add_argument("--save-samples", default=None, help="write the relabelled samples to this .npz")
     d.add_argument("--beta0", type=float, default=0.5,
                    help="the expert acts with probability beta0^(i-1) in round i (default %(default)s)")

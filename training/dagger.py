@@ -88,6 +88,9 @@ class DaggerConfig:
             whole aggregate after the last round (0 = none: the last round's
             policy is returned).
         tvlqr: the TVLQR weights of the ``"tvlqr"`` label.
+        fresh_rounds: each round fits a new network (and normalization) to
+            the aggregate instead of continuing the previous one (for labels
+            much wider than the demos' actions, e.g. TVLQR's).
         save_samples: write the relabelled samples (``obs``, ``labels``,
             ``round``) to this .npz after every round (None = do not).
     """
@@ -108,6 +111,7 @@ class DaggerConfig:
     learner_first: bool = False
     final_steps: int = 20000
     tvlqr: TVLQRWeights = TVLQRWeights()
+    fresh_rounds: bool = False
     save_samples: str | None = None
 
     def __post_init__(self):
@@ -410,8 +414,16 @@ def _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, roun
     aggL.append(newL)
     cfg = dataclasses.replace(config.bc, steps=steps, seed=config.bc.seed + it)
     trainO, trainL = _training_set(aggO, aggL, config.onpolicy_weight)
-    policy, h = train_bc(trainO, trainL, config=cfg, policy=policy,
-                         progress=progress)
+    if config.fresh_rounds:
+        # a new network and normalization each round: labels far wider than
+        # the demos' actions (TVLQR's) are fitted badly in the demos' action units
+        meta = {k: v for k, v in policy.metadata.items() if k != "training"}
+        previous = list(policy.metadata.get("training", []))
+        policy, h = train_bc(trainO, trainL, ds.meta.env_id, ds.meta.env_kwargs, cfg, progress=progress,
+                             metadata=meta)
+        policy.metadata["training"] = previous + policy.metadata.get("training", [])
+    else:
+        policy, h = train_bc(trainO, trainL, config=cfg, policy=policy, progress=progress)
     rounds.append({"round": it, "beta": beta, "new_samples": int(len(newO)),
                    "samples": int(sum(len(o) for o in aggO)),
                    "relabel_failures": int(sum(o["relabel_failures"] for o in outs)),
