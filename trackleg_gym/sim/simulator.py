@@ -14,8 +14,15 @@ one-feature-per-contact modes cannot express are handled inside a step: a
 lift-off after which the contact would sink back at once (no-slip contacts can
 be inconsistent, cf. Painleve) keeps the contact, tensile, until release is
 consistent, and so does a contact that touches the feature it left again
-within :data:`_RETOUCH_TIME` (1 us; chatter at one instant); a wheel pressed
-into a concave corner is held there by :mod:`trackleg_gym.sim.wedge`.
+within :data:`_RETOUCH_TIME` (1 us; chatter at one instant), and such a held
+contact is not released by a later impact's active set in the same step; a
+wheel pressed into a concave corner is held there by
+:mod:`trackleg_gym.sim.wedge`. A touch-down whose plastic impact would pull on
+other contacts takes the largest consistent active set (kept contacts
+compressive, released ones separating) where one exists. A compiled call whose
+end-of-step projection does not converge (``|phi| > 1e-8``, met at joint rates
+of hundreds of rad/s) or whose state is not finite is retried over half its
+interval, then the rest (:data:`_MAX_HALVINGS`), before it counts as a failure.
 
 Batches: rows without events take one compiled call per mode (the SIMD lane
 kernel of :mod:`trackleg_gym.sim.lanes` for 16 rows or more); rows with
@@ -924,7 +931,7 @@ class Simulator:
                     TE = out.T[idx[rows[ks]]] + tau[ks]
                     ks = ks.tolist()
                     Ue = X[idx[rows[ks]], 2 * n : -1]
-                    He = [held.get(int(idx[rows[k]])) for k in ks]
+                    He = [held.get(i) for i in idx[rows[ks]].tolist()] if held else None
                     for k, res in zip(ks, self._apply_many(ms, col, Qe, Ve, TE, Ue, He)):
                         applied[k] = res
                 probes: dict[tuple, list[int]] = {}
