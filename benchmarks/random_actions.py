@@ -10,6 +10,13 @@ Usage::
 
     .venv/bin/python benchmarks/random_actions.py [--episodes 64] [--steps 200]
         [--envs WheelRamp,ArticulatedUGV] [--no-vector] [--no-scalar] [--dump DIR]
+        [--sim | --only-sim] [--bang] [--seed 0]
+
+``--sim`` adds (``--only-sim``: only) the raw simulator census: the env's
+simulator, terrain and start states, uniform random inputs within the effort
+limits (``--bang``: at +-1 x the limits), no env termination (falls and rod
+contacts go on), so the states reach joint rates of hundreds of rad/s; an
+episode ends only by a simulator failure or after ``--steps`` steps.
 
 ``--dump DIR`` saves, for each simulator failure of a scalar episode, the
 simulator state before the failing step and the action (``.npz``), to be
@@ -112,6 +119,14 @@ def _vector(env_id: str, episodes: int, steps: int, seed: int, examples: dict):
     return counts
 
 
+_BANG = False  # --bang: inputs at +-1 x the effort limits (the most violent random inputs)
+
+
+def _draw(rng, shape):
+    a = rng.uniform(-1.0, 1.0, shape)
+    return np.sign(a) if _BANG else a
+
+
 def _sim_scalar(env_id: str, episodes: int, steps: int, seed: int, dump: Path | None, examples: dict):
     """Raw simulator (no env termination): the env's simulator and start states."""
     env = gym.make(env_id)
@@ -123,7 +138,7 @@ def _sim_scalar(env_id: str, episodes: int, steps: int, seed: int, dump: Path | 
         s = env.unwrapped._state.sim_states[0]
         rng = np.random.default_rng(seed + 1000 + ep)
         for k in range(steps):
-            u = rng.uniform(-1.0, 1.0, core.nu) * core.limits
+            u = _draw(rng, core.nu) * core.limits
             try:
                 s2, info = core.sim.step(s, u)
                 fail = info.failure
@@ -159,7 +174,7 @@ def _sim_batch(env_id: str, episodes: int, steps: int, seed: int, examples: dict
     alive = np.arange(episodes)
     counts: collections.Counter = collections.Counter()
     for k in range(steps):
-        U = rng.uniform(-1.0, 1.0, (episodes, core.nu))[alive] * core.limits
+        U = _draw(rng, (episodes, core.nu))[alive] * core.limits
         Q2, V2, m2, infos = core.sim.step_batch(Q, V, U, modes)
         keep = []
         for j, f in enumerate(infos.failure):
@@ -191,11 +206,15 @@ def main(argv=None) -> int:
     p.add_argument("--sim", action="store_true",
                    help="also the raw simulator (no env termination: falls, rod contacts go on)")
     p.add_argument("--only-sim", action="store_true", help="only the raw simulator census")
+    p.add_argument("--bang", action="store_true", help="raw simulator inputs at +-1 x the effort limits")
     a = p.parse_args(argv)
+    global _BANG
+    _BANG = a.bang
     ids = [i for i in ENV_IDS if not a.envs or i.split("/")[1].replace("-v0", "") in a.envs.split(",")]
     examples: dict = {}
     total_sim = 0
-    print(f"random actions: {a.episodes} episodes x <= {a.steps} steps, seed {a.seed}")
+    print(f"random actions: {a.episodes} episodes x <= {a.steps} steps, seed {a.seed}"
+          + (" (raw simulator: bang-bang inputs)" if a.bang else ""))
     print(f"{'env':<40} {'sim fail':>8} {'env end/ok':>8} {'limit':>6}  s   detail")
     for env_id in ids:
         kinds = () if a.only_sim else ("scalar", "vector")
