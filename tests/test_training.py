@@ -513,3 +513,33 @@ def test_dagger_fresh_rounds_with_tvlqr_labels(bc_policy, dataset):
     assert pol.config.hidden == (32, 32) and new.config.hidden == (16, 16)
     X, _ = dataset.arrays()
     assert np.all(np.isfinite(new.act(X[:20])))
+
+
+def test_tracked_bicycle_tracking_window_shrinks_to_the_reference_end():
+    """Straight legs hold the tracked bicycle's base up at zero effort, so a
+    minimum-effort tracking window that recedes past the reference's end
+    keeps putting the final lowering off. Its window shrinks to end on the
+    reference's final state down to 0.5 s (``track_min_horizon``): 1 s before
+    the end the re-plan spans exactly that second and ends at the plan's
+    final pose (the goal), 0.2 s before it spans 0.5 s."""
+    from trackleg_gym import robots
+    from training.experts import GOAL_TASKS, Expert
+
+    env_id = "TrackLeg/TrackedBicycle-v0"
+    assert GOAL_TASKS[env_id].track_min_horizon == pytest.approx(0.5)
+    robot = robots.load("tracked_bicycle")
+    ex = Expert(env_id, robot=robot)
+    q0, v0 = robot.default_state()
+    base = robot.spec.base
+    y0 = float(robot.link_poses(q0)[base][0][1])
+    goal = np.array([3.0, y0 + 0.3])
+    ref, _ = ex.plan(goal, q0, v0)
+    assert ref.success, ref.status
+    t_end = float(ref.t[-1])
+    for back, H in ((1.0, 1.0), (0.2, 0.5)):
+        s = ref.interpolate(t_end - back)
+        res = ex.track(s.q, s.v, ref.modes[0], t_end - back, ref)
+        assert res.success, res.status
+        assert float(res.t[-1] - res.t[0]) == pytest.approx(H)
+        (x, y), ang = robot.link_poses(res.q[-1])[base]
+        np.testing.assert_allclose([x, y, ang], [goal[0], goal[1], 0.0], atol=2e-3)

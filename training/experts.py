@@ -406,8 +406,13 @@ GOAL_TASKS: dict[str, GoalTask] = {
                                            _sqrt_horizon(5.0, 7.0, 2.5), 61),
     "TrackLeg/TrackedDoublePendulum-v0": GoalTask("tracked_double_pendulum", _build_double_pendulum,
                                                   _x_distance, _sqrt_horizon(5.0, 2.0, 3.0), 51),
+    # track_min_horizon 0.5 s: straight legs hold the base up at no effort, so
+    # a minimum-effort window that recedes past the reference's end (2 s)
+    # keeps putting the final lowering off (the expert ended 0.10-0.47 m high
+    # in 8 of 8 rollouts); a window shrinking to 0.5 s lowers in time (6 of 6)
     "TrackLeg/TrackedBicycle-v0": GoalTask("tracked_bicycle", _build_tracked_bicycle, _x_distance,
-                                           _sqrt_horizon(10.0, 10.0, 5.0), 61, 0.2, 2.0),
+                                           _sqrt_horizon(10.0, 10.0, 5.0), 61, 0.2, 2.0,
+                                           track_min_horizon=0.5),
     "TrackLeg/WheeledBicycle-v0": GoalTask("wheeled_bicycle", _build_wheeled_bicycle, _x_distance,
                                            _sqrt_horizon(10.0, 10.0, 7.0), 61, 0.2, 2.0),
     # the env's goal is FW2's axle 0.5-1 m past the step edge: the climb, not
