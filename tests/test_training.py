@@ -543,3 +543,25 @@ def test_tracked_bicycle_tracking_window_shrinks_to_the_reference_end():
         assert float(res.t[-1] - res.t[0]) == pytest.approx(H)
         (x, y), ang = robot.link_poses(res.q[-1])[base]
         np.testing.assert_allclose([x, y, ang], [goal[0], goal[1], 0.0], atol=2e-3)
+
+
+def test_tracked_bicycle_plan_keeps_the_ellipses_off_their_tips():
+    """From the default guess, the start and goal of env seed 100015 had a
+    converged plan with both ellipses turned 90 deg (the base 2.15 m up on the
+    ellipses' tips, a branch every later warm start inherited, on which TVLQR
+    and every policy fell). The ellipse joints are bounded to 1.25 rad: the
+    plan lifts the base on straight legs instead (0.70 m, against 1.12 m on the tips)."""
+    from training.experts import Expert
+
+    env_id = "TrackLeg/TrackedBicycle-v0"
+    env = gym.make(env_id)
+    robot = env.unwrapped.robot
+    env.reset(seed=100015)
+    st = env.unwrapped.state
+    res, _ = Expert(env_id, robot=robot).plan(st["goal"], st["q"], st["v"], st["mode"])
+    assert res.success, res.status
+    joints = [robot.index(c) for c in ("rear_ellipse_joint", "front_ellipse_joint")]
+    assert np.abs(res.q[:, joints]).max() <= 1.25 + 1e-6
+    base = robot.spec.base
+    y = [robot.link_poses(q)[base][0][1] for q in res.q]
+    assert max(y) - y[0] < 0.75

@@ -307,7 +307,12 @@ def _build_tracked_bicycle(robot, mode, goal, horizon, nodes):
             # perturbed start is not exactly level, so a band)
             Constraint("base near level", LinkAngle(base), -0.05, 0.05, "all"))
     clear = (Clearance("base", ("seg0",)), Clearance("rear_leg", ("seg0",)), Clearance("front_leg", ("seg0",)))
-    return _single(mode, nodes), cons, clear, {}, {}, "effort"
+    # the ellipses below their tips: from the default guess IPOPT can also
+    # find a plan with both ellipses turned 90 deg (base 2.15 m up, standing
+    # on the tips), which every later warm start then inherits; the plans of
+    # the other branch stay within 1.07 rad (100 demos)
+    bounds = {"rear_ellipse_joint": (-1.25, 1.25), "front_ellipse_joint": (-1.25, 1.25)}
+    return _single(mode, nodes), cons, clear, bounds, {}, "effort"
 
 
 def _build_wheeled_bicycle(robot, mode, goal, horizon, nodes):
@@ -409,7 +414,7 @@ GOAL_TASKS: dict[str, GoalTask] = {
     # track_min_horizon 0.5 s: straight legs hold the base up at no effort, so
     # a minimum-effort window that recedes past the reference's end (2 s)
     # keeps putting the final lowering off (the expert ended 0.10-0.47 m high
-    # in 8 of 8 rollouts); a window shrinking to 0.5 s lowers in time (6 of 6)
+    # in 8 of 8 rollouts); a window shrinking to 0.5 s lowers in time (8 of 8)
     "TrackLeg/TrackedBicycle-v0": GoalTask("tracked_bicycle", _build_tracked_bicycle, _x_distance,
                                            _sqrt_horizon(10.0, 10.0, 5.0), 61, 0.2, 2.0,
                                            track_min_horizon=0.5),
