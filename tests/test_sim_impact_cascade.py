@@ -20,8 +20,7 @@ hold input on constant-B coordinates is u . B^T (q1 - q0)).
 
 import numpy as np
 import pytest
-
-from trackleg_gym import sim
+from sim_checks import assert_batch_equals_single, assert_energy_not_gained
 
 MODE = "flight"
 Q = [-10.025710853480636, 0.011623482354928695, -19.259077765214666, 22.78751565358196, 45.1093204890443,
@@ -58,19 +57,10 @@ def test_simultaneous_touch_downs_settle(ugv):
         c = np.asarray(poses[w.link][0], float)
         assert c[0] < 2.0 - w.radius
         assert c[1] - w.radius > -1e-9, w.name
-    # energy: no more than the input's work
-    e0 = r.dynamics(st0.mode).energy(st0.q, st0.v)
-    e1 = dyn.energy(st1.q, st1.v)
-    work = float(np.asarray(U) @ (r.B.T @ (st1.q - st0.q)))
-    print(f"{len(info.events)} events, end mode {st1.mode}; energy {e0:.3f} -> {e1:.3f} J, input work "
-          f"{work:.3f} J, dissipated {e0 + work - e1:.3f} J")
-    assert e1 <= e0 + work + 1e-9 * (1.0 + abs(e0))
-    # the batched path (16 rows: the SIMD lane kernel, batched root search and mode entries) too
-    n = 16
-    Q2, V2, modes2, binfo = s.step_batch(np.tile(Q, (n, 1)), np.tile(V, (n, 1)), np.tile(U, (n, 1)), MODE)
-    assert all(f is None for f in binfo.failure)
-    assert all(m == st1.mode for m in modes2)
-    assert np.abs(Q2 - st1.q).max() < 1e-6 and np.abs(V2 - st1.v).max() < 1e-4
+    print(f"{len(info.events)} events, end mode {st1.mode}")
+    assert_energy_not_gained(r, st0, st1, U, rtol=1e-9)
+    # the batched path (the lane kernel, batched root search and mode entries) too
+    assert_batch_equals_single(s, Q, V, U, MODE, st1, qtol=1e-6, vtol=1e-4)
 
 
 def test_held_contacts_are_the_tensile_ones(ugv):

@@ -20,8 +20,9 @@ the simulator's Painleve rule, which a finer control step releases sooner).
 
 import numpy as np
 import pytest
+from sim_checks import assert_batch_equals_single, assert_energy_not_gained
 
-from trackleg_gym import robots, sim
+from trackleg_gym import sim
 
 CASES = {
     "lift-off at 100 rad/s": dict(
@@ -69,13 +70,8 @@ def test_violent_step_completes_with_constraints_held(ugv, name):
     ph = dyn.phi(st1.q)
     assert ph.size == 0 or np.abs(ph).max() < 1e-8
     assert np.abs(dyn.A(st1.q) @ st1.v).max() < 1e-8 * (1.0 + np.abs(st1.v).max())
-    # energy: no more than the input's work (plastic impacts and the velocity projection only remove)
-    e0 = r.dynamics(st0.mode).energy(st0.q, st0.v)
-    e1 = dyn.energy(st1.q, st1.v)
-    work = float(u @ (r.B.T @ (st1.q - st0.q)))
-    print(f"{name}: mode {st0.mode} -> {st1.mode}, events {[(e.kind, e.contact, e.feature) for e in info.events]}; "
-          f"energy {e0:.6f} -> {e1:.6f} J, input work {work:.6f} J, dissipated {e0 + work - e1:.3e} J")
-    assert e1 <= e0 + work + 1e-6 * (1.0 + abs(e0))
+    print(f"{name}: mode {st0.mode} -> {st1.mode}, events {[(e.kind, e.contact, e.feature) for e in info.events]}")
+    assert_energy_not_gained(r, st0, st1, u, rtol=1e-6)
     if any(fn < 0 for _, fn in info.contact_forces.values()):
         # a contact held tensile for the rest of the step (its release would sink it back at once,
         # cf. Painleve; StepInfo's documented rule): a finer control step releases it earlier, so
@@ -103,9 +99,4 @@ def test_violent_step_batched_completes(ugv):
     r, s = ugv
     for name, c in CASES.items():
         st1, _ = s.step(s.initial_state(c["q"], c["v"], c["mode"]), np.array(c["u"]))
-        n = 16
-        Q2, V2, modes2, binfo = s.step_batch(np.tile(c["q"], (n, 1)), np.tile(c["v"], (n, 1)),
-                                             np.tile(c["u"], (n, 1)), c["mode"])
-        assert all(f is None for f in binfo.failure), (name, binfo.failure[0])
-        assert all(m == st1.mode for m in modes2), name
-        assert np.abs(Q2 - st1.q).max() < 1e-6 and np.abs(V2 - st1.v).max() < 1e-4, name
+        assert_batch_equals_single(s, c["q"], c["v"], c["u"], c["mode"], st1, qtol=1e-6, vtol=1e-4, label=name)

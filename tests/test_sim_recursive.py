@@ -100,16 +100,20 @@ def test_recursive_constraint_rows_equal_model(name, mode):
     # the wheels' contact rows (eq. 4) written from the tree recursion against the model's
     # jacobian(A v, v) and its jacobian(A v, q) v
     r = robots.load(name)
-    dyn = r.dynamics(mode)
+    _assert_constraint_rows_match(r, r.dynamics(mode), seed=5, samples=10, label=(name, mode))
+
+
+def _assert_constraint_rows_match(r, dyn, seed, samples, label):
+    """constraint_terms(dyn) equals dyn's own A and Adot v at random states."""
     q, v = r.symbols
     A, b = constraint_terms(dyn)
     f = ca.Function("c", [q, v], [A, b, dyn.expr["A"], dyn.expr["bias"]])
-    rng = np.random.default_rng(5)
-    for _ in range(10):
+    rng = np.random.default_rng(seed)
+    for _ in range(samples):
         A1, b1, A2, b2 = (np.asarray(x) for x in f(rng.uniform(-3, 3, r.nq), rng.uniform(-5, 5, r.nq)))
         assert A1.shape == A2.shape and b1.shape == b2.shape
-        assert _close(A1, A2), (name, mode, np.max(np.abs(A1 - A2)))
-        assert _close(b1, b2), (name, mode, np.max(np.abs(b1 - b2)))
+        assert _close(A1, A2), (label, np.max(np.abs(A1 - A2)))
+        assert _close(b1, b2), (label, np.max(np.abs(b1 - b2)))
 
 
 def test_recursive_constraint_rows_of_a_wedge_equal_its_own():
@@ -117,13 +121,7 @@ def test_recursive_constraint_rows_of_a_wedge_equal_its_own():
 
     r = robots.load("articulated_ugv")
     dyn = WedgeDynamics(r.dynamics("BW1@seg0,FW1@seg0"), "FW1", "seg1")
-    q, v = r.symbols
-    A, b = constraint_terms(dyn)
-    f = ca.Function("w", [q, v], [A, b, dyn.expr["A"], dyn.expr["bias"]])
-    rng = np.random.default_rng(8)
-    for _ in range(5):
-        A1, b1, A2, b2 = (np.asarray(x) for x in f(rng.uniform(-3, 3, r.nq), rng.uniform(-5, 5, r.nq)))
-        assert _close(A1, A2) and _close(b1, b2)
+    _assert_constraint_rows_match(r, dyn, seed=8, samples=5, label="wedge FW1 seg0/seg1")
 
 
 def test_batched_event_rounds_equal_single_steps_on_the_ugv():

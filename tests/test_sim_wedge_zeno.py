@@ -15,6 +15,7 @@ u . B^T (q1 - q0) exactly).
 """
 
 import numpy as np
+from sim_checks import assert_batch_equals_single, assert_energy_not_gained
 
 from trackleg_gym import robots, sim
 
@@ -60,16 +61,7 @@ def test_wedge_at_ramp_foot_with_light_rear_contact_is_not_zeno():
     dyn = r.dynamics(st1.mode)
     assert np.abs(dyn.phi(st1.q)).max() < 1e-9
     assert np.abs(dyn.A(st1.q) @ st1.v).max() < 1e-9
-    # energy: no more than the input's work
-    e0 = r.dynamics(st0.mode).energy(st0.q, st0.v)
-    e1 = dyn.energy(st1.q, st1.v)
-    work = float(np.asarray(U) @ (r.B.T @ (st1.q - st0.q)))
-    print(f"energy {e0:.9f} -> {e1:.9f} J, input work {work:.9f} J, dissipated {e0 + work - e1:.3e} J")
-    assert e1 <= e0 + work + 1e-9 * (1.0 + abs(e0))
-    # the batched path (16 rows: the SIMD lane kernel and the batched mode entries) ends in the same
-    # mode and state (to the lane kernel's rounding, amplified by the events at one instant)
-    n = 16
-    Q2, V2, modes2, binfo = s.step_batch(np.tile(Q, (n, 1)), np.tile(V, (n, 1)), np.tile(U, (n, 1)), MODE)
-    assert all(f is None for f in binfo.failure)
-    assert all(m == st1.mode for m in modes2)
-    assert np.abs(Q2 - st1.q).max() < 1e-5 and np.abs(V2 - st1.v).max() < 1e-4
+    assert_energy_not_gained(r, st0, st1, U, rtol=1e-9)
+    # the batched path (the lane kernel and the batched mode entries) ends in the same mode and
+    # state (to the lane kernel's rounding, amplified by the events at one instant)
+    assert_batch_equals_single(s, Q, V, U, MODE, st1, qtol=1e-5, vtol=1e-4)
