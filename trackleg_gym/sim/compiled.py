@@ -26,24 +26,37 @@ vector sin/cos where available; its results agree with the scalar
 library's to about 1e-13 relative (bit for bit without the vector sin/cos).
 
 ``"auto"`` picks ``"c"`` when a C compiler is found and compiling succeeds,
-else ``"casadi"``.
+else ``"casadi"`` (with one :class:`~trackleg_gym.errors.DegradedWarning` per
+process and reason).
+
+Each cached library has a manifest (size and SHA-256) written atomically
+beside it; a library is loaded only from bytes that match it (an older file
+with no manifest is loaded in a child process first), and a damaged one is
+rebuilt with one :class:`~trackleg_gym.errors.CacheWarning` naming the file.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
+import json
 import os
 import platform
 import shutil
+import signal
 import subprocess
+import sys
 import tempfile
 import threading
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
 import casadi as ca
 import numpy as np
+
+from ..errors import CacheWarning, DegradedWarning
 
 __all__ = ["BACKENDS", "LANE_MIN_ROWS", "CompiledFunction", "cache_dir", "compile_function"]
 
@@ -179,8 +192,181 @@ class CompiledFunction:
         return np.asarray(self._maps[N](X.T)).reshape(self.ny, N).T.copy()
 
 
-def _load(path: Path, nx: int, ny: int, lane_builder=None) -> CompiledFunction:
-    lib = ctypes.CDLL(str(path))
+# ----------------------------------------------------------------------------- safe cache
+# Every library in the cache has a manifest beside it (``<name>.so.json``: size
+# and SHA-256 of the bytes the compiler wrote), both moved in with os.replace.
+# A library is loaded only from bytes that match its manifest, read once into
+# memory and handed to the dynamic loader through a private memory file (the
+# bytes checked are the bytes loaded, and damage to the cache file later does
+# not reach a running process). A library with no manifest (an older cache) is
+# loaded first in a child process; a damaged one is deleted and rebuilt with
+# one CacheWarning naming the file.
+_MANIFEST_VERSION = 1
+
+
+def _manifest_path(so: Path) -> Path:
+    return so.with_name(so.name + ".json")
+
+
+def _manifest_of(data: bytes) -> dict:
+    return {"version": _MANIFEST_VERSION, "size": len(data), "sha256": hashlib.sha256(data).hexdigest()}
+
+
+def _publish(out: Path, so: Path) -> None:
+    """Move the freshly built ``out`` to ``so`` with its manifest (each atomically;
+    the manifest last, so a reader never trusts a half-moved pair)."""
+    man = _manifest_of(out.read_bytes())
+    man["file"] = so.name
+    tmp_man = out.with_name(out.name + ".json")
+    tmp_man.write_text(json.dumps(man))
+    os.replace(out, so)
+    os.replace(tmp_man, _manifest_path(so))
+
+
+def _probe_in_child(path: Path, symbol: str) -> str | None:
+    """Load ``path`` and look up ``symbol`` in a child process: None if that
+    worked, else the reason (a signal, an error)."""
+    code = "import ctypes, sys; getattr(ctypes.CDLL(sys.argv[1]), sys.argv[2])"
+    try:
+        p = subprocess.run([sys.executable, "-c", code, str(path), symbol], capture_output=True,
+                           text=True, timeout=120, check=False)
+    except (OSError, subprocess.SubprocessError) as e:
+        return f"the child process that loads it failed ({e})"
+    if p.returncode == 0:
+        return None
+    if p.returncode < 0:
+        try:
+            sig = signal.Signals(-p.returncode).name
+        except ValueError:
+            sig = str(-p.returncode)
+        return f"loading it kills a process ({sig})"
+    last = (p.stderr.strip().splitlines() or ["?"])[-1]
+    return f"it does not load ({last[-300:]})"
+
+
+def _cached_bytes(so: Path, symbol: str) -> tuple[bytes | None, str | None]:
+    """``(bytes, None)`` of a cached library that may be loaded, ``(None, None)``
+    if there is none, ``(None, reason)`` if it is damaged."""
+    try:
+        data = so.read_bytes()
+    except (FileNotFoundError, NotADirectoryError):
+        return None, None
+    except OSError as e:
+        return None, f"unreadable ({e.strerror or e})"
+    man_path = _manifest_path(so)
+    try:
+        man = json.loads(man_path.read_text())
+    except FileNotFoundError:
+        man = None
+    except (OSError, ValueError) as e:
+        return None, f"its manifest {man_path.name} is unreadable ({e})"
+    if man is None:  # an older cache: try it where a crash cannot hurt, then adopt it
+        why = _probe_in_child(so, symbol)
+        if why is not None:
+            return None, why
+        try:
+            tmp = man_path.with_name(f".{man_path.name}.{os.getpid()}")
+            tmp.write_text(json.dumps({**_manifest_of(data), "file": so.name}))
+            os.replace(tmp, man_path)
+        except OSError:
+            pass
+        return data, None
+    if not isinstance(man, dict) or man.get("version") != _MANIFEST_VERSION:
+        return None, f"its manifest {man_path.name} is not a version-{_MANIFEST_VERSION} manifest"
+    if man.get("size") != len(data):
+        return None, f"size {len(data)} B differs from its manifest's {man.get('size')} B"
+    if man.get("sha256") != hashlib.sha256(data).hexdigest():
+        return None, "its SHA-256 differs from its manifest's"
+    return data, None
+
+
+_WARNED: set[str] = set()
+
+
+def _warn_damaged(so: Path, reason: str) -> None:
+    key = str(so)
+    if key not in _WARNED:
+        _WARNED.add(key)
+        warnings.warn(f"compile cache: {so} is damaged ({reason}); deleting and rebuilding it",
+                      CacheWarning, stacklevel=3)
+    for f in (so, _manifest_path(so)):
+        try:
+            f.unlink()
+        except OSError:
+            pass
+
+
+_OPENED: dict[str, ctypes.CDLL] = {}
+_MAX_MEMFDS = 256
+
+
+def _dlopen(data: bytes, path: Path):
+    """``ctypes.CDLL`` of the verified bytes ``data``: through a private memory
+    file where the platform has one (kept open: the loader knows a library by
+    its path, so ``/proc/self/fd/N`` must stay unique), else of ``path``. One
+    handle per distinct library and process."""
+    sha = hashlib.sha256(data).hexdigest()
+    lib = _OPENED.get(sha)
+    if lib is not None:
+        return lib
+    if hasattr(os, "memfd_create") and os.path.isdir("/proc/self/fd") and len(_OPENED) < _MAX_MEMFDS:
+        fd = None
+        try:
+            fd = os.memfd_create(path.name, getattr(os, "MFD_CLOEXEC", 0))
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view):]
+            lib = ctypes.CDLL(f"/proc/self/fd/{fd}")
+        except OSError:
+            if fd is not None:
+                os.close(fd)
+            lib = None
+    if lib is None:
+        lib = ctypes.CDLL(str(path))
+    _OPENED[sha] = lib
+    return lib
+
+
+@contextlib.contextmanager
+def _file_lock(d: Path, name: str):
+    """An exclusive lock (``fcntl.flock``) on ``d/name.lock`` across processes;
+    nothing where locks are unavailable (no fcntl, read-only directory)."""
+    fh = None
+    try:
+        import fcntl
+
+        d.mkdir(parents=True, exist_ok=True)
+        fh = open(d / f"{name}.lock", "a")  # noqa: SIM115
+        fcntl.flock(fh, fcntl.LOCK_EX)
+    except (ImportError, OSError):
+        if fh is not None:
+            fh.close()
+        fh = None
+    try:
+        yield
+    finally:
+        if fh is not None:
+            fh.close()  # releases the lock
+
+
+def _load_cached(so: Path, symbol: str, loader: Callable):
+    """``loader(lib)`` of the cached library ``so`` if it is there and whole;
+    None if it is missing or damaged (a damaged one is deleted, with a warning)."""
+    data, why = _cached_bytes(so, symbol)
+    if data is None:
+        if why is not None:
+            _warn_damaged(so, why)
+        return None
+    try:
+        return loader(_dlopen(data, so))
+    except (OSError, AttributeError, RuntimeError) as e:
+        _warn_damaged(so, str(e))
+        return None
+
+
+def _load(path: Path, nx: int, ny: int, lane_builder=None, lib=None) -> CompiledFunction:
+    if lib is None:
+        lib = _dlopen(path.read_bytes(), path)
     dims = (ctypes.c_longlong * 2)()
     lib.tl_dims(dims)
     # (the step functions have dense outputs; a sparse one would be written compressed)
@@ -254,18 +440,16 @@ def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny:
                            + _cpu_key() + "|" + Path(_lanes.__file__).read_text()).encode()).hexdigest()[:24]
     so = d / f"tl_{lkey}_lanes.so"
 
-    def load(path):
-        f = ctypes.CDLL(str(path)).tl_lanes
+    def load(lib):
+        f = lib.tl_lanes
         f.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
         f.restype = ctypes.c_int
         return f
 
-    with _LOCK:
-        if so.exists():
-            try:
-                return load(so)
-            except (OSError, AttributeError):
-                pass
+    with _LOCK, _file_lock(d, so.stem):
+        f = _load_cached(so, "tl_lanes", load)
+        if f is not None:
+            return f
         try:
             fun = build()
             if fun.nnz_in(0) != nx or fun.numel_out(0) != ny:
@@ -277,9 +461,13 @@ def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny:
                 src.write_text(src_text)
                 out = Path(tmp) / "tl_lanes.so"
                 _lanes.compile_lanes(cc, src, out)
-                os.replace(out, so)
-            return load(so)
-        except (OSError, ValueError, RuntimeError, AttributeError):
+                _publish(out, so)
+            f = _load_cached(so, "tl_lanes", load)
+            if f is None:
+                raise RuntimeError(f"the lane library {so} just built does not load")
+            return f
+        except (OSError, ValueError, RuntimeError, AttributeError) as e:
+            _degraded(f"the SIMD lane kernel is unavailable ({_one_line(e)}); batches use the scalar library")
             return None
 
 
@@ -306,6 +494,7 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
     if cc is None:
         if backend == "c":
             raise RuntimeError("backend 'c' needs a C compiler (gcc or $CC); none found")
+        _degraded("no C compiler found (gcc, cc or $CC)")
         return CompiledFunction(nx, ny, "casadi", fun=build())
     flags_key = os.environ.get("TRACKLEG_CFLAGS", "-O1")
     h = hashlib.sha256((key + "|" + ca.__version__ + "|" + cc + "|" + flags_key).encode()).hexdigest()[:24]
@@ -313,12 +502,10 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
     so = d / f"tl_{h}.so"
     width = _lane_width()
     lane_builder = (lambda: _build_lanes(h, cc, build, nx, ny, width)) if width > 1 else None
-    with _LOCK:
-        if so.exists():
-            try:
-                return _load(so, nx, ny, lane_builder)
-            except (OSError, RuntimeError):
-                pass
+    with _LOCK, _file_lock(d, so.stem):
+        cf = _load_cached(so, "tl_batch", lambda lib: _load(so, nx, ny, lane_builder, lib=lib))
+        if cf is not None:
+            return cf
         fun = build()
         if not fun.sparsity_out(0).is_dense():  # C code would write a compressed vector
             xs = ca.MX.sym("x", fun.size1_in(0))
@@ -343,9 +530,34 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
                 p = subprocess.run(cmd, capture_output=True, text=True, check=False)
                 if p.returncode != 0:
                     raise RuntimeError(f"compiling the step failed: {' '.join(cmd)}\n{p.stderr[-2000:]}")
-                os.replace(out, so)  # atomic: concurrent processes see a whole file
-            return _load(so, nx, ny, lane_builder)
-        except (OSError, RuntimeError):
+                _publish(out, so)  # atomic: concurrent processes see a whole file
+            cf = _load_cached(so, "tl_batch", lambda lib: _load(so, nx, ny, lane_builder, lib=lib))
+            if cf is None:
+                raise RuntimeError(f"the library {so} just built does not load")
+            return cf
+        except (OSError, RuntimeError) as e:
             if backend == "c":
                 raise
+            _degraded(f"compiling into the cache {d} failed ({_one_line(e)})")
             return CompiledFunction(nx, ny, "casadi", fun=fun)
+
+
+def _one_line(e: BaseException) -> str:
+    text = " ".join(str(e).split())
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+_DEGRADED: set[str] = set()
+
+
+def _degraded(reason: str) -> None:
+    """One :class:`DegradedWarning` per process and kind of reason."""
+    kind = reason.split("(")[0]
+    if kind not in _DEGRADED:
+        _DEGRADED.add(kind)
+        if "lane kernel" in kind:
+            msg = f"trackleg_gym: {reason}"
+        else:
+            msg = (f"trackleg_gym: the compiled C path is unavailable: {reason}; the step runs on "
+                   f"casadi.Function (several times slower per call)")
+        warnings.warn(msg, DegradedWarning, stacklevel=3)
