@@ -102,13 +102,20 @@ def _train_dagger(args) -> int:
 
 
 def _train_rl(args) -> int:
-    from .rl import RLConfig, train_rl
+    from .rl import RLConfig, progress_bar_available, sb3_path, train_rl
 
-    cfg = RLConfig(algo=args.algo, timesteps=args.timesteps, num_envs=args.num_envs, init=args.init,
+    init = args.init or ("bc" if args.bc else "none")
+    cfg = RLConfig(algo=args.algo, timesteps=args.timesteps, num_envs=args.num_envs, init=init,
                    residual_scale=args.residual_scale, seed=args.seed, learning_rate=args.lr)
-    pol, info = train_rl(args.env_id, args.demos, cfg, bc_policy=args.bc, progress=not args.no_progress)
+    if not args.no_progress and not progress_bar_available():
+        print("(no progress bar: it needs tqdm and rich; pip install 'trackleg-gym[training]')", file=sys.stderr)
+    zpath = sb3_path(args.out)
+    pol, info = train_rl(args.env_id, args.demos, cfg, bc_policy=args.bc, progress=not args.no_progress,
+                         save_sb3=zpath, resume=args.resume, tensorboard=args.tensorboard,
+                         log_every=args.log_every)
     pol.save(args.out)
     print(f"{args.out}: {pol}; {json.dumps(info)}")
+    print(f"{zpath}: stable-baselines3 {args.algo.upper()} model ({args.algo.upper()}.load; --resume {zpath})")
     return 0
 
 
@@ -228,16 +235,33 @@ def register(subparsers) -> None:
     d.set_defaults(func=_train_dagger)
 
     for algo in ("ppo", "sac"):
-        r = ts.add_parser(algo, help=f"stable-baselines3 {algo.upper()} on the batched tracking env")
-        r.add_argument("env_id")
-        r.add_argument("--demos", required=True, help="references to track (and BC data)")
-        r.add_argument("--out", required=True)
+        r = ts.add_parser(algo, help=f"stable-baselines3 {algo.upper()} on the batched env",
+                          description=f"stable-baselines3 {algo.upper()} on the batched env. Without --demos "
+                                      "it trains from scratch on the plain env (the task's own goals and "
+                                      "reward); with --demos it tracks the demos' references. Writes the "
+                                      "policy file --out and the SB3 model beside it (<out stem>.zip).")
+        r.add_argument("env_id", help="a TrackLeg env id, e.g. TrackLeg/TrackedEllipse-v0")
+        r.add_argument("--demos", default=None,
+                       help="a demos directory: train on the tracking env over its references "
+                            "(default: the plain env, no demos)")
+        r.add_argument("--out", required=True, help="policy file to write (.pt); the SB3 zip goes beside it")
         r.add_argument("--bc", default=None, help="a BC/DAgger policy to start from (init bc/residual)")
-        r.add_argument("--init", default="bc", choices=("bc", "residual", "none"))
-        r.add_argument("--residual-scale", type=float, default=0.2)
-        r.add_argument("--timesteps", type=int, default=50000)
-        r.add_argument("--num-envs", type=int, default=16)
-        r.add_argument("--lr", type=float, default=3e-4)
+        r.add_argument("--init", default=None, choices=("bc", "residual", "none"),
+                       help="start: the BC policy (bc), a residual on it, or SB3's default (none); "
+                            "default bc with --bc, else none")
+        r.add_argument("--residual-scale", type=float, default=0.2,
+                       help="scale of the residual action (init residual; default %(default)s)")
+        r.add_argument("--timesteps", type=int, default=50000,
+                       help="environment steps over all envs (default %(default)s)")
+        r.add_argument("--num-envs", type=int, default=16, help="batched envs (default %(default)s)")
+        r.add_argument("--lr", type=float, default=3e-4, help="learning rate (default %(default)s)")
+        r.add_argument("--tensorboard", default=None, metavar="DIR",
+                       help="TensorBoard log directory (episode return, length, success, losses)")
+        r.add_argument("--resume", default=None, metavar="ZIP",
+                       help="continue training from an SB3 zip written by an earlier run")
+        r.add_argument("--log-every", type=int, default=2048, metavar="STEPS",
+                       help="print mean episode return, length and success every STEPS steps "
+                            "(default %(default)s; 0: only at the end)")
         _common(r)
         r.set_defaults(func=_train_rl, algo=algo)
 

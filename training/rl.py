@@ -1,8 +1,11 @@
-"""Reinforcement learning (stable-baselines3 PPO or SAC) on the batched tracking env.
+"""Reinforcement learning (stable-baselines3 PPO or SAC) on the batched env.
 
 The env is the native batched :class:`~trackleg_gym.envs.vector.TrackLegVectorEnv`
-through its SB3 adapter (:func:`trackleg_gym.envs.sb3.make_sb3`), in tracking
-mode, with two wrappers of ours:
+through its SB3 adapter (:func:`trackleg_gym.envs.sb3.make_sb3`), under SB3's
+``VecMonitor`` (episode return, length and success reach SB3's logger and
+TensorBoard). Without demos it is the plain env (the task's own goals and
+reward; training from scratch); with demos it is the tracking env, with
+wrappers of ours:
 
 * :class:`ReferencePool` — every episode that ends is restarted on a reference
   drawn at random from a pool (the demos' plans), so one run trains on many
@@ -25,12 +28,16 @@ Initialization (``init``):
 
 The result is exported as a :class:`~training.policy.Policy` file (the
 actor's mean, deterministic), so ``load_policy`` / ``evaluate`` treat it as
-any other policy.
+any other policy; the SB3 model itself is saved too (``save_sb3``: a zip that
+``PPO.load`` / ``SAC.load`` read, and that ``resume`` continues from). The
+zip's policy sees standardized observations: ``model.trackleg["obs_mean"]``
+and ``["obs_std"]`` hold the statistics.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -40,7 +47,7 @@ from torch import nn
 from .policy import MLPConfig, Policy
 
 __all__ = ["RLConfig", "train_rl", "ReferencePool", "FixedNormalize", "ResidualActions", "make_tracking_vecenv",
-           "export_sb3_policy"]
+           "export_sb3_policy", "progress_bar_available", "sb3_path"]
 
 _ACT = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU, "gelu": nn.GELU}
 
@@ -191,7 +198,7 @@ def make_tracking_vecenv(env_id: str, num_envs: int, references: Sequence, env_k
     kw = dict(env_kwargs or {})
     kw["tracking"] = True
     kw.pop("reference", None)
-    venv = make_sb3(env_id, num_envs, **kw)
+    venv = make_sb3(env_id, num_envs, monitor=False, **kw)
     core = venv.venv.core
     tables = [r if isinstance(r, ReferenceTable) else ReferenceTable.build(core, Reference.coerce(r, core.robot))
               for r in references]
@@ -248,63 +255,194 @@ def _activation_name(fn) -> str:
     raise ValueError(f"activation {fn} not supported")
 
 
-def train_rl(env_id: str, demos, config: RLConfig = RLConfig(), bc_policy=None,
-             progress: bool = False) -> tuple[Policy, dict[str, Any]]:
-    """PPO or SAC on the batched tracking env over the demos' references.
+def progress_bar_available() -> bool:
+    """Whether SB3's progress bar can be shown (it needs ``tqdm`` and ``rich``)."""
+    import importlib.util
+
+    return all(importlib.util.find_spec(m) is not None for m in ("tqdm", "rich"))
+
+
+def sb3_path(policy_path) -> Path:
+    """The SB3 model file written beside a policy file: ``<stem>.zip``."""
+    p = Path(policy_path)
+    return p.with_suffix(".zip") if p.suffix != ".zip" else p.with_name(p.name + ".sb3.zip")
+
+
+def _random_obs_stats(venv, steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Observation mean and std over ``steps`` random-action steps of ``venv``."""
+    rng = np.random.default_rng(seed)
+    obs = [venv.reset()]
+    low, high = venv.action_space.low, venv.action_space.high
+    for _ in range(int(steps)):
+        a = rng.uniform(low, high, size=(venv.num_envs,) + venv.action_space.shape).astype(np.float32)
+        o, _, _, _ = venv.step(a)
+        obs.append(o)
+    X = np.concatenate(obs, axis=0).astype(np.float64)
+    return X.mean(0), np.maximum(X.std(0), 1e-3)
+
+
+def _report_callback(log_every: int, echo):
+    """An SB3 callback that prints, every ``log_every`` steps, the mean
+    return, length and success of the last (up to 100) episodes."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _Report(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.episodes = 0
+            self.successes: list[bool] = []
+            self._next = int(log_every)
+
+        def _on_step(self) -> bool:
+            for d, info in zip(self.locals["dones"], self.locals["infos"]):
+                if d:
+                    self.episodes += 1
+                    self.successes.append(bool(info.get("is_success", False)))
+            if log_every > 0 and self.num_timesteps >= self._next:
+                self._next += int(log_every) * max(1, (self.num_timesteps - self._next) // int(log_every) + 1)
+                echo(self.line())
+            return True
+
+        def line(self) -> str:
+            buf = list(self.model.ep_info_buffer or [])
+            if not buf:
+                return f"{self.num_timesteps:>9d} steps  {self.episodes} episodes ended"
+            r = float(np.mean([e["r"] for e in buf]))
+            ln = float(np.mean([e["l"] for e in buf]))
+            last = self.successes[-len(buf):]
+            return (f"{self.num_timesteps:>9d} steps  {self.episodes:>6d} episodes  return {r:8.4g}  "
+                    f"length {ln:6.1f}  success {np.mean(last):.2f}  (last {len(buf)})")
+
+    return _Report()
+
+
+def train_rl(env_id: str, demos=None, config: RLConfig = RLConfig(), bc_policy=None,
+             progress: bool = False, *, save_sb3=None, resume=None, tensorboard: str | None = None,
+             log_every: int | None = None, echo=print, env_kwargs: dict | None = None) -> tuple[Policy, dict[str, Any]]:
+    """PPO or SAC on the batched env, from scratch or from a BC policy.
+
+    Without ``demos`` the agent trains on the plain env (its own goals and
+    rewards, no reference), observations standardized by statistics of a
+    short random-action rollout. With ``demos`` it trains on the tracking
+    env over the demos' references (see the module doc).
 
     Args:
-        env_id: TrackLeg id (the demos' env).
-        demos: a demos directory or Dataset (references; BC data for SAC init).
+        env_id: TrackLeg id (the demos' env when demos are given).
+        demos: a demos directory or Dataset, or None (plain env, init "none").
         config: settings.
         bc_policy: a Policy or a policy path (needed for init "bc"/"residual").
-        progress: SB3's progress bar.
+        progress: SB3's progress bar (shown only when ``tqdm`` and ``rich`` are
+            installed; see :func:`progress_bar_available`).
+        save_sb3: write the SB3 model here (``PPO.load`` / ``SAC.load``); the
+            observation normalization is stored in it as ``model.trackleg``.
+        resume: an SB3 zip written by an earlier run (``save_sb3``): training
+            goes on from its weights, optimizer and step count.
+        tensorboard: TensorBoard log directory (SB3's ``tensorboard_log``).
+        log_every: print a progress line every this many steps (0: only at the end;
+            None: none).
+        echo: where progress lines go.
+        env_kwargs: extra environment arguments (plain env only).
 
     Returns:
-        (exported policy, {"timesteps", "episodes", "success_rate_last"}).
+        (exported policy, {"timesteps", "episodes", "success_rate_last", "return_mean_last",
+        "length_mean_last"}).
+
+    Raises:
+        ValueError: inconsistent settings (a BC init without a policy, demos
+            of another env, a resume file of another algorithm or env).
     """
     from stable_baselines3 import PPO, SAC
-    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecMonitor
 
     from .dataset import Dataset, load_demos
     from .policy import load_policy
 
-    ds = demos if isinstance(demos, Dataset) else load_demos(demos)
-    if ds.meta.env_id != env_id:
-        raise ValueError(f"demos are of {ds.meta.env_id}, not {env_id}")
+    algo_cls = PPO if config.algo == "ppo" else SAC
+    torch.set_num_threads(1)
     bc = load_policy(bc_policy) if isinstance(bc_policy, (str,)) or hasattr(bc_policy, "__fspath__") else bc_policy
     if config.init in ("bc", "residual") and bc is None:
         raise ValueError(f"init={config.init!r} needs a BC policy (--bc FILE)")
     if bc is not None and bc.env_id and bc.env_id != env_id:
         raise ValueError(f"the BC policy is of {bc.env_id}, not {env_id}")
-    torch.set_num_threads(1)
-    eps = list(ds.episodes())
-    if not eps:
-        raise ValueError(f"{ds.root}: no successful episodes")
-    refs = [{"t": e.plan_t[_keep(e.plan_t)] - e.plan_t[0], "q": e.plan_q[_keep(e.plan_t)],
-             "v": e.plan_v[_keep(e.plan_t)], "u": e.plan_u[_keep(e.plan_t)], "mode": str(e.plan_mode[0])}
-            for e in eps]
-    env_kwargs = dict(ds.meta.env_kwargs)
-    venv = make_tracking_vecenv(env_id, config.num_envs, refs, env_kwargs, seed=config.seed)
-    if bc is not None:
+    if tensorboard is not None:
+        import importlib.util
+
+        if importlib.util.find_spec("tensorboard") is None:
+            raise ValueError(f"tensorboard={tensorboard!r} needs the tensorboard package: "
+                             "pip install 'trackleg-gym[training]'")
+    loaded = None
+    if resume is not None:
+        rp = Path(resume)
+        if not rp.is_file():
+            raise ValueError(f"resume={str(rp)!r} is not a file (need an SB3 zip written by trackleg train)")
+        try:
+            loaded = algo_cls.load(rp, device="cpu")
+        except Exception as e:  # noqa: BLE001 - SB3 raises many kinds for a foreign file
+            raise ValueError(f"resume={str(rp)!r} is not a {config.algo.upper()} model: {e}") from e
+        meta = getattr(loaded, "trackleg", None)
+        if not isinstance(meta, dict) or meta.get("env_id") != env_id:
+            raise ValueError(f"resume={str(rp)!r} was not trained on {env_id} by trackleg train "
+                             f"(its record: {meta!r:.200})")
+        if meta.get("init") == "residual":
+            raise ValueError(f"resume={str(rp)!r}: resuming a residual run is not supported")
+
+    ds = None
+    if demos is not None:
+        ds = demos if isinstance(demos, Dataset) else load_demos(demos)
+        if ds.meta.env_id != env_id:
+            raise ValueError(f"demos are of {ds.meta.env_id}, not {env_id}")
+    elif config.init != "none" and loaded is None:
+        raise ValueError(f"init={config.init!r} needs demos (the references to track); "
+                         "without demos use init 'none'")
+
+    if ds is not None:
+        eps = list(ds.episodes())
+        if not eps:
+            raise ValueError(f"{ds.root}: no successful episodes")
+        refs = [{"t": e.plan_t[_keep(e.plan_t)] - e.plan_t[0], "q": e.plan_q[_keep(e.plan_t)],
+                 "v": e.plan_v[_keep(e.plan_t)], "u": e.plan_u[_keep(e.plan_t)], "mode": str(e.plan_mode[0])}
+                for e in eps]
+        kw = dict(ds.meta.env_kwargs)
+        venv = make_tracking_vecenv(env_id, config.num_envs, refs, kw, seed=config.seed)
+    else:
+        from trackleg_gym.envs.sb3 import make_sb3
+
+        kw = dict(env_kwargs or {})
+        venv = make_sb3(env_id, config.num_envs, monitor=False, **kw)
+        venv.seed(config.seed)
+    if loaded is not None:
+        mean, std = np.asarray(loaded.trackleg["obs_mean"]), np.asarray(loaded.trackleg["obs_std"])
+        hidden, act = tuple(loaded.trackleg["hidden"]), loaded.trackleg["activation"]
+    elif bc is not None:
         mean, std = bc.obs_mean.numpy(), bc.obs_std.numpy()
         hidden, act = bc.config.hidden, bc.config.activation
-    else:
+    elif ds is not None:
         X, _ = ds.arrays()
         mean, std = X.mean(0), np.maximum(X.std(0), 1e-3)
         hidden, act = config.hidden, "tanh"
+    else:
+        mean, std = _random_obs_stats(venv, 32, config.seed)
+        venv.seed(config.seed)
+        hidden, act = config.hidden, "tanh"
     if config.init == "residual":
         venv = ResidualActions(venv, bc, config.residual_scale)
-    venv = FixedNormalize(venv, mean, std)
+    venv = VecMonitor(FixedNormalize(venv, mean, std))
     act_fn = _ACT[act]
     if config.log_std_init is not None:
         log_std = config.log_std_init
     elif config.init == "bc":
         log_std = float(np.log(0.5 * float(bc.act_std.mean())))
     else:
-        log_std = -2.0
-    if config.algo == "ppo":
+        log_std = -2.0 if ds is not None else 0.0
+    if loaded is not None:
+        model = loaded
+        model.set_env(venv)
+        if tensorboard is not None:
+            model.tensorboard_log = tensorboard
+    elif config.algo == "ppo":
         model = PPO("MlpPolicy", venv, learning_rate=config.learning_rate, n_steps=config.n_steps,
-                    batch_size=config.batch_size, seed=config.seed, verbose=0,
+                    batch_size=config.batch_size, seed=config.seed, verbose=0, tensorboard_log=tensorboard,
+                    device="cpu",
                     policy_kwargs=dict(net_arch=dict(pi=list(hidden), vf=list(hidden)), activation_fn=act_fn,
                                        log_std_init=log_std))
         if config.init == "bc":
@@ -316,6 +454,7 @@ def train_rl(env_id: str, demos, config: RLConfig = RLConfig(), bc_policy=None,
     else:
         model = SAC("MlpPolicy", venv, learning_rate=config.learning_rate, batch_size=config.batch_size,
                     seed=config.seed, verbose=0, learning_starts=min(1000, config.timesteps // 4),
+                    tensorboard_log=tensorboard, device="cpu",
                     policy_kwargs=dict(net_arch=list(hidden), activation_fn=act_fn))
         if config.init == "bc":
             _pretrain_sac_actor(model, bc, ds, mean, std, config.pretrain_steps)
@@ -323,34 +462,48 @@ def train_rl(env_id: str, demos, config: RLConfig = RLConfig(), bc_policy=None,
             with torch.no_grad():
                 model.policy.actor.mu.weight.zero_()
                 model.policy.actor.mu.bias.zero_()
+    init = loaded.trackleg["init"] if loaded is not None else config.init
+    model.trackleg = {"env_id": env_id, "env_kwargs": _plain_kwargs(kw), "tracking": ds is not None,
+                      "obs_mean": np.asarray(mean, float).tolist(), "obs_std": np.asarray(std, float).tolist(),
+                      "hidden": list(hidden), "activation": act, "init": init, "algo": config.algo}
 
-    class _Count(BaseCallback):
-        def __init__(self):
-            super().__init__()
-            self.episodes = 0
-            self.successes: list[bool] = []
-
-        def _on_step(self) -> bool:
-            for d, info in zip(self.locals["dones"], self.locals["infos"]):
-                if d:
-                    self.episodes += 1
-                    self.successes.append(bool(info.get("is_success", False)))
-            return True
-
-    cb = _Count()
-    model.learn(total_timesteps=int(config.timesteps), callback=cb, progress_bar=progress)
+    cb = _report_callback(log_every or 0, echo)
+    show_bar = bool(progress) and progress_bar_available()
+    model.learn(total_timesteps=int(config.timesteps), callback=cb, progress_bar=show_bar,
+                reset_num_timesteps=loaded is None, tb_log_name=config.algo.upper())
+    if log_every is not None:
+        echo(cb.line())
+    if save_sb3 is not None:
+        Path(save_sb3).parent.mkdir(parents=True, exist_ok=True)
+        model.save(save_sb3)
     base = bc if config.init == "residual" else None
-    meta = {"training": [{"algo": config.algo, "init": config.init, "timesteps": int(config.timesteps),
-                          "num_envs": config.num_envs, "dataset": str(ds.root)}]}
+    meta = {"training": [{"algo": config.algo, "init": init, "timesteps": int(model.num_timesteps),
+                          "num_envs": config.num_envs, "tracking": ds is not None,
+                          "dataset": str(ds.root) if ds is not None else None,
+                          "sb3": str(save_sb3) if save_sb3 is not None else None}]}
     if bc is not None:
         meta["training"] = list(bc.metadata.get("training", [])) + meta["training"]
-    pol = export_sb3_policy(model, config.algo, mean, std, env_id, env_kwargs, act, base=base,
+    pol = export_sb3_policy(model, config.algo, mean, std, env_id, kw, act, base=base,
                             residual_scale=config.residual_scale, metadata=meta)
     last = cb.successes[-50:]
+    buf = list(model.ep_info_buffer or [])
     info = {"timesteps": int(model.num_timesteps), "episodes": cb.episodes,
-            "success_rate_last": float(np.mean(last)) if last else float("nan")}
+            "success_rate_last": float(np.mean(last)) if last else float("nan"),
+            "return_mean_last": float(np.mean([e["r"] for e in buf])) if buf else float("nan"),
+            "length_mean_last": float(np.mean([e["l"] for e in buf])) if buf else float("nan")}
     venv.close()
     return pol, info
+
+
+def _plain_kwargs(kw: dict) -> dict:
+    out = {}
+    for k, v in kw.items():
+        if isinstance(v, np.ndarray):
+            v = v.tolist()
+        elif isinstance(v, tuple):
+            v = list(v)
+        out[k] = v
+    return out
 
 
 def _pretrain_sac_actor(model, bc: Policy, ds, mean, std, steps: int) -> None:

@@ -4,7 +4,7 @@ SB3 trains on :class:`~trackleg_gym.envs.vector.TrackLegVectorEnv` directly
 (one batched simulator call per step, no subprocesses)::
 
     from trackleg_gym.envs.sb3 import make_sb3
-    venv = make_sb3("TrackLeg/TrackedEllipse-v0", num_envs=64)
+    venv = make_sb3("TrackLeg/TrackedEllipse-v0", num_envs=64)   # VecMonitor(SB3VecEnv)
     model = stable_baselines3.PPO("MlpPolicy", venv)
 
 SB3's conventions are kept: ``step_wait`` returns ``(obs, rewards, dones,
@@ -135,11 +135,34 @@ class SB3VecEnv(VecEnv):
         return list(frames)
 
 
-def make_sb3(env_id: str, num_envs: int, *, info_keys: Sequence[str] = _DEFAULT_KEYS, **kwargs) -> SB3VecEnv:
-    """An :class:`SB3VecEnv` over ``gym.make_vec(env_id, num_envs)`` (native
-    batched env, same-step autoreset); ``kwargs`` go to the environment."""
+def make_sb3(env_id: str, num_envs: int, *, info_keys: Sequence[str] = _DEFAULT_KEYS, monitor: bool = True,
+             **kwargs):
+    """The batched env ``gym.make_vec(env_id, num_envs)`` (native, same-step
+    autoreset) as a stable-baselines3 ``VecEnv``.
+
+    Args:
+        env_id: a ``TrackLeg/<Name>-v0`` id.
+        num_envs: batched envs.
+        info_keys: per-env info entries copied into SB3's info dicts (see
+            :class:`SB3VecEnv`).
+        monitor: wrap the adapter in SB3's ``VecMonitor``, so that SB3 logs
+            ``rollout/ep_rew_mean``, ``ep_len_mean`` (and ``success_rate``
+            from ``info["is_success"]``) and ``info["episode"]`` holds each
+            ended episode's return ``r``, length ``l`` and time ``t``.
+            ``False`` gives the bare :class:`SB3VecEnv` (for wrappers that
+            restart episodes themselves; put a ``VecMonitor`` above them).
+        **kwargs: environment arguments (``reference``, ``tracking``, ``dt``, ...).
+
+    Returns:
+        ``VecMonitor(SB3VecEnv)`` or the bare :class:`SB3VecEnv`.
+    """
     import gymnasium as gym
 
     kwargs.setdefault("autoreset_mode", AutoresetMode.SAME_STEP)
     venv = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="vector_entry_point", **kwargs)
-    return SB3VecEnv(venv, info_keys=info_keys)
+    adapter = SB3VecEnv(venv, info_keys=info_keys)
+    if not monitor:
+        return adapter
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    return VecMonitor(adapter)
