@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .linearize import dare_iterate, discrete_jacobians, riccati_gains
+from .linearize import consistent_basis, dare_iterate, discrete_jacobians, riccati_gains
 
 __all__ = ["PlanSamples", "OpenLoop", "TVLQR", "TVLQRWeights", "BASELINES"]
 
@@ -176,19 +176,29 @@ class TVLQR(_Bound):
         w = self.weights
         R = np.diag(1.0 / (w.effort * self._limits) ** 2)
         T = plan.steps
+        # the design is on each step's consistent basis E_k (the state
+        # perturbations the mode's constraints allow, training.linearize
+        # .consistent_basis): z_k = E_k^T dx_k, z_{k+1} = E_{k+1}^T A_k E_k z_k
+        # + E_{k+1}^T B_k du_k, cost E_k^T Q_k E_k; the gain on the full
+        # error is K_k E_k^T. On all 2 nq redundant directions the Riccati
+        # recursion puts gains on errors no state has (the closed loop of a
+        # rolling ellipse then left the plan where open loop followed it).
+        E = [consistent_basis(robot.dynamics(plan.modes[k]), plan.q[k], plan.v[k]) for k in range(T + 1)]
         Ad, Bd, Qs = [], [], []
         for k in range(T):
             dyn = robot.dynamics(plan.modes[k])
             A, B = discrete_jacobians(dyn, plan.q[k], plan.v[k], plan.u[k], plan.dt)
-            Ad.append(A)
-            Bd.append(B)
-            Qs.append(self._weights(plan.q[k]))
+            Ad.append(E[k + 1].T @ A @ E[k])
+            Bd.append(E[k + 1].T @ B)
+            Qs.append(E[k].T @ self._weights(plan.q[k]) @ E[k])
         dyn = robot.dynamics(plan.modes[T])
         Af, Bf = discrete_jacobians(dyn, plan.q[T], plan.v[T], plan.u[T - 1], plan.dt)
-        Qf = self._weights(plan.q[T])
-        Kf, Pf = dare_iterate(Af, Bf, Qf, R, iterations=w.terminal_iterations)
-        self._K, _ = riccati_gains(Ad, Bd, Qs, R, Pf)
-        self._Kf = Kf
+        Ef = E[T]
+        Qf = Ef.T @ self._weights(plan.q[T]) @ Ef
+        Kf, Pf = dare_iterate(Ef.T @ Af @ Ef, Ef.T @ Bf, Qf, R, iterations=w.terminal_iterations)
+        K, _ = riccati_gains(Ad, Bd, Qs, R, Pf)
+        self._K = [K[k] @ E[k].T for k in range(T)]
+        self._Kf = Kf @ Ef.T
         self._n = n
         return self
 

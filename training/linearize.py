@@ -25,9 +25,47 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-__all__ = ["continuous_jacobians", "discrete_jacobians", "riccati_gains", "dare_iterate"]
+__all__ = ["continuous_jacobians", "discrete_jacobians", "riccati_gains", "dare_iterate",
+           "consistent_basis"]
 
 _CACHE: dict[int, tuple[object, ca.Function]] = {}
+_GCACHE: dict[int, tuple[object, ca.Function]] = {}
+
+
+def _constraint_jacobian_function(dyn) -> ca.Function:
+    """``(q, v) -> G``: the Jacobian of the state constraints ``[phi(q); A(q) v]``
+    with respect to ``(q, v)``."""
+    key = id(dyn)
+    hit = _GCACHE.get(key)
+    if hit is not None and hit[0] is dyn:
+        return hit[1]
+    robot = dyn.robot
+    q, v = robot.symbols
+    e = dyn.expr
+    g = ca.vertcat(e["phi"], ca.mtimes(e["A"], v)) if dyn.nc else ca.SX(0, 1)
+    f = ca.Function("state_constraints_jac", [q, v], [ca.jacobian(g, ca.vertcat(q, v))])
+    _GCACHE[key] = (dyn, f)
+    return f
+
+
+def consistent_basis(dyn, q, v, tol: float = 1e-9) -> np.ndarray:
+    """An orthonormal basis (2nq, m) of the state perturbations that keep the
+    mode's constraints: the null space of the Jacobian of ``[phi(q); A(q) v]``
+    with respect to ``(q, v)``, at (q, v).
+
+    The coordinates are redundant (eq. 1-3): of the 2 nq directions of
+    ``(dq, dv)`` only m are states the robot can be in. A linear controller
+    designed on all 2 nq of them spends its gains on directions no true
+    state error has (and the zero-order-hold model of those directions is
+    not the robot's); designed on this basis it acts on the real ones only.
+    """
+    n = dyn.robot.nq
+    if not dyn.nc:
+        return np.eye(2 * n)
+    G = np.asarray(_constraint_jacobian_function(dyn)(np.asarray(q, float), np.asarray(v, float)))
+    _, s, Vt = np.linalg.svd(G)
+    rank = int(np.sum(s > tol * max(1.0, s[0]))) if s.size else 0
+    return Vt[rank:].T
 
 
 def _jac_function(dyn) -> ca.Function:
@@ -103,13 +141,19 @@ def riccati_gains(
     Minimizes ``sum_k dx_k^T Q_k dx_k + du_k^T R du_k + dx_N^T Qf dx_N`` for
     ``dx_{k+1} = Ad_k dx_k + Bd_k du_k`` (``Q`` one matrix or one per step).
 
+    ``Ad[k]`` may be (nx_{k+1}, nx_k): the state size may change from step to step.
+
     Returns:
-        (K (N, nu, nx), P0 (nx, nx)): the gains and the cost-to-go at k = 0.
+        (K (N, nu, nx), P0 (nx, nx)): the gains (a list of (nu, nx_k) when the
+        state sizes differ) and the cost-to-go at k = 0.
     """
     N = len(Ad)
     P = np.array(Qf, float)
-    nu, nx = Bd[0].shape[1], Ad[0].shape[0]
-    K = np.zeros((N, nu, nx))
+    nu = Bd[0].shape[1]
+    shapes = {a.shape for a in Ad}
+    # one array when every step has the same state size, else a list (state
+    # sizes that change with the contact mode, e.g. on a consistent basis)
+    K = np.zeros((N, nu, Ad[0].shape[1])) if len(shapes) == 1 else [None] * N
     for k in range(N - 1, -1, -1):
         A, B = Ad[k], Bd[k]
         BtP = B.T @ P
