@@ -139,6 +139,7 @@ def evaluate(
     plot_episodes: int = 5,
     progress: bool = False,
     workers: int = 1,
+    plans: dict | None = None,
 ) -> EvalReport:
     """Run held-out episodes (see the module doc).
 
@@ -153,6 +154,10 @@ def evaluate(
         plot: PNG of the first ``plot_episodes`` trajectories against their references.
         gif: GIF of the first episode (reference as a ghost).
         progress: a tqdm bar.
+        plans: a cache ``{seed: planner Result}`` of the references: a seed
+            found there is not planned again, a seed planned here is added
+            (several controllers on the same seeds then track the same plans).
+            Only with ``workers == 1``.
         workers: processes; the seeds are split into that many consecutive
             blocks (the first, with the plot and GIF, runs here). Each
             block's expert warm-starts from its own solved goals, so plans
@@ -170,6 +175,8 @@ def evaluate(
     if int(workers) < 1:
         raise ValueError(f"workers={workers} must be >= 1")
     if int(workers) > 1 and int(episodes) > 1:
+        if plans is not None:
+            raise ValueError("evaluate: a plans cache needs workers=1")
         return _evaluate_parallel(env_id, controller, int(episodes), int(seed), expert, env_kwargs, plot, gif,
                                   plot_episodes, progress, min(int(workers), int(episodes)))
     ctrl, name, pol = resolve_controller(controller)
@@ -202,7 +209,11 @@ def evaluate(
         env.reset(seed=s)
         st = env.unwrapped.state
         q0, v0, mode, goal = st["q"], st["v"], st["mode"], st["goal"]
-        res, _ = ex.plan(goal, q0, v0, mode)
+        res = plans.get(s) if plans is not None else None
+        if res is None:
+            res, _ = ex.plan(goal, q0, v0, mode)
+            if plans is not None:
+                plans[s] = res
         if not res.success:
             stats.append(EpisodeStats(s, False, res.status, False, "plan failed", float("nan"),
                                       float("nan"), float("nan"), 0, tuple(float(g) for g in goal)))
