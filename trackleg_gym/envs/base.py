@@ -1294,7 +1294,9 @@ class TrackLegEnv(gym.Env):
             raise ValueError(
                 f"render_mode = {render_mode!r} is not accepted; use one of {self.metadata['render_modes']} or None"
             )
-        self._kwargs = dict(render_mode=render_mode, dt=dt, reference=reference, tracking=tracking,
+        from .tracking import reference_data  # a planner result becomes plain arrays (picklable)
+
+        self._kwargs = dict(render_mode=render_mode, dt=dt, reference=reference_data(reference), tracking=tracking,
                             lookahead=tuple(lookahead), start_noise=start_noise,
                             robot_kwargs=dict(robot_kwargs or {}), substeps=substeps,
                             friction=friction, reference_hold=reference_hold, width=width,
@@ -1346,6 +1348,16 @@ class TrackLegEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return (res.obs[0], float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0]), info)
+
+    @property
+    def spec(self):
+        return self.__dict__.get("_spec")
+
+    @spec.setter
+    def spec(self, spec) -> None:  # spec.kwargs keep the reference as plain data (JSON, picklable)
+        from .tracking import plain_spec
+
+        self.__dict__["_spec"] = plain_spec(spec)
 
     # ------------------------------------------------------------------ state access
     @property

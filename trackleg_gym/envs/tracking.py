@@ -28,6 +28,8 @@ __all__ = [
     "Reference",
     "ReferenceTable",
     "observations_along",
+    "plain_spec",
+    "reference_data",
     "tracking_entries",
     "tracking_error",
     "tracking_obs",
@@ -42,78 +44,63 @@ _VEL_WEIGHT = 0.1
 
 @dataclass(frozen=True)
 class Reference:
-    """A planned trajectory, in the robot's coordinates and physical units.
+    """A planned trajectory as plain arrays, in the robot's coordinates and
+    physical units. It pickles, and :meth:`to_data` makes it JSON.
 
     Attributes:
         t: times, s, (K,), strictly increasing (shifted to start at 0).
         q: coordinates, (K, nq), ordered as ``robot.coordinates``.
         v: velocities, (K, nq).
         u: controls, N or N m, (K, nu) or (K - 1, nu) (one per interval).
-        mode: contact mode at the start (str or Mode; None = the robot's default).
+        mode: contact mode name at the start (str; None = the robot's default).
+        modes: contact mode name of each sample, (K,) strings, or None
+            (the start mode throughout).
     """
 
     t: np.ndarray
     q: np.ndarray
     v: np.ndarray
     u: np.ndarray
-    mode: Any = None
+    mode: str | None = None
+    modes: tuple[str, ...] | None = None
+
+    def __post_init__(self):
+        if self.mode is not None and not isinstance(self.mode, str):
+            object.__setattr__(self, "mode", str(self.mode))
+        if self.modes is not None:
+            object.__setattr__(self, "modes", tuple(str(m) for m in self.modes))
 
     @property
     def duration(self) -> float:
         return float(self.t[-1] - self.t[0])
 
+    def to_data(self) -> dict[str, Any]:
+        """Plain JSON values (lists, floats, strings) that :meth:`coerce`
+        reads back exactly (floats round-trip through ``repr``)."""
+        return {"t": np.asarray(self.t, float).tolist(), "q": np.asarray(self.q, float).tolist(),
+                "v": np.asarray(self.v, float).tolist(), "u": np.asarray(self.u, float).tolist(),
+                "mode": self.mode, "modes": list(self.modes) if self.modes is not None else None}
+
     def save(self, path) -> None:
         """Write an ``.npz`` file that :meth:`coerce` reads back."""
+        extra = {"modes": np.array(list(self.modes))} if self.modes is not None else {}
         np.savez(path, t=self.t, q=self.q, v=self.v, u=self.u,
-                 mode=np.array("" if self.mode is None else str(self.mode)))
+                 mode=np.array("" if self.mode is None else str(self.mode)), **extra)
 
     @classmethod
     def coerce(cls, obj, robot) -> Reference:
-        """A :class:`Reference` from ``obj``: a Reference, an object with
-        ``t, q, v, u`` attributes, a mapping with those keys, a tuple
+        """A :class:`Reference` from ``obj``: a Reference, a planner result
+        (an object with ``t, q, v, u`` and per-node ``phase`` and per-phase
+        ``modes``; the repeated instant at a mode switch keeps the new
+        phase's node), an object with ``t, q, v, u`` attributes, a mapping
+        with those keys (and optionally ``mode``, ``modes``), a tuple
         ``(t, q, v, u)`` or ``(t, (q, v), u)``, or an ``.npz`` path.
 
         Raises:
-            ValueError: missing parts, wrong shapes, non-finite values or
-                times that do not increase.
+            ValueError: missing parts, wrong shapes, non-finite values, an
+                unknown mode or times that do not increase.
         """
-        mode = None
-        if isinstance(obj, (str, os.PathLike)):
-            try:
-                with np.load(obj, allow_pickle=False) as z:
-                    d = {k: z[k] for k in z.files}
-            except (OSError, ValueError) as e:
-                raise ValueError(f"reference file {str(obj)!r} could not be read: {e}") from e
-            obj = d
-            if "mode" in d:
-                m = str(d["mode"])
-                mode = m or None
-        if isinstance(obj, Reference):
-            t, q, v, u, mode = obj.t, obj.q, obj.v, obj.u, obj.mode
-        elif isinstance(obj, dict):
-            missing = [k for k in ("t", "q", "v", "u") if k not in obj]
-            if missing:
-                raise ValueError(f"reference dict lacks {missing}; need keys t, q, v, u")
-            t, q, v, u = obj["t"], obj["q"], obj["v"], obj["u"]
-            mode = obj.get("mode", mode) if not isinstance(obj.get("mode"), np.ndarray) else mode
-        elif isinstance(obj, (tuple, list)):
-            if len(obj) == 4:
-                t, q, v, u = obj
-            elif len(obj) == 3 and isinstance(obj[1], (tuple, list)) and len(obj[1]) == 2:
-                t, (q, v), u = obj
-            else:
-                raise ValueError("reference tuple must be (t, q, v, u) or (t, (q, v), u)")
-        elif all(hasattr(obj, k) for k in ("t", "q", "v", "u")):
-            t, q, v, u = obj.t, obj.q, obj.v, obj.u
-            m = getattr(obj, "mode", None)
-            if m is not None and not isinstance(m, str) and hasattr(m, "__len__") and not hasattr(m, "as_dict"):
-                m = m[0] if len(m) else None  # a mode per sample: take the first
-            mode = m
-        else:
-            raise ValueError(
-                f"reference {type(obj).__name__} is not accepted: need a Reference, an object or dict "
-                "with t, q, v, u, a tuple (t, q, v, u) or an .npz path"
-            )
+        t, q, v, u, mode, modes = _extract(obj)
         t = np.asarray(t, float).ravel()
         q = np.asarray(q, float)
         v = np.asarray(v, float)
@@ -135,9 +122,103 @@ class Reference:
         for name, a in (("t", t), ("q", q), ("v", v), ("u", u)):
             if not np.all(np.isfinite(a)):
                 raise ValueError(f"reference {name} is not finite")
+        if modes is not None:
+            modes = [str(m) for m in modes]
+            if len(modes) != K:
+                raise ValueError(f"reference modes has {len(modes)} entries; need one per sample ({K})")
+            for m in set(modes):
+                robot.mode(m)  # raises on an unknown mode
+            if mode is None:
+                mode = modes[0]
         if mode is not None:
-            mode = robot.mode(mode)
-        return cls(t=t - t[0], q=q, v=v, u=u, mode=mode)
+            mode = str(robot.mode(mode))
+        return cls(t=t - t[0], q=q, v=v, u=u, mode=mode, modes=tuple(modes) if modes is not None else None)
+
+
+def reference_data(obj):
+    """``obj`` (anything :meth:`Reference.coerce` accepts) as plain JSON data
+    (a dict of lists and strings, see :meth:`Reference.to_data`), without
+    validating it against a robot; a path and plain data pass through.
+
+    This is what an env keeps of ``reference=`` in its constructor
+    arguments and its ``spec.kwargs``: a planner result (which holds CasADi
+    expressions) is converted on the way in, so the env pickles, runs in
+    subprocess vector envs and its spec serializes to JSON.
+    """
+    if obj is None or isinstance(obj, (str, os.PathLike)):
+        return None if obj is None else str(obj)
+    if isinstance(obj, ReferenceTable):
+        obj = obj.reference
+    t, q, v, u, mode, modes = _extract(obj)
+    mode = None if mode is None or (isinstance(mode, str) and not mode) else str(mode)
+    ref = Reference(t=np.asarray(t, float).ravel(), q=np.asarray(q, float), v=np.asarray(v, float),
+                    u=np.asarray(u, float), mode=mode, modes=None if modes is None else tuple(modes))
+    return ref.to_data()
+
+
+def plain_spec(spec):
+    """``spec`` with ``kwargs["reference"]`` as :func:`reference_data` (or
+    ``spec`` itself when it has no reference)."""
+    kw = getattr(spec, "kwargs", None)
+    if not kw or kw.get("reference") is None:
+        return spec
+    import dataclasses
+
+    return dataclasses.replace(spec, kwargs={**kw, "reference": reference_data(kw["reference"])})
+
+
+def _extract(obj):
+    """(t, q, v, u, mode, modes) of anything :meth:`Reference.coerce` accepts."""
+    mode = modes = None
+    if isinstance(obj, (str, os.PathLike)):
+        try:
+            with np.load(obj, allow_pickle=False) as z:
+                d = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as e:
+            raise ValueError(f"reference file {str(obj)!r} could not be read: {e}") from e
+        if "mode" in d:
+            d["mode"] = str(d["mode"]) or None
+        if "modes" in d:
+            d["modes"] = [str(m) for m in d["modes"]]
+        obj = d
+    if isinstance(obj, Reference):
+        return obj.t, obj.q, obj.v, obj.u, obj.mode, obj.modes
+    if isinstance(obj, dict):
+        missing = [k for k in ("t", "q", "v", "u") if k not in obj]
+        if missing:
+            raise ValueError(f"reference dict lacks {missing}; need keys t, q, v, u")
+        mode = obj.get("mode")
+        if isinstance(mode, np.ndarray):
+            mode = str(mode) or None
+        return obj["t"], obj["q"], obj["v"], obj["u"], mode, obj.get("modes")
+    if isinstance(obj, (tuple, list)):
+        if len(obj) == 4:
+            t, q, v, u = obj
+        elif len(obj) == 3 and isinstance(obj[1], (tuple, list)) and len(obj[1]) == 2:
+            t, (q, v), u = obj
+        else:
+            raise ValueError("reference tuple must be (t, q, v, u) or (t, (q, v), u)")
+        return t, q, v, u, None, None
+    if all(hasattr(obj, k) for k in ("t", "q", "v", "u")):
+        t, q, v, u = (np.asarray(getattr(obj, k)) for k in ("t", "q", "v", "u"))
+        phase, pmodes = getattr(obj, "phase", None), getattr(obj, "modes", None)
+        if phase is not None and pmodes is not None and not isinstance(pmodes, str):
+            # a planner result: phases do not share nodes, so a mode switch
+            # repeats its instant; keep the new phase's node
+            tt = np.asarray(t, float).ravel()
+            keep = np.ones(tt.size, bool)
+            keep[:-1] = np.diff(tt) > 1e-12
+            ph = np.asarray(phase).astype(int).ravel()
+            names = [str(pmodes[int(k)]) for k in ph[keep]]
+            return tt[keep], q[keep], v[keep], u[keep], names[0] if names else None, names
+        m = getattr(obj, "mode", None)
+        if m is not None and not isinstance(m, str) and hasattr(m, "__len__") and not hasattr(m, "as_dict"):
+            m = m[0] if len(m) else None  # a mode per sample: take the first
+        return t, q, v, u, m, None
+    raise ValueError(
+        f"reference {type(obj).__name__} is not accepted: need a Reference, a planner result, an object "
+        "or dict with t, q, v, u, a tuple (t, q, v, u) or an .npz path"
+    )
 
 
 @dataclass(frozen=True)
@@ -187,7 +268,7 @@ class ReferenceTable:
         kin = core.kin(q, v)
         b = core.base_index
         feat = _features(kin)
-        mode = ref.mode if ref.mode is not None else core.default_mode
+        mode = core.robot.mode(ref.mode) if ref.mode is not None else core.default_mode
         goal = core.current(ref.q[-1], ref.v[-1]).ach[0].copy()
         return cls(reference=ref, q=q, v=v, u_norm=u_norm,
                    pos=np.stack([kin.px[:, b], kin.py[:, b]], axis=1), feat=feat,
