@@ -50,6 +50,7 @@ from ..model.robot import Dynamics, Mode, Robot
 from ..terrain import Terrain
 from . import compiled as _compiled
 from . import events as _events
+from . import release as _release
 from .events import ContactEvent
 from .integrator import StepLayout, build_enter_function, build_step_function
 from .wedge import WedgeDynamics, concave_neighbours
@@ -250,6 +251,7 @@ class _ModeStep:
         self.sl_f = slice(lay.off_forces, lay.off_events)
         self.sl_e = slice(lay.off_events, lay.off_bounds)
         self.contact_index = [robot.contacts.index(c) for c in self.active]
+        self.contact_index_of = {c: k for k, c in enumerate(self.active)}  # force pair of an active contact
         self.tol_flat = -np.tile(self.tol, substeps + 1)
         self.tol_list = [float(v) for v in self.tol]
         self.hold_col = {(sp.contact, sp.kind): k for k, sp in enumerate(self.specs)
@@ -258,6 +260,7 @@ class _ModeStep:
                           if sp.kind == "touch-down"}
         self._enter = None
         self._forces = None
+        self._release: dict[int, _compiled.CompiledFunction] = {}
         self._sub = None if substeps > 1 else self.fn
         self._key = key
         self._backend = backend
@@ -333,6 +336,23 @@ class _ModeStep:
             self._forces = _compiled.compile_function(self._key + "|forces.v1", build, 2 * n + nu,
                                                       self.events.n_forces, self._backend)
         return self._forces
+
+    def release_fn(self, contact: str, feature: str) -> _compiled.CompiledFunction | None:
+        """Compiled ``[q; v; u] -> g''``: the free-flight acceleration of the
+        gap of ``contact`` to ``feature`` in this mode (which must not hold
+        the contact on it), at the state entered into this mode
+        (:mod:`trackleg_gym.sim.release`); None if this mode has no such
+        touch-down event."""
+        col = self.touch_col.get((contact, feature))
+        if col is None:
+            return None
+        fn = self._release.get(col)
+        if fn is None:
+            r = self.dyn.robot
+            fn = self._release[col] = _compiled.compile_function(
+                self._key + f"|release:{col}|" + _release.source_hash(),
+                lambda: _release.build_release_function(self.events, col), 2 * r.nq + r.nu, 1, self._backend)
+        return fn
 
     def _enter_fn(self) -> _compiled.CompiledFunction:
         if self._enter is None:
@@ -576,6 +596,7 @@ class Simulator:
         self._ms_last: tuple = (None, None)
         self._nc = len(robot.contacts)
         self._concave: dict[tuple[str, str], bool] = {}
+        self._release_targets: dict[tuple, tuple] = {}
 
     # ------------------------------------------------------------ helpers
     def mode(self, mode=None) -> Mode:
@@ -964,10 +985,20 @@ class Simulator:
                     rem = rem_l[k]
                     if probe is not None and not separates[k]:
                         # released, the contact would sink back at once (no-slip contacts
-                        # can do this, cf. Painleve): keep it, tensile, for this step
+                        # can do this, cf. Painleve): keep it, tensile, until release becomes
+                        # consistent; the row goes on one by one (the release search of
+                        # :meth:`_advance_one`), with its record so far
                         sp = ms.specs[int(cols[k])]
-                        held.setdefault(i, set()).add((sp.contact, sp.kind))
-                        qn, vn = YB[k, :n], YB[k, n : 2 * n]
+                        hk = (sp.contact, sp.kind)
+                        held.setdefault(i, set()).add(hk)
+                        xh = X[i].copy()
+                        xh[:n], xh[n : 2 * n], xh[-1] = YB[k, :n], YB[k, n : 2 * n], rem
+                        q, v, t, msk, y, _, fail = self._advance_one(
+                            xh, ms, float(out.T[i]), None, out.events[i], held[i], lifted.setdefault(i, {}),
+                            _MAX_EVENTS_PER_STEP - rnd - 1, {hk})
+                        out.Q[i], out.V[i], out.T[i] = q, v, t
+                        out.ms[i], out.Y[i], out.failure[i] = msk, y, fail
+                        continue
                     else:
                         for e in new_evs:
                             if e.kind == "lift-off":
@@ -1017,7 +1048,8 @@ class Simulator:
 
     def _advance_one(self, x: np.ndarray, ms: _ModeStep, t: float, y: np.ndarray | None = None,
                      events: list | None = None, held: set[tuple[str, str]] | None = None,
-                     lifted: dict[str, tuple[str, float]] | None = None, budget: int = _MAX_EVENTS_PER_STEP):
+                     lifted: dict[str, tuple[str, float]] | None = None, budget: int = _MAX_EVENTS_PER_STEP,
+                     pending: set[tuple[str, str]] | None = None):
         """:meth:`_advance_many` of one state in plain Python (the same steps
         and decisions, a fraction of the overhead). ``y``: ``ms.fn(x)`` if
         already evaluated; ``events``, ``held``, ``lifted``, ``budget``: the
@@ -1029,6 +1061,7 @@ class Simulator:
         events = [] if events is None else events
         held = set() if held is None else held
         lifted = {} if lifted is None else lifted
+        pending = set() if pending is None else pending  # held contacts awaiting their release
 
         def fail(xf, msf, msg):
             xx = xf.copy()
@@ -1062,7 +1095,10 @@ class Simulator:
                     hc = {ms.hold_col[h] for h in held if h in ms.hold_col}
                     if hc:
                         hl = [p for p in hl if p % ne not in hc]
-            if not ne or not hl:
+            if not ne:
+                hl = []
+            rel = self._release_candidate(ms, x, y, pending) if pending else None
+            if not hl and rel is None:
                 if rest > 0.0:  # a halved interval done: on to the rest of the step
                     t += float(x[-1])
                     x[:n], x[n : 2 * n], x[-1] = y[:n], y[n : 2 * n], rest
@@ -1070,19 +1106,57 @@ class Simulator:
                     y = None
                     continue
                 return y[:n], y[n : 2 * n], t + float(x[-1]), ms, y, events, None
-            # first triggering boundary and the event crossing first there (as in _advance_many;
-            # in Python floats: the same divisions and comparisons, ties to the lowest column)
-            j = hl[0] // ne
-            lo = j * ne
-            c = [p - lo for p in hl if p < lo + ne]
-            el = ye.tolist()
-            if j == 0:
-                tl = ms.tol_list
-                sc = [el[k] / tl[k] for k in c]
-            else:
-                o = lo - ne
-                sc = [(el[o + k] / max(el[o + k] - el[lo + k], 1e-300) if el[o + k] > 0 else 0.0) for k in c]
-            col = c[sc.index(min(sc))]
+            col = -1
+            if hl:
+                # first triggering boundary and the event crossing first there (as in _advance_many;
+                # in Python floats: the same divisions and comparisons, ties to the lowest column)
+                j = hl[0] // ne
+                lo = j * ne
+                c = [p - lo for p in hl if p < lo + ne]
+                el = ye.tolist()
+                if j == 0:
+                    tl = ms.tol_list
+                    sc = [el[k] / tl[k] for k in c]
+                else:
+                    o = lo - ne
+                    sc = [(el[o + k] / max(el[o + k] - el[lo + k], 1e-300) if el[o + k] > 0 else 0.0) for k in c]
+                col = c[sc.index(min(sc))]
+            if rel is not None and (col < 0 or rel[0] < j or (rel[0] == j and rel[1] < min(sc))):
+                # a held contact's release becomes consistent first
+                j, _, key, col, Er, value = rel
+                s0 = x[: 2 * n] if j <= 1 else y[ms.layout.bound(j - 1)]
+                tau, yb = self._root1(ms, x, 0, j, Er, s0, value, _release.RELEASE_TOL)
+                if yb is None:
+                    return fail(x, ms, "numerical failure while locating a release")
+                qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
+                te = t + tau
+                rem = max(0.0, float(x[-1]) - tau) + rest
+                rest = 0.0
+                calls += 1
+                t = te
+                pending.discard(key)
+                held.discard(key)
+                k = ms.contact_index_of.get(key[0])
+                if k is not None and yb[ms.sl_f][2 * k + 1] >= 0.0:
+                    # compressive again before release became consistent: no longer held (its
+                    # lift-off event decides from here)
+                    x[:n], x[n : 2 * n], x[-1] = qe, ve, rem
+                    y = None
+                    continue
+                res = self._apply(ms, col, qe, ve, te, x[2 * n : -1], held)
+                if isinstance(res, str):
+                    xe = x.copy()
+                    xe[:n], xe[n : 2 * n] = qe, ve
+                    return fail(xe, ms, res)
+                qn, vn, target, new_evs, _ = res  # (consistent by construction: no release probe)
+                for e in new_evs:
+                    if e.kind == "lift-off":
+                        lifted[e.contact] = (e.feature, e.time)
+                events.extend(_set_state(new_evs, qn, vn))
+                ms = target
+                x[:n], x[n : 2 * n], x[-1] = qn, vn, rem
+                y = None
+                continue
             E = ye.reshape(ms.substeps + 1, ne)
             s0 = x[: 2 * n] if j <= 1 else y[ms.layout.bound(j - 1)]
             tau, yb = self._root1(ms, x, col, j, E, s0)
@@ -1101,9 +1175,11 @@ class Simulator:
             rest = 0.0
             calls += 1
             if probe is not None and not self._separates(target, qn, vn, x[2 * n : -1], *probe):
-                # released, the contact would sink back at once: held, tensile, for this step
+                # released, the contact would sink back at once: held, tensile, until release
+                # becomes consistent (the release search, sim.release) or the step ends
                 sp = ms.specs[col]
                 held.add((sp.contact, sp.kind))
+                pending.add((sp.contact, sp.kind))
                 x[:n], x[n : 2 * n], x[-1] = qe, ve, rem
             else:
                 for e in new_evs:
@@ -1113,11 +1189,79 @@ class Simulator:
                         lf = lifted.get(e.contact)
                         if lf is not None and lf[0] == e.feature and e.time - lf[1] <= _RETOUCH_TIME:
                             held.add((e.contact, "lift-off"))  # back on it at once: stays in contact
+                            pending.discard((e.contact, "lift-off"))
                 events.extend(_set_state(new_evs, qn, vn))
                 ms = target
                 x[:n], x[n : 2 * n], x[-1] = qn, vn, rem
             y = None
         return fail(x, ms, self._zeno_message(events))
+
+    def _release_target(self, ms: _ModeStep, col: int):
+        """The mode step that event ``col`` of ``ms`` switches to and the
+        release function of its probe (``_ModeStep.release_fn``; None if the
+        probe has no gap), cached."""
+        key = (ms, col)
+        got = self._release_targets.get(key)
+        if got is None:
+            sp = ms.specs[col]
+            md = ms.mode.as_dict()
+            prev = md.get(sp.contact)
+            if sp.kind == "wedge-release":
+                target, probe = self._ms(ms.mode), (sp.contact, sp.feature)
+            elif sp.kind == "wedge-slide":
+                md[sp.contact] = sp.feature
+                target, probe = self._ms(Mode(tuple((c, md[c]) for c in self.robot.contacts if c in md))), \
+                    (sp.contact, prev)
+            else:  # lift-off
+                md.pop(sp.contact, None)
+                target, probe = self._ms(Mode(tuple((c, md[c]) for c in self.robot.contacts if c in md))), \
+                    (sp.contact, sp.feature)
+            got = self._release_targets[key] = (target, target.release_fn(*probe))
+        return got
+
+    def _release_candidate(self, ms: _ModeStep, x: np.ndarray, y: np.ndarray, pending: set):
+        """The held contact (of ``pending``) whose release becomes consistent
+        first in the call ``x -> y`` of ``ms``: its free-flight gap
+        acceleration (:mod:`trackleg_gym.sim.release`) at the sub-step
+        boundaries, the first boundary where it exceeds
+        :data:`~trackleg_gym.sim.release.RELEASE_TOL` and the score there (as
+        for the event columns: at boundary 0 the depth in units of the
+        tolerance, else the linear-interpolation fraction). Returns (boundary,
+        score, hold key, event column, event values (substeps + 1, 1),
+        value function of a one-sub-step output) or None."""
+        n, ns = ms.n, ms.substeps
+        u = x[2 * n : -1]
+        best = None
+        for key in sorted(pending):
+            col = ms.hold_col.get(key)
+            if col is None:
+                continue
+            _, fnr = self._release_target(ms, col)
+            if fnr is None:
+                continue
+            X = np.empty((ns + 1, fnr.nx))
+            X[0, : 2 * n] = x[: 2 * n]
+            for j in range(1, ns):
+                X[j, : 2 * n] = y[ms.layout.bound(j)]
+            X[ns, : 2 * n] = y[: 2 * n]
+            X[:, 2 * n :] = u
+            R = -np.array([fnr(X[j])[0] for j in range(ns + 1)])
+            trig = np.flatnonzero(R < -_release.RELEASE_TOL)
+            if trig.size == 0:
+                continue
+            j = int(trig[0])
+            if j == 0:
+                score = float(R[0]) / _release.RELEASE_TOL
+            else:
+                g0, g1 = float(R[j - 1]), float(R[j])
+                score = g0 / max(g0 - g1, 1e-300) if g0 > 0 else 0.0
+            if best is None or (j, score) < (best[0], best[1]):
+                def value(yy, fnr=fnr, u=u):
+                    xr = np.concatenate([yy[: 2 * n], u])
+                    return -float(fnr(xr)[0])
+
+                best = (j, score, key, col, R[:, None], value)
+        return best
 
     def _fail_row(self, out: _Advanced, i: int, x: np.ndarray, ms: _ModeStep, msg: str) -> None:
         """Record a failure: keep the state at the start of the failed call."""
@@ -1220,11 +1364,20 @@ class Simulator:
         tau[good_b] = b[good_b]
         return tau, YB, ~ybad
 
-    def _root1(self, ms: _ModeStep, x: np.ndarray, col: int, j: int, E: np.ndarray, s0: np.ndarray):
+    def _root1(self, ms: _ModeStep, x: np.ndarray, col: int, j: int, E: np.ndarray, s0: np.ndarray,
+               value=None, tol: float | None = None):
         """:meth:`_roots` of one row in Python floats (the same arithmetic and
-        decisions; a fraction of the overhead)."""
+        decisions; a fraction of the overhead). ``value``: the event
+        function as ``value(y) -> float`` of a one-sub-step output ``y``
+        (default: event column ``col`` at the sub-step's end), with the
+        tolerance ``tol`` (default the column's) and its values at the
+        sub-step boundaries in ``E[:, col]`` (the release search of
+        :mod:`trackleg_gym.sim.release` passes its own)."""
         h = float(x[-1]) / ms.substeps
         i_c = ms.layout.off_events + ms.layout.n_events + col
+        if value is None:
+            def value(y):
+                return float(y[i_c])
         a, b = max(j - 1, 0) * h, j * h
         t0 = a  # the boundary the one-sub-step calls start from
         fa = float(E[j - 1, col]) if j > 0 else 0.0
@@ -1238,7 +1391,7 @@ class Simulator:
             y = fn(xx)
             return tau, (y if np.isfinite(y).all() else None)
         tol_t = 1e-12 * max(1.0, float(x[-1]))
-        g = 0.1 * float(ms.tol[col])
+        g = 0.1 * float(ms.tol[col] if tol is None else tol)
         side = 0
         yb = None
         for _ in range(100):
@@ -1247,7 +1400,7 @@ class Simulator:
                 c = 0.5 * (a + b)
             xx[-1] = c - t0
             y = fn(xx)
-            fc = float(y[i_c])
+            fc = value(y)
             if not math.isfinite(y.sum()):
                 return c, None
             if fc < 0:
