@@ -139,10 +139,14 @@ def _evaluate(args) -> int:
 
 
 def _pipeline(args) -> int:
-    from .pipeline import run
+    from .pipeline import config_for, run
 
-    run(args.out, env_id=args.env_id, episodes=args.episodes, workers=args.workers,
-        dagger_iterations=args.dagger_iterations, eval_episodes=args.eval_episodes,
+    hidden = tuple(int(h) for h in args.hidden.split(",")) if args.hidden else None
+    cfg = config_for(args.env_id, demos=args.episodes, bc_steps=args.bc_steps, hidden=hidden,
+                     dagger_iterations=args.dagger_iterations, dagger_rollouts=args.dagger_rollouts,
+                     relabel=args.relabel, noise=args.noise, final_steps=args.final_steps,
+                     eval_episodes=args.eval_episodes, val_episodes=args.val_episodes)
+    run(args.out, env_id=args.env_id, config=cfg, seed=args.seed, workers=args.workers,
         progress=not args.no_progress)
     return 0
 
@@ -279,12 +283,28 @@ def register(subparsers) -> None:
     _common(e, HELD_OUT_SEED)
     e.set_defaults(func=_evaluate)
 
-    pl = subparsers.add_parser("pipeline", help="plan, demos, BC, DAgger, evaluate and GIF on one env")
-    pl.add_argument("env_id", nargs="?", default="TrackLeg/TrackedEllipse-v0")
-    pl.add_argument("--out", required=True)
-    pl.add_argument("--episodes", type=int, default=100, help="demo episodes")
-    pl.add_argument("--workers", type=int, default=2)
-    pl.add_argument("--dagger-iterations", type=int, default=2)
-    pl.add_argument("--eval-episodes", type=int, default=50)
-    pl.add_argument("--no-progress", action="store_true")
+    pl = subparsers.add_parser(
+        "pipeline", help="plan, demos, BC, DAgger, evaluate, learning curves and GIF on one env",
+        description="The whole learning pipeline on one env with its defaults (training.pipeline.PIPELINES): "
+                    "one plan, planner demos, behaviour cloning, DAgger rounds with the expert's labels, "
+                    "a held-out evaluation (seeds from 100000) of the policy beside open-loop and TVLQR on "
+                    "the same plans, learning_curves.png, a GIF and summary.json in --out. Options left "
+                    "unset take the env's default.")
+    pl.add_argument("env_id", nargs="?", default="TrackLeg/TrackedEllipse-v0", help="TrackLeg env id")
+    pl.add_argument("--out", required=True, help="output directory")
+    pl.add_argument("--seed", type=int, default=0,
+                    help="training seed 0-3 (demo/rollout seed ranges, network init); default %(default)s")
+    pl.add_argument("--episodes", "--demos", dest="episodes", type=int, default=None, help="demo episodes")
+    pl.add_argument("--workers", type=int, default=2, help="processes (default %(default)s)")
+    pl.add_argument("--bc-steps", type=int, default=None, help="gradient steps of BC and of each round")
+    pl.add_argument("--hidden", default=None, help="hidden widths, e.g. 128,128")
+    pl.add_argument("--dagger-iterations", type=int, default=None, help="DAgger rounds")
+    pl.add_argument("--dagger-rollouts", type=int, default=None, help="rollouts per DAgger round")
+    pl.add_argument("--relabel", default=None, choices=("tvlqr", "track", "goal"), help="the expert's label")
+    pl.add_argument("--noise", type=float, default=None, help="action-noise std of the rollouts")
+    pl.add_argument("--final-steps", type=int, default=None, help="steps of the final fit on the aggregate")
+    pl.add_argument("--eval-episodes", type=int, default=None, help="held-out evaluation episodes")
+    pl.add_argument("--val-episodes", type=int, default=None,
+                    help="validation episodes after each round (learning curves)")
+    pl.add_argument("--no-progress", action="store_true", help="no progress bars")
     pl.set_defaults(func=_pipeline)

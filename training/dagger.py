@@ -312,7 +312,7 @@ def collect_rollout(args) -> dict[str, Any]:
 
 
 def train_dagger(demos, config: DaggerConfig = DaggerConfig(), policy: Policy | None = None,
-                 progress: bool = False) -> tuple[Policy, DaggerHistory]:
+                 progress: bool = False, callback=None) -> tuple[Policy, DaggerHistory]:
     """DAgger (or DART) on a demos dataset; returns the final policy and history.
 
     Args:
@@ -320,6 +320,9 @@ def train_dagger(demos, config: DaggerConfig = DaggerConfig(), policy: Policy | 
         config: settings.
         policy: start from this policy (else behaviour cloning on the demos).
         progress: tqdm bars.
+        callback: ``callback(policy, record)`` after each round (and after the
+            final fit), with that round's history record (a dict it may add
+            keys to, e.g. a validation success rate for learning curves).
     """
     from . import executors
 
@@ -342,6 +345,8 @@ def train_dagger(demos, config: DaggerConfig = DaggerConfig(), policy: Policy | 
         for it in range(1, config.iterations + 1):
             policy, seed = _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, rounds,
                                   progress)
+            if callback is not None:
+                callback(policy, rounds[-1])
             if config.save_samples:
                 _save_samples(config.save_samples, aggO[1:], aggL[1:])
     if config.final_steps and len(aggO) > 1:
@@ -358,6 +363,8 @@ def train_dagger(demos, config: DaggerConfig = DaggerConfig(), policy: Policy | 
         policy.metadata["training"] = previous + policy.metadata.get("training", [])
         rounds.append({"round": "final", "samples": int(sum(len(o) for o in aggO)), "train_loss": h.train_loss[-1],
                        "seconds": time.perf_counter() - t0})
+        if callback is not None:
+            callback(policy, rounds[-1])
     policy.metadata.setdefault("training", []).append({"algo": config.mode, "rounds": rounds})
     return policy, DaggerHistory(tuple(rounds))
 

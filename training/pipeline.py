@@ -1,39 +1,176 @@
 """The whole learning pipeline on one environment, in one call.
 
-``run(out)`` does, on local defaults: one plan (its PNG), demonstrations,
-behaviour cloning, DAgger rounds with the planner as expert, a held-out
-evaluation against the open-loop and TVLQR baselines, a trajectory plot and a
-GIF, and writes ``summary.json``. ``trackleg pipeline ENV_ID --out DIR`` is
-the same from the command line.
+``run(out, env_id)`` does, with the env's defaults (:data:`PIPELINES`): one
+plan (its PNG), demonstrations, behaviour cloning, DAgger rounds with the
+planner's plan plus its feedback as the expert, a held-out evaluation of the
+learned policy against the open-loop and TVLQR baselines on the same plans, a
+learning-curve plot, a trajectory plot and a GIF, and ``summary.json``.
+``trackleg pipeline ENV_ID --out DIR`` is the same from the command line.
+
+Seeds (disjoint ranges, so the evaluation is held out):
+
+* demos: ``10_000 * seed ...``; DAgger rollouts: ``50_000 + 10_000 * seed ...``;
+* learning-curve validation: ``90_000 ...`` (the same for every training seed);
+* the final evaluation: :data:`training.evaluate.HELD_OUT_SEED` (100 000) on.
+
+The training seed also seeds the networks' initialization and shuffling, so
+three runs with ``--seed 0/1/2`` are three independent trainings evaluated on
+the same held-out episodes.
+
+The learned policy acts from the tracking observation alone (the robot's state,
+the reference ahead and the time left): no planner or feedback law runs at
+run time, only the network.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import datetime
 import json
+import os
+import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["run"]
+__all__ = ["PipelineConfig", "PIPELINES", "run", "config_for"]
+
+VALIDATION_SEED = 90_000
 
 
-def run(out: str | Path, env_id: str = "TrackLeg/TrackedEllipse-v0", episodes: int = 100,
-        workers: int = 2, bc_steps: int = 10000, dagger_iterations: int = 2, dagger_rollouts: int = 12,
-        eval_episodes: int = 50, progress: bool = True, log=print) -> dict[str, Any]:
-    """Plan, demos, BC, DAgger, evaluate, plot and GIF into ``out``.
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Settings of one pipeline run.
 
-    Returns the summary dict (also written to ``out/summary.json``).
+    Attributes:
+        demos: planner demonstrations (episodes).
+        bc_steps: gradient steps of behaviour cloning (and of each DAgger round's fit).
+        hidden: hidden widths of the policy MLP.
+        dagger_iterations: DAgger rounds.
+        dagger_rollouts: learner rollouts per round.
+        relabel: the expert's label ("tvlqr": the plan's control plus TVLQR
+            feedback on the true state, no re-plan; "track"/"goal": planner
+            re-plans, see :class:`training.dagger.DaggerConfig`).
+        relabel_every: relabel every k-th visited state.
+        noise: std of the action noise of the rollouts (normalized units).
+        final_steps: gradient steps of the final fit on the whole aggregate.
+        fresh_rounds: fit a new network each round.
+        eval_episodes: held-out episodes of the final evaluation.
+        val_episodes: validation episodes after each round (learning curves; 0 = none).
+        baselines: controllers evaluated beside the policy on the same plans.
     """
 
+    demos: int = 100
+    bc_steps: int = 10000
+    hidden: tuple[int, ...] = (128, 128)
+    dagger_iterations: int = 3
+    dagger_rollouts: int = 12
+    relabel: str = "tvlqr"
+    relabel_every: int = 1
+    noise: float = 0.02
+    final_steps: int = 20000
+    fresh_rounds: bool = False
+    eval_episodes: int = 100
+    val_episodes: int = 10
+    baselines: tuple[str, ...] = ("open-loop", "tvlqr")
+
+    def __post_init__(self):
+        for name in ("demos", "bc_steps", "dagger_rollouts", "relabel_every", "eval_episodes"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name}={v!r}: need an integer >= 1")
+        for name in ("dagger_iterations", "final_steps", "val_episodes"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise ValueError(f"{name}={v!r}: need an integer >= 0")
+        if not (self.noise >= 0 and self.noise < 1):
+            raise ValueError(f"noise={self.noise!r}: accepted [0, 1)")
+
+
+PIPELINES: dict[str, PipelineConfig] = {
+    "TrackLeg/TrackedEllipse-v0": PipelineConfig(),
+    "TrackLeg/RollingEllipse-v0": PipelineConfig(),
+    "TrackLeg/WheelRamp-v0": PipelineConfig(),
+    "TrackLeg/TrackedDoublePendulum-v0": PipelineConfig(),
+    "TrackLeg/TrackedBicycle-v0": PipelineConfig(),
+    "TrackLeg/WheeledBicycle-v0": PipelineConfig(),
+    "TrackLeg/ArticulatedUGV-v0": PipelineConfig(),
+}
+"""Per-env defaults of ``trackleg pipeline ENV_ID``."""
+
+
+def config_for(env_id: str, **overrides) -> PipelineConfig:
+    """The env's default :class:`PipelineConfig`, with ``overrides`` (None values ignored).
+
+    Raises:
+        ValueError: an env id without defaults, or a bad override.
+    """
+    if env_id not in PIPELINES:
+        raise ValueError(f"no pipeline defaults for {env_id!r}; available: {sorted(PIPELINES)}")
+    fields = {f.name for f in dataclasses.fields(PipelineConfig)}
+    bad = set(overrides) - fields
+    if bad:
+        raise ValueError(f"unknown pipeline settings {sorted(bad)}; accepted: {sorted(fields)}")
+    return dataclasses.replace(PIPELINES[env_id], **{k: v for k, v in overrides.items() if v is not None})
+
+
+def _git_commit() -> str | None:
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parent, timeout=5)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _brief(r) -> dict[str, Any]:
+    return {"success_rate": r.success_rate, "episodes": r.episodes - r.plan_failures,
+            "plan_failures": r.plan_failures, "final_error_mean": r.final_error_mean,
+            "final_error_median": r.final_error_median, "tracking_rms_mean": r.tracking_rms_mean,
+            "effort_mean": r.effort_mean, "seed": r.seed}
+
+
+def run(out: str | Path, env_id: str = "TrackLeg/TrackedEllipse-v0", config: PipelineConfig | None = None,
+        seed: int = 0, workers: int = 2, progress: bool = True, log=print,
+        command: str | None = None) -> dict[str, Any]:
+    """Plan, demos, BC, DAgger, evaluate, plot and GIF into ``out``.
+
+    Args:
+        out: output directory (created).
+        env_id: TrackLeg id with pipeline defaults (:data:`PIPELINES`).
+        config: settings (None = the env's defaults).
+        seed: training seed (demo and rollout seed ranges, network seeds; see
+            the module doc). The evaluation seeds do not depend on it.
+        workers: processes for demos and rollouts.
+        progress: tqdm bars.
+        log: where progress lines go.
+        command: the command line to record in the summary (default: ``sys.argv``).
+
+    Returns:
+        The summary dict (also written to ``out/summary.json``).
+    """
     from .bc import BCConfig, train_bc_on_demos
     from .dagger import DaggerConfig, train_dagger
     from .demos import generate, load_demos
     from .evaluate import HELD_OUT_SEED, evaluate, write_json
     from .experts import Expert
 
+    cfg = config if config is not None else config_for(env_id)
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 4:
+        raise ValueError(f"seed={seed!r}: accepted 0, 1, 2 or 3 (the seed ranges of the module doc)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    summary: dict[str, Any] = {"env_id": env_id, "steps": {}}
+    if not os.access(out, os.W_OK):
+        raise ValueError(f"--out {out}: not writable")
+    summary: dict[str, Any] = {
+        "env_id": env_id, "seed": seed, "config": dataclasses.asdict(cfg), "steps": {},
+        "command": command if command is not None else " ".join(["trackleg"] + sys.argv[1:]),
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "commit": _git_commit(), "cpu_count": os.cpu_count(),
+    }
     t_all = time.perf_counter()
 
     def step(name, t0):
@@ -41,14 +178,14 @@ def run(out: str | Path, env_id: str = "TrackLeg/TrackedEllipse-v0", episodes: i
         summary["steps"][name] = round(dt, 1)
         log(f"[{name}] {dt:.1f} s")
 
-    # 1. one plan, drawn
-    t0 = time.perf_counter()
     import gymnasium as gym
 
     import trackleg_gym  # noqa: F401
 
+    # 1. one plan, drawn
+    t0 = time.perf_counter()
     env = gym.make(env_id)
-    env.reset(seed=0)
+    env.reset(seed=10_000 * seed)
     st = env.unwrapped.state
     ex = Expert(env_id, robot=env.unwrapped.robot)
     res, _ = ex.plan(st["goal"], st["q"], st["v"], st["mode"])
@@ -57,53 +194,132 @@ def run(out: str | Path, env_id: str = "TrackLeg/TrackedEllipse-v0", episodes: i
         from trackleg_gym.render import plot_trajectory
 
         plot_trajectory(res.t, res.q, res.u, path=out / "plan.png", robot=res.robot,
-                        title=f"{env_id}: plan for seed 0")
-    except Exception as e:  # noqa: BLE001 - a plot is not worth failing the pipeline
+                        title=f"{env_id}: plan for seed {10_000 * seed}")
+    except ImportError as e:  # the render extra is optional
         log(f"(plan plot skipped: {e})")
-    summary["plan"] = {"status": res.status, "objective": res.objective, "solve_time": res.solve_time}
+    summary["plan"] = {"status": res.status, "objective": res.objective, "solve_time": res.solve_time,
+                       "iterations": res.iterations}
     step("plan", t0)
 
     # 2. demos
     t0 = time.perf_counter()
-    rep = generate(env_id, episodes, out / "demos", seed=0, workers=workers, progress=progress)
+    rep = generate(env_id, cfg.demos, out / "demos", seed=10_000 * seed, workers=workers, progress=progress)
     summary["demos"] = {"written": rep.written, "skipped": rep.skipped, "failed": len(rep.failed)}
     step("demos", t0)
+
+    # plans of the validation and evaluation seeds, shared by every controller
+    val_plans: dict = {}
+    eval_plans: dict = {}
+    t_train = time.perf_counter()
+    t_eval_in_training = [0.0]
+    curve: list[dict[str, Any]] = []
+
+    def validate(policy, record) -> None:
+        if not cfg.val_episodes:
+            return
+        t1 = time.perf_counter()
+        r = evaluate(env_id, policy, episodes=cfg.val_episodes, seed=VALIDATION_SEED, plans=val_plans)
+        dt = time.perf_counter() - t1
+        t_eval_in_training[0] += dt
+        point = {"round": record.get("round"), "labels": int(record.get("samples", 0)) - n_demo_samples,
+                 "train_seconds": round(time.perf_counter() - t_train - t_eval_in_training[0], 1),
+                 "val_success": r.success_rate, "val_tracking_rms": r.tracking_rms_mean,
+                 "val_final_error": r.final_error_mean}
+        record.update({k: point[k] for k in ("val_success", "val_tracking_rms")})
+        curve.append(point)
+        log(f"  validation after round {point['round']}: success {100 * r.success_rate:.0f}% "
+            f"({cfg.val_episodes} episodes), tracking RMS {r.tracking_rms_mean:.4f} m")
 
     # 3. BC
     t0 = time.perf_counter()
     ds = load_demos(out / "demos")
-    bc, hist = train_bc_on_demos(ds, BCConfig(steps=bc_steps), progress=progress)
+    X, _ = ds.arrays()
+    n_demo_samples = int(len(X))
+    bc_cfg = BCConfig(steps=cfg.bc_steps, hidden=tuple(cfg.hidden), seed=seed)
+    bc, hist = train_bc_on_demos(ds, bc_cfg, progress=progress)
     bc.save(out / "bc.pt")
     summary["bc"] = {"train_loss": [hist.train_loss[0], hist.train_loss[-1]], "val_loss": hist.val_loss[-1]}
     step("bc", t0)
+    validate(bc, {"round": 0, "samples": n_demo_samples})
 
     # 4. DAgger
     policy = bc
-    if dagger_iterations > 0:
+    if cfg.dagger_iterations > 0:
         t0 = time.perf_counter()
-        # the settings measured on the tracked ellipse (goal re-plans at every
-        # step, the learner from round 1, plain aggregation)
-        cfg = DaggerConfig(iterations=dagger_iterations, rollouts=dagger_rollouts, workers=workers,
-                           bc=BCConfig(steps=bc_steps), relabel="goal", relabel_every=1,
-                           learner_first=True, onpolicy_weight=0.0, final_steps=0)
-        policy, dh = train_dagger(ds, cfg, policy=bc.clone(), progress=progress)
+        dcfg = DaggerConfig(iterations=cfg.dagger_iterations, rollouts=cfg.dagger_rollouts, workers=workers,
+                            bc=bc_cfg, relabel=cfg.relabel, relabel_every=cfg.relabel_every,
+                            noise=cfg.noise, learner_first=True, final_steps=cfg.final_steps,
+                            fresh_rounds=cfg.fresh_rounds, rollout_seed=50_000 + 10_000 * seed)
+        policy, dh = train_dagger(ds, dcfg, policy=bc.clone(), progress=progress, callback=validate)
         policy.save(out / "dagger.pt")
         summary["dagger"] = list(dh.rounds)
         step("dagger", t0)
+    summary["train_seconds"] = round(time.perf_counter() - t_train - t_eval_in_training[0], 1)
+    summary["curve"] = curve
 
-    # 5. evaluate (held-out seeds), plot, GIF
+    # 5. held-out evaluation on the same plans, plots, GIF
     t0 = time.perf_counter()
     results = {}
-    for name, ctrl in (("policy", policy), ("open-loop", "open-loop"), ("tvlqr", "tvlqr")):
+    for name, ctrl in (("policy", policy),) + tuple((b, b) for b in cfg.baselines):
         extra = dict(plot=out / "policy.png", gif=out / "policy.gif") if name == "policy" else {}
-        r = evaluate(env_id, ctrl, episodes=eval_episodes, seed=HELD_OUT_SEED, progress=progress, **extra)
+        r = evaluate(env_id, ctrl, episodes=cfg.eval_episodes, seed=HELD_OUT_SEED, progress=progress,
+                     plans=eval_plans, **extra)
         write_json(r, out / f"eval_{name}.json")
-        results[name] = {"success_rate": r.success_rate, "final_error_mean": r.final_error_mean,
-                         "tracking_rms_mean": r.tracking_rms_mean, "effort_mean": r.effort_mean}
+        results[name] = _brief(r)
         log(r.summary())
     summary["evaluation"] = results
     step("evaluate", t0)
+    if curve:
+        try:
+            plot_learning_curves(summary, out / "learning_curves.png")
+            summary["files"] = {"learning_curves": "learning_curves.png"}
+        except ImportError as e:
+            log(f"(learning curves skipped: {e})")
     summary["total_seconds"] = round(time.perf_counter() - t_all, 1)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2, default=str))
+    tmp.replace(out / "summary.json")
     log(f"pipeline done in {summary['total_seconds']} s: {out}")
     return summary
+
+
+def plot_learning_curves(summary: dict, path: str | Path) -> Path:
+    """Validation success and tracking error against DAgger round, labels and
+    training wall time (one PNG, three panels), with the held-out baselines as
+    horizontal lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curve = summary["curve"]
+    xs = {"DAgger round": [c["round"] if c["round"] != "final" else len(curve) - 1 for c in curve],
+          "expert labels": [c["labels"] for c in curve],
+          "training wall time (s)": [c["train_seconds"] for c in curve]}
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
+    succ = [100 * c["val_success"] for c in curve]
+    rms = [c["val_tracking_rms"] for c in curve]
+    for ax, (label, x) in zip(axes, xs.items()):
+        ax.plot(x, succ, "o-", color="tab:blue", label="policy success (validation)")
+        ax.set_xlabel(label)
+        ax.set_ylabel("success (%)", color="tab:blue")
+        ax.set_ylim(-5, 105)
+        ev = summary.get("evaluation", {})
+        for name, style in (("open-loop", ":"), ("tvlqr", "--")):
+            if name in ev:
+                ax.axhline(100 * ev[name]["success_rate"], color="gray", ls=style, lw=1,
+                           label=f"{name} (held-out)")
+        ax2 = ax.twinx()
+        ax2.plot(x, rms, "s-", color="tab:red", label="tracking RMS")
+        ax2.set_ylabel("tracking RMS (m)", color="tab:red")
+        ax2.set_yscale("log")
+        if label == "DAgger round":
+            ticks = [c["round"] for c in curve]
+            ax.set_xticks(range(len(ticks)))
+            ax.set_xticklabels([str(t) if t != 0 else "BC" for t in ticks])
+            ax.legend(loc="lower left", fontsize=7)
+    fig.suptitle(f"{summary['env_id']} (training seed {summary['seed']}): learning curves")
+    path = Path(path)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
