@@ -32,6 +32,83 @@ from trackleg_gym import robots as _robots
 from trackleg_gym.model.robot import Dynamics, Robot
 from trackleg_gym.terrain import Terrain
 
+# ------------------------------------------------------------------ size and value checks
+PLAN_BYTES_PER_NODE = 12e3
+"""Measured planner memory per node and squared coordinate count (bytes): the
+NLP, its derivatives and IPOPT's workspace (peak RSS of a build and one IPOPT
+iteration: tracked_ellipse, 4 coordinates, 0.15 MB/node; articulated_ugv, 14
+coordinates, 2.25 MB/node)."""
+_PLAN_BASE_BYTES = 250e6
+
+
+def plan_memory_budget() -> float:
+    """Bytes a plan may take: ``$TRACKLEG_PLAN_MEMORY_GB``, default half the
+    machine's physical memory (4 GB where it is unknown)."""
+    import os
+
+    env = os.environ.get("TRACKLEG_PLAN_MEMORY_GB")
+    if env:
+        try:
+            gb = float(env)
+        except ValueError:
+            gb = math.nan
+        if not (math.isfinite(gb) and gb > 0):
+            raise ValueError(f"TRACKLEG_PLAN_MEMORY_GB = {env!r} is not accepted: need a number of GB > 0")
+        return gb * 1e9
+    try:
+        return 0.5 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 4e9
+
+
+def max_nodes(robot: Robot) -> int:
+    """The largest node count a plan of ``robot`` may have: the memory budget
+    (:func:`plan_memory_budget`) over :data:`PLAN_BYTES_PER_NODE` times the
+    squared coordinate count (on a 24 GB machine: about 62,000 nodes for the
+    tracked ellipse, 5,000 for the articulated UGV)."""
+    n = len(robot.coordinates)
+    return max(2, int((plan_memory_budget() - _PLAN_BASE_BYTES) / (PLAN_BYTES_PER_NODE * n * n)))
+
+
+def check_nodes(nodes, robot: Robot | None = None, least: int = 2, what: str = "nodes") -> int:
+    """``nodes`` as an int, or ValueError/TypeError: an integer (not a float,
+    not a bool) >= ``least`` and at most :func:`max_nodes` of ``robot``."""
+    import numbers
+
+    if isinstance(nodes, bool) or not isinstance(nodes, numbers.Integral):
+        raise TypeError(f"{what}={nodes!r} is not accepted: need an integer >= {least}")
+    n = int(nodes)
+    if n < least:
+        raise ValueError(f"{what}={n} is not accepted: need an integer >= {least}")
+    if robot is not None:
+        top = max_nodes(robot)
+        if n > top:
+            gb = (_PLAN_BASE_BYTES + PLAN_BYTES_PER_NODE * len(robot.coordinates) ** 2 * n) / 1e9
+            raise ValueError(
+                f"{what}={n} is not accepted for robot {robot.name!r}: the plan would take about {gb:.1f} GB, "
+                f"over the budget of {plan_memory_budget() / 1e9:.1f} GB ($TRACKLEG_PLAN_MEMORY_GB, default "
+                f"half the machine's memory); need {least} <= {what} <= {top}")
+    return n
+
+
+def _check_task_value(task: str, name: str, value):
+    """Task parameters: ``nodes`` an integer, ``mu`` None or > 0, ``horizon`` > 0, the rest finite."""
+    import numbers
+
+    if name == "nodes":
+        return check_nodes(value)
+    if name == "mu" and value is None:
+        return None
+    need = {"horizon": "a finite number > 0 (s)", "mu": "None or a finite number > 0"}.get(
+        name, "a finite number (m)")
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"task {task!r}: {name}={value!r} is a {type(value).__name__}, not accepted; need {need}")
+    v = float(value)
+    if not math.isfinite(v) or (name in ("horizon", "mu") and not v > 0):
+        raise ValueError(f"task {task!r}: {name}={value!r} is not accepted; need {need}")
+    return v
+
+
 __all__ = [
     "OBJECTIVES",
     "BaseSpeedSquared",
@@ -343,8 +420,7 @@ class Task:
         for k, ph in enumerate(phases):
             if not isinstance(ph, Phase):
                 raise TypeError(f"task {self.name!r}: phase {k} is {ph!r}, not a Phase")
-            if int(ph.nodes) < 2:
-                raise ValueError(f"task {self.name!r}: phase {k} has nodes={ph.nodes!r}; need >= 2")
+            check_nodes(ph.nodes, what=f"task {self.name!r}: phase {k} nodes")
             if ph.duration is not None and not (ph.duration > 0):
                 raise ValueError(f"task {self.name!r}: phase {k} duration {ph.duration!r} must be > 0 s")
             mode = str(self.robot.mode(ph.mode, terrain))
@@ -411,9 +487,11 @@ class Task:
     def with_nodes(self, nodes: int | None) -> Task:
         """The same task with ``nodes`` in all, split over the phases in
         proportion to their node counts (at least 2 each)."""
-        if nodes is None or int(nodes) == self.nodes:
+        if nodes is None:
             return self
-        nodes = int(nodes)
+        nodes = check_nodes(nodes, self.robot, least=2 * len(self.phases))
+        if nodes == self.nodes:
+            return self
         K = len(self.phases)
         if nodes < 2 * K:
             raise ValueError(f"nodes={nodes} is too few for {K} phase(s): need >= {2 * K}")
@@ -509,9 +587,11 @@ def get(name: str, **overrides) -> Task:
             f"task {name!r}: unknown parameter(s) {bad}; task parameters {list(tparams)}, "
             f"robot parameters {rparams}"
         )
-    tkw = {k: v for k, v in overrides.items() if k in tparams}
+    tkw = {k: _check_task_value(name, k, v) for k, v in overrides.items() if k in tparams}
     rkw = {k: v for k, v in overrides.items() if k not in tparams}
-    return builder(rkw, **tkw)
+    task = builder(rkw, **tkw)
+    check_nodes(task.nodes, task.robot, least=2 * len(task.phases))
+    return task
 
 
 def parameters(name: str) -> list[str]:

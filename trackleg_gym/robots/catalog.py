@@ -8,13 +8,89 @@ projection onto the constraints).
 
 from __future__ import annotations
 
+import functools
+import inspect
 import math
+import numbers
 from typing import Callable
 
-from ..model.spec import EllipseShape, Joint, Link, Rod, RobotSpec, Wheel
+from ..model.spec import TRACK_MODELS, EllipseShape, Joint, Link, Rod, RobotSpec, Wheel
 from ..terrain import ramp, step
 
-__all__ = ["BUILDERS"]
+__all__ = ["BUILDERS", "PARAMETER_RULES", "check_parameter"]
+
+# --------------------------------------------------------------------- parameter rules
+# The rules of the URDF reader (model/urdf.py) for the numbers the builders turn
+# into a spec, checked before anything is built: a zero or negative effort limit
+# would silently remove an actuator, a negative length mirror a body, a NaN
+# angle end in a singular projection. (low, high, low_open, high_open, unit)
+_LENGTH = (0.0, math.inf, True, True, "m")
+_MASS = (0.0, math.inf, True, True, "kg")
+_LIMIT = (0.0, math.inf, True, True, "N m; the actuator's |effort| bound")
+_COORD = (-900.0, 900.0, False, False, "m, within the terrain's +-1000 m extent")
+PARAMETER_RULES: dict[str, tuple[float, float, bool, bool, str]] = {
+    **{k: _LENGTH for k in ("wheel_radius", "semi_major", "base_length", "leg_length", "rod_length",
+                            "thigh_length", "shank_length", "step_height")},
+    **{k: _MASS for k in ("wheel_mass", "mass", "rod_mass", "base_mass", "leg_mass", "ellipse_mass",
+                          "thigh_mass", "shank_mass")},
+    "track_inertia": (0.0, math.inf, True, True, "kg, I_2 of eq. 14"),
+    **{k: _LIMIT for k in ("torque_limit", "hip_limit", "ellipse_joint_limit", "axle_limit", "joint_limit")},
+    "drive_limit": (0.0, math.inf, True, True, "N; the track drive's |force| bound"),
+    "eccentricity": (0.0, 1.0, False, True, "dimensionless"),
+    "ramp_angle_deg": (0.0, 90.0, True, True, "deg"),
+    "splay_deg": (-90.0, 90.0, True, True, "deg, the legs' splay from vertical"),
+    "hip_deg": (0.0, 90.0, False, False, "deg, the thigh's rise above the base"),
+    "start_arc": _COORD,
+    "ramp_x": _COORD,
+    "step_x": _COORD,
+}
+"""Accepted range of every numeric catalog parameter: ``(low, high,
+low_open, high_open, unit)``; NaN and inf are never accepted."""
+
+
+def _need(rule) -> str:
+    lo, hi, lo_open, hi_open, unit = rule
+    if hi == math.inf:
+        txt = f"a finite number {'>' if lo_open else '>='} {lo:g}"
+    else:
+        txt = f"a number with {lo:g} {'<' if lo_open else '<='} value {'<' if hi_open else '<='} {hi:g}"
+    return f"{txt} ({unit})"
+
+
+def check_parameter(robot: str, name: str, value):
+    """``value`` as the builder takes it, or ValueError/TypeError naming the
+    parameter, the value and what is accepted."""
+    if name == "track_model":
+        if value not in TRACK_MODELS:
+            raise ValueError(f"robot {robot!r}: track_model={value!r} is not accepted; use one of {TRACK_MODELS}")
+        return value
+    rule = PARAMETER_RULES.get(name)
+    if rule is None:
+        return value
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        kind = "complex number" if isinstance(value, numbers.Complex) else type(value).__name__
+        raise TypeError(f"robot {robot!r}: {name}={value!r} is a {kind}, not accepted; need {_need(rule)}")
+    v = float(value)
+    lo, hi, lo_open, hi_open, _ = rule
+    ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    if not ok:
+        raise ValueError(f"robot {robot!r}: {name}={value!r} is not accepted; need {_need(rule)}")
+    return v
+
+
+def _checked(builder: Callable) -> Callable:
+    """The builder with every keyword argument checked by :func:`check_parameter` first."""
+    sig = inspect.signature(builder)
+
+    @functools.wraps(builder)
+    def wrapped(**kw):
+        unknown = [k for k in kw if k not in sig.parameters]
+        if unknown:
+            raise ValueError(f"robot {builder.__name__!r}: unknown parameter(s) {unknown}; "
+                             f"accepted: {list(sig.parameters)}")
+        return builder(**{k: check_parameter(builder.__name__, k, v) for k, v in kw.items()})
+
+    return wrapped
 
 _FLAT = ((-1.0, 0.0), (1.0, 0.0))
 
@@ -242,12 +318,6 @@ def articulated_ugv(base_length=1.0, base_mass=1.0, thigh_length=0.6, thigh_mass
     return spec, {"y": r, "hip": h, "knee": shank_abs - h}
 
 
-BUILDERS: dict[str, Callable] = {
-    "wheel_ramp": wheel_ramp,
-    "rolling_ellipse": rolling_ellipse,
-    "tracked_ellipse": tracked_ellipse,
-    "tracked_double_pendulum": tracked_double_pendulum,
-    "tracked_bicycle": tracked_bicycle,
-    "wheeled_bicycle": wheeled_bicycle,
-    "articulated_ugv": articulated_ugv,
-}
+BUILDERS: dict[str, Callable] = {b.__name__: _checked(b) for b in (
+    wheel_ramp, rolling_ellipse, tracked_ellipse, tracked_double_pendulum, tracked_bicycle,
+    wheeled_bicycle, articulated_ugv)}
