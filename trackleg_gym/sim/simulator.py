@@ -1041,9 +1041,10 @@ class Simulator:
             for name, (f, _) in feats.items():
                 if f.kind == "vertex" and not f.convex and pair == {f"seg{f.index - 1}", f"seg{f.index}"}:
                     return (f"{msg}: contact {last[0].contact!r} is wedged in the concave corner {name} "
-                            f"between {min(pair)} and {max(pair)}; a contact touches one "
-                            f"terrain feature at a time in this model, so a wheel pressed into a corner "
-                            f"cannot rest there")
+                            f"between {min(pair)} and {max(pair)}, and neither wedge is consistent "
+                            f"(no-slip on one face with a normal contact on the other: the impact pulls "
+                            f"on the no-slip face); this model has no mode with both faces slipping, so "
+                            f"the contact cannot rest in that corner")
         return msg
 
     def _advance_one(self, x: np.ndarray, ms: _ModeStep, t: float, y: np.ndarray | None = None,

@@ -1,4 +1,4 @@
-"""A wheel wedged in a concave corner (the foot of a ramp or of a step face).
+"""A wheel or an ellipse wedged in a concave corner (the foot of a ramp or of a step face).
 
 The model's contact modes let a wheel touch one terrain feature at a time. A
 wheel pressed into a concave corner touches two segments, A and B, at once; if
@@ -8,7 +8,9 @@ chatter forever (a Zeno sequence of touch-downs).
 
 :class:`WedgeDynamics` is the mode "rolling on A (no-slip, eq. 4) plus a
 frictionless normal contact with B": one extra holonomic row, the wheel
-centre's distance to B's line equal to the radius. With the no-slip contact on
+centre's distance to B's line equal to the radius (for an ellipse: to its
+support depth along B's normal, the touch-down gap of
+:mod:`trackleg_gym.sim.events`). With the no-slip contact on
 A the wheel cannot roll, so it is held in the corner; B's tangential force is
 left out, which keeps the wedge statically determinate. The simulator enters it
 when a wheel rolling on A touches B through a plastic impact that leaves A's
@@ -27,6 +29,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from ..geometry import ellipse_support
 from ..model.robot import ContactRows, Dynamics
 
 __all__ = ["WedgeDynamics", "concave_neighbours"]
@@ -45,7 +48,7 @@ def concave_neighbours(terrain, feature_a: str, feature_b: str) -> bool:
 
 
 class WedgeDynamics:
-    """``base``'s mode plus a frictionless normal contact of wheel ``contact``
+    """``base``'s mode plus a frictionless normal contact of wheel or ellipse ``contact``
     with segment ``feature`` (module docstring). Duck-types the parts of
     :class:`~trackleg_gym.model.robot.Dynamics` the simulator uses.
 
@@ -61,11 +64,20 @@ class WedgeDynamics:
         self.wedge_contact, self.wedge_feature = contact, feature
         r = self.robot
         q, v = r.symbols
-        w = next(w for w in r.wheels if w.name == contact)
-        c, _ = r.link_pose_expr(w.link)
         seg = self.terrain.features[feature].segment
         nv = seg.normal_vec
-        g = nv[0] * (c[0] - seg.start[0]) + nv[1] * (c[1] - seg.start[1]) - w.radius
+        w = next((w for w in r.wheels if w.name == contact), None)
+        if w is not None:
+            c, _ = r.link_pose_expr(w.link)
+            depth = w.radius
+        else:
+            el = next((e for e in r.ellipses if e.name == contact), None)
+            if el is None:
+                raise ValueError(f"contact {contact!r} is neither a wheel nor an ellipse of {r.name!r}; "
+                                 f"contacts: {r.contacts}")
+            c, th = r.link_pose_expr(el.link)
+            depth = ellipse_support(th, el.a, el.b, nv)  # the ellipse's reach below its centre along -n
+        g = nv[0] * (c[0] - seg.start[0]) + nv[1] * (c[1] - seg.start[1]) - depth
         gd = ca.jtimes(g, q, v)
         e = base.expr
         k = base.nc
