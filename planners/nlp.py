@@ -47,6 +47,56 @@ class _Entry:
     build_time: float
     g_fun: ca.Function
     solvers: dict = field(default_factory=dict)  # options key -> (nlpsol, creation time)
+    progress_cb: Any = None                      # the IPOPT iteration callback (made on first use)
+
+
+class _IterationCallback(ca.Callback):
+    """IPOPT's iteration callback: hands ``{"iteration", "objective",
+    "infeasibility"}`` (the largest constraint violation of the iterate,
+    unscaled rows) to ``self.sink`` (set per solve)."""
+
+    def __init__(self, nx: int, ng: int, npar: int):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.npar = nx, ng, npar
+        self.sink = None
+        self.lbg = self.ubg = None
+        self.iteration = 0
+        self.construct("planner_iteration", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n == "f":
+            return ca.Sparsity.scalar()
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        if n == "lam_p":
+            return ca.Sparsity.dense(self.npar)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        if self.sink is not None:
+            g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
+            inf = 0.0
+            if self.lbg is not None and g.size:
+                inf = float(max(np.max(self.lbg - g), np.max(g - self.ubg), 0.0))
+            self.sink({"iteration": self.iteration, "objective": float(arg[ca.nlpsol_out().index("f")]),
+                       "infeasibility": inf})
+        self.iteration += 1
+        return [0]
 
 
 _CACHE: OrderedDict[tuple, _Entry] = OrderedDict()
@@ -421,7 +471,8 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
           max_iter: int = 3000, verbose: bool = False, jit: bool = False,
           ipopt_options: dict | None = None, top_violations: int = 10,
           regularization: float | None = None, rate_regularization: float | None = None,
-          proximal: float | None = None, eliminate_contacts: bool | str | None = None) -> Result:
+          proximal: float | None = None, eliminate_contacts: bool | str | None = None,
+          progress=None) -> Result:
     """Plan a trajectory for ``task`` by direct collocation and IPOPT.
 
     Args:
@@ -468,6 +519,10 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
             raising ValueError where none applies; False or ``"none"`` = the
             full model. The result has the full coordinates and multipliers
             either way.
+        progress: None, or a callable given each IPOPT iteration's
+            ``{"iteration", "objective", "infeasibility"}`` (the objective IPOPT
+            sees; the largest constraint violation of the iterate), for progress
+            lines of long plans (it costs one constraint read per iteration).
 
     Returns:
         A frozen :class:`Result`; ``success`` False when IPOPT fails or any
@@ -510,6 +565,12 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     warm_dual = warm_start is not None and warm_start._raw.get("key") == (task.structure_key(), transcription,
                                                                             constraint_level, tr.elimination)
     opts = _ipopt_options(tol, max_iter, verbose, warm_dual, jit, ipopt_options)
+    if progress is not None:
+        if e.progress_cb is None:
+            e.progress_cb = _IterationCallback(tr.nx, tr.ng, tr.p.numel())
+        opts["iteration_callback"] = e.progress_cb
+        e.progress_cb.sink, e.progress_cb.iteration = progress, 0
+        e.progress_cb.lbg, e.progress_cb.ubg = lbg, ubg
     solver, t_solver, shit = _solver(e, opts)
     setup = (0.0 if hit else e.build_time) + t_solver
 
@@ -526,8 +587,12 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     p = tr.parameters(task, regularization, rate_regularization, proximal, x0)
     args["p"] = p
     t_solve = time.perf_counter()
-    with _interruptible():
-        sol = solver(**args)
+    try:
+        with _interruptible():
+            sol = solver(**args)
+    finally:
+        if progress is not None:
+            e.progress_cb.sink = None
     t_solve = time.perf_counter() - t_solve
     st = solver.stats()
     x_nlp = np.asarray(sol["x"]).ravel()

@@ -13,7 +13,19 @@ Reported per episode and aggregated:
 * ``tracking_rms``: RMS over the steps of the base-position error to the
   reference (the reference's final state after its end), m;
 * ``effort``: ``sum_k |u_k|^2 dt`` in physical units (N^2 s or N^2 m^2 s);
-* ``failure``: the env's failure reason, if any.
+* ``failure``: the env's failure reason, if any;
+* ``plan_iterations``, ``plan_seconds``: the cold plan (IPOPT iterations, wall s).
+
+``controller="expert"`` is the planner itself as a receding-horizon
+controller (:class:`training.mpc.ExpertController`): it re-plans from the
+env's state at every step. Its episodes also record the re-plans: how many,
+how many failed and fell back to the last good plan, their IPOPT iterations
+and wall times (``replan_ms``), and the failures' statuses with their most
+violated constraint (phase, node); the report aggregates them (``expert``:
+median and 95th percentile of the re-plan time, failures, fallbacks).
+
+``noise``: Gaussian noise of this std (normalized action units, the DAgger
+setting) added to every executed action, drawn from the episode's seed.
 """
 
 from __future__ import annotations
@@ -30,8 +42,12 @@ import numpy as np
 from .baselines import BASELINES, PlanSamples
 from .demos import DEFAULT_LOOKAHEAD, plan_observations, reference_from_result, tracking_env_kwargs
 from .experts import Expert, ExpertSettings
+from .mpc import ExpertController, MPCSettings
 
-__all__ = ["EpisodeStats", "EvalReport", "evaluate", "resolve_controller", "HELD_OUT_SEED"]
+__all__ = ["EpisodeStats", "EvalReport", "evaluate", "resolve_controller", "HELD_OUT_SEED", "EXPERT"]
+
+#: the controller name of the planner as a receding-horizon controller
+EXPERT = "expert"
 
 HELD_OUT_SEED = 100_000
 
@@ -50,6 +66,14 @@ class EpisodeStats:
     effort: float
     steps: int
     goal: tuple[float, ...]
+    plan_iterations: int = -1
+    plan_seconds: float = float("nan")
+    replans: int = 0
+    replan_failures: int = 0
+    fallbacks: int = 0
+    replan_ms: tuple[float, ...] = ()
+    replan_iterations: tuple[int, ...] = ()
+    failures: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -67,6 +91,11 @@ class EvalReport:
         seconds: wall time.
         per_episode: the :class:`EpisodeStats`.
         files: plot and GIF paths written.
+        noise: action-noise std (normalized units).
+        cold_plan: the cold plans: iterations and seconds (median, max).
+        expert: the re-plans of ``controller="expert"`` (empty otherwise):
+            count, failures, fallbacks, iterations (median, p95), wall ms
+            (median, p95, max) and the most frequent failures.
     """
 
     env_id: str
@@ -82,6 +111,9 @@ class EvalReport:
     seconds: float
     per_episode: tuple[EpisodeStats, ...] = ()
     files: dict = field(default_factory=dict)
+    noise: float = 0.0
+    cold_plan: dict = field(default_factory=dict)
+    expert: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -89,24 +121,41 @@ class EvalReport:
         return d
 
     def summary(self) -> str:
-        return (f"{self.env_id} {self.controller}: success {100 * self.success_rate:.1f}% over "
-                f"{self.episodes - self.plan_failures} planned episodes ({self.plan_failures} plan failures); "
-                f"final error mean {self.final_error_mean:.3f} (median {self.final_error_median:.3f}); "
-                f"tracking RMS {self.tracking_rms_mean:.3f} m; effort {self.effort_mean:.3g}")
+        s = (f"{self.env_id} {self.controller}: success {100 * self.success_rate:.1f}% over "
+             f"{self.episodes - self.plan_failures} planned episodes ({self.plan_failures} plan failures)"
+             f"{f', action noise {self.noise:g}' if self.noise else ''}; "
+             f"final error mean {self.final_error_mean:.3f} (median {self.final_error_median:.3f}); "
+             f"tracking RMS {self.tracking_rms_mean:.3f} m; effort {self.effort_mean:.3g}")
+        c = self.cold_plan
+        if c:
+            s += (f"\n  cold plans: iterations median {c['iterations_median']:g} (max {c['iterations_max']:g}), "
+                  f"{c['seconds_median']:.2f} s median (max {c['seconds_max']:.2f} s)")
+        e = self.expert
+        if e:
+            s += (f"\n  re-plans: {e['replans']}, failed {e['replan_failures']}, fallbacks {e['fallbacks']}; "
+                  f"iterations median {e['iterations_median']:g} (p95 {e['iterations_p95']:g}); "
+                  f"time median {e['ms_median']:.1f} ms, p95 {e['ms_p95']:.1f} ms, max {e['ms_max']:.1f} ms")
+            for f_, n in e.get("top_failures", []):
+                s += f"\n    {n} x {f_}"
+        return s
 
 
 def resolve_controller(controller):
-    """A controller from a name ("open-loop", "tvlqr"), a policy path, or an object.
+    """A controller from a name ("expert", "open-loop", "tvlqr"), a policy path, or an object.
 
-    Returns (controller, name, policy-or-None)."""
+    Returns (controller, name, policy-or-None); for "expert" the controller
+    is None (:func:`evaluate` makes the :class:`~training.mpc.ExpertController`)."""
     from .policy import Policy, load_policy
 
     if isinstance(controller, str):
+        if controller == EXPERT:
+            return None, EXPERT, None
         if controller in BASELINES:
             return BASELINES[controller](), controller, None
         p = Path(controller)
         if not p.is_file():
-            raise ValueError(f"controller {controller!r}: not a policy file, nor one of {sorted(BASELINES)}")
+            raise ValueError(f"controller {controller!r}: not a policy file, nor one of "
+                             f"{sorted(BASELINES) + [EXPERT]}")
         pol = load_policy(p)
         return pol, p.name, pol
     if isinstance(controller, Policy):
@@ -140,13 +189,16 @@ def evaluate(
     progress: bool = False,
     workers: int = 1,
     plans: dict | None = None,
+    noise: float = 0.0,
+    mpc: MPCSettings = MPCSettings(),
 ) -> EvalReport:
     """Run held-out episodes (see the module doc).
 
     Args:
         env_id: TrackLeg id.
         controller: a :class:`~training.policy.Policy`, a policy file,
-            "open-loop" or "tvlqr".
+            "expert" (the planner re-planning at every step, see the module
+            doc), "open-loop" or "tvlqr".
         episodes: number of episodes.
         seed: first seed.
         expert: planner settings of the references.
@@ -162,6 +214,8 @@ def evaluate(
             blocks (the first, with the plot and GIF, runs here). Each
             block's expert warm-starts from its own solved goals, so plans
             (and figures) can differ slightly from a one-process run.
+        noise: action-noise std (normalized units; see the module doc).
+        mpc: settings of ``controller="expert"``.
 
     Raises:
         ValueError: bad arguments (unknown controller, a policy of another env, ...).
@@ -174,11 +228,15 @@ def evaluate(
         raise ValueError(f"episodes={episodes} must be >= 1")
     if int(workers) < 1:
         raise ValueError(f"workers={workers} must be >= 1")
+    if not (np.isfinite(noise) and noise >= 0):
+        raise ValueError(f"noise={noise!r} must be finite and >= 0 (normalized action units)")
+    if not isinstance(mpc, MPCSettings):
+        raise TypeError(f"mpc must be an MPCSettings, not {type(mpc).__name__}")
     if int(workers) > 1 and int(episodes) > 1:
         if plans is not None:
             raise ValueError("evaluate: a plans cache needs workers=1")
         return _evaluate_parallel(env_id, controller, int(episodes), int(seed), expert, env_kwargs, plot, gif,
-                                  plot_episodes, progress, min(int(workers), int(episodes)))
+                                  plot_episodes, progress, min(int(workers), int(episodes)), noise, mpc)
     ctrl, name, pol = resolve_controller(controller)
     if pol is not None and pol.env_id and pol.env_id != env_id:
         raise ValueError(f"the policy was trained on {pol.env_id!r}, not {env_id!r}")
@@ -196,6 +254,8 @@ def evaluate(
     dt = core.dt
     hold = int(round(kw.get("reference_hold", 1.0) / dt))
     ex = Expert(env_id, expert, robot=env.unwrapped.robot)
+    if name == EXPERT:
+        ctrl = ExpertController(ex, mpc)
     stats: list[EpisodeStats] = []
     traces = []
     t0 = time.perf_counter()
@@ -210,13 +270,19 @@ def evaluate(
         st = env.unwrapped.state
         q0, v0, mode, goal = st["q"], st["v"], st["mode"], st["goal"]
         res = plans.get(s) if plans is not None else None
+        p_it, tp = -1, float("nan")
         if res is None:
-            res, _ = ex.plan(goal, q0, v0, mode)
+            tp = time.perf_counter()
+            res, att = ex.plan(goal, q0, v0, mode, progress=_plan_progress(bar, i) if bar is not None else None)
+            tp = time.perf_counter() - tp
+            p_it = int(sum(max(a["iterations"], 0) for a in att))
             if plans is not None:
                 plans[s] = res
         if not res.success:
+            why = res.status + (f"; worst {res.violations[0]}" if res.violations else "")
             stats.append(EpisodeStats(s, False, res.status, False, "plan failed", float("nan"),
-                                      float("nan"), float("nan"), 0, tuple(float(g) for g in goal)))
+                                      float("nan"), float("nan"), 0, tuple(float(g) for g in goal),
+                                      p_it, tp, failures=(why,)))
             if bar is not None:
                 bar.update(1)
             continue
@@ -228,10 +294,21 @@ def evaluate(
             ctrl.reset()
         if hasattr(ctrl, "bind"):
             ctrl.bind(tenv, plan)
+        if name == EXPERT:
+            ctrl.start(res, goal)
+        rng = np.random.default_rng(s)
         Q, V, U = [q0.copy()], [v0.copy()], []
         success, failure = False, None
         while True:
-            a = ctrl.act(obs)
+            if name == EXPERT:
+                x = tenv.unwrapped.state
+                u = ctrl.act(x["q"], x["v"], x["mode"], x["t"], dt)
+                a = np.clip(u / robot.effort_limits, -1.0, 1.0)
+            else:
+                a = ctrl.act(obs)
+            if noise > 0:
+                a = np.clip(np.asarray(a, float) + rng.normal(0.0, noise, np.shape(a)), -1.0, 1.0)
+            a = np.asarray(a, np.float32)
             obs, _, term, trunc, info = tenv.step(a)
             x = tenv.unwrapped.state
             Q.append(x["q"])
@@ -247,23 +324,72 @@ def evaluate(
         rms = float(np.sqrt(np.mean(np.sum((P - R) ** 2, axis=1))))
         err = float(np.linalg.norm(np.asarray(info["goal"]) - _achieved(core, Q[-1], V[-1])))
         effort = float(np.sum(U ** 2) * dt)
+        extra = {}
+        if name == EXPERT:
+            recs = ctrl.records
+            fails = [f"{r.status}; worst {r.worst}" if r.worst else r.status for r in recs if not r.success]
+            extra = dict(replans=len(recs), replan_failures=sum(1 for r in recs if not r.success),
+                         fallbacks=sum(1 for r in recs if not r.success),
+                         replan_ms=tuple(round(1e3 * r.seconds, 3) for r in recs),
+                         replan_iterations=tuple(int(r.iterations) for r in recs),
+                         failures=tuple(fails[:5]))
         stats.append(EpisodeStats(s, True, res.status, success, failure, err, rms, effort, len(U),
-                                  tuple(float(g) for g in goal)))
+                                  tuple(float(g) for g in goal), p_it, tp, **extra))
         if len(traces) < max(plot_episodes, 1 if gif else 0):
             traces.append({"seed": s, "t": np.arange(len(Q)) * dt, "Q": Q, "P": P, "R": R, "U": U,
                            "ref_q": plan.q, "goal": np.asarray(info["goal"]), "success": success})
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(success=sum(e.success for e in stats))
+            post = {"success": sum(e.success for e in stats)}
+            if name == EXPERT and stats[-1].replan_ms:
+                post["replan_ms"] = f"{np.median(stats[-1].replan_ms):.0f}"
+                post["fallbacks"] = sum(e.fallbacks for e in stats)
+            bar.set_postfix(post)
     if bar is not None:
         bar.close()
-    planned = [e for e in stats if e.planned]
     files = {}
     if plot and traces:
         files["plot"] = str(_plot(traces[:plot_episodes], Path(plot), env_id, name, robot))
     if gif and traces:
         files["gif"] = str(_gif(traces[0], Path(gif), core, dt))
+    return _report(env_id, name, int(episodes), int(seed), stats, time.perf_counter() - t0, files, noise)
+
+
+def _plan_progress(bar, i: int):
+    """A progress sink of the cold plan's IPOPT iterations: the bar's postfix
+    shows iteration, objective and infeasibility (refreshed every 5 iterations)."""
+    def sink(d):
+        if d["iteration"] % 5 == 0:
+            bar.set_postfix_str(f"episode {i}: plan it {d['iteration']} obj {d['objective']:.3g} "
+                                f"inf {d['infeasibility']:.1e}", refresh=True)
+    return sink
+
+
+def _report(env_id, name, episodes, seed, stats, seconds, files, noise) -> EvalReport:
+    planned = [e for e in stats if e.planned]
     fe = np.array([e.final_error for e in planned]) if planned else np.array([np.nan])
+    it = np.array([e.plan_iterations for e in stats if e.plan_iterations >= 0], float)
+    sec = np.array([e.plan_seconds for e in stats if np.isfinite(e.plan_seconds)], float)
+    cold = {}
+    if it.size:
+        cold = {"iterations_median": float(np.median(it)), "iterations_max": float(np.max(it)),
+                "seconds_median": float(np.median(sec)), "seconds_max": float(np.max(sec))}
+    expert = {}
+    if name == EXPERT:
+        ms = np.array([m for e in planned for m in e.replan_ms], float)
+        its = np.array([m for e in planned for m in e.replan_iterations], float)
+        from collections import Counter
+
+        top = Counter(f for e in stats for f in e.failures).most_common(5)
+        expert = {"replans": int(sum(e.replans for e in planned)),
+                  "replan_failures": int(sum(e.replan_failures for e in planned)),
+                  "fallbacks": int(sum(e.fallbacks for e in planned)),
+                  "iterations_median": float(np.median(its)) if its.size else float("nan"),
+                  "iterations_p95": float(np.percentile(its, 95)) if its.size else float("nan"),
+                  "ms_median": float(np.median(ms)) if ms.size else float("nan"),
+                  "ms_p95": float(np.percentile(ms, 95)) if ms.size else float("nan"),
+                  "ms_max": float(np.max(ms)) if ms.size else float("nan"),
+                  "top_failures": [[f, n] for f, n in top]}
     return EvalReport(
         env_id=env_id, controller=name, episodes=int(episodes), seed=int(seed),
         success_rate=float(np.mean([e.success for e in planned])) if planned else 0.0,
@@ -271,20 +397,22 @@ def evaluate(
         final_error_mean=float(np.mean(fe)), final_error_median=float(np.median(fe)),
         tracking_rms_mean=float(np.mean([e.tracking_rms for e in planned])) if planned else float("nan"),
         effort_mean=float(np.mean([e.effort for e in planned])) if planned else float("nan"),
-        seconds=time.perf_counter() - t0, per_episode=tuple(stats), files=files,
+        seconds=float(seconds), per_episode=tuple(stats), files=files, noise=float(noise),
+        cold_plan=cold, expert=expert,
     )
 
 
 def _evaluate_block(args) -> EvalReport:
-    env_id, controller, episodes, seed, expert, env_kwargs = args
+    env_id, controller, episodes, seed, expert, env_kwargs, noise, mpc = args
     import torch
 
     torch.set_num_threads(1)
-    return evaluate(env_id, controller, episodes=episodes, seed=seed, expert=expert, env_kwargs=env_kwargs)
+    return evaluate(env_id, controller, episodes=episodes, seed=seed, expert=expert, env_kwargs=env_kwargs,
+                    noise=noise, mpc=mpc)
 
 
 def _evaluate_parallel(env_id, controller, episodes, seed, expert, env_kwargs, plot, gif, plot_episodes,
-                       progress, workers) -> EvalReport:
+                       progress, workers, noise=0.0, mpc=MPCSettings()) -> EvalReport:
     from concurrent.futures import ProcessPoolExecutor
     import multiprocessing as mp
 
@@ -296,24 +424,14 @@ def _evaluate_parallel(env_id, controller, episodes, seed, expert, env_kwargs, p
     sizes = [episodes // workers + (1 if i < episodes % workers else 0) for i in range(workers)]
     starts = [seed + sum(sizes[:i]) for i in range(workers)]
     with ProcessPoolExecutor(workers - 1, mp_context=mp.get_context("spawn")) as ex:
-        futs = [ex.submit(_evaluate_block, (env_id, controller, n, s, expert, env_kwargs))
+        futs = [ex.submit(_evaluate_block, (env_id, controller, n, s, expert, env_kwargs, noise, mpc))
                 for n, s in zip(sizes[1:], starts[1:])]
         first = evaluate(env_id, controller, episodes=sizes[0], seed=starts[0], expert=expert,
                          env_kwargs=env_kwargs, plot=plot, gif=gif, plot_episodes=plot_episodes,
-                         progress=progress)
+                         progress=progress, noise=noise, mpc=mpc)
         reps = [first] + [f.result() for f in futs]
     stats = [e for r in reps for e in r.per_episode]
-    planned = [e for e in stats if e.planned]
-    fe = np.array([e.final_error for e in planned]) if planned else np.array([np.nan])
-    return EvalReport(
-        env_id=env_id, controller=first.controller, episodes=int(episodes), seed=int(seed),
-        success_rate=float(np.mean([e.success for e in planned])) if planned else 0.0,
-        plan_failures=len(stats) - len(planned),
-        final_error_mean=float(np.mean(fe)), final_error_median=float(np.median(fe)),
-        tracking_rms_mean=float(np.mean([e.tracking_rms for e in planned])) if planned else float("nan"),
-        effort_mean=float(np.mean([e.effort for e in planned])) if planned else float("nan"),
-        seconds=time.perf_counter() - t0, per_episode=tuple(stats), files=first.files,
-    )
+    return _report(env_id, first.controller, episodes, seed, stats, time.perf_counter() - t0, first.files, noise)
 
 
 def _plot(traces, path: Path, env_id: str, name: str, robot) -> Path:

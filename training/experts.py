@@ -92,27 +92,60 @@ def _dependent(J: np.ndarray, prefer=()) -> list[int]:
     return sorted(int(i) for i in piv[:rank])
 
 
-def pinned_start(robot, mode, q, v) -> tuple[dict[str, float], tuple[int, ...], np.ndarray]:
+def _well_posed(J: np.ndarray, dep) -> bool:
+    """Whether the columns ``dep`` of J can be solved for: as many as J's
+    rank, and the submatrix well conditioned (smallest of its singular
+    values >= 1e-3 x the largest)."""
+    J = np.asarray(J, float)
+    if J.size == 0 or J.shape[0] == 0:
+        return len(dep) == 0
+    s = np.linalg.svd(J, compute_uv=False)
+    rank = int(np.sum(s > 1e-9 * max(1.0, s[0])))
+    if rank != len(dep):
+        return False
+    if rank == 0:
+        return True
+    sd = np.linalg.svd(J[:, sorted(dep)], compute_uv=False)
+    return bool(sd[rank - 1] >= 1e-3 * sd[0])
+
+
+def pinned_start(robot, mode, q, v, keep=None) -> tuple[dict[str, float], tuple[int, ...], np.ndarray]:
     """Which coordinates and velocities to pin so that a task starts at (q, v).
+
+    Args:
+        keep: optional ``(dependent coordinates, dependent velocities)``
+            index sets of an earlier call (:func:`dependent_sets`), reused
+            where they are still well posed at (q, v): successive re-plans
+            then keep one NLP structure.
 
     Returns:
         (initial {coordinate: value} for the independent coordinates,
         indices of the independent velocities, their values).
     """
-    dyn = robot.dynamics(mode)
+    dep_q, dep_v = dependent_sets(robot, mode, q, keep)
     q = np.asarray(q, float)
     v = np.asarray(v, float)
+    initial = {c: float(q[i]) for i, c in enumerate(robot.coordinates) if i not in dep_q}
+    iv = tuple(i for i in range(robot.nq) if i not in dep_v)
+    return initial, iv, v[list(iv)]
+
+
+def dependent_sets(robot, mode, q, keep=None) -> tuple[frozenset, frozenset]:
+    """The coordinates and velocities that the mode's constraints determine
+    at q (see the module doc): ``keep`` (an earlier answer) where it is
+    still well posed, else a pivoted QR of ``phi_q`` and ``A``."""
+    dyn = robot.dynamics(mode)
+    q = np.asarray(q, float)
     _, Jphi = dyn.functions["phi"](q)
     Jphi = np.asarray(Jphi).reshape(-1, robot.nq)
+    A = dyn.A(q)
+    if keep is not None and _well_posed(Jphi, keep[0]) and _well_posed(A, keep[1]):
+        return frozenset(keep[0]), frozenset(keep[1])
     # the wheel contact coordinates are the ones to solve for: the planner
     # eliminates them by their closed forms where it can, and then ignores
     # initial values given for them (the body's pose would be left free)
     contact = _contact_columns(robot)
-    dep_q = set(_dependent(Jphi, contact))
-    dep_v = set(_dependent(dyn.A(q), contact))
-    initial = {c: float(q[i]) for i, c in enumerate(robot.coordinates) if i not in dep_q}
-    iv = tuple(i for i in range(robot.nq) if i not in dep_v)
-    return initial, iv, v[list(iv)]
+    return frozenset(_dependent(Jphi, contact)), frozenset(_dependent(A, contact))
 
 
 def holding_control(robot, mode, q) -> np.ndarray:
@@ -213,6 +246,74 @@ def result_window(result, t_from: float, horizon: float, nodes: int):
         result, t=ts - t_from, q=s.q, v=v, a=a, u=s.u, lam=L, lam_phases=(L,),
         phase=np.zeros(len(ts), int), modes=(result.modes[k0],), phase_times=((0.0, float(horizon)),),
         transcription="trapezoid", mid=(), _raw={})
+
+
+_MIN_LAST = 0.3   # s: shortest last phase of a multiphase tracking window
+_MIN_PHASE = 0.05  # s: shortest phase of a tracking window (its first may be nearly over)
+
+
+def _window_phases(result, t_from: float, horizon: float, ks, nodes: int):
+    """The plan on ``[t_from, t_from + horizon]`` over its phases ``ks`` as a
+    multiphase result re-timed to start at 0, ``nodes`` nodes per phase
+    (past the plan's end its final state at rest)."""
+    t_end = float(result.t[-1])
+    te = t_from + horizon
+    ts_all, q, v, a, u, lams, ph, times = [], [], [], [], [], [], [], []
+    for j, k in enumerate(ks):
+        pa, pb = (float(x) for x in result.phase_times[k])
+        lo = max(pa, t_from) if j == 0 else pa
+        hi = min(pb, te) if j < len(ks) - 1 else te
+        ts = np.linspace(lo, hi, int(nodes))
+        eps = 1e-9
+        tc = np.clip(ts, pa + eps, min(pb, t_end) - eps)
+        sl = result.phase_slice(k)
+        tk = result.t[sl]
+        s = _interp_in_phase(result, sl, tc)
+        vv, aa = s[1].copy(), s[2].copy()
+        past = ts > t_end
+        vv[past] = 0.0
+        aa[past] = 0.0
+        lam = result.lam_phases[k]
+        L = (np.array([np.interp(np.clip(tc, tk[0], tk[-1]), tk, lam[:, i]) for i in range(lam.shape[1])]).T
+             if lam.size else np.zeros((len(ts), 0)))
+        ts_all.append(ts - t_from)
+        q.append(s[0])
+        v.append(vv)
+        a.append(aa)
+        u.append(s[3])
+        lams.append(L)
+        ph.append(np.full(len(ts), j))
+        times.append((lo - t_from, hi - t_from))
+    ncmax = max(l.shape[1] for l in lams)
+    lam_all = np.vstack([np.hstack([l, np.full((l.shape[0], ncmax - l.shape[1]), np.nan)]) for l in lams])
+    return dataclasses.replace(
+        result, t=np.concatenate(ts_all), q=np.vstack(q), v=np.vstack(v), a=np.vstack(a), u=np.vstack(u),
+        lam=lam_all, lam_phases=tuple(lams), phase=np.concatenate(ph), modes=tuple(result.modes[k] for k in ks),
+        phase_times=tuple(times), transcription="trapezoid", mid=(), _raw={})
+
+
+def _interp_in_phase(result, sl, ts):
+    """(q, v, a, u) of phase slice ``sl`` linearly interpolated at ``ts``
+    (inside the phase: a switch's repeated instant takes this phase's node)."""
+    tk = result.t[sl]
+    out = []
+    for arr in (result.q, result.v, result.a, result.u):
+        A = arr[sl]
+        out.append(np.array([np.interp(ts, tk, A[:, i]) for i in range(A.shape[1])]).T.reshape(len(ts), -1))
+    return out
+
+
+def _clearances_of(clearances, m: int):
+    """The clearances of the first ``m`` phases of a schedule."""
+    out = []
+    for c in clearances:
+        if c.phases is None:
+            out.append(c)
+            continue
+        ph = tuple(p for p in c.phases if p < m)
+        if ph:
+            out.append(dataclasses.replace(c, phases=ph))
+    return tuple(out)
 
 
 # ------------------------------------------------------------ goal -> task
@@ -490,6 +591,7 @@ class Expert:
         self.robot = robot
         self.nodes = settings.nodes or self.spec.nodes
         self._solved: list[tuple[np.ndarray, Any]] = []  # (goal, result) for warm starts
+        self._keep: dict = {}  # pinned index sets per mode (one NLP structure per window kind)
 
     # ------------------------------------------------------------------ tasks
     def horizon(self, goal, q0) -> float:
@@ -505,7 +607,10 @@ class Expert:
         T = float(horizon if horizon is not None else self.horizon(goal, q0))
         n = int(nodes or self.nodes)
         phases, cons, clear, bounds, final, objective = self.spec.build(robot, mode, np.asarray(goal, float), T, n)
-        initial, iv, vals = pinned_start(robot, mode, q0, v0)
+        keep = self._keep
+        sets0 = dependent_sets(robot, mode, q0, keep.get(str(mode)))
+        keep[str(mode)] = sets0
+        initial, iv, vals = pinned_start(robot, mode, q0, v0, sets0)
         from planners import Constraint
 
         cons = tuple(cons) + (Constraint("start velocity", SpeedsOf(iv), vals, vals, "start"),)
@@ -515,7 +620,11 @@ class Expert:
         # phase's mode at the start pose (the pivot structure, not the values).
         fdyn = robot.dynamics(phases[-1].mode)
         qf = fdyn.init_contact_coordinates(np.asarray(q0, float))
-        dep = set(_dependent(fdyn.A(qf), _contact_columns(robot)))
+        kq = ("equilibrium", str(robot.mode(phases[-1].mode)))
+        dep = keep.get(kq)
+        if dep is None or not _well_posed(fdyn.A(qf), dep):
+            dep = frozenset(_dependent(fdyn.A(qf), _contact_columns(robot)))
+            keep[kq] = dep
         ia = tuple(i for i in range(robot.nq) if i not in dep)
         cons = cons + (Constraint("end in equilibrium", AccelerationsOf(ia), 0.0, 0.0, "end"),)
         guess = self.spec.guess(robot, mode, T) if self.spec.guess is not None else ()
@@ -524,12 +633,14 @@ class Expert:
                     final=final, constraints=cons, clearances=clear, objective=objective,
                     params={"goal": [float(g) for g in np.atleast_1d(goal)]})
 
-    def _solve(self, task, warm, max_iter: int | None = None):
+    def _solve(self, task, warm, max_iter: int | None = None, progress=None, **kw):
         from planners import solve
 
         s = self.settings
+        if progress is not None:
+            kw["progress"] = progress
         return solve(task, transcription=s.transcription, warm_start=warm,
-                     constraint_level=s.constraint_level, tol=s.tol, max_iter=max_iter or s.max_iter)
+                     constraint_level=s.constraint_level, tol=s.tol, max_iter=max_iter or s.max_iter, **kw)
 
     def _nearest(self, goal, modes) -> Any:
         best, bd = None, np.inf
@@ -541,9 +652,12 @@ class Expert:
                 best, bd = r, d
         return best
 
-    def plan(self, goal, q0, v0, mode=None, horizon: float | None = None):
+    def plan(self, goal, q0, v0, mode=None, horizon: float | None = None, progress=None):
         """Plan from (q0, v0) to ``goal``: warm-started from the nearest solved
-        neighbour, then from the default guess if that fails.
+        neighbour, then from the default guess if that fails. A plan in an
+        implausible posture (:mod:`training.posture`) counts as failed.
+        ``progress``: called with each IPOPT iteration's
+        ``{"iteration", "objective", "infeasibility"}`` (see :func:`planners.solve`).
 
         Returns:
             (result, attempts): the last result and a list of
@@ -559,14 +673,27 @@ class Expert:
         tries.append(("default", None))
         res = None
         for name, w in tries:
-            res = self._solve(task, w)
+            res = self._guarded(task, self._solve(task, w, progress=progress))
             attempts.append({"warm_start": name, "status": res.status, "iterations": res.iterations,
-                             "solve_time": res.solve_time, "success": res.success})
+                             "solve_time": res.solve_time, "setup_time": res.setup_time, "success": res.success})
             if res.success:
                 self._solved.append((goal, res))
                 self._solved = self._solved[-50:]
                 break
         return res, attempts
+
+    def _guarded(self, task, res):
+        """``res``, or a failed copy of it whose status names the implausible
+        posture (:func:`training.posture.implausible_posture`): such a plan is
+        never stored nor used as a warm start."""
+        if not res.success:
+            return res
+        from .posture import implausible_posture
+
+        why = implausible_posture(self.robot, res, dict(task.bounds))
+        if not why:
+            return res
+        return dataclasses.replace(res, success=False, status="implausible posture: " + "; ".join(why))
 
     def replan(self, q, v, mode, t: float, goal, reference=None):
         """Re-plan from a visited state at episode time ``t`` (DAgger relabelling).
@@ -599,8 +726,101 @@ class Expert:
             res = self._solve(task, None)
         return res
 
+    def reference_clock(self, reference, mode, t: float) -> float | None:
+        """The reference time a state in ``mode`` at episode time ``t`` is
+        tracked against: ``t`` clamped into the reference's phase of that
+        mode (a robot that switched early or late follows the reference from
+        its own phase), or None where the reference has no such phase."""
+        m = str(self.robot.mode(mode))
+        modes = [str(self.robot.mode(md)) for md in reference.modes]
+        ks = [k for k, md in enumerate(modes) if md == m]
+        if not ks:
+            return None
+        # the phase of that mode nearest t
+        k = min(ks, key=lambda k: max(reference.phase_times[k][0] - t, t - reference.phase_times[k][1], 0.0))
+        a, b = (float(x) for x in reference.phase_times[k])
+        last = k == len(modes) - 1
+        return float(max(t, a)) if last else float(min(max(t, a), b - 1e-6))
+
+    def window(self, q, v, mode, t_ref: float, reference, horizon: float | None = None,
+               nodes: int | None = None, multiphase: bool = True, keep: dict | None = None):
+        """The tracking task of a window of ``reference`` from ``t_ref`` and
+        its primal warm start (see :meth:`track`).
+
+        A window that spans mode switches of the reference has one phase per
+        mode (free durations, the reference's as the guess, switches at rest
+        as in the plans); its last phase lasts at least ``_MIN_LAST`` s (the
+        window is lengthened to that). ``keep``: a dict per mode of the
+        pinned index sets (:func:`dependent_sets`), read and updated (one
+        NLP structure for successive windows).
+
+        Returns:
+            (task, warm-start Result of the window).
+
+        Raises:
+            ValueError: the state's mode is not the reference's at ``t_ref``,
+                or the window spans a switch and ``multiphase`` is False.
+        """
+        from planners import Constraint, Phase, Task
+
+        spec = self.spec
+        robot = self.robot
+        mode = robot.mode(mode)
+        t_ref = float(t_ref)
+        t_end = float(reference.t[-1])
+        if horizon is None:
+            # receding, then shrinking to end at the reference's end (at rest):
+            # a receding horizon alone keeps putting the stop off
+            horizon = min(spec.track_horizon, max(t_end - t_ref, spec.track_min_horizon))
+        H = float(horizon)
+        n = int(nodes or self.settings.track_nodes or spec.track_nodes)
+        k0 = reference.phase_at(min(t_ref, t_end))
+        if str(robot.mode(reference.modes[k0])) != str(mode):
+            raise ValueError(f"track: the reference at {t_ref} s is in mode {reference.modes[k0]}, "
+                             f"the state in {mode}")
+        k1 = reference.phase_at(min(t_ref + H, t_end))
+        if k1 != k0 and not multiphase:
+            raise ValueError(f"track: the reference on [{t_ref}, {t_ref + H}] s is not all in mode {mode}")
+        if k1 != k0:
+            a1 = float(reference.phase_times[k1][0])
+            if t_ref + H - a1 < _MIN_LAST:
+                H = a1 + _MIN_LAST - t_ref
+        ks = list(range(k0, k1 + 1))
+        m = len(ks)
+        if m == 1:
+            warm = result_window(reference, t_ref, H, n)
+            phases = (Phase(mode, n),)
+        else:
+            nk = max(8, (n + m - 1) // m + 1)
+            warm = _window_phases(reference, t_ref, H, ks, nk)
+            phases = tuple(Phase(md, nk, None, _MIN_PHASE, float(b - a))
+                           for md, (a, b) in zip(warm.modes, warm.phase_times))
+        qe, ve = warm.q[-1], warm.v[-1]
+        mode_e = robot.mode(warm.modes[-1])
+        _, _, clear, bounds, _, _ = spec.build(robot, mode, np.zeros(len(self._goal_names())), H, n)
+        clear = _clearances_of(clear, m)
+        keep = {} if keep is None else keep
+        sets0 = dependent_sets(robot, mode, q, keep.get(str(mode)))
+        keep[str(mode)] = sets0
+        initial, iv, vals = pinned_start(robot, mode, q, v, sets0)
+        setse = dependent_sets(robot, mode_e, qe, keep.get(("end", str(mode_e))))
+        keep[("end", str(mode_e))] = setse
+        fq, fv, fvals = pinned_start(robot, mode_e, qe, ve, setse)
+        # at the end only the coordinates whose velocities are independent: the
+        # others follow from the path (a rolling contact's velocity form
+        # integrates to a function of the angle), pinning them too would be
+        # redundant or, discretized, infeasible
+        final = {c: x for c, x in fq.items() if robot.index(c) in fv}
+        cons = (Constraint("start velocity", SpeedsOf(iv), vals, vals, "start"),
+                Constraint("end on the reference (velocity)", SpeedsOf(fv), fvals, fvals, "end"))
+        task = Task(name=f"{spec.robot}-track", robot=robot, phases=phases, horizon=H,
+                    initial=initial, final=final, start_at_rest=False, end_at_rest=False, bounds=bounds,
+                    constraints=cons, clearances=clear, objective="effort",
+                    params={"t": t_ref, "t_end": t_end})
+        return task, warm
+
     def track(self, q, v, mode, t: float, reference, horizon: float | None = None,
-              nodes: int | None = None, previous=None):
+              nodes: int | None = None, previous=None, multiphase: bool = False):
         """A short-horizon tracking re-plan (DAgger relabelling, the default).
 
         From the visited state (q, v) at episode time ``t``, the minimum-effort
@@ -620,46 +840,19 @@ class Expert:
         (IPOPT's warm start; the planner's default-guess construction is
         skipped), otherwise from the reference window.
 
+        ``multiphase``: a window that spans mode switches of the reference
+        becomes a multiphase task (:meth:`window`) instead of an error.
+
         Returns:
             A planner Result (check ``success``).
 
         Raises:
-            ValueError: the window spans a mode switch of the reference, or
-                the state is in another mode (use :meth:`replan` there).
+            ValueError: the window spans a mode switch of the reference (and
+                ``multiphase`` is False), or the state is in another mode
+                (use :meth:`replan` there).
         """
-        from planners import Constraint, Phase, Task
-
-        spec = self.spec
-        robot = self.robot
-        mode = robot.mode(mode)
-        t_end = float(reference.t[-1])
-        if horizon is None:
-            # receding, then shrinking to end at the reference's end (at rest):
-            # a receding horizon alone keeps putting the stop off
-            horizon = min(spec.track_horizon, max(t_end - float(t), spec.track_min_horizon))
-        H = float(horizon)
-        n = int(nodes or self.settings.track_nodes or spec.track_nodes)
-        try:
-            warm = result_window(reference, float(t), H, n)
-        except ValueError:
-            warm = None
-        if warm is None or str(robot.mode(warm.modes[0])) != str(mode):
-            raise ValueError(f"track: the reference on [{t}, {t + H}] s is not all in mode {mode}")
-        qe, ve = warm.q[-1], warm.v[-1]
-        _, _, clear, bounds, _, _ = spec.build(robot, mode, np.zeros(len(self._goal_names())), H, n)
-        initial, iv, vals = pinned_start(robot, mode, q, v)
-        fq, fv, fvals = pinned_start(robot, mode, qe, ve)
-        # at the end only the coordinates whose velocities are independent: the
-        # others follow from the path (a rolling contact's velocity form
-        # integrates to a function of the angle), pinning them too would be
-        # redundant or, discretized, infeasible
-        final = {c: x for c, x in fq.items() if robot.index(c) in fv}
-        cons = (Constraint("start velocity", SpeedsOf(iv), vals, vals, "start"),
-                Constraint("end on the reference (velocity)", SpeedsOf(fv), fvals, fvals, "end"))
-        task = Task(name=f"{spec.robot}-track", robot=robot, phases=(Phase(mode, n),), horizon=H,
-                    initial=initial, final=final, start_at_rest=False, end_at_rest=False, bounds=bounds,
-                    constraints=cons, clearances=clear, objective="effort",
-                    params={"t": float(t), "t_end": t_end})
+        task, warm = self.window(q, v, mode, t, reference, horizon, nodes, multiphase=multiphase,
+                                 keep=self._keep)
         # one attempt, warm-started: a state the reference cannot be regained
         # from within the horizon is infeasible, and proving that from the
         # default guess too costs more than the label is worth

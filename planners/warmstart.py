@@ -1,0 +1,125 @@
+"""Warm starts for receding-horizon re-plans: a solution shifted in time.
+
+A model-predictive controller re-plans every control period from the state
+the system reached, over a window that has moved on by that period. The
+previous solution, shifted by the period, is a good initial point for the
+next one, and when the two NLPs have the same structure
+(:meth:`planners.Task.structure_key`) its multipliers are too: IPOPT then
+starts from the shifted primal-dual point (``warm_start_init_point``).
+
+:func:`shifted` moves every per-node block of the NLP vector (variables
+``x``, their bound multipliers ``lam_x`` and the constraint multipliers
+``lam_g``) by interpolating each block's columns at the new node times; past
+the old window's end the last column is held. Phase durations follow: the
+first phase is shortened by the shift, the last one lengthened, so that the
+phase switches stay at the same absolute times.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .result import Result
+from .tasks import Task
+
+__all__ = ["shifted"]
+
+
+def _interp_columns(M: np.ndarray, nodes: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Columns of ``M`` (rows, len(nodes)) linearly interpolated at the
+    fractional node positions ``s`` (clipped to the block's node range)."""
+    if M.shape[1] == 1:
+        return np.repeat(M, len(s), axis=1)
+    s = np.clip(s, nodes[0], nodes[-1])
+    j = np.clip(np.searchsorted(nodes, s, side="right") - 1, 0, len(nodes) - 2)
+    w = (s - nodes[j]) / (nodes[j + 1] - nodes[j])
+    return M[:, j] * (1.0 - w) + M[:, j + 1] * w
+
+
+def shifted(result: Result, task: Task, shift: float, transcription: str = "trapezoid",
+            constraint_level: str = "all") -> Result | None:
+    """``result`` (a solution of an NLP with ``task``'s structure) moved
+    ``shift`` s forward in time, as a primal-dual warm start for ``task``.
+
+    ``task`` is the next window: the same structure, its horizon possibly
+    shorter (a window that shrinks to end at a reference's end). The phases
+    keep their absolute switch times (the first phase is ``shift`` shorter,
+    the last one fills the horizon).
+
+    Returns:
+        A :class:`Result` whose raw NLP point is the shifted one (usable as
+        ``solve(task, warm_start=...)``), or None where the structures differ,
+        the result carries no NLP point, or the first phase would vanish.
+
+    Raises:
+        ValueError: ``shift`` negative or not finite.
+    """
+    from .nlp import _entry
+
+    if not (np.isfinite(shift) and shift >= 0):
+        raise ValueError(f"shift={shift!r} must be finite and >= 0 (s)")
+    raw = getattr(result, "_raw", None) or {}
+    key = raw.get("key")
+    if key is None or "x" not in raw or key[0] != task.structure_key() or key[1] != transcription \
+            or key[2] != constraint_level:
+        return None
+    e, _ = _entry(task, transcription, constraint_level, key[3])
+    tr = e.tr
+    if tr.elimination != key[3] or raw["x"].size != tr.nx or raw["lam_g"].size != tr.ng:
+        return None
+    K = len(task.phases)
+    old = [float(b) - float(a) for a, b in result.phase_times]
+    old_start = [float(a) for a, _ in result.phase_times]
+    H = float(task.horizon)
+    if K == 1:
+        new = [H]
+    else:
+        new = list(old)
+        new[0] = old[0] - shift
+        if new[0] < task.phases[0].min_duration:
+            return None
+        new[-1] = H - sum(new[:-1])
+        if new[-1] < task.phases[-1].min_duration:
+            return None
+    new_start = [old_start[0] + shift + sum(new[:k]) for k in range(K)]
+    S = tr.S
+    x = np.array(raw["x"], float) / S       # the NLP's (scaled) variables
+    lam_x = np.array(raw["lam_x"], float)
+    lam_g = np.array(raw["lam_g"], float)
+    x_new, lx_new, lg_new = x.copy(), lam_x.copy(), lam_g.copy()
+
+    def positions(b):
+        k = b.phase
+        N = tr.phases[k].N
+        nodes = np.asarray(b.nodes, float)
+        h_old = old[k] / (N - 1)
+        h_new = new[k] / (N - 1)
+        t_new = new_start[k] + nodes * h_new
+        return nodes, (t_new - old_start[k]) / h_old
+
+    for blocks, vecs in ((tr.xblocks, ((x, x_new), (lam_x, lx_new))), (tr.gblocks, ((lam_g, lg_new),))):
+        for b in blocks:
+            if b.phase < 0 or len(b.nodes) < 2:
+                continue
+            m = len(b.rows)
+            nodes, s = positions(b)
+            for src, dst in vecs:
+                M = src[b.start:b.start + b.size].reshape(len(b.nodes), m).T
+                dst[b.start:b.start + b.size] = _interp_columns(M, nodes, s).T.reshape(-1)
+    for pv in tr.phases:
+        if pv.free:
+            b = tr.xblock("duration", pv.k)
+            x_new[b.start] = new[pv.k] / S[b.start]
+    t = np.concatenate([new_start[k] - new_start[0] + np.linspace(0.0, new[k], tr.phases[k].N)
+                        for k in range(K)])
+    times = tuple((new_start[k] - new_start[0], new_start[k] - new_start[0] + new[k]) for k in range(K))
+    out_raw = dict(raw, x=x_new * S, lam_x=lx_new, lam_g=lg_new)
+    # the trajectories of the shifted point (for a reader; solve uses _raw)
+    q = np.vstack([tr.view_full(x_new * S, "q", k).T for k in range(K)])
+    v = np.vstack([tr.view_full(x_new * S, "v", k).T for k in range(K)])
+    a = np.vstack([tr.view_full(x_new * S, "a", k).T for k in range(K)])
+    u = np.vstack([tr.view_full(x_new * S, "u", k).T for k in range(K)])
+    return dataclasses.replace(result, t=t, q=q, v=v, a=a, u=u, phase_times=times, status="shifted",
+                               success=False, mid=(), _raw=out_raw)

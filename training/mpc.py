@@ -1,0 +1,237 @@
+"""The planner as a receding-horizon controller (model-predictive control).
+
+:class:`ExpertController` turns an :class:`~training.experts.Expert` into a
+controller: at the start of an episode the expert plans from the start to
+the goal (the *reference*, a cold plan); at every control step it re-plans
+from the state the env is in and acts on the re-plan's first control (its
+mean over the control period). What it re-plans (``MPCSettings.kind``):
+
+* ``"goal"`` (default): the goal task over the rest of the reference's
+  horizon (at least ``MPCSettings.min_horizon``), from the
+  env's mode through the rest of the schedule, with a fixed node count: a
+  shrinking-horizon plan. From a state on the reference it is the
+  reference's own remainder (up to the coarser mesh), so it neither lags
+  nor puts the stop off.
+* ``"track"``: a short window of the reference
+  (:meth:`~training.experts.Expert.window`: minimum effort, ending on the
+  reference; a window over a mode switch has one phase per mode), shrinking
+  to end at the reference's end. A minimum-effort window that only pins its
+  end lags the reference (it defers effort), so it is not the default.
+
+Warm start of a re-plan: the previous re-plan's solution shifted by one
+control period, primal and multipliers (:func:`planners.warmstart.shifted`,
+IPOPT's warm-start point), where the two NLPs have one structure; else the
+reference on the window (primal). A re-plan that fails (or lands in an
+implausible posture, :mod:`training.posture`) is tried once more from the
+reference window; if that fails too, the controller falls back to the last
+good re-plan's control at this time, counts the fallback, and records the
+failure's status and its most violated constraint (phase, node). A failed
+re-plan is never used as a solution nor as the next warm start.
+
+The reference clock: the window starts at ``t`` clamped into the
+reference's phase of the env's mode (a robot that reaches a mode switch
+late follows the reference from the switch; one in a mode the reference
+does not have falls back).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .experts import Expert, mean_controls
+from .experts import result_tail as _result_tail
+
+__all__ = ["MPCSettings", "ReplanRecord", "ExpertController"]
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Settings of the receding-horizon expert.
+
+    Attributes:
+        kind: ``"goal"`` or ``"track"`` (see the module doc).
+        min_horizon: ``"goal"``: the shortest re-plan horizon (s); the
+            horizon shrinks to it at the reference's end and stays there (a
+            receding end at rest). Short: a minimum-effort plan whose end
+            recedes puts the last approach off.
+        horizon: ``"track"``: window length (s); None = the goal task's
+            ``track_horizon`` (shrinking to end at the reference's end, at
+            least ``track_min_horizon``). Not used by ``"goal"``.
+        nodes: nodes of a re-plan (``"goal"``: the whole re-plan, split over
+            its phases; ``"track"``: a one-phase window); None = 31
+            (``"goal"``) or the goal task's ``track_nodes``.
+        max_iter: IPOPT iteration limit of a re-plan.
+        warm: ``"shift"`` (the previous solution shifted by one period, primal
+            and multipliers; the default), ``"previous"`` (the previous
+            solution and multipliers unshifted, the present DAgger labels'
+            warm start) or ``"reference"`` (the reference window, primal only).
+        retry: re-plan a failed warm-started window once from the reference window.
+    """
+
+    kind: str = "goal"
+    min_horizon: float = 0.3
+    horizon: float | None = None
+    nodes: int | None = None
+    max_iter: int = 30
+    warm: str = "shift"
+    retry: bool = True
+
+    def __post_init__(self):
+        if self.kind not in ("goal", "track"):
+            raise ValueError(f"kind={self.kind!r}: one of 'goal', 'track'")
+        if self.nodes is not None and self.nodes < 5:
+            raise ValueError(f"nodes={self.nodes} must be >= 5 or None")
+        if self.warm not in ("shift", "previous", "reference"):
+            raise ValueError(f"warm={self.warm!r}: one of 'shift', 'previous', 'reference'")
+        if self.max_iter < 1:
+            raise ValueError(f"max_iter={self.max_iter} must be >= 1")
+        if self.horizon is not None and not self.horizon > 0:
+            raise ValueError(f"horizon={self.horizon} must be > 0 (s) or None")
+
+
+@dataclass(frozen=True)
+class ReplanRecord:
+    """One control step of the expert.
+
+    Attributes:
+        t: episode time (s); t_ref: the reference time tracked (s).
+        success: the re-plan gave the control (False: a fallback).
+        status: solver status of the last attempt.
+        iterations: IPOPT iterations (all attempts).
+        seconds: wall time of the step (task, solve(s), control).
+        warm: the warm start of the first attempt ("shift", "previous", "reference").
+        attempts: solves made (1 or 2).
+        worst: the failure's most violated constraint ("" on success).
+    """
+
+    t: float
+    t_ref: float
+    success: bool
+    status: str
+    iterations: int
+    seconds: float
+    warm: str
+    attempts: int
+    worst: str = ""
+
+
+@dataclass
+class ExpertController:
+    """The expert as a receding-horizon controller (see the module doc).
+
+    Args:
+        expert: the :class:`~training.experts.Expert` of the env.
+        settings: :class:`MPCSettings`.
+
+    Use: :meth:`start` with the episode's reference plan, then :meth:`act`
+    on each state; :attr:`records` holds one :class:`ReplanRecord` per step.
+    """
+
+    expert: Expert
+    settings: MPCSettings = MPCSettings()
+    records: list = field(default_factory=list)
+
+    def __post_init__(self):
+        self.reference = None
+        self._last = None      # last good re-plan
+        self._last_tref = 0.0
+        self._tref = None
+
+    def start(self, reference, goal) -> None:
+        """Begin an episode on ``reference`` (a successful planner Result from
+        t = 0) to ``goal`` (the env's goal vector)."""
+        if reference is None or not getattr(reference, "success", False):
+            raise ValueError("ExpertController.start: need a successful reference plan")
+        self.reference = reference
+        self.goal = np.asarray(goal, float)
+        self._last = None
+        self._tref = None
+        self.records = []
+
+    def act(self, q, v, mode, t: float, dt: float) -> np.ndarray:
+        """The control (physical units, N or N m) at state (q, v) in ``mode``
+        at episode time ``t`` for a control period ``dt`` (s)."""
+        if self.reference is None:
+            raise RuntimeError("ExpertController.act before start()")
+        t0 = time.perf_counter()
+        ex, s, ref = self.expert, self.settings, self.reference
+        tau = float(t) if self._tref is None else self._tref + float(dt)
+        clock = ex.reference_clock(ref, mode, tau)
+        iters, attempts, status, worst, warm_kind = 0, 0, "mode not in the reference", "", "none"
+        res = None
+        if clock is not None:
+            tau = clock
+            try:
+                task, window = self._task(q, v, mode, tau)
+            except ValueError as err:
+                task, window, status = None, None, f"no window: {err}"
+            if task is not None:
+                warm, warm_kind = self._warm(task, window, tau)
+                tries = [(warm, warm_kind)]
+                if s.retry and warm_kind != "reference":
+                    tries.append((window, "reference"))
+                if warm_kind == "reference" and window is None:
+                    warm_kind = "default guess"
+                for w, _ in tries:
+                    r = ex._guarded(task, ex._solve(task, w, max_iter=s.max_iter))
+                    attempts += 1
+                    iters += max(int(r.iterations), 0)
+                    status = r.status
+                    if r.success:
+                        res = r
+                        break
+                    worst = str(r.violations[0]) if r.violations else ""
+            self._tref = tau
+        else:
+            self._tref = tau
+        if res is not None:
+            self._last, self._last_tref = res, tau
+            u = mean_controls(res, np.array([0.0]), float(dt))[0]
+            worst = ""
+        elif self._last is not None:
+            u = mean_controls(self._last, np.array([tau - self._last_tref]), float(dt))[0]
+        else:
+            u = mean_controls(ref, np.array([min(tau, float(ref.t[-1]))]), float(dt))[0]
+        self.records.append(ReplanRecord(float(t), float(tau), res is not None, status, iters,
+                                         time.perf_counter() - t0, warm_kind, attempts, worst))
+        return np.asarray(u, float)
+
+    def _task(self, q, v, mode, tau: float):
+        """(re-plan task, its primal warm start from the reference or None)."""
+        ex, s, ref = self.expert, self.settings, self.reference
+        t_end = float(ref.t[-1])
+        if s.kind == "track":
+            H = s.horizon if s.horizon is not None else min(ex.spec.track_horizon,
+                                                            max(t_end - tau, ex.spec.track_min_horizon))
+            return ex.window(q, v, mode, tau, ref, H, s.nodes, multiphase=True, keep=ex._keep)
+        H = max(t_end - tau, s.min_horizon)
+        task = ex.task(self.goal, q, v, mode, horizon=H, nodes=s.nodes or 31)
+        warm = None
+        if tau < t_end - 1e-6:
+            try:
+                tail = _result_tail(ref, tau)
+                if tuple(tail.modes) == tuple(task.modes()):
+                    warm = tail
+            except ValueError:
+                warm = None
+        return task, warm
+
+    def _warm(self, task, window, tau: float):
+        """The first attempt's warm start and its kind."""
+        last, s = self._last, self.settings
+        if last is None or s.warm == "reference":
+            return window, "reference"
+        key = last._raw.get("key")
+        if key is None or key[0] != task.structure_key():
+            return window, "reference"
+        if s.warm == "previous":
+            return last, "previous"
+        from planners.warmstart import shifted
+
+        ex = self.expert
+        w = shifted(last, task, max(tau - self._last_tref, 0.0), ex.settings.transcription,
+                    ex.settings.constraint_level)
+        return (w, "shift") if w is not None else (window, "reference")
