@@ -300,7 +300,18 @@ def load_policy(path: str | Path) -> Policy:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # not a torch file, or foreign pickled objects
-        raise ValueError(f"{path} is not a trackleg policy file: {e}") from e
+        # torch's own message advises weights_only=False, which would run the
+        # file's pickled code: name the cause, never that advice
+        text = str(e)
+        if "GLOBAL" in text:
+            import re
+
+            g = re.search(r"GLOBAL ([\w.]+)", text)
+            kind = (f"it holds pickled objects ({g.group(1) if g else 'code'}) other than a policy's "
+                    f"numbers and arrays; such a file is not loaded")
+        else:
+            kind = f"it is not a torch file of a policy (damaged or another format; {type(e).__name__})"
+        raise ValueError(f"{path} is not a trackleg policy file: {kind}") from None
     if not isinstance(payload, Mapping):
         raise ValueError(f"{path} is not a trackleg policy file")
     return Policy.from_payload(payload)
