@@ -1285,11 +1285,19 @@ class TrackLegEnv(gym.Env):
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
     task: Task = Task()
 
+    def __new__(cls, *args, goal_conditioned: bool = False, **kwargs):
+        if not goal_conditioned:
+            return super().__new__(cls)
+        from .goal import GoalConditioned  # Dict observations and compute_reward (HER)
+
+        return GoalConditioned(cls(*args, **kwargs))
+
     def __init__(self, render_mode: str | None = None, *, dt: float | None = None,
                  reference=None, tracking: bool | None = None, lookahead: Sequence[int] = (1, 5, 10),
                  start_noise: float | None = None, robot_kwargs: Mapping[str, Any] | None = None,
                  substeps: int | None = None, friction: float | None = None,
-                 reference_hold: float = 1.0, width: int = 640, height: int = 360):
+                 reference_hold: float = 1.0, width: int = 640, height: int = 360,
+                 goal_conditioned: bool = False):  # True: see __new__ and envs/goal.py
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode = {render_mode!r} is not accepted; use one of {self.metadata['render_modes']} or None"
