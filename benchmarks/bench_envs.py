@@ -14,7 +14,16 @@ The peer, measured the same way in the same process: Gymnasium's
 ``InvertedDoublePendulum-v5`` (MuJoCo, dt = 0.05 s, ``gym.make``; and its
 ``SyncVectorEnv`` for N = 64). Ratios are of simulated seconds per second
 against MuJoCo's scalar env; TrackLeg envs run at the same control period
-(dt = 0.05 s). Run::
+(dt = 0.05 s).
+
+The same-robot peer: for WheeledBicycle and ArticulatedUGV, the MuJoCo models of
+the same robots in ``../shared/peers/mujoco`` (``peer_env.py`` registers
+``MJPeer/WheeledBicycle-v0`` and ``MJPeer/ArticulatedUGV-v0``: masses and
+inertias from the project's URDFs, the same action scaling, 0.05 s control
+period, failure endings and time limit), at MuJoCo steps of 0.002 s and
+0.01 s, measured in the same repetition as the row: ``gym.make`` against the
+scalar env and ``SyncVectorEnv`` of 64 against ``batched 64`` (``--peer-dir``
+points elsewhere; ``--no-peer`` skips it). Run::
 
     .venv/bin/python benchmarks/bench_envs.py [--seconds 2] [--warmup 1] [--ids TrackedEllipse,...] [--repeat 3]
 
@@ -123,6 +132,47 @@ def bench_mujoco_sync(N: int, seconds: float) -> tuple[float, float]:
     return n * N / el, n * N / el * 0.05
 
 
+PEER_IDS = {"WheeledBicycle": "MJPeer/WheeledBicycle-v0", "ArticulatedUGV": "MJPeer/ArticulatedUGV-v0"}
+"""TrackLeg env name -> the same robot's MuJoCo peer id (registered by ``peer_env.py``)."""
+PEER_STEPS = (0.002, 0.01)
+"""MuJoCo time steps (s) of the same-robot peer."""
+
+
+def load_peer(peer_dir: str) -> bool:
+    """Import ``peer_env`` from ``peer_dir`` (registers the MJPeer ids); False if unavailable."""
+    import importlib
+    import sys
+
+    path = os.path.abspath(peer_dir)
+    if not os.path.exists(os.path.join(path, "peer_env.py")):
+        print(f"same-robot peer: {path}/peer_env.py not found (--peer-dir)")
+        return False
+    if path not in sys.path:
+        sys.path.insert(0, path)
+    try:
+        importlib.import_module("peer_env")
+    except Exception as e:  # noqa: BLE001 - report and go on
+        print(f"same-robot peer: unavailable ({e}); pip install 'trackleg-gym[bench]'")
+        return False
+    return True
+
+
+def bench_peer(peer_id: str, timestep: float, N: int, seconds: float) -> tuple[float, float]:
+    """The same-robot MuJoCo peer: ``gym.make`` (N = 0) or a SyncVectorEnv of N."""
+    if N == 0:
+        return bench_scalar(lambda: gym.make(peer_id, timestep=timestep), seconds)
+    venv = gym.make_vec(peer_id, num_envs=N, vectorization_mode="sync", timestep=timestep)
+    venv.reset(seed=0)
+    rng = np.random.default_rng(0)
+
+    def step():
+        venv.step(rng.uniform(-1, 1, venv.action_space.shape))
+
+    n, el = _time_loop(step, seconds)
+    venv.close()
+    return n * N / el, n * N / el * 0.05
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=2.0, help="wall time per measurement (s)")
@@ -132,6 +182,10 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", default=",".join(map(str, BATCH_SIZES)), help="batched sizes N")
     ap.add_argument("--warmup", type=float, default=1.0, help="s of stepping before each measurement")
     ap.add_argument("--repeat", type=int, default=1, help="measure each row this many times; print medians")
+    here = os.path.dirname(os.path.abspath(__file__))
+    ap.add_argument("--peer-dir", default=os.path.join(here, "..", "..", "shared", "peers", "mujoco"),
+                    help="directory of the same-robot MuJoCo peer (peer_env.py)")
+    ap.add_argument("--no-peer", action="store_true", help="skip the same-robot MuJoCo peer")
     args, _ = ap.parse_known_args(argv)  # run_all.py passes every benchmark the same flags
     global WARMUP
     WARMUP = args.warmup
@@ -153,6 +207,12 @@ def main(argv=None) -> int:
               f"{mj_sim:8.1f} sim-s/s | SyncVectorEnv N=64 {mj64_steps:9.0f} steps/s {mj64_sim:8.1f} sim-s/s")
         print("(the peer is measured again before and after each row; the row's ratios use their mean, "
               "so load from other processes affects both sides alike)")
+    peer_ok = bool(mj_sim) and not args.no_peer and load_peer(args.peer_dir)
+    if peer_ok:
+        print("same-robot peer (MuJoCo models of the same robots, ../shared/peers/mujoco) at "
+              + " and ".join(f"{ts:g} s" for ts in PEER_STEPS)
+              + ": measured in each repetition of its robot's row; ratios TrackLeg / peer")
+    peer_rows: list[str] = []
     cols = ["scalar", f"subproc x{args.workers}"] + [f"batched {n}" for n in sizes]
     print(f"\n{'env':24s} {'peer sim-s/s':>12s} " + " ".join(f"{c:>22s}" for c in cols))
     print(f"{'':24s} {'':>12s} " + " ".join(f"{'steps/s  sim-s/s (x mj)':>22s}" for _ in cols))
@@ -165,21 +225,41 @@ def main(argv=None) -> int:
             row.append(bench_subproc(env_id, args.workers, args.seconds))
             for n in sizes:
                 row.append(bench_batched(env_id, n, args.seconds))
+            same = {}
+            if peer_ok and name in PEER_IDS:
+                for ts in PEER_STEPS:
+                    same[ts] = (bench_peer(PEER_IDS[name], ts, 0, args.seconds)[1],
+                                bench_peer(PEER_IDS[name], ts, 64, args.seconds)[1] if 64 in sizes else None)
             if mj_sim:
                 peer.append(bench_scalar(mj_make, args.seconds)[1])
-            reps.append((float(np.mean(peer)) if peer else None, row))
-        ref = float(np.median([r for r, _ in reps])) if mj_sim else None
+            reps.append((float(np.mean(peer)) if peer else None, row, same))
+        ref = float(np.median([r for r, *_ in reps])) if mj_sim else None
         cells = []
         for c in range(len(cols)):
-            steps = float(np.median([row[c][0] for _, row in reps]))
-            simss = float(np.median([row[c][1] for _, row in reps]))
-            ratio = f"{np.median([row[c][1] / r for r, row in reps]):5.2f}x" if ref else "  -  "
+            steps = float(np.median([row[c][0] for _, row, _ in reps]))
+            simss = float(np.median([row[c][1] for _, row, _ in reps]))
+            ratio = f"{np.median([row[c][1] / r for r, row, _ in reps]):5.2f}x" if ref else "  -  "
             cells.append(f"{steps:8.0f} {simss:7.1f} {ratio}")
         print(f"{name:24s} {ref or 0:12.1f} " + " ".join(f"{c:>22s}" for c in cells), flush=True)
         if len(reps) > 1 and ref:
-            spread = [f"{min(row[c][1] / r for r, row in reps):.2f}-{max(row[c][1] / r for r, row in reps):.2f}x"
+            spread = [f"{min(row[c][1] / r for r, row, _ in reps):.2f}-{max(row[c][1] / r for r, row, _ in reps):.2f}x"
                       for c in range(len(cols))]
             print(f"{'  (range over repeats)':37s} " + " ".join(f"{x:>22s}" for x in spread), flush=True)
+        if reps[0][2]:
+            i64 = cols.index("batched 64") if "batched 64" in cols else None
+            for ts in PEER_STEPS:
+                p1 = float(np.median([sm[ts][0] for _, _, sm in reps]))
+                r1 = float(np.median([row[0][1] / sm[ts][0] for _, row, sm in reps]))
+                line = (f"  vs {PEER_IDS[name]} at {ts:g} s: gym.make {p1:7.1f} sim-s/s ({p1 / ref:5.2f}x mj), "
+                        f"TrackLeg scalar / peer {r1:5.2f}x")
+                if i64 is not None:
+                    p64 = float(np.median([sm[ts][1] for _, _, sm in reps]))
+                    r64 = float(np.median([row[i64][1] / sm[ts][1] for _, row, sm in reps]))
+                    line += f"; SyncVectorEnv 64 {p64:7.1f} sim-s/s, TrackLeg batched 64 / peer {r64:5.2f}x"
+                print(line, flush=True)
+                peer_rows.append(f"{name} {ts:g} s: scalar {r1:.2f}x" + (f", 64 envs {r64:.2f}x" if i64 is not None else ""))
+    if peer_rows:
+        print("\nTrackLeg env / same-robot MuJoCo peer (same run): " + "; ".join(peer_rows))
     return 0
 
 
