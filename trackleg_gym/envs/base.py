@@ -586,9 +586,14 @@ class Core:
             ValueError: wrong shape or a non-finite entry.
         """
         try:
-            a = np.asarray(action, dtype=float)
+            a = np.asarray(action)
+            kind = a.dtype.kind
+            if kind != "c":  # float() would drop an imaginary part with only a warning
+                a = a.astype(float, copy=False)
         except (TypeError, ValueError) as e:
-            raise ValueError(f"action {action!r} is not a numeric array: {e}") from e
+            raise ValueError(f"action {action!r} is not a numeric array: {e}") from None
+        if kind == "c":
+            raise ValueError(f"action {action!r} is complex: need real numbers in [-1, 1]")
         want = (self.nu,) if n is None else (n, self.nu)
         if n is None and a.shape == want:  # one env: the common case, kept cheap
             lo, hi = float(a.min()), float(a.max()) if self.nu else (0.0, 0.0)
@@ -1097,8 +1102,8 @@ class Core:
             al = action.tolist()  # Python floats (float32 -> float64 is exact)
         else:
             try:
-                a = np.asarray(action, dtype=float)
-                al = a.tolist() if a.shape == (nu,) else None
+                a = np.asarray(action)
+                al = a.astype(float).tolist() if a.shape == (nu,) and a.dtype.kind in "fiub" else None
             except (TypeError, ValueError):
                 al = None
         if al is None or not all(-1.0 <= x <= 1.0 for x in al):  # NaN fails the test too
