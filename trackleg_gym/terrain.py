@@ -21,7 +21,7 @@ import numpy as np
 
 from .geometry import Segment, ellipse_support
 
-__all__ = ["Terrain", "Feature", "flat", "ramp", "step", "flat_then_ramp", "polyline"]
+__all__ = ["Terrain", "Feature", "flat", "ramp", "step", "flat_then_ramp", "polyline", "polyline_problem"]
 
 _EXTENT = 1000.0
 
@@ -58,15 +58,9 @@ class Terrain:
     name: str = "terrain"
 
     def __post_init__(self):
-        pts = np.asarray(self.points, float)
-        if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
-            raise ValueError(f"terrain points {self.points!r}: need at least two (x, y) pairs")
-        if not np.all(np.isfinite(pts)):
-            raise ValueError(f"terrain points {self.points!r} must be finite")
-        if np.any(np.diff(pts[:, 0]) < 0):
-            raise ValueError(f"terrain points {self.points!r}: x must not decrease (left to right)")
-        if np.any(np.hypot(*np.diff(pts, axis=0).T) <= 0):
-            raise ValueError(f"terrain points {self.points!r}: repeated vertex")
+        bad = polyline_problem(self.points)
+        if bad is not None:
+            raise ValueError(f"terrain points {self.points!r}: {bad[1]}")
 
     # ------------------------------------------------------------------ features
     @property
@@ -182,6 +176,40 @@ class Terrain:
                 if g < best[0]:
                     best = (g, f"seg{i}")
         return best
+
+
+def polyline_problem(points) -> tuple[int, str] | None:
+    """Why ``points`` is not a terrain polyline, as ``(vertex index, reason)``,
+    or None: at least two finite (x, y) pairs with |x| < 1000 m (the ends are
+    extended to +-1000 m) and |y| <= 1e9 m, x never decreasing, no vertex
+    repeated, and no fold (a segment that goes straight back along the one
+    before it, e.g. (1, 0) -> (1, 1) -> (1, 0.5))."""
+    try:
+        pts = np.asarray(points, dtype=float)
+    except (TypeError, ValueError):
+        return 0, "need a sequence of (x, y) pairs of real numbers"
+    if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2:
+        return 0, "need at least two (x, y) pairs"
+    def at(i):
+        return f"({float(pts[i][0]):g}, {float(pts[i][1]):g})"
+
+    for i, (x, y) in enumerate(pts.tolist()):
+        if not (np.isfinite(x) and np.isfinite(y)):
+            return i, f"vertex {i} ({x}, {y}) is not finite"
+        if not (abs(x) < _EXTENT and abs(y) <= 1e9):
+            return i, f"vertex {i} ({x:g}, {y:g}) is out of range: need |x| < {_EXTENT:g} m, |y| <= 1e9 m"
+    d = np.diff(pts, axis=0)
+    for i, (dx, dy) in enumerate(d, start=1):
+        if dx < 0:
+            return i, f"vertex {i} {at(i)} after {at(i - 1)}: x must not decrease (left to right)"
+        if dx == 0 and dy == 0:
+            return i, f"vertex {i} {at(i)} repeats the one before"
+    for i in range(1, len(d)):
+        (ax, ay), (bx, by) = d[i - 1], d[i]
+        if ax * by - ay * bx == 0 and ax * bx + ay * by < 0:
+            return i + 1, (f"vertex {i + 1} {at(i + 1)}: the polyline folds back on itself at {at(i)} "
+                           "(the segment after it retraces the one before)")
+    return None
 
 
 def polyline(points, name: str = "polyline") -> Terrain:

@@ -23,12 +23,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 from xml.parsers import expat
 
+from ..terrain import polyline_problem
 from .spec import TRACK_MODELS, EllipseShape, Joint, Link, RobotSpec, Rod, Wheel
 
 __all__ = ["EXTENSION_VERSION", "load_urdf", "parse_urdf", "to_urdf_string", "write_urdf"]
@@ -46,6 +48,13 @@ _TRACKLEG_CHILDREN = (
     "default_q",
     "parameter",
 )
+_PLAIN_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+_INF_TEXT = {"inf": math.inf, "+inf": math.inf, "-inf": -math.inf}
+MAX_MAGNITUDE = 1e9
+"""Largest |number| a URDF attribute may hold (SI units): squares and fourth
+powers of lengths and masses stay far from overflowing."""
+MIN_POSITIVE = 1e-9
+"""Smallest value of a quantity that must be > 0 (mass, inertia, radius, axis)."""
 _TRUE = ("true", "1")
 _FALSE = ("false", "0")
 
@@ -137,12 +146,19 @@ def _attr(src: _Source, el: _El, name: str, what: str = "") -> str:
 
 
 def _float(src: _Source, el: _El, name: str, text: str, allow_inf: bool = False) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise src.error(el, f"attribute {name}={text!r} is not a number") from None
-    if math.isnan(v) or (math.isinf(v) and not allow_inf):
-        raise src.error(el, f"attribute {name}={text!r} is not a finite number")
+    """A plain decimal number (``-1.5``, ``2e-3``; ``inf``/``-inf`` where
+    ``allow_inf``): no ``_`` digit separators, hex, ``nan`` or spaces inside,
+    finite, with |value| <= MAX_MAGNITUDE."""
+    t = text.strip()
+    if allow_inf and t.lower() in _INF_TEXT:
+        return _INF_TEXT[t.lower()]
+    if not _PLAIN_NUMBER.fullmatch(t):
+        what = "a finite number" if t.lower().lstrip("+-") in ("nan", "inf", "infinity") else "a number"
+        raise src.error(el, f"attribute {name}={text!r} is not {what}; need a plain decimal number "
+                            f"(digits with an optional sign, point and exponent, e.g. 0.25 or 2.5e-1)")
+    v = float(t)
+    if not abs(v) <= MAX_MAGNITUDE:
+        raise src.error(el, f"attribute {name}={text!r} is out of range: need |{name}| <= {MAX_MAGNITUDE:g}")
     return v
 
 
@@ -164,8 +180,9 @@ def _num(
     if unit:
         need += f" ({unit})"
     v = _float(src, el, name, _attr(src, el, name, need), allow_inf)
-    if positive and not v > 0:
-        raise src.error(el, f"{name}={v!r} is not accepted; need {need}")
+    if positive and not v >= MIN_POSITIVE:
+        raise src.error(el, f"{name}={v!r} is not accepted; need {need}" + (
+            f" (at least {MIN_POSITIVE:g})" if v > 0 else ""))
     if nonnegative and not v >= 0:
         raise src.error(el, f"{name}={v!r} is not accepted; need {need}")
     return v
@@ -407,10 +424,7 @@ def _parse_transmissions(src: _Source, root: _El, joints: list[Joint]) -> list[J
             )
         for act in tr.find_all("actuator"):
             for mr in act.find_all("mechanicalReduction"):
-                try:
-                    red = float(mr.text.strip())
-                except ValueError:
-                    raise src.error(mr, f"{mr.text.strip()!r} is not a number") from None
+                red = _float(src, mr, "mechanicalReduction", mr.text or "")
                 if red != 1.0:
                     raise src.error(
                         mr,
@@ -533,6 +547,9 @@ def _parse(text: str, src: _Source):
                         f"vertex {pts[i]} after {pts[i - 1]}: "
                         "vertices go left to right (x not decreasing), none repeated",
                     )
+            bad = polyline_problem(pts)
+            if bad is not None:
+                raise src.error(ter.find_all("vertex")[bad[0]], bad[1])
             terrain = pts
         for c in ext.find_all("contact"):
             nm = _attr(src, c, "name", "a wheel or ellipse name")

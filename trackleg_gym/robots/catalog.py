@@ -15,6 +15,7 @@ import numbers
 from typing import Callable
 
 from ..model.spec import TRACK_MODELS, EllipseShape, Joint, Link, Rod, RobotSpec, Wheel
+from ..model.urdf import MAX_MAGNITUDE, MIN_POSITIVE
 from ..terrain import ramp, step
 
 __all__ = ["BUILDERS", "PARAMETER_RULES", "check_parameter"]
@@ -75,6 +76,10 @@ def check_parameter(robot: str, name: str, value):
     ok = math.isfinite(v) and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
     if not ok:
         raise ValueError(f"robot {robot!r}: {name}={value!r} is not accepted; need {_need(rule)}")
+    if abs(v) > MAX_MAGNITUDE or (lo == 0.0 and lo_open and v < MIN_POSITIVE):  # the URDF reader's range
+        raise ValueError(f"robot {robot!r}: {name}={value!r} is out of range: need "
+                         f"{MIN_POSITIVE:g} <= {name} <= {MAX_MAGNITUDE:g}" if lo_open else
+                         f"robot {robot!r}: {name}={value!r} is out of range: need |{name}| <= {MAX_MAGNITUDE:g}")
     return v
 
 
