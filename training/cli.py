@@ -126,9 +126,13 @@ def _evaluate(args) -> int:
 
     kw = (tracking_env_kwargs(DEFAULT_LOOKAHEAD, reference_hold=args.reference_hold)
           if args.reference_hold is not None else None)
+    from .mpc import MPCSettings
+
+    mpc = MPCSettings(kind=args.mpc_kind, nodes=args.mpc_nodes, max_iter=args.mpc_max_iter)
     rep = evaluate(args.env_id, args.controller, episodes=args.episodes, seed=args.seed, workers=args.workers,
                    env_kwargs=kw,
-                   expert=_expert(args), plot=args.plot, gif=args.gif, progress=not args.no_progress)
+                   expert=_expert(args), plot=args.plot, gif=args.gif, progress=not args.no_progress,
+                   noise=args.noise, mpc=mpc)
     print(rep.summary())
     for k, v in rep.files.items():
         print(f"  {k}: {v}")
@@ -271,7 +275,8 @@ def register(subparsers) -> None:
 
     e = subparsers.add_parser("evaluate", help="evaluate a policy or a baseline on held-out episodes")
     e.add_argument("env_id")
-    e.add_argument("controller", help="a policy file, 'open-loop' or 'tvlqr'")
+    e.add_argument("controller", help="a policy file, 'expert' (the planner re-planning at every step), "
+                                      "'open-loop' or 'tvlqr'")
     e.add_argument("--episodes", type=int, default=100)
     e.add_argument("--json", default=None, help="write the report here")
     e.add_argument("--plot", default=None, help="PNG of trajectories against their references")
@@ -279,6 +284,14 @@ def register(subparsers) -> None:
     e.add_argument("--workers", type=int, default=1, help="processes (seeds split in blocks)")
     e.add_argument("--reference-hold", type=float, default=None,
                    help="s the episode goes on after the reference (default: the policy's, else 1)")
+    e.add_argument("--noise", type=float, default=0.0,
+                   help="std of Gaussian noise on every executed action, normalized units (default %(default)s)")
+    e.add_argument("--mpc-kind", default="goal", choices=("goal", "track"),
+                   help="expert: re-plan to the goal over the rest of the horizon, or a window of the "
+                        "reference (default %(default)s)")
+    e.add_argument("--mpc-nodes", type=int, default=None, help="expert: nodes of a re-plan (default 31)")
+    e.add_argument("--mpc-max-iter", type=int, default=30,
+                   help="expert: IPOPT iteration limit of a re-plan (default %(default)s)")
     _planner_args(e)
     _common(e, HELD_OUT_SEED)
     e.set_defaults(func=_evaluate)

@@ -57,6 +57,9 @@ class MPCSettings:
             horizon shrinks to it at the reference's end and stays there (a
             receding end at rest). Short: a minimum-effort plan whose end
             recedes puts the last approach off.
+        extend: ``"goal"``: a failed re-plan is tried again with the arrival
+            postponed by this much (s); later re-plans keep the new arrival.
+            0 = never.
         horizon: ``"track"``: window length (s); None = the goal task's
             ``track_horizon`` (shrinking to end at the reference's end, at
             least ``track_min_horizon``). Not used by ``"goal"``.
@@ -69,15 +72,18 @@ class MPCSettings:
             solution and multipliers unshifted, the present DAgger labels'
             warm start) or ``"reference"`` (the reference window, primal only).
         retry: re-plan a failed warm-started window once from the reference window.
+        ipopt_options: extra IPOPT options of the re-plans, ``((name, value), ...)``.
     """
 
     kind: str = "goal"
     min_horizon: float = 0.3
+    extend: float = 0.5
     horizon: float | None = None
     nodes: int | None = None
     max_iter: int = 30
     warm: str = "shift"
     retry: bool = True
+    ipopt_options: tuple = ()
 
     def __post_init__(self):
         if self.kind not in ("goal", "track"):
@@ -149,6 +155,7 @@ class ExpertController:
         self.goal = np.asarray(goal, float)
         self._last = None
         self._tref = None
+        self._t_end = float(reference.t[-1])
         self.records = []
 
     def act(self, q, v, mode, t: float, dt: float) -> np.ndarray:
@@ -164,29 +171,44 @@ class ExpertController:
         res = None
         if clock is not None:
             tau = clock
-            try:
-                task, window = self._task(q, v, mode, tau)
-            except ValueError as err:
-                task, window, status = None, None, f"no window: {err}"
-            if task is not None:
-                warm, warm_kind = self._warm(task, window, tau)
-                tries = [(warm, warm_kind)]
-                if s.retry and warm_kind != "reference":
-                    tries.append((window, "reference"))
-                if warm_kind == "reference" and window is None:
-                    warm_kind = "default guess"
-                for w, _ in tries:
-                    r = ex._guarded(task, ex._solve(task, w, max_iter=s.max_iter))
-                    attempts += 1
-                    iters += max(int(r.iterations), 0)
-                    status = r.status
-                    if r.success:
-                        res = r
+            # attempts: (horizon extension, warm start); a goal re-plan that
+            # fails is tried with its end postponed by `extend` (a short
+            # horizon from a perturbed state can be infeasible within the
+            # effort limits), a window from the reference as the last resort
+            plan = [(False, "warm"), (False, "reference")] if s.kind == "track" or s.extend <= 0 else \
+                [(False, "warm"), (True, "warm"), (True, "reference")]
+            if not s.retry:
+                plan = plan[:1]
+            task = None
+            for extend, how in plan:
+                if extend and task is not None:
+                    self._t_end = max(self._t_end, tau + float(task.horizon) + s.extend)
+                    task = None
+                if task is None:
+                    try:
+                        task, window = self._task(q, v, mode, tau)
+                    except ValueError as err:
+                        status = f"no re-plan task: {err}"
                         break
-                    worst = str(r.violations[0]) if r.violations else ""
-            self._tref = tau
-        else:
-            self._tref = tau
+                w, kind = self._warm(task, tau) if how == "warm" else (None, "reference")
+                if w is None:
+                    if how == "warm" and attempts and s.retry:
+                        continue  # the reference window comes next anyway
+                    w, kind = window(), "reference"
+                    if w is None:
+                        kind = "default guess"
+                if not attempts:
+                    warm_kind = kind
+                r = ex._guarded(task, ex._solve(task, w, max_iter=s.max_iter,
+                                                ipopt_options=dict(s.ipopt_options) or None))
+                attempts += 1
+                iters += max(int(r.iterations), 0)
+                status = r.status
+                if r.success:
+                    res = r
+                    break
+                worst = str(r.violations[0]) if r.violations else ""
+        self._tref = tau
         if res is not None:
             self._last, self._last_tref = res, tau
             u = mean_controls(res, np.array([0.0]), float(dt))[0]
@@ -200,33 +222,37 @@ class ExpertController:
         return np.asarray(u, float)
 
     def _task(self, q, v, mode, tau: float):
-        """(re-plan task, its primal warm start from the reference or None)."""
+        """(re-plan task, a function giving its primal warm start from the
+        reference, or None)."""
         ex, s, ref = self.expert, self.settings, self.reference
         t_end = float(ref.t[-1])
         if s.kind == "track":
             H = s.horizon if s.horizon is not None else min(ex.spec.track_horizon,
                                                             max(t_end - tau, ex.spec.track_min_horizon))
-            return ex.window(q, v, mode, tau, ref, H, s.nodes, multiphase=True, keep=ex._keep)
-        H = max(t_end - tau, s.min_horizon)
+            task, window = ex.window(q, v, mode, tau, ref, H, s.nodes, multiphase=True, keep=ex._keep)
+            return task, lambda: window
+        H = max(self._t_end - tau, s.min_horizon)
         task = ex.task(self.goal, q, v, mode, horizon=H, nodes=s.nodes or 31)
-        warm = None
-        if tau < t_end - 1e-6:
+
+        def window():
+            if tau >= t_end - 1e-6:
+                return None
             try:
                 tail = _result_tail(ref, tau)
-                if tuple(tail.modes) == tuple(task.modes()):
-                    warm = tail
             except ValueError:
-                warm = None
-        return task, warm
+                return None
+            return tail if tuple(tail.modes) == tuple(task.modes()) else None
+        return task, window
 
-    def _warm(self, task, window, tau: float):
-        """The first attempt's warm start and its kind."""
+    def _warm(self, task, tau: float):
+        """The warm start from the last good re-plan and its kind, or
+        (None, "reference") where it has another structure."""
         last, s = self._last, self.settings
         if last is None or s.warm == "reference":
-            return window, "reference"
+            return None, "reference"
         key = last._raw.get("key")
         if key is None or key[0] != task.structure_key():
-            return window, "reference"
+            return None, "reference"
         if s.warm == "previous":
             return last, "previous"
         from planners.warmstart import shifted
@@ -234,4 +260,4 @@ class ExpertController:
         ex = self.expert
         w = shifted(last, task, max(tau - self._last_tref, 0.0), ex.settings.transcription,
                     ex.settings.constraint_level)
-        return (w, "shift") if w is not None else (window, "reference")
+        return (w, "shift") if w is not None else (None, "reference")

@@ -1,0 +1,212 @@
+"""The expert as a receding-horizon controller (training.mpc), its warm start
+(planners.warmstart), the implausible-posture guard (training.posture) and
+the planner's iteration progress."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from types import SimpleNamespace
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import trackleg_gym  # noqa: F401
+from training.experts import Expert
+from training.mpc import ExpertController, MPCSettings
+from training.posture import implausible_posture
+
+ENV = "TrackLeg/RollingEllipse-v0"
+
+
+def _start(env_id: str, seed: int):
+    env = gym.make(env_id)
+    env.reset(seed=seed)
+    st = env.unwrapped.state
+    return Expert(env_id, robot=env.unwrapped.robot), st
+
+
+@pytest.fixture(scope="module")
+def ellipse_plan():
+    ex, st = _start(ENV, 10_000)
+    res, _ = ex.plan(st["goal"], st["q"], st["v"], st["mode"])
+    assert res.success, res.summary()
+    return ex, st, res
+
+
+def test_shifted_warm_start_gives_the_reference_solvers_solution(ellipse_plan):
+    """A re-plan warm-started from the previous one shifted by a period (primal
+    and multipliers) converges to the solution IPOPT finds from the plan's
+    remainder (the present warm start), to solver tolerance."""
+    from planners.warmstart import shifted
+
+    ex, st, ref = ellipse_plan
+    dt = 0.05
+    ctrl = ExpertController(ex, MPCSettings())
+    ctrl.start(ref, st["goal"])
+    ctrl.act(st["q"], st["v"], st["mode"], 0.0, dt)
+    first = ctrl._last
+    assert first is not None and first.success
+    s = ref.interpolate(np.array([dt]))
+    task, window = ctrl._task(s.q[0], s.v[0], st["mode"], dt)
+    warm = shifted(first, task, dt)
+    assert warm is not None and warm._raw["key"][0] == task.structure_key()
+    fast = ex._solve(task, warm, max_iter=200)
+    slow = ex._solve(task, window(), max_iter=500)
+    assert fast.success and slow.success
+    scale = ex.robot.effort_limits
+    assert np.max(np.abs(fast.u - slow.u) / scale) < 1e-5
+    assert np.max(np.abs(fast.q - slow.q)) < 1e-6
+    assert abs(fast.objective - slow.objective) <= 1e-6 * max(1.0, abs(slow.objective))
+    # the shifted point is a better start: fewer iterations than the primal-only one
+    assert fast.iterations <= slow.iterations
+
+
+def test_shifted_moves_columns_by_the_shift(ellipse_plan):
+    """Shifting a one-phase solution by a node spacing moves every per-node
+    block one node earlier (the last node held)."""
+    from planners.nlp import _entry
+    from planners.warmstart import shifted
+
+    ex, st, ref = ellipse_plan
+    ctrl = ExpertController(ex, MPCSettings())
+    ctrl.start(ref, st["goal"])
+    task, window = ctrl._task(st["q"], st["v"], st["mode"], 0.0)
+    res = ex._solve(task, window())
+    assert res.success
+    h = float(task.horizon) / (task.phases[0].nodes - 1)
+    nxt = dataclasses.replace(task, horizon=float(task.horizon))  # same structure and horizon
+    w = shifted(res, nxt, h)
+    tr = _entry(task, "trapezoid", "all", res._raw["key"][3])[0].tr
+    q_old = tr.view(res._raw["x"], "q", 0)
+    q_new = tr.view(w._raw["x"], "q", 0)
+    assert np.allclose(q_new[:, :-1], q_old[:, 1:], atol=1e-12)
+    assert np.allclose(q_new[:, -1], q_old[:, -1], atol=1e-12)
+    with pytest.raises(ValueError, match="shift"):
+        shifted(res, nxt, -1.0)
+
+
+def test_expert_controller_reaches_the_goal_with_few_iterations():
+    """``evaluate(..., "expert")``: the receding-horizon expert reaches the goal
+    on a held-out seed, each re-plan warm-started (few iterations), and the
+    report counts re-plans, failures and fallbacks."""
+    from training.evaluate import evaluate
+
+    rep = evaluate("TrackLeg/WheelRamp-v0", "expert", episodes=1, seed=10_000)
+    assert rep.success_rate == 1.0
+    e = rep.expert
+    ep = rep.per_episode[0]
+    assert e["replans"] == ep.steps == len(ep.replan_ms) > 10
+    assert e["fallbacks"] == e["replan_failures"] == 0
+    assert e["iterations_median"] <= 5
+    assert rep.cold_plan["iterations_median"] >= 1
+    noisy = evaluate("TrackLeg/WheelRamp-v0", "expert", episodes=1, seed=10_000, noise=0.05)
+    assert noisy.noise == 0.05
+    assert noisy.per_episode[0].effort != ep.effort  # the noise was executed
+    assert "re-plans" in noisy.summary()
+
+
+def test_failed_replan_falls_back_and_is_counted(ellipse_plan):
+    """A re-plan that fails (here: an iteration limit of 1 from a perturbed
+    state, no retries) falls back to the last good plan's control at that
+    time, is counted, and is not kept as the next warm start."""
+    ex, st, ref = ellipse_plan
+    ctrl = ExpertController(ex, MPCSettings(max_iter=1, retry=False))
+    ctrl.start(ref, st["goal"])
+    dt = 0.05
+    ctrl.act(st["q"], st["v"], st["mode"], 0.0, dt)
+    good = ctrl._last
+    q = np.array(st["q"], float)
+    v = np.array(st["v"], float) + 0.5
+    fails = 0
+    for k in range(1, 4):
+        u = ctrl.act(q, v, st["mode"], k * dt, dt)
+        r = ctrl.records[-1]
+        if not r.success:
+            fails += 1
+            assert ctrl._last is good or ctrl._last.success
+            assert r.status != "Solve_Succeeded" and r.worst
+            assert np.all(np.isfinite(u))
+    assert fails >= 1
+
+
+def test_posture_guard_on_constructed_plans():
+    """The guard fires on a constructed plan with the ellipses on their tips,
+    one with the base on the ground and one with a joint at its bound the whole
+    horizon; it passes the default posture."""
+    from trackleg_gym import robots
+
+    r = robots.load("tracked_bicycle")
+    q0, _ = r.default_state()
+    good = SimpleNamespace(q=np.repeat(q0[None], 11, 0))
+    assert implausible_posture(r, good, {"rear_ellipse_joint": (-1.25, 1.25)}) == []
+    tips = good.q.copy()
+    # the ellipse joints turned so that each major axis is vertical
+    for name, link in (("rear_ellipse_joint", "rear_ellipse"), ("front_ellipse_joint", "front_ellipse")):
+        i = r.index(name)
+        for j in range(len(tips)):
+            ang = r.link_poses(tips[j])[link][1]
+            tips[j, i] += math.pi / 2 - ang
+    why = implausible_posture(r, SimpleNamespace(q=tips))
+    assert any("rear on its tips" in w for w in why) and any("front on its tips" in w for w in why)
+    low = good.q.copy()
+    low[:, r.index("y")] = 0.0
+    assert any("base on the ground" in w for w in implausible_posture(r, SimpleNamespace(q=low)))
+    pinned = good.q.copy()
+    pinned[:, r.index("rear_ellipse_joint")] = 1.25
+    why = implausible_posture(r, SimpleNamespace(q=pinned), {"rear_ellipse_joint": (-1.25, 1.25)})
+    assert why == ["rear_ellipse_joint at its upper bound 1.25 at every node"]
+    with pytest.raises(ValueError, match="shape"):
+        implausible_posture(r, SimpleNamespace(q=np.zeros((3, 2))))
+
+
+def test_expert_plan_rejects_an_implausible_solution(monkeypatch, ellipse_plan):
+    """Expert.plan: a solved plan in an implausible posture is re-planned from
+    the default guess, reported as failed, and never stored as a warm start."""
+    ex0, st, ref = ellipse_plan
+    ex = Expert(ENV, robot=ex0.robot)
+    ex._solved.append((np.asarray(st["goal"]), ref))  # a neighbour to warm-start from
+    calls = []
+
+    def bad_solve(task, warm, max_iter=None, progress=None, **kw):
+        calls.append(warm)
+        return dataclasses.replace(ref, success=True)
+
+    import training.posture as posture
+
+    monkeypatch.setattr(ex, "_solve", bad_solve)
+    monkeypatch.setattr(posture, "implausible_posture", lambda robot, res, bounds=None: ["constructed"])
+    res, attempts = ex.plan(st["goal"], st["q"], st["v"], st["mode"])
+    assert not res.success and res.status.startswith("implausible posture")
+    assert [a["warm_start"] for a in attempts] == ["neighbour", "default"]
+    assert len(ex._solved) == 1  # nothing new stored
+    assert calls[1] is None  # the second attempt was cold
+
+
+def test_plan_progress_reports_ipopt_iterations(ellipse_plan):
+    ex, st, _ = ellipse_plan
+    seen = []
+    fresh = Expert(ENV, robot=ex.robot)
+    res, att = fresh.plan(st["goal"], st["q"], st["v"], st["mode"], progress=seen.append)
+    assert res.success
+    its = [d["iteration"] for d in seen]
+    # one call per iterate (IPOPT may report the final point once more)
+    assert its == list(range(len(its))) and res.iterations + 1 <= len(its) <= res.iterations + 2
+    assert seen[-1]["infeasibility"] < 1e-6 < seen[0]["infeasibility"]
+    assert all(math.isfinite(d["objective"]) for d in seen)
+
+
+def test_bad_settings():
+    with pytest.raises(ValueError, match="kind"):
+        MPCSettings(kind="nope")
+    with pytest.raises(ValueError, match="warm"):
+        MPCSettings(warm="cold")
+    with pytest.raises(ValueError, match="max_iter"):
+        MPCSettings(max_iter=0)
+    from training.evaluate import evaluate
+
+    with pytest.raises(ValueError, match="noise"):
+        evaluate(ENV, "expert", episodes=1, noise=-1.0)
+    with pytest.raises(RuntimeError, match="start"):
+        ExpertController(Expert(ENV)).act(np.zeros(3), np.zeros(3), None, 0.0, 0.05)
