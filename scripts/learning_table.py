@@ -1,0 +1,126 @@
+#!/usr/bin/env python3
+"""Build the README's learning table from pipeline ``summary.json`` files.
+
+    python scripts/learning_table.py RUNS_DIR [RUNS_DIR ...] [--out table.md]
+
+Every ``summary.json`` under the given directories (``trackleg pipeline ENV_ID
+--seed S --out DIR``) is one training run. Runs of the same env are one row:
+the learned policy's held-out success as mean and worst over the training
+seeds (and the spread, worst to best), the baselines evaluated on the same
+held-out plans (open loop, TVLQR, the expert where present), the final error,
+the training wall time, the date and the command of each run. Nothing in the
+table is typed by hand.
+
+An RL-baseline summary (``"kind": "rl"`` with ``algo``, ``env_id``,
+``timesteps``, ``success_rate``) is listed in a second table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+ORDER = ["TrackedEllipse", "RollingEllipse", "WheelRamp", "TrackedDoublePendulum", "TrackedBicycle",
+         "WheeledBicycle", "ArticulatedUGV"]
+
+
+def _short(env_id: str) -> str:
+    return env_id.split("/")[-1].rsplit("-v", 1)[0]
+
+
+def load(paths) -> list[dict]:
+    """The summaries under ``paths`` (files or directories, searched recursively).
+
+    Raises:
+        ValueError: a file that is not a summary (names the file).
+    """
+    runs = []
+    for p in paths:
+        p = Path(p)
+        files = [p] if p.is_file() else sorted(p.rglob("summary.json"))
+        if not p.exists():
+            raise ValueError(f"{p}: no such file or directory")
+        for f in files:
+            try:
+                d = json.loads(f.read_text())
+            except (OSError, json.JSONDecodeError) as e:
+                raise ValueError(f"{f}: not a readable JSON summary ({e})") from None
+            if not isinstance(d, dict) or "env_id" not in d:
+                raise ValueError(f"{f}: not a pipeline or RL summary (no env_id)")
+            d["_path"] = str(f)
+            runs.append(d)
+    return runs
+
+
+def _pct(x) -> str:
+    return "—" if x is None else f"{100 * x:.0f} %"
+
+
+def table(runs: list[dict]) -> str:
+    """The markdown tables (learned policies, then RL baselines)."""
+    by_env: dict[str, list[dict]] = defaultdict(list)
+    rl: list[dict] = []
+    for r in runs:
+        (rl if r.get("kind") == "rl" else by_env[r["env_id"]]).append(r)
+    lines = ["| env | learned policy: mean (worst) | spread | runs x held-out episodes | open loop | TVLQR "
+             "| expert | policy final error (m) | training time / run | date | command |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    envs = sorted(by_env, key=lambda e: (ORDER.index(_short(e)) if _short(e) in ORDER else 99, e))
+    for env in envs:
+        rs = sorted(by_env[env], key=lambda r: r.get("seed", 0))
+        succ = [r["evaluation"]["policy"]["success_rate"] for r in rs]
+        eps = {r["evaluation"]["policy"]["episodes"] for r in rs}
+
+        def base(name):
+            vals = [r["evaluation"][name]["success_rate"] for r in rs if name in r.get("evaluation", {})]
+            return sum(vals) / len(vals) if vals else None
+
+        fe = sum(r["evaluation"]["policy"]["final_error_mean"] for r in rs) / len(rs)
+        ts = [r.get("train_seconds", r.get("total_seconds", 0.0)) for r in rs]
+        dates = sorted({r.get("date", "?")[:10] for r in rs})
+        cmds = sorted({r.get("command", "?") for r in rs})
+        cmd = cmds[0] if len(cmds) == 1 else f"{cmds[0]} (+{len(cmds) - 1} more)"
+        lines.append(
+            f"| {_short(env)} | {_pct(sum(succ) / len(succ))} ({_pct(min(succ))}) "
+            f"| {100 * (max(succ) - min(succ)):.0f} pts | {len(rs)} x {'/'.join(map(str, sorted(eps)))} "
+            f"| {_pct(base('open-loop'))} | {_pct(base('tvlqr'))} | {_pct(base('expert'))} | {fe:.3f} "
+            f"| {sum(ts) / len(ts) / 60:.1f} min | {', '.join(dates)} | `{cmd}` |")
+    if rl:
+        lines += ["", "| env | RL baseline | env steps | held-out success | training time | date | command |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in sorted(rl, key=lambda r: (ORDER.index(_short(r["env_id"])) if _short(r["env_id"]) in ORDER
+                                           else 99, r.get("algo", ""))):
+            lines.append(f"| {_short(r['env_id'])} | {r.get('algo', '?')} | {r.get('timesteps', '?')} "
+                         f"| {_pct(r.get('success_rate'))} | {r.get('train_seconds', 0) / 60:.1f} min "
+                         f"| {r.get('date', '?')[:10]} | `{r.get('command', '?')}` |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    ap.add_argument("paths", nargs="+", help="summary.json files or directories holding them")
+    ap.add_argument("--out", default=None, help="write the table here (default: print it)")
+    args = ap.parse_args(argv)
+    try:
+        runs = load(args.paths)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if not runs:
+        print(f"error: no summary.json under {', '.join(args.paths)}", file=sys.stderr)
+        return 2
+    text = table(runs)
+    if args.out:
+        tmp = Path(args.out).with_suffix(".tmp")
+        tmp.write_text(text)
+        tmp.replace(args.out)
+    else:
+        print(text, end="")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

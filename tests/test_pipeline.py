@@ -1,0 +1,88 @@
+"""The learning pipeline end to end on tiny budgets (machinery, not figures),
+and the README learning table built from its summaries.
+
+Each env's ``trackleg pipeline`` runs with 2 demos and 1 DAgger round: the
+summary has the policy and the baselines evaluated on the same held-out seeds,
+the learning-curve PNG is written, and ``scripts/learning_table.py`` turns the
+summary into a table row whose figures are the summary's.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+ENVS = ["TrackLeg/TrackedEllipse-v0", "TrackLeg/RollingEllipse-v0", "TrackLeg/WheelRamp-v0",
+        "TrackLeg/TrackedDoublePendulum-v0",
+        pytest.param("TrackLeg/TrackedBicycle-v0", marks=pytest.mark.slow),
+        pytest.param("TrackLeg/WheeledBicycle-v0", marks=pytest.mark.slow)]
+
+
+@pytest.mark.parametrize("env_id", ENVS)
+def test_pipeline_end_to_end_on_a_tiny_budget(env_id, tmp_path):
+    from training.pipeline import config_for, run
+
+    cfg = config_for(env_id, demos=2, bc_steps=50, dagger_iterations=1, dagger_rollouts=1, final_steps=20,
+                     eval_episodes=2, val_episodes=1)
+    out = tmp_path / "run"
+    s = run(out, env_id=env_id, config=cfg, seed=1, workers=1, progress=False, log=lambda *a: None,
+            command="test")
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["env_id"] == env_id and on_disk["seed"] == 1 and on_disk["command"] == "test"
+    assert on_disk["config"]["demos"] == 2
+    assert s["demos"]["written"] + s["demos"]["failed"] == 2
+    ev = on_disk["evaluation"]
+    assert set(ev) == {"policy", "open-loop", "tvlqr"}
+    # every controller on the same held-out seeds
+    assert len({e["seed"] for e in ev.values()}) == 1 and ev["policy"]["seed"] == 100_000
+    for name, e in ev.items():
+        assert 0.0 <= e["success_rate"] <= 1.0, (name, e)
+    # one validation point for BC, one per round, one for the final fit
+    assert [c["round"] for c in on_disk["curve"]] == [0, 1, "final"]
+    assert (out / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert (out / "dagger.pt").is_file()
+    # the table script reads it back
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "learning_table.py"), str(out)],
+                       capture_output=True, text=True, check=True)
+    row = [ln for ln in r.stdout.splitlines() if ln.startswith(f"| {env_id.split('/')[1][:-3]} |")]
+    assert len(row) == 1
+    assert f"{100 * ev['tvlqr']['success_rate']:.0f} %" in row[0]
+
+
+def _fake(env_id, seed, succ, tv=1.0):
+    return {"env_id": env_id, "seed": seed, "command": f"trackleg pipeline {env_id} --seed {seed}",
+            "date": "2026-12-16 10:00 UTC", "train_seconds": 600.0,
+            "evaluation": {"policy": {"success_rate": succ, "episodes": 100, "final_error_mean": 0.01},
+                           "open-loop": {"success_rate": 0.5}, "tvlqr": {"success_rate": tv}}}
+
+
+def test_learning_table_mean_worst_and_spread(tmp_path):
+    for seed, succ in enumerate((0.97, 0.91, 0.94)):
+        d = tmp_path / f"s{seed}"
+        d.mkdir()
+        (d / "summary.json").write_text(json.dumps(_fake("TrackLeg/WheelRamp-v0", seed, succ)))
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "learning_table.py"), str(tmp_path)],
+                       capture_output=True, text=True, check=True)
+    row = next(ln for ln in r.stdout.splitlines() if ln.startswith("| WheelRamp |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == "94 % (91 %)"
+    assert cells[2] == "6 pts"
+    assert cells[3] == "3 x 100"
+    assert cells[4] == "50 %" and cells[5] == "100 %" and cells[6] == "—"
+    assert cells[8] == "10.0 min"
+
+
+def test_learning_table_names_a_bad_file(tmp_path):
+    bad = tmp_path / "x" / "summary.json"
+    bad.parent.mkdir()
+    bad.write_text("{not json")
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "learning_table.py"), str(tmp_path)],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert str(bad) in r.stderr and r.stderr.startswith("error:")
