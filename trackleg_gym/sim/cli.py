@@ -71,10 +71,22 @@ def _params(items):
     return out
 
 
+MAX_STEPS = 1_000_000
+"""Most control periods one ``simulate`` run may take (--duration / --dt): the
+trajectory of a catalog robot at this length is a few hundred MB."""
+MAX_SUBSTEPS = 10_000
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .. import robots
     from .rollout import rollout
 
+    steps = math.ceil(args.duration / args.dt - 1e-9)
+    if steps > MAX_STEPS:
+        raise ValueError(f"--duration {args.duration:g} / --dt {args.dt:g} is {steps:.3g} steps; at most "
+                         f"{MAX_STEPS:,} are accepted (a longer --dt or a shorter --duration)")
+    if args.substeps is not None and not (1 <= args.substeps <= MAX_SUBSTEPS):
+        raise ValueError(f"--substeps {args.substeps} is not accepted: need 1 <= substeps <= {MAX_SUBSTEPS}")
     robot = robots.load(args.robot, **_params(args.param))
     q0, v0 = robot.default_state(args.mode)
     controls = parse_control(args.control, robot)
