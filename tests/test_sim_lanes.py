@@ -62,12 +62,12 @@ def test_batched_step_on_lanes_equals_scalar_step(name):
     r = robots.load(name)
     s = sim.Simulator(r, dt=0.05)
     st = s.initial_state(*r.default_state())
-    ms = s._ms(st.mode)
+    ms = s.mode_step(st.mode)
     if ms.fn.lanes() is None:
         pytest.skip("lane kernel disabled ($TRACKLEG_LANES=0) or not compilable")
     N = compiled.LANE_MIN_ROWS + 3
     rng = np.random.default_rng(2)
-    X = np.tile(s._pack(st.q, st.v, np.zeros(r.nu), s.dt), (N, 1))
+    X = np.tile(np.concatenate([st.q, st.v, np.zeros(r.nu), [s.dt]]), (N, 1))
     X[:, 2 * r.nq : -1] = rng.normal(size=(N, r.nu)) * 0.5
     X[:, -1] = rng.uniform(0.0, s.dt, N)
     Y = ms.fn.batch(X)

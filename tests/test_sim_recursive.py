@@ -78,11 +78,11 @@ def test_recursive_check_catches_a_wrong_model():
 def test_compiled_stage_equals_model_kkt_solve(name, mode):
     # the simulator's stage (recursive M, h, forward bias, structured elimination of the wheel
     # contact coordinates) against the model's dense KKT solve (numpy) of eq. 1-3
-    from trackleg_gym.sim.integrator import _stage_function
+    from trackleg_gym.sim.integrator import stage_function
 
     r = robots.load(name)
     dyn = r.dynamics(mode)
-    st = _stage_function(dyn)
+    st = stage_function(dyn)
     rng = np.random.default_rng(11)
     q0, _ = r.default_state()
     for _ in range(5):

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import hashlib
 import json
 import os
@@ -131,6 +132,13 @@ class CompiledFunction:
     Attributes:
         nx, ny: input and output lengths.
         backend: ``"c"`` or ``"casadi"``.
+        x_buffer, y_buffer: the preallocated input and output vectors of
+            :attr:`fast_eval` (owned by this object; write ``x_buffer`` in
+            place, read ``y_buffer`` before the next call).
+        fast_eval: ``fast_eval()`` evaluates ``x_buffer`` into ``y_buffer``
+            without allocating (the generated C called directly on the "c"
+            backend; a non-zero return value means the function reported a
+            failure).
     """
 
     def __init__(self, nx: int, ny: int, backend: str, lib=None, fun: ca.Function | None = None,
@@ -154,6 +162,16 @@ class CompiledFunction:
             self._y = np.zeros(ny)
             self._xp = self._x.ctypes.data
             self._yp = self._y.ctypes.data
+            self.fast_eval = functools.partial(self._eval, self._xp, self._yp)
+        else:
+            self._y = np.zeros(ny)
+            self.fast_eval = self._eval_buffers
+        self.x_buffer = self._x
+        self.y_buffer = self._y
+
+    def _eval_buffers(self) -> int:
+        self._y[:] = np.asarray(self._fun(self._x)).ravel()
+        return 0
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Evaluate at one input vector (float64, length nx); returns a new array."""

@@ -47,7 +47,8 @@ from ..model.recursive import constraint_terms, recursive_terms
 from ..model.robot import Dynamics
 from . import events as _events
 
-__all__ = ["StepLayout", "build_enter_function", "build_step_function", "chol_factor", "chol_solve", "kkt_solve", "reduced_kkt_solve"]
+__all__ = ["StepLayout", "build_enter_function", "build_step_function", "chol_factor", "chol_solve", "kkt_solve",
+           "reduced_kkt_solve", "stage_function"]
 
 
 def chol_factor(H: ca.SX) -> list[list]:
@@ -277,7 +278,7 @@ def reduced_kkt_solve(dyn: Dynamics, f: ca.SX, bias: ca.SX | None = None,
     return ca.vertcat(*qdd), (ca.vertcat(*lam) if m else ca.SX(0, 1))
 
 
-def _stage_function(dyn: Dynamics) -> ca.Function:
+def stage_function(dyn: Dynamics) -> ca.Function:
     """One KKT stage ``(q, v, u) -> (qdd, lam)``, with ``M``, ``h``, ``A``
     and ``Adot v`` of the recursive formulation
     (:mod:`trackleg_gym.model.recursive`: the model's values, fewer
@@ -396,7 +397,7 @@ def build_step_function(dyn: Dynamics, substeps: int, ev: _events.EventSet) -> t
     """
     r = dyn.robot
     n, nu, nc = r.nq, r.nu, dyn.nc
-    stage = _stage_function(dyn)
+    stage = stage_function(dyn)
     proj = _projection_function(dyn)
     q_s, v_s = r.symbols
     lam_s = ca.SX.sym("lam", nc)

@@ -29,7 +29,7 @@ from pathlib import Path
 import casadi as ca
 
 from .events import EventSet
-from .integrator import _stage_function, build_enter_function
+from .integrator import build_enter_function, stage_function
 
 __all__ = ["RELEASE_TOL", "build_release_function", "source_hash"]
 
@@ -79,5 +79,5 @@ def build_release_function(events: EventSet, col: int) -> ca.Function:
     x = ca.SX.sym("x", 2 * n + nu)
     ent = build_enter_function(dyn, events)(x[: 2 * n])
     q1, v1 = ent[:n], ent[n : 2 * n]
-    a, _ = _stage_function(dyn)(q1, v1, x[2 * n :])
+    a, _ = stage_function(dyn)(q1, v1, x[2 * n :])
     return ca.Function("tl_release", [x], [ca.densify(gdd_fun(q1, v1, a))])

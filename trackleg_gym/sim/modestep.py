@@ -1,0 +1,233 @@
+"""The compiled step of one contact mode.
+
+A :class:`ModeStep` holds, for one (robot, terrain, mode, substeps, backend)
+and optionally a wedge (:mod:`trackleg_gym.sim.wedge`), the compiled control
+step of :mod:`trackleg_gym.sim.integrator` (``x = [q, v, u, dt] -> y``), its
+layout and event specs, and, built on first use, the one-sub-step variant
+(event location and release probes), the mode entry (projection and plastic
+impact), the contact forces at a state and the release functions of
+:mod:`trackleg_gym.sim.release`. :func:`mode_step` caches them per robot.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import operator
+import weakref
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..model.robot import Mode, Robot
+from ..terrain import Terrain
+from . import compiled as _compiled
+from . import events as _events
+from . import release as _release
+from .integrator import StepLayout, build_enter_function, build_step_function, stage_function
+from .wedge import WedgeDynamics
+
+__all__ = ["FAST_SCALE", "ModeStep", "mode_step"]
+
+FAST_SCALE = 2.0**60
+"""Simulator.step's fast path takes an output y only if ``y . (2**60, ...)`` is
+finite: then every y_i is finite and below 2 * max_float / 2**60 (~3e290) in
+magnitude (an overflowed term or partial sum stays inf or NaN, even with fused
+multiply-adds), so no sum of fewer than 1e17 of them overflows; others go the
+plain way."""
+
+_CODE_HASH: str | None = None
+
+
+def _code_hash() -> str:
+    """Hash of the source files the compiled step depends on."""
+    global _CODE_HASH
+    if _CODE_HASH is None:
+        root = Path(__file__).resolve().parent.parent
+        h = hashlib.sha256()
+        for rel in ("sim/integrator.py", "sim/events.py", "sim/compiled.py", "sim/modestep.py", "sim/wedge.py", "model/robot.py", "model/recursive.py",
+                    "model/spec.py", "geometry.py", "terrain.py"):
+            p = root / rel
+            if p.exists():
+                h.update(p.read_bytes())
+        _CODE_HASH = h.hexdigest()
+    return _CODE_HASH
+
+
+class ModeStep:
+    """The compiled step of one (robot, terrain, mode, substeps)."""
+
+    def __init__(self, robot: Robot, terrain: Terrain, mode: Mode, substeps: int, backend: str,
+                 wedge: tuple[str, str] | None = None):
+        base = robot.dynamics(mode, terrain)
+        self.dyn = WedgeDynamics(base, *wedge) if wedge else base
+        self.wedge = wedge
+        self.mode = base.mode
+        self.events = _events.build_event_set(self.dyn)
+        self.specs = self.events.specs
+        self.tol = self.events.tolerances
+        self.active = list(self.events.active)
+        self.substeps = substeps
+        box: dict[str, Any] = {}
+
+        def build():
+            fun, lay = build_step_function(self.dyn, substeps, self.events)
+            box["lay"] = lay
+            return fun
+
+        lay = StepLayout(robot.nq, robot.nu, self.dyn.nc, self.events.n_forces, self.events.n_events, substeps)
+        self.layout = lay
+        # the spec's ``parameters`` are a record of the builder's arguments (some,
+        # like a start position, do not change the dynamics): leave them out
+        spec_key = repr(dataclasses.replace(robot.spec, parameters=()))
+        key = "|".join([_code_hash(), spec_key, str(self.mode), repr(terrain.points), str(substeps)]
+                       + ([f"wedge:{wedge[0]}@{wedge[1]}"] if wedge else []))
+        self.fn = _compiled.compile_function(key, build, lay.nx, lay.ny, backend)
+        if "lay" in box and box["lay"] != lay:  # internal invariant
+            raise RuntimeError(f"step layout mismatch {box['lay']} != {lay}")
+        n = robot.nq
+        self.sl_q = slice(0, n)
+        self.sl_v = slice(n, 2 * n)
+        self.i_res = lay.off_res
+        self.sl_f = slice(lay.off_forces, lay.off_events)
+        self.sl_e = slice(lay.off_events, lay.off_bounds)
+        self.contact_index = [robot.contacts.index(c) for c in self.active]
+        self.contact_index_of = {c: k for k, c in enumerate(self.active)}  # force pair of an active contact
+        self.tol_flat = -np.tile(self.tol, substeps + 1)
+        self.tol_list = [float(v) for v in self.tol]
+        # event column k at the end of a one-sub-step call (sub_fn), as a function of its output
+        self.event_value = [operator.itemgetter(lay.off_events + lay.n_events + k) for k in range(lay.n_events)]
+        self.hold_col = {(sp.contact, sp.kind): k for k, sp in enumerate(self.specs)
+                         if sp.kind in ("lift-off", "wedge-release", "wedge-slide")}
+        self.touch_col = {(sp.contact, sp.feature): k for k, sp in enumerate(self.specs)
+                          if sp.kind == "touch-down"}
+        self._enter = None
+        self._forces = None
+        self._release: dict[int, _compiled.CompiledFunction] = {}
+        self._sub = None if substeps > 1 else self.fn
+        self._key = key
+        self._backend = backend
+        self.n = n
+        self.q_shape, self.u_shape = (n,), (robot.nu,)
+        self.fast = self._fast_call()
+
+    def _fast_call(self) -> tuple | None:
+        """What :meth:`Simulator.step`'s no-event path needs to call the
+        compiled step without per-call allocations (C backend only; None
+        otherwise): (``fn.fast_eval``, input buffer, output buffer, lower
+        bounds, bool scratch, output length, scale vector).
+
+        ``y . scale`` finite (:data:`FAST_SCALE`) stands for "every value
+        finite and no sum of them overflows", one comparison ``y >= lo`` (all
+        true) for "no event triggers" (``lo`` = the event tolerances in the
+        event columns, -inf elsewhere): together a sufficient condition for
+        the plain path's test, so a step that passes them is exactly a step
+        the plain path would take without events; anything else goes the
+        plain way."""
+        fn = self.fn
+        if fn.backend != "c":
+            return None
+        lo = np.full(fn.ny, -math.inf)
+        lo[self.sl_e] = self.tol_flat
+        return (fn.fast_eval, fn.x_buffer, fn.y_buffer, lo, np.empty(fn.ny, dtype=bool), fn.ny,
+                np.full(fn.ny, FAST_SCALE))
+
+    def sub_fn(self) -> _compiled.CompiledFunction:
+        """The step function with one sub-step (``x = [q, v, u, h]``; same
+        output layout with ``substeps = 1``): event location and release
+        probes inside one sub-step."""
+        if self._sub is None:
+            lay1 = dataclasses.replace(self.layout, substeps=1)
+            self._sub = _compiled.compile_function(
+                self._key + "|sub1", lambda: build_step_function(self.dyn, 1, self.events)[0],
+                lay1.nx, lay1.ny, self._backend)
+        return self._sub
+
+    def start_states(self, X: np.ndarray, Y: np.ndarray, jj: np.ndarray) -> np.ndarray:
+        """``[q; v]`` at sub-step boundary ``jj - 1`` (the call's start for
+        ``jj <= 1``) of rows X -> Y of this step function."""
+        n2 = 2 * self.dyn.robot.nq
+        S = X[:, :n2].copy()
+        for j in np.unique(jj):
+            if j >= 2:
+                m = jj == j
+                S[m] = Y[m, self.layout.bound(int(j) - 1)]
+        return S
+
+    def forces_fn(self) -> _compiled.CompiledFunction:
+        """Compiled ``[q; v; u] -> contact forces`` (2 per active contact):
+        one KKT stage at the state, without the step's integration."""
+        if self._forces is None:
+            r = self.dyn.robot
+            n, nu, nc = r.nq, r.nu, self.dyn.nc
+
+            def build():
+                import casadi as ca
+
+                x = ca.SX.sym("x", 2 * n + nu)
+                stage = stage_function(self.dyn)
+                q_s = ca.SX.sym("q", n)
+                lam_s = ca.SX.sym("lam", nc)
+                f_fun = ca.Function("tl_forces", [q_s, lam_s], [self.events.forces(q_s, lam_s)])
+                _, lam = stage(x[:n], x[n : 2 * n], x[2 * n :])
+                return ca.Function("tl_force_eval", [x], [ca.densify(f_fun(x[:n], lam))])
+
+            self._forces = _compiled.compile_function(self._key + "|forces.v1", build, 2 * n + nu,
+                                                      self.events.n_forces, self._backend)
+        return self._forces
+
+    def release_fn(self, contact: str, feature: str) -> _compiled.CompiledFunction | None:
+        """Compiled ``[q; v; u] -> g''``: the free-flight acceleration of the
+        gap of ``contact`` to ``feature`` in this mode (which must not hold
+        the contact on it), at the state entered into this mode
+        (:mod:`trackleg_gym.sim.release`); None if this mode has no such
+        touch-down event."""
+        col = self.touch_col.get((contact, feature))
+        if col is None:
+            return None
+        fn = self._release.get(col)
+        if fn is None:
+            r = self.dyn.robot
+            fn = self._release[col] = _compiled.compile_function(
+                self._key + f"|release:{col}|" + _release.source_hash(),
+                lambda: _release.build_release_function(self.events, col), 2 * r.nq + r.nu, 1, self._backend)
+        return fn
+
+    def _enter_fn(self) -> _compiled.CompiledFunction:
+        if self._enter is None:
+            n = self.dyn.robot.nq
+            self._enter = _compiled.compile_function(
+                self._key + "|enter", lambda: build_enter_function(self.dyn, self.events),
+                2 * n, 2 * n + self.events.n_forces + 1, self._backend)
+        return self._enter
+
+    def enter(self, q, v):
+        """Compiled mode entry (integrator.build_enter_function): returns
+        (q1, v1, impulses (n_active, 2), res)."""
+        n = self.dyn.robot.nq
+        y = self._enter_fn()(np.concatenate([q, v]))
+        return y[:n], y[n : 2 * n], y[2 * n : -1].reshape(-1, 2), float(y[-1])
+
+    def enter_batch(self, Q: np.ndarray, V: np.ndarray):
+        """:meth:`enter` of K states at once: (Q1, V1, impulses (K, n_active,
+        2), res (K,))."""
+        n = self.dyn.robot.nq
+        fn = self._enter_fn()
+        X = np.concatenate([Q, V], axis=1)
+        Y = fn.batch(X) if X.shape[0] > 1 else fn(X[0])[None, :]
+        return Y[:, :n], Y[:, n : 2 * n], Y[:, 2 * n : -1].reshape(len(Y), -1, 2), Y[:, -1]
+
+
+_STEP_CACHE: weakref.WeakKeyDictionary[Robot, dict] = weakref.WeakKeyDictionary()
+
+
+def mode_step(robot: Robot, terrain: Terrain, mode: Mode, substeps: int, backend: str,
+               wedge: tuple[str, str] | None = None) -> ModeStep:
+    d = _STEP_CACHE.setdefault(robot, {})
+    key = (terrain, mode, substeps, backend, wedge)
+    ms = d.get(key)
+    if ms is None:
+        ms = d[key] = ModeStep(robot, terrain, mode, substeps, backend, wedge)
+    return ms

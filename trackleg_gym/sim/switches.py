@@ -1,0 +1,392 @@
+"""Mode switches and impacts: what a contact event does to the state.
+
+:class:`ModeSwitches` applies one located event (:mod:`trackleg_gym.sim.events`)
+of a mode step: the target mode, the mode entry (compiled projection and
+plastic impact, with the numeric path of :func:`enter_mode` as a fallback), the
+impact's active set (an impact may not pull on another contact), the wedge of
+a concave corner (:mod:`trackleg_gym.sim.wedge`) and the release probe that
+says whether a released contact moves away from its feature. The state
+helpers :func:`impact` and :func:`project_state` are public.
+"""
+
+from __future__ import annotations
+
+import math
+from itertools import combinations
+
+import numpy as np
+
+from ..model.robot import Dynamics, Mode, Robot
+from ..terrain import Terrain
+from .events import ContactEvent
+from .modestep import ModeStep, mode_step
+from .records import new_event
+from .wedge import concave_neighbours
+
+__all__ = ["MAX_EVENTS_PER_STEP", "RES_TOL", "ModeSwitches", "check_vector", "enter_mode", "impact", "project_state",
+           "terrain_features"]
+
+RES_TOL = 1e-8
+"""Max ``|phi|`` after a projection before it counts as a failure (m, rad)."""
+MAX_EVENTS_PER_STEP = 32
+"""Contact events (and held releases) in one control step before the Zeno failure."""
+
+
+def _pack(q, v, u, dt) -> np.ndarray:
+    return np.concatenate([q, v, u, [dt]])
+
+
+def impact(dyn: Dynamics, q: np.ndarray, v_minus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Plastic impact into ``dyn``'s mode: ``[[M, -A^T], [A, 0]] [v+; Lambda]
+    = [M v-; 0]`` (the M-weighted projection of ``v-`` onto ``A v = 0``; M is
+    singular in the massless wheel contact coordinates, the KKT matrix is not).
+
+    Returns:
+        (v+, Lambda) with Lambda the constraint impulses (N s, per row of A).
+
+    Raises:
+        numpy.linalg.LinAlgError: singular KKT matrix.
+    """
+    M, _, _, A, _ = dyn.matrices(q, v_minus)
+    n, m = M.shape[0], A.shape[0]
+    if m == 0:
+        return np.array(v_minus, float), np.zeros(0)
+    K = np.zeros((n + m, n + m))
+    K[:n, :n] = M
+    K[:n, n:] = -A.T
+    K[n:, :n] = A
+    sol = np.linalg.solve(K, np.concatenate([M @ v_minus, np.zeros(m)]))
+    return sol[:n], sol[n:]
+
+
+def _wrap_like(robot: Robot, q_new: np.ndarray, q_old: np.ndarray) -> np.ndarray:
+    """Keep each wheel's contact angle within pi of its previous value."""
+    for w in robot.wheels:
+        i = robot.index(f"phi_{w.name}")
+        q_new[i] += 2 * math.pi * round((q_old[i] - q_new[i]) / (2 * math.pi))
+    return q_new
+
+
+_FEATURES: dict[Terrain, dict] = {}
+
+
+def terrain_features(terrain: Terrain) -> dict:
+    f = _FEATURES.get(terrain)
+    if f is None:
+        f = _FEATURES[terrain] = {
+            k: (ft, None if ft.segment is None else
+                (np.asarray(ft.segment.start, float), ft.segment.tangent_vec, ft.segment.normal_vec))
+            for k, ft in terrain.features.items()}
+    return f
+
+
+def _init_contact_coordinates(robot: Robot, terrain: Terrain, mode: Mode, q) -> np.ndarray:
+    """``Dynamics.init_contact_coordinates`` with the terrain's features cached:
+    each wheel in contact gets the contact angle of its feature and, on a
+    segment, the arc length of its foot point."""
+    q = np.array(q, float)
+    md = mode.as_dict()
+    if not any(w.name in md for w in robot.wheels):
+        return q
+    poses = robot.link_poses(q)
+    feats = terrain_features(terrain)
+    for w in robot.wheels:
+        f = md.get(w.name)
+        if f is None:
+            continue
+        c, th = poses[w.link]
+        feat, seg = feats[f]
+        if seg is not None:
+            start, t_, n_ = seg
+            q[robot.index(f"phi_{w.name}")] = math.atan2(-n_[1], -n_[0]) - th
+            q[robot.index(f"arc_{w.name}")] = float(t_ @ (c - start))
+        else:
+            d = np.asarray(feat.point) - c
+            q[robot.index(f"phi_{w.name}")] = math.atan2(d[1], d[0]) - th
+    return q
+
+
+def enter_mode(robot: Robot, terrain: Terrain, mode: Mode, q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray, Dynamics]:
+    """Contact coordinates, position projection and plastic impact into ``mode``."""
+    dyn = robot.dynamics(mode, terrain)
+    q1 = _wrap_like(robot, _init_contact_coordinates(robot, terrain, mode, q), np.asarray(q, float))
+    q1, _ = dyn.project(q1, np.zeros(robot.nq))
+    v1, lam = impact(dyn, q1, np.asarray(v, float))
+    return q1, v1, lam, dyn
+
+
+def project_state(robot: Robot, q, v, mode=None, terrain: Terrain | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Project a near-consistent state onto a contact mode's constraints.
+
+    Sets the wheel contact coordinates from the wheel poses, moves ``q`` onto
+    ``phi(q) = 0`` (minimum-norm Gauss-Newton) and ``v`` onto ``A(q) v = 0``
+    (M-weighted, i.e. the plastic-impact velocity).
+
+    Args:
+        robot: the robot.
+        q, v: coordinates and rates (nq,).
+        mode: contact mode (anything ``robot.mode`` accepts; None = default).
+        terrain: terrain (None = the robot's).
+
+    Returns:
+        (q, v) consistent with the mode.
+
+    Raises:
+        ValueError: bad shapes, non-finite values, unknown mode, or a state too
+            far from the constraints to project.
+    """
+    terrain = terrain or robot.terrain
+    m = robot.mode(mode, terrain)
+    q = check_vector("q", q, robot.nq)
+    v = check_vector("v", v, robot.nq)
+    try:
+        q1, v1, _, _ = enter_mode(robot, terrain, m, q, v)
+    except np.linalg.LinAlgError as e:
+        raise ValueError(f"cannot project onto mode {m}: singular constraint matrix ({e})") from None
+    return q1, v1
+
+
+def check_vector(name: str, x, size: int) -> np.ndarray:
+    try:
+        a = np.array(x, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {x!r} is not a numeric vector of length {size}") from None
+    if a.shape != (size,):
+        raise ValueError(f"{name} has shape {a.shape}; expected ({size},)")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} = {a} is not finite")
+    return a
+
+
+class ModeSwitches:
+    """The actions of contact events for one simulator configuration: which
+    mode an event switches to, the mode entry (projection, plastic impact and
+    its active set, a wedge in a concave corner) and the release probes.
+
+    Args:
+        robot, terrain, substeps, backend: as the :class:`~trackleg_gym.sim.Simulator`'s.
+        dt: the control period (s; the release probe runs over 1 % of it).
+    """
+
+    def __init__(self, robot: Robot, terrain: Terrain, substeps: int, backend: str, dt: float):
+        self.robot, self.terrain, self.substeps, self.backend, self.dt = robot, terrain, substeps, backend, dt
+        self._ms_cache: dict[Mode, ModeStep] = {}
+        self._ms_last: tuple = (None, None)
+        self._concave: dict[tuple[str, str], bool] = {}
+        self._release_targets: dict[tuple, tuple] = {}
+
+    def ms(self, mode: Mode) -> ModeStep:
+        """The compiled step of a (normalized) mode, cached."""
+        last = self._ms_last  # by identity first: hashing a Mode costs more than the lookup
+        if last[0] is mode:
+            return last[1]
+        ms = self._ms_cache.get(mode)
+        if ms is None:
+            ms = self._ms_cache[mode] = mode_step(self.robot, self.terrain, mode, self.substeps, self.backend)
+        self._ms_last = (mode, ms)
+        return ms
+
+    def failure_message(self, y: np.ndarray, ms: ModeStep) -> str | None:
+        if not math.isfinite(y.sum()) and not np.isfinite(y).all():
+            return (f"non-finite state or force in mode {ms.mode} (singular or indefinite KKT "
+                    f"system, or the state blew up)")
+        if y[ms.i_res] > RES_TOL:
+            return f"constraint projection did not converge in mode {ms.mode}: |phi| = {y[ms.i_res]:.3e}"
+        return None
+
+    def apply(self, ms: ModeStep, col: int, q, v, te: float, u: np.ndarray | None = None,
+               held: set | None = None):
+        """Apply event ``col`` of ``ms`` at (q, v). Returns (q, v, target
+        mode step, events, probe) or a failure message; ``probe`` is None or
+        the (contact, feature) just released, to check that it separates.
+        ``u``: the step's input (with it, a touch-down whose impact pulls on
+        other contacts takes a consistent active set, see
+        :meth:`_impact_active_set`). ``held``: the row's held (contact, kind)
+        pairs; a contact held in contact (``(c, "lift-off")``: it touched the
+        feature it had just left again) is not released by an impact's
+        active set either, it stays, tensile if need be, for the rest of the
+        step (else a cascade of touch-downs and impact lift-offs at one
+        instant can go on without end)."""
+        sp = ms.specs[col]
+        stay = {c for c, k in held if k == "lift-off"} if held else set()
+        md = ms.mode.as_dict()
+        prev = md.get(sp.contact)
+        contacts = self.robot.contacts
+        if sp.kind == "terrain-end":
+            return (f"contact {sp.contact!r} ran off the modelled terrain at the end of feature "
+                    f"{sp.feature!r} at t = {te:.6g} s")
+        if sp.kind == "wedge-release":  # B lets go: roll on A
+            target = self.ms(ms.mode)
+            qn, vn, _, _ = target.enter(q, v)
+            return qn, vn, target, [new_event(te, sp.contact, sp.feature, "lift-off", sp.feature)], \
+                (sp.contact, sp.feature)
+        if sp.kind == "wedge-slide":  # A lets go: roll on B
+            md[sp.contact] = sp.feature
+            target = self.ms(Mode(tuple((c, md[c]) for c in contacts if c in md)))
+            qn, vn, _, _ = target.enter(q, v)
+            return qn, vn, target, [new_event(te, sp.contact, sp.feature, "feature-change", prev)], \
+                (sp.contact, prev)
+        if sp.kind == "touch-down" and prev is not None and self._is_concave(prev, sp.feature):
+            out = self._try_wedge(ms, sp, q, v, te, prev)
+            if out is not None:
+                return out
+        evs = []
+        if sp.kind == "lift-off":
+            md.pop(sp.contact, None)
+            evs.append(new_event(te, sp.contact, sp.feature, "lift-off", prev))
+        else:
+            md[sp.contact] = sp.feature
+            evs.append(new_event(te, sp.contact, sp.feature, sp.kind, prev))
+        probe = (sp.contact, sp.feature) if sp.kind == "lift-off" else None
+        for _ in range(len(contacts) + 1):
+            mode = Mode(tuple((c, md[c]) for c in contacts if c in md))  # valid by construction
+            target = self.ms(mode)
+            qn, vn, imp_a, res = target.enter(q, v)
+            if res > RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
+                try:  # far from the new constraints: the iterative numeric path
+                    qn, vn, lam, dyn = enter_mode(self.robot, self.terrain, mode, q, v)
+                except (ValueError, np.linalg.LinAlgError) as e:
+                    return f"could not switch to mode {mode} at t = {te:.6g} s ({sp.kind} of {sp.contact!r}): {e}"
+                imp = dyn.contact_forces(qn, lam)
+            else:
+                imp = {c: (float(imp_a[k, 0]), float(imp_a[k, 1])) for k, c in enumerate(target.active)}
+            if sp.kind != "touch-down" or not imp:
+                return qn, vn, target, evs, probe
+            # active set: an impact may not pull on another contact
+            tol = 1e-9 * (1.0 + max(abs(b) for _, b in imp.values()))
+            pulling = [c for c, (_, fn) in imp.items() if fn < -tol and c != sp.contact and c not in stay]
+            if not pulling:
+                return qn, vn, target, evs, probe
+            if u is not None and len(evs) == 1:
+                found = self._impact_active_set(sp, md, q, v, te, u, stay)
+                if found is not None:
+                    return (*found[:3], evs + found[3], probe)
+            for c in pulling:
+                evs.append(new_event(te, c, md[c], "lift-off", md[c]))
+                md.pop(c)
+        return f"impact active set did not settle at t = {te:.6g} s"
+
+    def _impact_active_set(self, sp, md: dict, q, v, te: float, u: np.ndarray, stay: set):
+        """A touch-down of ``sp.contact`` whose plastic impact with every
+        current contact kept pulls on some of them: the largest set ``S`` of
+        the other contacts (in contact order) such that the impact onto ``S``
+        plus the touching contact pulls on none of them and every contact
+        left out separates from its feature afterwards (the release probe of
+        :meth:`_separates`). Both conditions together are the complementarity
+        of a simultaneous plastic impact (impulse >= 0, separating velocity
+        >= 0, one of them zero); dropping every pulled contact at once, the
+        rule without ``u``, can leave a dropped contact approaching its
+        feature, which touches down again at the same instant, pulls on
+        another, and so on (an event cascade at one instant that ends in the
+        Zeno failure). The contacts in ``stay`` are kept whatever their
+        impulse. Returns (q, v, target mode step, lift-off events) or None if
+        no such set exists (then the caller's rule applies)."""
+        contacts = self.robot.contacts
+        others = [c for c in contacts if c in md and c != sp.contact and c not in stay]
+        fixed = tuple(c for c in contacts if c in md and c in stay and c != sp.contact)
+        for size in range(len(others) - 1, -1, -1):
+            for keep in combinations(others, size):
+                md2 = {c: md[c] for c in (*keep, *fixed, sp.contact)}
+                mode = Mode(tuple((c, md2[c]) for c in contacts if c in md2))
+                target = self.ms(mode)
+                qn, vn, imp_a, res = target.enter(q, v)
+                if res > RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
+                    continue
+                tol = 1e-9 * (1.0 + float(np.abs(imp_a[:, 1]).max(initial=0.0)))
+                if any(imp_a[k, 1] < -tol for k, c in enumerate(target.active) if c != sp.contact and c not in stay):
+                    continue
+                dropped = [c for c in others if c not in keep]
+                if all(self.separates(target, qn, vn, u, c, md[c]) for c in dropped):
+                    return qn, vn, target, [new_event(te, c, md[c], "lift-off", md[c]) for c in dropped]
+        return None
+
+    def _is_concave(self, a: str, b: str) -> bool:
+        key = (a, b)
+        c = self._concave.get(key)
+        if c is None:
+            c = self._concave[key] = concave_neighbours(self.terrain, a, b)
+        return c
+
+    def _try_wedge(self, ms: ModeStep, sp, q, v, te: float, prev: str):
+        """A wheel rolling on segment A touches its concave neighbour B: the
+        plastic impact into the wedge (A no-slip, B normal; sim.wedge). Taken
+        if no contact's normal impulse comes out tensile; else None (then A
+        is released as for any touch-down)."""
+        contacts = self.robot.contacts
+        md = ms.mode.as_dict()
+        lifts: list[ContactEvent] = []
+        for _ in range(len(contacts)):
+            mode = Mode(tuple((c, md[c]) for c in contacts if c in md))
+            target = mode_step(self.robot, self.terrain, mode, self.substeps, self.backend,
+                                (sp.contact, sp.feature))
+            qn, vn, imp_a, res = target.enter(q, v)
+            if res > RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
+                return None
+            tol = 1e-9 * (1.0 + float(np.abs(imp_a).max(initial=0.0)))
+            pulling = [c for k, c in enumerate(target.active) if imp_a[k, 1] < -tol]
+            if not pulling:
+                break
+            if sp.contact in pulling:  # A itself lets go: not a wedge
+                return None
+            # active set: the impact may not pull on another contact; that one lifts off and the
+            # wedge is tried again without it (else the wheel chatters between A and B while the
+            # other contact lifts off and touches down in between)
+            for c in pulling:
+                lifts.append(new_event(te, c, md[c], "lift-off", md[c]))
+                md.pop(c)
+        else:
+            return None
+        # a new contact only if the impact changed the velocity (else: re-entered at a step start)
+        jolt = float(np.abs(vn - v).max(initial=0.0)) > 1e-9 * (1.0 + float(np.abs(v).max(initial=0.0)))
+        evs = [new_event(te, sp.contact, sp.feature, "touch-down", prev)] if jolt or lifts else []
+        return qn, vn, target, evs + lifts, None
+
+    def separates(self, ms: ModeStep, q, v, u, contact: str, feature: str) -> bool:
+        """Whether a released contact moves away from its feature: probe the
+        motion in the new mode over 1 % of a control period."""
+        col = ms.touch_col.get((contact, feature))
+        if col is None:
+            return True
+        y = ms.sub_fn()(_pack(q, v, u, 0.01 * self.dt))  # one sub-step of 1 % of dt
+        if not np.isfinite(y).all():
+            return True
+        o, ne = ms.layout.off_events, ms.layout.n_events
+        return bool(y[o + ne + col] >= y[o + col])
+
+    def release_target(self, ms: ModeStep, col: int):
+        """The mode step that event ``col`` of ``ms`` switches to and the
+        release function of its probe (``ModeStep.release_fn``; None if the
+        probe has no gap), cached."""
+        key = (ms, col)
+        got = self._release_targets.get(key)
+        if got is None:
+            sp = ms.specs[col]
+            md = ms.mode.as_dict()
+            prev = md.get(sp.contact)
+            if sp.kind == "wedge-release":
+                target, probe = self.ms(ms.mode), (sp.contact, sp.feature)
+            elif sp.kind == "wedge-slide":
+                md[sp.contact] = sp.feature
+                target, probe = self.ms(Mode(tuple((c, md[c]) for c in self.robot.contacts if c in md))), \
+                    (sp.contact, prev)
+            else:  # lift-off
+                md.pop(sp.contact, None)
+                target, probe = self.ms(Mode(tuple((c, md[c]) for c in self.robot.contacts if c in md))), \
+                    (sp.contact, sp.feature)
+            got = self._release_targets[key] = (target, target.release_fn(*probe))
+        return got
+
+    def zeno_message(self, evs: list) -> str:
+        msg = f"more than {MAX_EVENTS_PER_STEP} contact events in one step (Zeno)"
+        last = [e for e in evs[-6:] if e.kind == "touch-down"]
+        pair = {e.feature for e in last}
+        if len(last) >= 4 and len({e.contact for e in last}) == 1 and len(pair) == 2:
+            feats = terrain_features(self.terrain)
+            for name, (f, _) in feats.items():
+                if f.kind == "vertex" and not f.convex and pair == {f"seg{f.index - 1}", f"seg{f.index}"}:
+                    return (f"{msg}: contact {last[0].contact!r} is wedged in the concave corner {name} "
+                            f"between {min(pair)} and {max(pair)}, and neither wedge is consistent "
+                            f"(no-slip on one face with a normal contact on the other: the impact pulls "
+                            f"on the no-slip face); this model has no mode with both faces slipping, so "
+                            f"the contact cannot rest in that corner")
+        return msg
