@@ -32,6 +32,13 @@ def _demos(args) -> int:
           f"in {rep.seconds:.1f} s")
     for s, st in rep.failed[:10]:
         print(f"  seed {s}: {st}")
+    if args.format == "minari":
+        from .dataset import default_minari_id, export_minari
+
+        did = args.dataset_id or default_minari_id(args.env_id)
+        mds = export_minari(args.out, did)
+        print(f"Minari dataset {did}: {mds.total_episodes} episodes, {mds.total_steps} steps "
+              f"(minari.load_dataset({did!r}))")
     return 0
 
 
@@ -179,13 +186,22 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("demos", help="plan expert demonstrations into a dataset",
                               description="Draw N goals from ENV_ID (seeds S..S+N-1), plan each with the "
-                                          "collocation planner and store observations, normalized actions "
-                                          "and the reference, one .npz per seed (resumable).")
-    p.add_argument("env_id")
-    p.add_argument("--episodes", type=int, required=True)
-    p.add_argument("--out", required=True, help="dataset directory")
+                                          "collocation planner, replay the plan's actions through the "
+                                          "tracking env and store what it returns (observations, rewards, "
+                                          "terminations, truncations, infos) with the plan, one .npz per "
+                                          "seed with its checksum in manifest.jsonl (resumable; damaged "
+                                          "files are made again).")
+    p.add_argument("env_id", help="a TrackLeg env id, e.g. TrackLeg/TrackedEllipse-v0")
+    p.add_argument("--episodes", type=int, required=True, help="number of episodes (seeds S..S+N-1)")
+    p.add_argument("--out", required=True, help="dataset directory (resumable: seeds already there are kept)")
+    p.add_argument("--format", default="trackleg", choices=("trackleg", "minari"),
+                   help="trackleg: the directory only; minari: also export it as a Minari dataset "
+                        "(needs pip install 'trackleg-gym[minari]')")
+    p.add_argument("--dataset-id", default=None,
+                   help="Minari dataset id (default trackleg/<Name>/expert-v0)")
     p.add_argument("--workers", type=int, default=1, help="processes (default %(default)s)")
-    p.add_argument("--executor", default="local", choices=("local", "ray"))
+    p.add_argument("--executor", default="local", choices=("local", "ray"),
+                   help="where the workers run: a local process pool or Ray (default %(default)s)")
     p.add_argument("--lookahead", type=int, nargs="+", default=[1, 5, 10],
                    help="tracking look-ahead steps (default 1 5 10)")
     p.add_argument("--reference-hold", type=float, default=1.0,

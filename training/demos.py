@@ -14,6 +14,13 @@ solved, then from the default guess if that fails); the plan becomes
 * normalized actions: the mean planned control over each control period
   (the simulator holds an action for one period), divided by the effort limits.
 
+Those actions are then replayed through the tracking env from the episode's
+start (its reference the plan), and what the env returns is stored: its
+observations, rewards, terminations, truncations and scalar infos. The
+episode ends where the env ends it (on success, failure, or the reference's
+end plus ``reference_hold``), so the stored observations are the env's own,
+not the plan's interpolant (which :func:`plan_observations` still gives).
+
 Episodes are stored as in :mod:`training.dataset` (one ``.npz`` per seed,
 written atomically by the worker that made it), so an interrupted run resumes
 without losing or duplicating an episode. Failed plans are stored with their
@@ -24,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -35,8 +43,12 @@ from .dataset import (
     DatasetMeta,
     Episode,
     clean_stale,
+    episode_path,
     existing_seeds,
     load_demos,
+    read_manifest,
+    record_checksum,
+    verify_episode,
     write_episode,
     write_meta,
 )
@@ -44,7 +56,7 @@ from .experts import Expert, ExpertSettings, holding_control, mean_controls
 
 __all__ = ["DemoConfig", "GenerationReport", "generate", "make_episode", "reference_from_result",
            "plan_observations", "load_demos", "Dataset", "Episode", "tracking_env_kwargs",
-           "replay_episode"]
+           "replay_episode", "env_transitions", "die_with_parent"]
 
 DEFAULT_LOOKAHEAD = (1, 5, 10)
 
@@ -243,20 +255,115 @@ def make_episode(cfg: DemoConfig, seed: int) -> dict[str, Any]:
     ref = reference_from_result(res)
     hold = int(round(cfg.reference_hold / core.dt))
     conv = plan_observations(core, res, ref, core.dt, hold)
-    for k in ("t", "observations", "actions", "ref_q", "ref_v", "ref_u"):
-        data[k] = conv[k]
+    data.update(env_transitions(tenv, ref, q0, v0, str(res.modes[int(res.phase[0])]), int(seed), conv))
     return data
 
 
-def _demo_worker(args) -> tuple[int, str, bool]:
-    """Module-level worker: make one episode and write it atomically."""
+def _scalar_infos(infos: list[dict]) -> dict[str, np.ndarray]:
+    """The infos' scalar entries as arrays (None as ""); keys with any
+    non-scalar value (dicts, arrays, lists) are left out."""
+    keys = [k for k in infos[0] if all(k in d for d in infos)]
+    out = {}
+    for k in keys:
+        vals = [d[k] for d in infos]
+        if all(v is None or isinstance(v, str) for v in vals):
+            out[k] = np.array(["" if v is None else v for v in vals], dtype=np.str_)
+        elif all(isinstance(v, (bool, np.bool_)) for v in vals):
+            out[k] = np.array(vals, bool)
+        elif all(isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) for v in vals):
+            out[k] = np.array(vals, float if any(isinstance(v, (float, np.floating)) for v in vals) else np.int64)
+    return out
+
+
+def env_transitions(tenv, reference, q0, v0, mode: str, seed: int, conv: Mapping[str, Any]) -> dict[str, Any]:
+    """Replay a plan's actions through the tracking env and record what it returns.
+
+    Args:
+        tenv: the tracking env (the dataset's kwargs).
+        reference: the plan's :class:`Reference`.
+        q0, v0, mode: the episode's start state and mode.
+        seed: the reset seed.
+        conv: :func:`plan_observations` of the plan (actions, ref_q, ...).
+
+    Returns:
+        t, observations (T+1), actions (T), ref_q, ref_v (T+1), ref_u (T),
+        rewards, terminations, truncations (T) and infos (T+1 arrays), T
+        being where the env ends the episode (at most the plan's length).
+    """
+    obs, info = tenv.reset(seed=int(seed), options={
+        "reference": reference, "state": {"q": q0, "v": v0, "mode": mode}, "noise": 0.0})
+    actions = np.asarray(conv["actions"], np.float32)
+    O, R, TE, TR, I = [obs], [], [], [], [info]
+    for a in actions:
+        obs, r, te, tr, info = tenv.step(a)
+        O.append(obs)
+        R.append(r)
+        TE.append(te)
+        TR.append(tr)
+        I.append(info)
+        if te or tr:
+            break
+    T = len(R)
+    return {"t": np.asarray(conv["t"])[: T + 1], "observations": np.array(O, np.float32),
+            "actions": actions[:T], "ref_q": np.asarray(conv["ref_q"])[: T + 1],
+            "ref_v": np.asarray(conv["ref_v"])[: T + 1], "ref_u": np.asarray(conv["ref_u"])[:T],
+            "rewards": np.array(R, float), "terminations": np.array(TE, bool),
+            "truncations": np.array(TR, bool), "infos": _scalar_infos(I)}
+
+
+_GUARDED = False
+
+
+def die_with_parent() -> None:
+    """Make this worker process end when the process that started it dies
+    (SIGKILL included): Linux's parent-death signal, and a watchdog thread
+    that polls the parent id (other platforms, and a parent gone before the
+    signal was armed). A no-op in a main process and when armed already."""
+    global _GUARDED
+    import multiprocessing as mp
+
+    if _GUARDED or mp.parent_process() is None:
+        return
+    _GUARDED = True
+    import os
+    import signal
+    import sys
+    import threading
+
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # gone already
+        os._exit(1)
+
+    def _watch():
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=_watch, name="die-with-parent", daemon=True).start()
+
+
+def _demo_worker(args) -> tuple[int, str, bool, str, str]:
+    """Module-level worker: make one episode, write it atomically; returns
+    (seed, status, success, file, sha256)."""
+    from .dataset import file_sha256
+
+    die_with_parent()
     cfg, seed, out = args
     t0 = time.perf_counter()
     data = make_episode(cfg, seed)
     data.setdefault("attempts", [])
     data["attempts"] = list(data["attempts"]) + [{"wall_time": time.perf_counter() - t0}]
-    write_episode(out, data)
-    return int(seed), str(data["status"]), bool(data["success"])
+    path = write_episode(out, data)
+    return int(seed), str(data["status"]), bool(data["success"]), str(path), file_sha256(path)
 
 
 def _meta(cfg: DemoConfig) -> DatasetMeta:
@@ -328,6 +435,14 @@ def generate(
     clean_stale(out)
     want = list(range(int(seed), int(seed) + int(episodes)))
     have = set(existing_seeds(out))
+    manifest = read_manifest(out)
+    for sd in sorted(have & set(want)):  # resume trusts only files that check out
+        problem = verify_episode(out, sd, manifest)
+        if problem is not None:
+            bad = episode_path(out, sd)
+            warnings.warn(f"{bad}: {problem}; making it again", stacklevel=2)
+            bad.unlink(missing_ok=True)
+            have.discard(sd)
     todo = [s for s in want if s not in have]
     written, failed = [], []
     bar = None
@@ -336,8 +451,9 @@ def generate(
 
         bar = tqdm(total=len(want), initial=len(want) - len(todo), desc=f"demos {env_id}", unit="ep")
     try:
-        for (_, s, _o), (sd, status, ok) in executors.run(_demo_worker, [(cfg, s, str(out)) for s in todo],
-                                                         workers, executor):
+        for (_, s, _o), (sd, status, ok, path, sha) in executors.run(
+                _demo_worker, [(cfg, s, str(out)) for s in todo], workers, executor):
+            record_checksum(out, path, sha)
             written.append(sd)
             if not ok:
                 failed.append((sd, status))

@@ -188,8 +188,8 @@ def _extract(obj):
         if missing:
             raise ValueError(f"reference dict lacks {missing}; need keys t, q, v, u")
         mode = obj.get("mode")
-        if isinstance(mode, np.ndarray):
-            mode = str(mode) or None
+        if isinstance(mode, np.ndarray):  # a name, or one per sample: the first is the start mode
+            mode = (str(mode) if mode.ndim == 0 else str(mode.ravel()[0]) if mode.size else "") or None
         return obj["t"], obj["q"], obj["v"], obj["u"], mode, obj.get("modes")
     if isinstance(obj, (tuple, list)):
         if len(obj) == 4:
