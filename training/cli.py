@@ -21,6 +21,10 @@ def _demos(args) -> int:
 
     cfg = DemoConfig(args.env_id, expert=_expert(args), lookahead=tuple(args.lookahead),
                      reference_hold=args.reference_hold)
+    if args.format == "minari":  # before the work: Minari there, the id free
+        from .dataset import check_minari_target, default_minari_id
+
+        check_minari_target(args.dataset_id or default_minari_id(args.env_id))
     try:
         rep = generate(args.env_id, args.episodes, args.out, seed=args.seed, workers=args.workers,
                        executor=args.executor, progress=not args.no_progress, config=cfg)

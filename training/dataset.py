@@ -81,7 +81,7 @@ __all__ = [
     "FORMAT", "FORMAT_VERSION", "DatasetMeta", "Episode", "Dataset",
     "episode_path", "write_episode", "write_meta", "read_meta", "load_demos", "existing_seeds",
     "clean_stale", "file_sha256", "record_checksum", "read_manifest", "verify_episode", "DatasetError",
-    "export_minari", "default_minari_id",
+    "export_minari", "default_minari_id", "check_minari_target",
 ]
 
 FORMAT = "trackleg-demos"
@@ -518,6 +518,19 @@ def default_minari_id(env_id: str) -> str:
     return f"trackleg/{m.group(1) if m else env_id.replace('/', '-')}/expert-v0"
 
 
+def check_minari_target(dataset_id: str) -> None:
+    """Raise ValueError unless a Minari dataset ``dataset_id`` can be written
+    (Minari and h5py installed, the id free): checked before the work."""
+    try:
+        import h5py  # noqa: F401
+        import minari
+    except ImportError as e:
+        raise ValueError(f"the Minari export needs minari and h5py ({e}): pip install 'trackleg-gym[minari]'") from e
+    if dataset_id in minari.list_local_datasets():
+        raise ValueError(f"Minari dataset {dataset_id!r} exists already; delete it "
+                         f"(minari.delete_dataset({dataset_id!r})) or choose another --dataset-id")
+
+
 def export_minari(demos, dataset_id: str | None = None, *, description: str | None = None,
                   author: str | None = None):
     """Write a demos dataset's transitions as a Minari dataset (HDF5).
@@ -548,20 +561,15 @@ def export_minari(demos, dataset_id: str | None = None, *, description: str | No
         ValueError: Minari is not installed, the id exists already, or the
             dataset holds no episode with transitions (an old format-1 one).
     """
-    try:
-        import minari
-        from minari.data_collector.episode_buffer import EpisodeBuffer
-    except ImportError as e:
-        raise ValueError(f"the Minari export needs minari ({e}): pip install 'trackleg-gym[minari]'") from e
     import gymnasium as gym
 
     import trackleg_gym  # noqa: F401
 
     ds = demos if isinstance(demos, Dataset) else load_demos(demos)
     dataset_id = dataset_id or default_minari_id(ds.meta.env_id)
-    if dataset_id in minari.list_local_datasets():
-        raise ValueError(f"Minari dataset {dataset_id!r} exists already; delete it "
-                         f"(minari.delete_dataset({dataset_id!r})) or choose another --dataset-id")
+    check_minari_target(dataset_id)
+    import minari
+    from minari.data_collector.episode_buffer import EpisodeBuffer
     buffers = []
     for ep in ds.episodes():
         if not ep.has_transitions:
