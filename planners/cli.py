@@ -60,7 +60,8 @@ def register(subparsers) -> None:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--transcription", choices=TRANSCRIPTIONS, default=_DEFAULT_TR)
+    p.add_argument("--transcription", choices=TRANSCRIPTIONS, default=_DEFAULT_TR,
+                   help="collocation rule (default %(default)s)")
     p.add_argument("--constraint-level", choices=CONSTRAINT_LEVELS, default=_DEFAULT_LEVEL,
                    help="hold phi and A v at the first node of each phase (paper) or at all nodes")
     p.add_argument("--out", default=None, metavar="DIR", help="write PNG (and GIF, NPZ) here")
@@ -78,6 +79,8 @@ def _parse_value(s: str) -> Any:
 
 
 def _plan(args) -> int:
+    if args.gif and not args.out:
+        raise ValueError("--gif needs --out DIR (the GIF is written there, beside the PNG and NPZ)")
     kw = {}
     for item in args.set:
         if "=" not in item:
@@ -131,6 +134,8 @@ def _fmt_row(r: dict) -> str:
 
 
 def _table1(args) -> int:
+    if args.gif and not args.out:
+        raise ValueError("--gif needs --out DIR (the GIFs are written there, beside the PNGs and NPZs)")
     names = [n.strip() for n in args.tasks.split(",") if n.strip()]
     for n in names:
         if n not in tasks.names():

@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["Renderer", "Palette", "DEFAULT_PALETTE", "GHOST_PALETTE", "save_png", "save_gif",
-           "plot_trajectory"]
+           "plot_trajectory", "frame_lines", "position_series"]
 
 _RGB = tuple[int, int, int]
 
@@ -595,6 +595,13 @@ def _split_kw(kw: dict[str, Any], frame_keys: Sequence[str]) -> tuple[dict, dict
             {k: v for k, v in kw.items() if k in frame_keys})
 
 
+def _umask() -> int:
+    """The process umask (read by setting it and putting it back)."""
+    m = os.umask(0o022)
+    os.umask(m)
+    return m
+
+
 def _atomic_save(path, save, suffix: str) -> Path:
     path = Path(path)
     if path.suffix.lower() != suffix:
@@ -604,6 +611,7 @@ def _atomic_save(path, save, suffix: str) -> Path:
     os.close(fd)
     try:
         save(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; a new file follows the umask
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -636,8 +644,23 @@ def save_png(robot, q, path, **kw) -> Path:
     return _atomic_save(path, lambda p: Image.fromarray(img).save(p, format="PNG"), ".png")
 
 
+def frame_lines(robot, q, time: float | None = None, text: str | None = None,
+                readout: bool = True) -> list[str]:
+    """The caption lines of one GIF frame: ``t = ... s  x = ... m`` (the
+    centre of mass x) and ``text``."""
+    head = []
+    if time is not None:
+        head.append(f"t = {float(time):.2f} s")
+    if readout:
+        head.append(f"x = {float(robot.com(q)[0]):.2f} m")
+    lines = ["   ".join(head)] if head else []
+    if text:
+        lines.append(str(text))
+    return lines
+
+
 def save_gif(robot, qs, path, fps: float = 20.0, ghost_qs=None, goal=None, texts=None,
-             times=None, **kw) -> Path:
+             times=None, x_readout: bool = True, **kw) -> Path:
     """Animate configurations ``qs`` to a GIF file (written atomically).
 
     Args:
@@ -650,6 +673,7 @@ def save_gif(robot, qs, path, fps: float = 20.0, ghost_qs=None, goal=None, texts
         goal: as in :meth:`Renderer.frame`.
         texts: one string per frame, or None.
         times: ``(T,)`` times (s) printed as ``t = ... s`` (before ``texts``).
+        x_readout: print the centre of mass x, ``x = ... m`` (see :func:`frame_lines`).
         **kw: :class:`Renderer` arguments and ``track_phase``; without
             ``view`` (and with ``follow`` false) the view fits the whole motion.
 
@@ -691,11 +715,8 @@ def save_gif(robot, qs, path, fps: float = 20.0, ghost_qs=None, goal=None, texts
         r.view = r.fit_view(sample, feature_margin=0.0)
     frames = []
     for k in range(T):
-        lines = []
-        if times is not None:
-            lines.append(f"t = {times[k]:.2f} s")
-        if texts is not None and texts[k]:
-            lines.append(str(texts[k]))
+        lines = frame_lines(robot, Q[k], None if times is None else times[k],
+                            None if texts is None else texts[k], readout=x_readout)
         img = r.frame(Q[k], ghost_q=None if G is None else G[k], goal=goal,
                       text="\n".join(lines) or None, **fkw)
         frames.append(Image.fromarray(img).quantize(colors=255, method=Image.Quantize.MEDIANCUT,
@@ -721,6 +742,19 @@ def _is_angle(name: str, robot=None) -> bool:
     return not (name in ("x", "y", "beta") or name == "s" or name.startswith(("s_", "arc_")))
 
 
+def position_series(Q: np.ndarray, names: Sequence[str], robot=None,
+                    rows: Sequence[int] | None = None) -> list[tuple[str, np.ndarray]]:
+    """The lines of the positions panel: the coordinates ``rows`` (all by
+    default) and, with a robot, its centre of mass x (``centre x (CoM)``),
+    which for a tracked ellipse is ``beta - s`` (neither coordinate alone
+    shows how far it travels)."""
+    rows = range(Q.shape[1]) if rows is None else rows
+    out = [(names[i], Q[:, i]) for i in rows]
+    if robot is not None and "x" not in names:
+        out.insert(0, ("centre x (CoM)", np.array([float(robot.com(q)[0]) for q in Q])))
+    return out
+
+
 def plot_trajectory(t, q, u=None, forces=None, path=None, *, v=None, robot=None,
                     coordinate_names: Sequence[str] | None = None,
                     actuator_names: Sequence[str] | None = None,
@@ -728,7 +762,8 @@ def plot_trajectory(t, q, u=None, forces=None, path=None, *, v=None, robot=None,
                     include_contact_coordinates: bool = False) -> Path:
     """Plot a trajectory (states, controls, contact forces over time) to a PNG.
 
-    Subplots: positions (m), angles (rad), optionally velocities, controls
+    Subplots: positions (m; with ``robot``, the centre of mass x too, see
+    :func:`position_series`), angles (rad), optionally velocities, controls
     (N or N m) and contact forces (N). Wheel contact coordinates (``phi_*``,
     ``arc_*``) are left out unless ``include_contact_coordinates``.
 
@@ -790,8 +825,9 @@ def plot_trajectory(t, q, u=None, forces=None, path=None, *, v=None, robot=None,
     lin = [i for i in keep if not _is_angle(cn[i], robot)]
     ang = [i for i in keep if _is_angle(cn[i], robot)]
     panels: list[tuple[str, Any]] = []
-    if lin:
-        panels.append(("positions (m)", lambda ax: [ax.plot(t, Q[:, i], label=cn[i]) for i in lin]))
+    pos = position_series(Q, cn, robot, lin)
+    if pos:
+        panels.append(("positions (m)", lambda ax: [ax.plot(t, y, label=lb) for lb, y in pos]))
     if ang:
         panels.append(("angles (rad)", lambda ax: [ax.plot(t, Q[:, i], label=cn[i]) for i in ang]))
     if v is not None:

@@ -173,14 +173,16 @@ def _common(p, seed_default=0):
 
 def _planner_args(p):
     p.add_argument("--nodes", type=int, default=None, help="planner nodes of a full plan (default: per env)")
-    p.add_argument("--transcription", default="trapezoid", choices=("trapezoid", "hermite-simpson"))
+    p.add_argument("--transcription", default="trapezoid", choices=("trapezoid", "hermite-simpson"),
+                   help="collocation rule of the expert's plans (default %(default)s)")
 
 
 def _bc_args(p):
     p.add_argument("--steps", type=int, default=10000, help="gradient steps (default %(default)s)")
     p.add_argument("--hidden", default="128,128", help="hidden widths (default %(default)s)")
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--batch-size", type=int, default=256,
+                   help="samples per gradient step (default %(default)s)")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default %(default)s)")
 
 
 def register(subparsers) -> None:
@@ -215,24 +217,30 @@ def register(subparsers) -> None:
     _common(p)
     p.set_defaults(func=_demos)
 
-    t = subparsers.add_parser("train", help="train a policy (bc, dagger, ppo, sac)")
+    t = subparsers.add_parser("train", help="train a policy (bc, dagger, ppo, sac)",
+                              description="Train a policy: behaviour cloning or DAgger on planner demos, "
+                                          "or stable-baselines3 PPO/SAC (from scratch or from a BC policy).")
     ts = t.add_subparsers(dest="algo", metavar="ALGO")
-    b = ts.add_parser("bc", help="behaviour cloning on demos")
-    b.add_argument("env_id")
-    b.add_argument("--demos", required=True)
+    b = ts.add_parser("bc", help="behaviour cloning on demos",
+                      description="Fit an MLP policy to the demos' (observation, action) pairs.")
+    b.add_argument("env_id", help="the demos' env id, e.g. TrackLeg/TrackedEllipse-v0")
+    b.add_argument("--demos", required=True, help="a demos directory (trackleg demos --out)")
     b.add_argument("--out", required=True, help="policy file to write")
     _bc_args(b)
     _common(b)
     b.set_defaults(func=_train_bc)
 
-    d = ts.add_parser("dagger", help="DAgger with the planner as expert (or --dart)")
-    d.add_argument("env_id")
-    d.add_argument("--demos", required=True)
-    d.add_argument("--out", required=True)
+    d = ts.add_parser("dagger", help="DAgger with the planner as expert (or --dart)",
+                      description="BC on the demos, then rounds of rollouts whose visited states the "
+                                  "planner expert labels, each round refitting on the aggregate.")
+    d.add_argument("env_id", help="the demos' env id, e.g. TrackLeg/TrackedEllipse-v0")
+    d.add_argument("--demos", required=True, help="a demos directory (trackleg demos --out)")
+    d.add_argument("--out", required=True, help="policy file to write (.pt)")
     d.add_argument("--init", default=None, help="start from this policy instead of BC on the demos")
-    d.add_argument("--iterations", type=int, default=4)
+    d.add_argument("--iterations", type=int, default=4, help="DAgger rounds (default %(default)s)")
     d.add_argument("--rollouts", type=int, default=16, help="episodes per iteration")
-    d.add_argument("--relabel-every", type=int, default=2)
+    d.add_argument("--relabel-every", type=int, default=2,
+                   help="label every k-th visited state (default %(default)s)")
     d.add_argument("--relabel", default="track", choices=RELABELS,
                    help="expert label: a short re-plan back onto the reference (track), to the goal, "
                         "or the plan plus TVLQR feedback (tvlqr)")
@@ -255,8 +263,10 @@ def register(subparsers) -> None:
                    help="least share of the relabelled samples in the training set (default %(default)s)")
     d.add_argument("--noise", type=float, default=0.0, help="std of action noise (normalized units)")
     d.add_argument("--dart", action="store_true", help="roll out the expert with noise (DART)")
-    d.add_argument("--retrain-steps", type=int, default=None)
-    d.add_argument("--workers", type=int, default=2)
+    d.add_argument("--retrain-steps", type=int, default=None,
+                   help="gradient steps per round (default: --steps)")
+    d.add_argument("--workers", type=int, default=2,
+                   help="processes for rollouts and labels (default %(default)s)")
     _bc_args(d)
     _planner_args(d)
     _common(d)
@@ -293,11 +303,14 @@ def register(subparsers) -> None:
         _common(r)
         r.set_defaults(func=_train_rl, algo=algo)
 
-    e = subparsers.add_parser("evaluate", help="evaluate a policy or a baseline on held-out episodes")
-    e.add_argument("env_id")
+    e = subparsers.add_parser("evaluate", help="evaluate a policy or a baseline on held-out episodes",
+                              description="Track planned references from held-out seeds with a policy "
+                                          "file or a baseline and report success rate, tracking error "
+                                          "and effort.")
+    e.add_argument("env_id", help="a TrackLeg env id, e.g. TrackLeg/TrackedEllipse-v0")
     e.add_argument("controller", help="a policy file, 'expert' (the planner re-planning at every step), "
                                       "'open-loop' or 'tvlqr'")
-    e.add_argument("--episodes", type=int, default=100)
+    e.add_argument("--episodes", type=int, default=100, help="held-out episodes (default %(default)s)")
     e.add_argument("--json", default=None, help="write the report here")
     e.add_argument("--plot", default=None, help="PNG of trajectories against their references")
     e.add_argument("--gif", default=None, help="GIF of the first episode")

@@ -13,8 +13,6 @@ reference).
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -37,9 +35,11 @@ def register(subparsers) -> None:
     p.add_argument("--steps", type=int, default=None,
                    help="at most this many steps (default: to the episode's end)")
     p.add_argument("--fps", type=float, default=None, help="frames per second (default 1/dt)")
-    p.add_argument("--width", type=int, default=480)
-    p.add_argument("--height", type=int, default=270)
-    p.add_argument("--reference", default=None, help="reference trajectory .npz (tracking)")
+    p.add_argument("--width", type=int, default=480, help="frame width, pixels (default %(default)s)")
+    p.add_argument("--height", type=int, default=270, help="frame height, pixels (default %(default)s)")
+    p.add_argument("--reference", default=None,
+                   help="reference trajectory .npz (t, q, v, u[, mode]): a tracking rollout, the ghost "
+                        "shows the reference; needed by policies trained on the tracking env")
     p.set_defaults(func=_main)
 
 
@@ -72,6 +72,14 @@ def load_policy(spec: str, env):
     except ImportError as e:
         raise ValueError(f"--policy {spec}: reading policy files needs the training layer ({e})") from e
     pol = training.load_policy(str(path))
+    need = getattr(getattr(pol, "config", None), "obs_dim", None)
+    have = env.observation_space.shape[0]
+    if need is not None and need != have:
+        tracking = bool(dict(getattr(pol, "env_kwargs", {}) or {}).get("tracking"))
+        hint = (" it was trained on the tracking env: pass --reference FILE.npz (a plan, e.g. the .npz of "
+                "`trackleg plan TASK --out DIR`)" if tracking and not env.unwrapped.core.tracking else "")
+        raise ValueError(f"--policy {spec}: the policy observes {need} values, the env gives {have}; "
+                         + (hint.strip() if hint else "another env or other env arguments?"))
     if hasattr(pol, "predict"):
         return lambda obs: np.asarray(pol.predict(obs, deterministic=True)[0], np.float32)
     if callable(pol):
@@ -120,16 +128,10 @@ def run_render(env_id: str, policy: str, out, seed: int = 0, steps: int | None =
     from PIL import Image
 
     ims = [Image.fromarray(f) for f in frames]
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".gif", dir=out.parent)
-    os.close(fd)
-    try:  # atomic: write a temporary file, then rename it
-        ims[0].save(tmp, format="GIF", save_all=True, append_images=ims[1:],
-                    duration=int(round(1000 / fps)), loop=0)
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from ..render import _atomic_save  # atomic, and the file mode follows the umask
+
+    _atomic_save(out, lambda tmp: ims[0].save(tmp, format="GIF", save_all=True, append_images=ims[1:],
+                                              duration=int(round(1000 / fps)), loop=0), ".gif")
     return {"steps": n, "return": total, "end": end, "frames": len(frames), "out": str(out)}
 
 

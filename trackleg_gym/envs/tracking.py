@@ -169,7 +169,7 @@ def plain_spec(spec):
 
 def _extract(obj):
     """(t, q, v, u, mode, modes) of anything :meth:`Reference.coerce` accepts."""
-    mode = modes = None
+    # (the branches below return their own mode and per-sample modes)
     if isinstance(obj, (str, os.PathLike)):
         try:
             with np.load(obj, allow_pickle=False) as z:

@@ -3,8 +3,10 @@
 Examples::
 
     trackleg simulate wheel_ramp --duration 2 --dt 0.02 --out traj.npz
-    trackleg simulate wheel_ramp --param start_arc=0.2 --control const:5 --gif up.gif
+    trackleg simulate wheel_ramp --param start_arc=0.2 --control const:-5 --gif up.gif
     trackleg simulate tracked_ellipse --control sine:10,0.5 --duration 5
+
+(On the ramp a negative wheel torque rolls the wheel up, to +x; ``const:5`` rolls it down.)
 
 It also adds a ``simulate`` step to ``trackleg demo``.
 """
