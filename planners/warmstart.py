@@ -39,7 +39,7 @@ def _interp_columns(M: np.ndarray, nodes: np.ndarray, s: np.ndarray) -> np.ndarr
 
 
 def shifted(result: Result, task: Task, shift: float, transcription: str = "trapezoid",
-            constraint_level: str = "all") -> Result | None:
+            constraint_level: str = "all", trajectories: bool = False) -> Result | None:
     """``result`` (a solution of an NLP with ``task``'s structure) moved
     ``shift`` s forward in time, as a primal-dual warm start for ``task``.
 
@@ -47,6 +47,13 @@ def shifted(result: Result, task: Task, shift: float, transcription: str = "trap
     shorter (a window that shrinks to end at a reference's end). The phases
     keep their absolute switch times (the first phase is ``shift`` shorter,
     the last one fills the horizon).
+
+    Args:
+        trajectories: also give the returned Result the shifted point's
+            trajectories (``t, q, v, a, u``; by default they are the old
+            result's and only the raw NLP point, which ``solve`` reads, and
+            ``phase_times`` are shifted: the conversion costs more than the
+            shift).
 
     Returns:
         A :class:`Result` whose raw NLP point is the shifted one (usable as
@@ -116,10 +123,12 @@ def shifted(result: Result, task: Task, shift: float, transcription: str = "trap
                         for k in range(K)])
     times = tuple((new_start[k] - new_start[0], new_start[k] - new_start[0] + new[k]) for k in range(K))
     out_raw = dict(raw, x=x_new * S, lam_x=lx_new, lam_g=lg_new)
-    # the trajectories of the shifted point (for a reader; solve uses _raw)
-    q = np.vstack([tr.view_full(x_new * S, "q", k).T for k in range(K)])
-    v = np.vstack([tr.view_full(x_new * S, "v", k).T for k in range(K)])
-    a = np.vstack([tr.view_full(x_new * S, "a", k).T for k in range(K)])
-    u = np.vstack([tr.view_full(x_new * S, "u", k).T for k in range(K)])
-    return dataclasses.replace(result, t=t, q=q, v=v, a=a, u=u, phase_times=times, status="shifted",
-                               success=False, mid=(), _raw=out_raw)
+    if trajectories:
+        q = np.vstack([tr.view_full(x_new * S, "q", k).T for k in range(K)])
+        v = np.vstack([tr.view_full(x_new * S, "v", k).T for k in range(K)])
+        a = np.vstack([tr.view_full(x_new * S, "a", k).T for k in range(K)])
+        u = np.vstack([tr.view_full(x_new * S, "u", k).T for k in range(K)])
+        return dataclasses.replace(result, t=t, q=q, v=v, a=a, u=u, phase_times=times, status="shifted",
+                                   success=False, mid=(), _raw=out_raw)
+    return dataclasses.replace(result, phase_times=times, status="shifted (NLP point only)", success=False,
+                               mid=(), _raw=out_raw)

@@ -210,3 +210,28 @@ def test_bad_settings():
         evaluate(ENV, "expert", episodes=1, noise=-1.0)
     with pytest.raises(RuntimeError, match="start"):
         ExpertController(Expert(ENV)).act(np.zeros(3), np.zeros(3), None, 0.0, 0.05)
+
+
+def test_plan_library_round_trip(tmp_path, ellipse_plan):
+    """A plan kept in the library comes back as the nearest one, with its NLP
+    point and multipliers for a task of the same structure (a primal-dual warm
+    start that converges at once), and through a shipped file too."""
+    from training.library import PlanLibrary
+
+    ex, st, ref = ellipse_plan
+    lib = PlanLibrary(ENV, ex.robot, shipped=None, cache=tmp_path / "learned")
+    assert len(lib) == 0 and lib.nearest(st["goal"], st["q"], ref.modes) is None
+    path = lib.add(st["goal"], st["q"], ref)
+    assert path is not None and path.is_file()
+    task = ex.task(st["goal"], st["q"], st["v"], st["mode"])
+    again = PlanLibrary(ENV, ex.robot, shipped=None, cache=tmp_path / "learned")
+    near = again.nearest(np.asarray(st["goal"]) + 0.1, st["q"], ref.modes, task)
+    assert near is not None and np.allclose(near.q, ref.q)
+    assert near._raw["key"] == ref._raw["key"]
+    res = ex._solve(task, near)
+    assert res.success and res.iterations <= 2
+    shipped = again.save_shipped(tmp_path / "lib.npz")
+    only = PlanLibrary(ENV, ex.robot, shipped=shipped, cache=None)
+    assert len(only) == 1 and only.nearest(st["goal"], st["q"], ("other@mode",)) is None
+    with pytest.raises(ValueError, match="solved"):
+        lib.add(st["goal"], st["q"], dataclasses.replace(ref, success=False))

@@ -316,6 +316,12 @@ def _clearances_of(clearances, m: int):
     return tuple(out)
 
 
+def _learn_iterations() -> int:
+    from .library import LEARN_ITERATIONS
+
+    return LEARN_ITERATIONS
+
+
 # ------------------------------------------------------------ goal -> task
 @dataclass(frozen=True)
 class GoalTask:
@@ -546,6 +552,9 @@ class ExpertSettings:
             (:meth:`Expert.track`).
         track_nodes: node count of a tracking re-plan (None = the env's
             ``GoalTask.track_nodes``).
+        library: with ``warm_start``, a plan with no solved neighbour in this
+            process starts from the nearest plan of the env's plan library
+            (:mod:`training.library`: shipped, and learned where enabled).
     """
 
     nodes: int | None = None
@@ -557,6 +566,7 @@ class ExpertSettings:
     warm_start: bool = True
     track_max_iter: int = 30
     track_nodes: int | None = None
+    library: bool = True
 
     def __post_init__(self):
         if self.track_nodes is not None and self.track_nodes < 3:
@@ -592,6 +602,7 @@ class Expert:
         self.nodes = settings.nodes or self.spec.nodes
         self._solved: list[tuple[np.ndarray, Any]] = []  # (goal, result) for warm starts
         self._keep: dict = {}  # pinned index sets per mode (one NLP structure per window kind)
+        self._library = None
 
     # ------------------------------------------------------------------ tasks
     def horizon(self, goal, q0) -> float:
@@ -670,6 +681,11 @@ class Expert:
         warm = self._nearest(goal, task.modes()) if self.settings.warm_start else None
         if warm is not None:
             tries.append(("neighbour", warm))
+        elif self.settings.warm_start and self.settings.library:
+            lib = self.library()
+            near = lib.nearest(goal, q0, task.modes(), task) if lib is not None else None
+            if near is not None:
+                tries.append(("library", near))
         tries.append(("default", None))
         res = None
         for name, w in tries:
@@ -679,8 +695,20 @@ class Expert:
             if res.success:
                 self._solved.append((goal, res))
                 self._solved = self._solved[-50:]
+                if self.settings.library and sum(max(a["iterations"], 0) for a in attempts) > _learn_iterations():
+                    lib = self.library()
+                    if lib is not None and lib.cache is not None:
+                        lib.add(goal, q0, res)
                 break
         return res, attempts
+
+    def library(self):
+        """The env's :class:`~training.library.PlanLibrary` (loaded on first use)."""
+        if self._library is None:
+            from .library import PlanLibrary
+
+            self._library = PlanLibrary(self.env_id, self.robot)
+        return self._library
 
     def _guarded(self, task, res):
         """``res``, or a failed copy of it whose status names the implausible

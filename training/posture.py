@@ -7,7 +7,8 @@ a plan inherits the posture. :func:`implausible_posture` names what is wrong
 with a plan (an empty list: nothing); the expert re-plans cold where it
 fires and never stores or warm-starts from such a plan.
 
-Checks (each on the plan's nodes):
+Checks (the posture ones on up to 9 evenly spaced nodes, the last included;
+the bound one on every node):
 
 * *ellipse on its tips*: an ellipse that is not the robot's base (a track on
   a leg) with its major axis within ``tip_angle`` of vertical, at the final
@@ -62,8 +63,10 @@ def implausible_posture(robot, result, bounds: dict | None = None, *, tip_angle:
     Q = np.asarray(result.q, float)
     if Q.ndim != 2 or Q.shape[0] == 0 or Q.shape[1] != robot.nq:
         raise ValueError(f"implausible_posture: need node coordinates of shape (N, {robot.nq}), got {Q.shape}")
-    N = Q.shape[0]
-    poses = [robot.link_poses(q) for q in Q]
+    # the posture checks on at most 9 nodes (evenly spaced, the last included)
+    Qp = Q[np.unique(np.linspace(0, Q.shape[0] - 1, min(Q.shape[0], 9)).round().astype(int))]
+    N = Qp.shape[0]
+    poses = [robot.link_poses(q) for q in Qp]
     out: list[str] = []
 
     def often(flags: np.ndarray) -> bool:
