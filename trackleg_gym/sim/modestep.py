@@ -15,7 +15,9 @@ import dataclasses
 import hashlib
 import math
 import operator
+import os
 import weakref
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +31,7 @@ from . import release as _release
 from .integrator import StepLayout, build_enter_function, build_step_function, stage_function
 from .wedge import WedgeDynamics
 
-__all__ = ["FAST_SCALE", "ModeStep", "mode_step"]
+__all__ = ["FAST_SCALE", "LRU", "MODE_STEP_CACHE_SIZE", "ModeStep", "mode_step"]
 
 FAST_SCALE = 2.0**60
 """Simulator.step's fast path takes an output y only if ``y . (2**60, ...)`` is
@@ -220,12 +222,57 @@ class ModeStep:
         return Y[:, :n], Y[:, n : 2 * n], Y[:, 2 * n : -1].reshape(len(Y), -1, 2), Y[:, -1]
 
 
-_STEP_CACHE: weakref.WeakKeyDictionary[Robot, dict] = weakref.WeakKeyDictionary()
+def _cache_size() -> int:
+    env = os.environ.get("TRACKLEG_MODE_STEPS")
+    if not env:
+        return 64
+    try:
+        n = int(env)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ValueError(f"TRACKLEG_MODE_STEPS = {env!r} is not accepted: need an integer >= 1")
+    return n
+
+
+MODE_STEP_CACHE_SIZE = _cache_size()
+"""Most compiled mode steps kept per robot (``$TRACKLEG_MODE_STEPS``, default
+64), least recently used dropped first: a long run visits ever more contact
+modes (the articulated UGV: 35 after 10,000 random-action steps), and each
+holds its compiled functions and symbolic event set. A dropped one is made
+again from the compile cache when its mode comes back."""
+
+
+class LRU(OrderedDict):
+    """A dict of at most ``size`` entries; ``get`` and ``[]=`` mark an entry
+    recently used, and the least recently used one is dropped past ``size``."""
+
+    def __init__(self, size: int):
+        super().__init__()
+        self.size = size
+
+    def get(self, key, default=None):
+        try:
+            self.move_to_end(key)
+        except KeyError:
+            return default
+        return super().__getitem__(key)
+
+    def __setitem__(self, key, value):
+        super().__setitem__(key, value)
+        self.move_to_end(key)
+        while len(self) > self.size:
+            self.popitem(last=False)
+
+
+_STEP_CACHE: weakref.WeakKeyDictionary[Robot, LRU] = weakref.WeakKeyDictionary()
 
 
 def mode_step(robot: Robot, terrain: Terrain, mode: Mode, substeps: int, backend: str,
                wedge: tuple[str, str] | None = None) -> ModeStep:
-    d = _STEP_CACHE.setdefault(robot, {})
+    d = _STEP_CACHE.get(robot)
+    if d is None:
+        d = _STEP_CACHE[robot] = LRU(MODE_STEP_CACHE_SIZE)
     key = (terrain, mode, substeps, backend, wedge)
     ms = d.get(key)
     if ms is None:
