@@ -112,7 +112,9 @@ class GoalConditioned(gym.Wrapper):
         c = self.core
         st = self.env.unwrapped._state
         g = st.goal[0]
-        Y1 = c.evaluator(st.q, st.v, st.goal, st.feat, st.forces[:, :, 1], np.zeros((1, c.nu)))
+        Y1 = st.evaluated  # the step's own evaluation (episode goal), when the env kept it
+        if Y1 is None:
+            Y1 = c.evaluator(st.q, st.v, st.goal, st.feat, st.forces[:, :, 1], np.zeros((1, c.nu)))
         s = c._esl
         ach = Y1[0, s["ach"]].astype(float)
         goals = np.stack([ach, ach + _FAR])
@@ -187,14 +189,23 @@ class GoalConditioned(gym.Wrapper):
             raise ValueError("compute_reward needs the step's info dicts (they carry the goal-free reward "
                              "terms); SB3's HerReplayBuffer passes them only with "
                              "replay_buffer_kwargs=dict(copy_info_dict=True)")
-        prev = np.stack([np.asarray(i["achieved_goal_prev"], float) for i in infos])
-        shaping = np.array([i["shaping"] for i in infos], float)
-        frozen = np.array([i["progress_frozen"] for i in infos], bool)
-        effort = np.array([i["reward_effort"] for i in infos], float)
-        failure = np.array([i["reward_failure"] for i in infos], float)
-        free = np.stack([np.asarray(i["hold_free"], bool) for i in infos])
-        near = np.stack([np.asarray(i["hold_near"], bool) for i in infos])
-        HA = np.stack([np.asarray(i["hold_achieved"], float) for i in infos])
+        if len(infos) == 1:  # one info (the step itself): the same arrays, without stacking
+            i = infos[0]
+            prev = np.asarray(i["achieved_goal_prev"], float).reshape(1, -1)
+            shaping, frozen = np.array([i["shaping"]], float), np.array([i["progress_frozen"]], bool)
+            effort, failure = np.array([i["reward_effort"]], float), np.array([i["reward_failure"]], float)
+            free = np.asarray(i["hold_free"], bool).reshape(1, -1)
+            near = np.asarray(i["hold_near"], bool).reshape(1, -1)
+            HA = np.asarray(i["hold_achieved"], float)[None]
+        else:
+            prev = np.stack([np.asarray(i["achieved_goal_prev"], float) for i in infos])
+            shaping = np.array([i["shaping"] for i in infos], float)
+            frozen = np.array([i["progress_frozen"] for i in infos], bool)
+            effort = np.array([i["reward_effort"] for i in infos], float)
+            failure = np.array([i["reward_failure"] for i in infos], float)
+            free = np.stack([np.asarray(i["hold_free"], bool) for i in infos])
+            near = np.stack([np.asarray(i["hold_near"], bool) for i in infos])
+            HA = np.stack([np.asarray(i["hold_achieved"], float) for i in infos])
         progress = -np.abs(D - A).sum(axis=1) + np.abs(D - prev).sum(axis=1) + shaping
         progress = np.where(frozen, 0.0, progress)
         with np.errstate(invalid="ignore"):
