@@ -117,7 +117,8 @@ def _train_rl(args) -> int:
 
     init = args.init or ("bc" if args.bc else "none")
     cfg = RLConfig(algo=args.algo, timesteps=args.timesteps, num_envs=args.num_envs, init=init,
-                   residual_scale=args.residual_scale, seed=args.seed, learning_rate=args.lr)
+                   residual_scale=args.residual_scale, seed=args.seed, learning_rate=args.lr,
+                   **({"anchor": args.anchor, "target_kl": args.target_kl} if args.algo == "ppo" else {}))
     if not args.no_progress and not progress_bar_available():
         print("(no progress bar: it needs tqdm and rich; pip install 'trackleg-gym[training]')", file=sys.stderr)
     zpath = sb3_path(args.out)
@@ -293,6 +294,12 @@ def register(subparsers) -> None:
                        help="environment steps over all envs (default %(default)s)")
         r.add_argument("--num-envs", type=int, default=16, help="batched envs (default %(default)s)")
         r.add_argument("--lr", type=float, default=3e-4, help="learning rate (default %(default)s)")
+        if algo == "ppo":
+            r.add_argument("--anchor", type=float, default=0.0,
+                           help="weight of the behaviour-cloning anchor to the starting policy (a KL trust "
+                                "region for fine-tuning; training.anchor); default %(default)s = off")
+            r.add_argument("--target-kl", type=float, default=None,
+                           help="SB3 PPO target_kl: stop an update's epochs early past it (default off)")
         r.add_argument("--tensorboard", default=None, metavar="DIR",
                        help="TensorBoard log directory (episode return, length, success, losses)")
         r.add_argument("--resume", default=None, metavar="ZIP",

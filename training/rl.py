@@ -70,6 +70,11 @@ class RLConfig:
             action spread for "bc", -2 otherwise).
         hidden: network widths when there is no BC policy.
         pretrain_steps: SAC actor regression steps for init "bc".
+        anchor: PPO only: weight of the behaviour-cloning anchor to the
+            initial policy (:mod:`training.anchor`, a KL trust region around
+            the starting actor; 0 = none). For fine-tuning a precise policy.
+        target_kl: PPO only: SB3's early stop of an update's epochs when the
+            approximate KL to the rollout policy exceeds 1.5x this (None = off).
     """
 
     algo: str = "ppo"
@@ -84,8 +89,16 @@ class RLConfig:
     log_std_init: float | None = None
     hidden: tuple[int, ...] = (128, 128)
     pretrain_steps: int = 2000
+    anchor: float = 0.0
+    target_kl: float | None = None
 
     def __post_init__(self):
+        if not (np.isfinite(self.anchor) and self.anchor >= 0):
+            raise ValueError(f"anchor={self.anchor!r}: need a finite number >= 0")
+        if self.target_kl is not None and not (np.isfinite(self.target_kl) and self.target_kl > 0):
+            raise ValueError(f"target_kl={self.target_kl!r}: need a finite number > 0 (or None)")
+        if self.algo != "ppo" and (self.anchor > 0 or self.target_kl is not None):
+            raise ValueError(f"anchor / target_kl are PPO settings; algo={self.algo!r}")
         if self.algo not in ("ppo", "sac"):
             raise ValueError(f"algo={self.algo!r}: accepted 'ppo', 'sac'")
         if self.init not in ("bc", "residual", "none"):
@@ -442,7 +455,7 @@ def train_rl(env_id: str, demos=None, config: RLConfig = RLConfig(), bc_policy=N
     elif config.algo == "ppo":
         model = PPO("MlpPolicy", venv, learning_rate=config.learning_rate, n_steps=config.n_steps,
                     batch_size=config.batch_size, seed=config.seed, verbose=0, tensorboard_log=tensorboard,
-                    device="cpu",
+                    device="cpu", target_kl=config.target_kl,
                     policy_kwargs=dict(net_arch=dict(pi=list(hidden), vf=list(hidden)), activation_fn=act_fn,
                                        log_std_init=log_std))
         if config.init == "bc":
@@ -462,6 +475,10 @@ def train_rl(env_id: str, demos=None, config: RLConfig = RLConfig(), bc_policy=N
             with torch.no_grad():
                 model.policy.actor.mu.weight.zero_()
                 model.policy.actor.mu.bias.zero_()
+    if config.algo == "ppo" and config.anchor > 0:
+        from .anchor import attach_anchor
+
+        attach_anchor(model, config.anchor, batch_size=config.batch_size, seed=config.seed)
     init = loaded.trackleg["init"] if loaded is not None else config.init
     model.trackleg = {"env_id": env_id, "env_kwargs": _plain_kwargs(kw), "tracking": ds is not None,
                       "obs_mean": np.asarray(mean, float).tolist(), "obs_std": np.asarray(std, float).tolist(),
