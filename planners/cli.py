@@ -78,6 +78,13 @@ def _parse_value(s: str) -> Any:
     return s
 
 
+def _progress_line(d) -> None:
+    """Every 10th IPOPT iteration of a long plan on stderr (``--verbose`` prints IPOPT's own log)."""
+    if d["iteration"] and d["iteration"] % 10 == 0:
+        print(f"  IPOPT iteration {d['iteration']}: objective {d['objective']:.6g}, "
+              f"infeasibility {d['infeasibility']:.2e}", file=sys.stderr, flush=True)
+
+
 def _plan(args) -> int:
     if args.gif and not args.out:
         raise ValueError("--gif needs --out DIR (the GIF is written there, beside the PNG and NPZ)")
@@ -90,7 +97,8 @@ def _plan(args) -> int:
     task = tasks.get(args.task, **kw)
     res = solve(task, nodes=args.nodes, transcription=args.transcription,
                 constraint_level=args.constraint_level, verbose=args.verbose,
-                eliminate_contacts=None if args.eliminate == "auto" else args.eliminate)
+                eliminate_contacts=None if args.eliminate == "auto" else args.eliminate,
+                progress=None if args.verbose else _progress_line)
     print(res.summary())
     if args.out:
         for path in write_outputs(res, args.out, gif=args.gif):

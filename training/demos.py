@@ -207,6 +207,9 @@ def plan_observations(core, result, reference, dt: float, hold_steps: int):
 
 # ------------------------------------------------------------------ workers
 _WORKER: dict[tuple, Any] = {}
+# the cold plans' IPOPT progress sink of an in-process run (generate with one
+# local worker sets it to the progress bar's; worker processes have none)
+_PLAN_PROGRESS: list = [None]
 
 
 def _worker_state(cfg: DemoConfig):
@@ -239,7 +242,7 @@ def make_episode(cfg: DemoConfig, seed: int) -> dict[str, Any]:
     q0, v0, mode, goal = st["q"], st["v"], st["mode"], st["goal"]
     data: dict[str, Any] = {"seed": int(seed), "goal": goal, "start_q": q0, "start_v": v0}
     try:
-        res, attempts = expert.plan(goal, q0, v0, mode)
+        res, attempts = expert.plan(goal, q0, v0, mode, progress=_PLAN_PROGRESS[0])
     except ValueError as e:  # the task could not be built from this start (reported, not dropped)
         data.update(status=f"task error: {e}", success=False, attempts=[])
         return data
@@ -450,6 +453,12 @@ def generate(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(want), initial=len(want) - len(todo), desc=f"demos {env_id}", unit="ep")
+        if int(workers) == 1 and executor == "local":
+            def _sink(d, bar=bar):
+                if d["iteration"] % 5 == 0:
+                    bar.set_postfix_str(f"plan it {d['iteration']} obj {d['objective']:.3g} "
+                                        f"inf {d['infeasibility']:.1e}", refresh=True)
+            _PLAN_PROGRESS[0] = _sink
     try:
         for (_, s, _o), (sd, status, ok, path, sha) in executors.run(
                 _demo_worker, [(cfg, s, str(out)) for s in todo], workers, executor):
@@ -461,6 +470,7 @@ def generate(
                 bar.update(1)
                 bar.set_postfix(failed=len(failed))
     finally:
+        _PLAN_PROGRESS[0] = None
         if bar is not None:
             bar.close()
     return GenerationReport(out=str(out), requested=len(want), skipped=len(want) - len(todo),

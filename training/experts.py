@@ -316,6 +316,33 @@ def _clearances_of(clearances, m: int):
     return tuple(out)
 
 
+def _admit_start(robot, constraints, q0):
+    """Path bands (``where="all"``) on a link angle or position that the start
+    lies outside, widened to admit it (the plan cannot be back inside at
+    t = 0; e.g. the tracked bicycle's base tilted past its band by a push).
+    Only the bounds change, not the NLP structure."""
+    from planners.tasks import LinkAngle, LinkPosition
+
+    out = []
+    poses = None
+    for c in constraints:
+        if c.where == "all" and isinstance(c.expr, (LinkAngle, LinkPosition)) and np.size(c.lower) == 1 \
+                and np.size(c.upper) == 1:
+            if poses is None:
+                poses = robot.link_poses(np.asarray(q0, float))
+            if isinstance(c.expr, LinkAngle):
+                val = float(poses[c.expr.link][1])
+            else:
+                p, th = poses[c.expr.link]
+                R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+                val = float((np.asarray(p) + R @ np.asarray(c.expr.point, float))[c.expr.axis])
+            lo, hi = float(c.lower), float(c.upper)
+            if val < lo or val > hi:
+                c = dataclasses.replace(c, lower=min(lo, val - 1e-3), upper=max(hi, val + 1e-3))
+        out.append(c)
+    return tuple(out)
+
+
 def _learn_iterations() -> int:
     from .library import LEARN_ITERATIONS
 
@@ -618,6 +645,7 @@ class Expert:
         T = float(horizon if horizon is not None else self.horizon(goal, q0))
         n = int(nodes or self.nodes)
         phases, cons, clear, bounds, final, objective = self.spec.build(robot, mode, np.asarray(goal, float), T, n)
+        cons = _admit_start(robot, cons, q0)
         keep = self._keep
         sets0 = dependent_sets(robot, mode, q0, keep.get(str(mode)))
         keep[str(mode)] = sets0
