@@ -1,9 +1,18 @@
-"""The event loop of one state: a control step through its contact events.
+"""The event loop: a control step through its contact events.
 
-:func:`advance` is the one implementation of the event algorithm: the
-single-state :meth:`~trackleg_gym.sim.Simulator.step` and every event row of
-:meth:`~trackleg_gym.sim.Simulator.step_batch` call it (the rows of a batch
-without events take one batched compiled call per mode and never come here).
+:func:`advance_steps` is the one implementation of the event algorithm, for
+one state. It is a generator that hands out its compiled mode-step calls and
+event-crossing searches, ``(function, input, None)`` or ``(function, input,
+crossing parameters)``, and takes their results back, so that the same
+decisions can be driven for one state (:func:`advance`: each request served
+at once) or for many in lock-step (:func:`advance_batch`: per round, the
+requests of every row grouped by function and served by one batched
+compiled call each, the SIMD lane kernel and OpenMP threads included). It is
+the vmap of this loop, not a second copy of it: the single-state
+:meth:`~trackleg_gym.sim.Simulator.step` and every event row of
+:meth:`~trackleg_gym.sim.Simulator.step_batch` run the same generator (the
+rows of a batch without events take one batched compiled call per mode and
+never come here).
 """
 
 from __future__ import annotations
@@ -18,7 +27,7 @@ from .release import RELEASE_TOL
 from .roots import find_crossing
 from .switches import MAX_EVENTS_PER_STEP, RES_TOL, ModeSwitches
 
-__all__ = ["MAX_HALVINGS", "RETOUCH_TIME", "advance", "release_candidate"]
+__all__ = ["MAX_HALVINGS", "RETOUCH_TIME", "advance", "advance_batch", "advance_steps", "release_candidate"]
 
 RETOUCH_TIME = 1e-6
 """A contact that touches the feature it lifted off within this time (s)
@@ -33,10 +42,10 @@ a full sub-step can exceed what the projection's Gauss-Newton iterations
 remove."""
 
 
-def advance(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np.ndarray | None = None,
-            events: list | None = None, held: set[tuple[str, str]] | None = None,
-            lifted: dict[str, tuple[str, float]] | None = None, budget: int = MAX_EVENTS_PER_STEP,
-            pending: set[tuple[str, str]] | None = None):
+def advance_steps(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np.ndarray | None = None,
+                  events: list | None = None, held: set[tuple[str, str]] | None = None,
+                  lifted: dict[str, tuple[str, float]] | None = None, budget: int = MAX_EVENTS_PER_STEP,
+                  pending: set[tuple[str, str]] | None = None):
     """Integrate one state (``x = [q, v, u, dt]``, mode step ``ms``, time
     ``t``) over its ``dt`` through its contact events.
 
@@ -89,7 +98,7 @@ def advance(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np.ndarr
     calls = 0
     while calls < budget:
         if y is None:
-            y = ms.fn(x)
+            y = yield (ms.fn, x, None)
         if not (math.isfinite(y.sum()) and y[ms.i_res] <= RES_TOL):
             if halvings < MAX_HALVINGS and float(x[-1]) > 0.0:
                 # the projection did not converge (or the state is not finite): the
@@ -142,9 +151,9 @@ def advance(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np.ndarr
             s0 = x[: 2 * n] if j <= 1 else y[ms.layout.bound(j - 1)]
             xx = x.copy()
             xx[: 2 * n] = s0
-            tau, yb = find_crossing(ms.sub_fn(), xx, float(x[-1]) / ms.substeps, j,
-                                    float(Er[j - 1]) if j > 0 else 0.0, float(Er[j]), RELEASE_TOL, value,
-                                    float(x[-1]))
+            tau, yb = find_crossing(ms.sub_fn(), xx, (float(x[-1]) / ms.substeps, j,
+                                    float(Er[j - 1]) if j > 0 else 0.0, float(Er[j]), 0.1 * RELEASE_TOL,
+                                    float(x[-1]), -1), value)
             if yb is None:
                 return fail(x, ms, "numerical failure while locating a release")
             qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
@@ -179,9 +188,9 @@ def advance(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np.ndarr
         xx = x.copy()
         if j > 1:
             xx[: 2 * n] = y[ms.layout.bound(j - 1)]
-        tau, yb = find_crossing(ms.sub_fn(), xx, float(x[-1]) / ms.substeps, j,
-                                el[(j - 1) * ne + col] if j > 0 else 0.0, el[j * ne + col], ms.tol_list[col],
-                                ms.event_value[col], float(x[-1]))
+        tau, yb = yield (ms.sub_fn(), xx, (float(x[-1]) / ms.substeps, j,
+                                           el[(j - 1) * ne + col] if j > 0 else 0.0, el[j * ne + col],
+                                           0.1 * ms.tol_list[col], float(x[-1]), ms.event_index[col]))
         if yb is None:
             return fail(x, ms, f"numerical failure while locating a {ms.specs[col].kind} event")
         qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
@@ -217,6 +226,64 @@ def advance(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np.ndarr
             x[:n], x[n : 2 * n], x[-1] = qn, vn, rem
         y = None
     return fail(x, ms, sw.zeno_message(events))
+
+
+def _serve(fn, x: np.ndarray, par):
+    """One request of :func:`advance_steps`: a compiled call or a crossing search."""
+    if par is None:
+        return fn(x)
+    return find_crossing(fn, x, par)
+
+
+def advance(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np.ndarray | None = None):
+    """:func:`advance_steps` of one state, its requests served one at a time;
+    returns its result."""
+    gen = advance_steps(sw, x, ms, t, y)
+    try:
+        req = next(gen)
+        while True:
+            req = gen.send(_serve(*req))
+    except StopIteration as stop:
+        return stop.value
+
+
+def advance_batch(gens: list) -> list:
+    """Drive the :func:`advance_steps` generators of many states in lock-step:
+    per round, the pending requests grouped by (function, kind), each group
+    one batched compiled call (``fn.batch`` or ``fn.crossing_batch``; a
+    single request served alone). Returns the results in order."""
+    out: list = [None] * len(gens)
+    reqs: dict[int, tuple] = {}
+    for k, gen in enumerate(gens):
+        try:
+            reqs[k] = next(gen)
+        except StopIteration as stop:
+            out[k] = stop.value
+    while reqs:
+        groups: dict[tuple, list[int]] = {}
+        for k, (fn, _, par) in reqs.items():
+            groups.setdefault((id(fn), par is None), []).append(k)
+        nxt: dict[int, tuple] = {}
+        for (_, plain), ks in groups.items():
+            fn = reqs[ks[0]][0]
+            if len(ks) == 1:
+                res = [_serve(*reqs[ks[0]])]
+            elif plain:
+                res = fn.batch(np.array([reqs[k][1] for k in ks]))
+            else:
+                got = fn.crossing_batch(np.array([reqs[k][1] for k in ks]), np.array([reqs[k][2] for k in ks]))
+                if got is None:
+                    res = [_serve(*reqs[k]) for k in ks]
+                else:
+                    tau, Y, fin = got
+                    res = [(tv, (Y[i] if f else None)) for i, (tv, f) in enumerate(zip(tau.tolist(), fin.tolist()))]
+            for k, r in zip(ks, res):
+                try:
+                    nxt[k] = gens[k].send(r)
+                except StopIteration as stop:
+                    out[k] = stop.value
+        reqs = nxt
+    return out
 
 
 def release_candidate(sw: ModeSwitches, ms: ModeStep, x: np.ndarray, y: np.ndarray, pending: set):

@@ -99,6 +99,70 @@ CASADI_SYMBOL_EXPORT int tl_batch(long long n, const double* X, double* Y, int n
   }}
   return fail;
 }}
+/* the event crossing inside one sub-step (trackleg_gym.sim.roots.find_crossing, the same
+   arithmetic and decisions): par = [h, j, fa, fb, g (a tenth of the tolerance), span, output
+   index]; x holds the boundary state and is modified; y gets the output at the crossing;
+   out = [tau, finite] */
+static void tl_root1(double* x, const double* par, double* y, double* out, double* yc) {{
+  const casadi_real* arg[TL_SZ_ARG + 1]; casadi_real* res[TL_SZ_RES + 1];
+  casadi_int iw[TL_SZ_IW + 1]; casadi_real w[TL_SZ_W + 1];
+  double h = par[0], fa = par[2], fb = par[3], g = par[4], span = par[5];
+  long long j = (long long)par[1], iv = (long long)par[6], k, it;
+  double a = (j > 1 ? (double)(j - 1) : 0.0) * h, b = (double)j * h, t0 = a, tol_t, c, fc, sum;
+  int side = 0, have_b = 0, fin;
+  arg[0] = x;
+  if (j == 0 || fa <= 0) {{
+    x[TL_NX - 1] = 0.0; res[0] = y; {name}(arg, res, iw, w, 0);
+    fin = 1; for (k = 0; k < TL_NY; ++k) if (!isfinite(y[k])) fin = 0;
+    out[0] = j == 0 ? 0.0 : a; out[1] = fin; return;
+  }}
+  tol_t = 1e-12 * (span > 1.0 ? span : 1.0);
+  res[0] = yc;
+  for (it = 0; it < 100; ++it) {{
+    c = (a * fb - b * fa) / (fb - fa);
+    if (!(a < c && c < b)) c = 0.5 * (a + b);
+    x[TL_NX - 1] = c - t0;
+    {name}(arg, res, iw, w, 0);
+    fc = yc[iv];
+    sum = 0.0; for (k = 0; k < TL_NY; ++k) sum += yc[k];
+    if (!isfinite(sum)) {{ out[0] = c; out[1] = 0; return; }}
+    if (fc < 0) {{
+      b = c; fb = fc; for (k = 0; k < TL_NY; ++k) y[k] = yc[k]; have_b = 1;
+      if (side == -1) fa *= 0.5;
+      side = -1;
+      if (-fc <= g) break;
+    }} else if (fc <= g) {{
+      b = c; fb = fc; for (k = 0; k < TL_NY; ++k) y[k] = yc[k]; have_b = 1;
+      break;
+    }} else {{
+      a = c; fa = fc;
+      if (side == 1) fb *= 0.5;
+      side = 1;
+    }}
+    if (b - a <= tol_t) break;
+  }}
+  if (!have_b) {{
+    x[TL_NX - 1] = b - t0; res[0] = y; {name}(arg, res, iw, w, 0);
+    fin = 1; for (k = 0; k < TL_NY; ++k) if (!isfinite(y[k])) fin = 0;
+    out[0] = b; out[1] = fin; return;
+  }}
+  out[0] = b; out[1] = 1;
+}}
+CASADI_SYMBOL_EXPORT int tl_root(double* x, const double* par, double* y, double* out) {{
+  double yc[TL_NY + 1];
+  tl_root1(x, par, y, out, yc);
+  return 0;
+}}
+CASADI_SYMBOL_EXPORT int tl_root_batch(long long n, double* X, const double* P, double* Y, double* OUT,
+                                       int nthreads) {{
+  long long i;
+#pragma omp parallel for num_threads(nthreads) schedule(dynamic, 4) if(n >= 64 && nthreads > 1)
+  for (i = 0; i < n; ++i) {{
+    double yc[TL_NY + 1];
+    tl_root1(X + i * TL_NX, P + i * 7, Y + i * TL_NY, OUT + i * 2, yc);
+  }}
+  return 0;
+}}
 """
 
 
@@ -163,11 +227,60 @@ class CompiledFunction:
             self._xp = self._x.ctypes.data
             self._yp = self._y.ctypes.data
             self.fast_eval = functools.partial(self._eval, self._xp, self._yp)
+            self._root = getattr(lib, "tl_root", None)  # (libraries built before it have none)
+            if self._root is not None:
+                self._root.argtypes = [ctypes.c_void_p] * 4
+                self._root.restype = ctypes.c_int
+                self._root_batch = lib.tl_root_batch
+                self._root_batch.argtypes = [ctypes.c_longlong] + [ctypes.c_void_p] * 4 + [ctypes.c_int]
+                self._root_batch.restype = ctypes.c_int
+                self._rx = np.zeros(nx)
+                self._rpar = np.zeros(7)
+                self._rout = np.zeros(2)
+                self._rptr = (self._rx.ctypes.data, self._rpar.ctypes.data, self._rout.ctypes.data)
         else:
             self._y = np.zeros(ny)
             self.fast_eval = self._eval_buffers
+            self._root = None
         self.x_buffer = self._x
         self.y_buffer = self._y
+
+    @property
+    def has_crossing(self) -> bool:
+        """Whether :meth:`crossing` and :meth:`crossing_batch` run compiled (else they are None)."""
+        return self._root is not None
+
+    def crossing(self, x: np.ndarray, par) -> tuple[float, np.ndarray | None] | None:
+        """The compiled event-crossing search of
+        :func:`trackleg_gym.sim.roots.find_crossing` (the same arithmetic and
+        decisions) on this one-sub-step function: ``x`` the input at the
+        sub-step's start boundary, ``par = (h, j, fa, fb, g, span, index)``
+        (``g`` a tenth of the event tolerance, ``index`` the event value's
+        position in the output). Returns (tau, output at the crossing or
+        None if not finite), or None without a compiled search."""
+        if self._root is None:
+            return None
+        rx, rp, ro = self._rx, self._rpar, self._rout
+        rx[:] = x
+        rp[:] = par
+        y = np.empty(self.ny)
+        self._root(self._rptr[0], self._rptr[1], y.ctypes.data, self._rptr[2])
+        return float(ro[0]), (y if ro[1] else None)
+
+    def crossing_batch(self, X: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """:meth:`crossing` of the rows of ``X`` (K, nx) with parameters
+        ``P`` (K, 7): (tau (K,), outputs (K, ny), finite (K,) bool), or None
+        without a compiled search."""
+        if self._root is None:
+            return None
+        X = np.array(X, dtype=float, order="C")
+        P = np.ascontiguousarray(P, dtype=float)
+        K = X.shape[0]
+        Y = np.empty((K, self.ny))
+        out = np.empty((K, 2))
+        if K:
+            self._root_batch(K, X.ctypes.data, P.ctypes.data, Y.ctypes.data, out.ctypes.data, self.threads)
+        return out[:, 0].copy(), Y, out[:, 1] != 0.0
 
     def _eval_buffers(self) -> int:
         self._y[:] = np.asarray(self._fun(self._x)).ravel()

@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import math
-import operator
 import os
 import weakref
 from collections import OrderedDict
@@ -99,8 +98,8 @@ class ModeStep:
         self.contact_index_of = {c: k for k, c in enumerate(self.active)}  # force pair of an active contact
         self.tol_flat = -np.tile(self.tol, substeps + 1)
         self.tol_list = [float(v) for v in self.tol]
-        # event column k at the end of a one-sub-step call (sub_fn), as a function of its output
-        self.event_value = [operator.itemgetter(lay.off_events + lay.n_events + k) for k in range(lay.n_events)]
+        # where event column k sits in the output of a one-sub-step call (sub_fn)
+        self.event_index = [lay.off_events + lay.n_events + k for k in range(lay.n_events)]
         self.hold_col = {(sp.contact, sp.kind): k for k, sp in enumerate(self.specs)
                          if sp.kind in ("lift-off", "wedge-release", "wedge-slide")}
         self.touch_col = {(sp.contact, sp.feature): k for k, sp in enumerate(self.specs)

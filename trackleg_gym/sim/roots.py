@@ -9,6 +9,11 @@ time ``c`` is one sub-step call of length ``c - t_{j-1}`` from the boundary
 state, so the search stays on the discrete trajectory the event functions
 were sampled on. It returns the first trial on the crossed side (``g < 0``,
 or within a tenth of the event's tolerance of zero) and that call's output.
+Where the event value is an output of the function (every event column),
+the search runs compiled: the step library's ``tl_root`` (the driver of
+:mod:`trackleg_gym.sim.compiled`) is this loop in C, the same arithmetic in
+the same order, one call instead of one per trial; the loop here serves an
+event value computed from the output (a release) and the casadi backend.
 The same search locates touch-downs, lift-offs, feature changes and the
 release of a held contact (:mod:`trackleg_gym.sim.release`).
 """
@@ -16,6 +21,7 @@ release of a held contact (:mod:`trackleg_gym.sim.release`).
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable
 
 import numpy as np
@@ -27,26 +33,37 @@ __all__ = ["find_crossing"]
 _MAX_ITER = 100
 
 
-def find_crossing(fn: CompiledFunction, x: np.ndarray, h: float, j: int, fa: float, fb: float, tol: float,
-                  value: Callable[[np.ndarray], float], span: float) -> tuple[float, np.ndarray | None]:
+def find_crossing(fn: CompiledFunction, x: np.ndarray, par, value: Callable[[np.ndarray], float] | None = None
+                  ) -> tuple[float, np.ndarray | None]:
     """The crossing of an event function inside sub-step ``j``.
 
     Args:
         fn: the one-sub-step function of the mode (``x = [q, v, u, h]``).
         x: its input with ``[q; v]`` at boundary ``j - 1`` (the call's start
             for ``j <= 1``); modified (the last entry).
-        h: the sub-step length (s).
-        j: the first boundary where the event triggers (0: at the start).
-        fa, fb: the event function at boundaries ``j - 1`` and ``j``.
-        tol: the event's tolerance (it fires once ``g < -tol``).
-        value: the event function of a one-sub-step output ``y``.
-        span: the length of the control-step call searched (s; the time
-            tolerance is ``1e-12 * max(1, span)``).
+        par: ``(h, j, fa, fb, g, span, index)``: the sub-step length (s);
+            the first boundary where the event triggers (0: at the start);
+            the event function at boundaries ``j - 1`` and ``j``; a tenth of
+            the event's tolerance (it fires once ``g < -tol``); the length of
+            the control-step call searched (s; the time tolerance is
+            ``1e-12 * max(1, span)``); the event value's position in the
+            output (-1 with ``value``).
+        value: the event function of a one-sub-step output ``y``, where it is
+            not an output (a release); None: the output at ``index``, and the
+            search runs compiled (``fn.crossing``, the same arithmetic and
+            decisions in C, one call) where the backend has it.
 
     Returns:
         (tau, y): the crossing time from the call's start (s) and the
         one-sub-step output there (None if not finite: a numerical failure).
     """
+    h, j, fa, fb, g, span, index = par
+    j = int(j)
+    if value is None:
+        got = fn.crossing(x, par)
+        if got is not None:
+            return got
+        value = operator.itemgetter(int(index))
     a, b = max(j - 1, 0) * h, j * h
     t0 = a  # the boundary the one-sub-step calls start from
     if j == 0 or fa <= 0:  # immediate, or already crossed at the bracket start: take it
@@ -54,7 +71,6 @@ def find_crossing(fn: CompiledFunction, x: np.ndarray, h: float, j: int, fa: flo
         y = fn(x)
         return (0.0 if j == 0 else a), (y if np.isfinite(y).all() else None)
     tol_t = 1e-12 * max(1.0, span)
-    g = 0.1 * tol
     side = 0
     yb = None
     for _ in range(_MAX_ITER):
