@@ -16,8 +16,10 @@ concave corner held by :mod:`trackleg_gym.sim.wedge`).
 
 Batches: the rows of each mode take one batched compiled call (the SIMD lane
 kernel of :mod:`trackleg_gym.sim.lanes` for 16 rows or more); the rows whose
-call shows an event or a failure go on, one by one, through the same event
-loop as a single state (one event algorithm for any number of rows).
+call shows an event or a failure go on through the same event loop as a
+single state (one event algorithm for any number of rows), driven in
+lock-step so that its compiled calls and crossing searches are batched per
+function (:func:`~trackleg_gym.sim.advance.advance_batch`).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from ..model.robot import Mode, Robot
 from ..terrain import Terrain
 from . import compiled as _compiled
 from . import energy as _energy
-from .advance import advance
+from .advance import advance, advance_batch, advance_steps
 from .events import ContactEvent
 from .modestep import ModeStep
 from .records import BatchStepInfo, SimState, StepInfo
@@ -383,8 +385,8 @@ class Simulator:
             (Q2, V2, modes2, infos): new (N, nq) arrays, list of N
             :class:`Mode`, and a :class:`BatchStepInfo`. States with a contact
             event or a failure go on one by one through the event loop of
-            :meth:`step` (:func:`~trackleg_gym.sim.advance.advance`, the same
-            function); a failed state keeps its last good value and has
+            :meth:`step` (:func:`~trackleg_gym.sim.advance.advance_steps`, the
+            same function); a failed state keeps its last good value and has
             ``infos.failure[i]`` set. All states share the start time 0 for
             the event times (add your own clock).
 
@@ -452,17 +454,18 @@ class Simulator:
                 inc[gi[:, None], ms.contact_index] = True
             bi = ix[bad]
             if bi.size:
-                # the rows with an event or a failure: one by one through the event loop (the one
-                # event algorithm), without cyclic garbage collection while the event records are
-                # built (they are not cyclic; collections triggered by their allocations scan the
-                # whole heap)
+                # the rows with an event or a failure: the event loop (the one event algorithm) of
+                # each, driven in lock-step (its compiled calls batched per function), without
+                # cyclic garbage collection while the event records are built (they are not
+                # cyclic; collections triggered by their allocations scan the whole heap)
                 gc_off = bi.size >= _compiled.LANE_MIN_ROWS and gc.isenabled()
                 if gc_off:
                     gc.disable()
                 try:
                     sw = self._sw
-                    for k, i in zip(np.flatnonzero(bad).tolist(), bi.tolist()):
-                        q, v, _, msi, y, evs[i], fails[i] = advance(sw, X[i], ms, 0.0, Y[k])
+                    ks = np.flatnonzero(bad).tolist()
+                    outs = advance_batch([advance_steps(sw, X[i], ms, 0.0, Y[k]) for k, i in zip(ks, bi.tolist())])
+                    for i, (q, v, _, msi, y, evs[i], fails[i]) in zip(bi.tolist(), outs):
                         Q2[i], V2[i] = q, v
                         modes2[i] = msi.mode
                         if y is not None and msi.active:
