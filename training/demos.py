@@ -38,6 +38,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .executors import die_with_parent  # re-exported; the pools' initializer
 from .dataset import (
     Dataset,
     DatasetMeta,
@@ -314,44 +315,6 @@ def env_transitions(tenv, reference, q0, v0, mode: str, seed: int, conv: Mapping
             "truncations": np.array(TR, bool), "infos": _scalar_infos(I)}
 
 
-_GUARDED = False
-
-
-def die_with_parent() -> None:
-    """Make this worker process end when the process that started it dies
-    (SIGKILL included): Linux's parent-death signal, and a watchdog thread
-    that polls the parent id (other platforms, and a parent gone before the
-    signal was armed). A no-op in a main process and when armed already."""
-    global _GUARDED
-    import multiprocessing as mp
-
-    if _GUARDED or mp.parent_process() is None:
-        return
-    _GUARDED = True
-    import os
-    import signal
-    import sys
-    import threading
-
-    parent = os.getppid()
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-    if os.getppid() != parent:  # gone already
-        os._exit(1)
-
-    def _watch():
-        while True:
-            time.sleep(0.5)
-            if os.getppid() != parent:
-                os._exit(1)
-
-    threading.Thread(target=_watch, name="die-with-parent", daemon=True).start()
 
 
 def _demo_worker(args) -> tuple[int, str, bool, str, str]:

@@ -414,6 +414,8 @@ def _evaluate_block(args) -> EvalReport:
 def _evaluate_parallel(env_id, controller, episodes, seed, expert, env_kwargs, plot, gif, plot_episodes,
                        progress, workers, noise=0.0, mpc=MPCSettings()) -> EvalReport:
     from concurrent.futures import ProcessPoolExecutor
+
+    from .executors import die_with_parent
     import multiprocessing as mp
 
     from .policy import Policy
@@ -423,7 +425,8 @@ def _evaluate_parallel(env_id, controller, episodes, seed, expert, env_kwargs, p
     t0 = time.perf_counter()
     sizes = [episodes // workers + (1 if i < episodes % workers else 0) for i in range(workers)]
     starts = [seed + sum(sizes[:i]) for i in range(workers)]
-    with ProcessPoolExecutor(workers - 1, mp_context=mp.get_context("spawn")) as ex:
+    with ProcessPoolExecutor(workers - 1, mp_context=mp.get_context("spawn"),
+                             initializer=die_with_parent) as ex:
         futs = [ex.submit(_evaluate_block, (env_id, controller, n, s, expert, env_kwargs, noise, mpc))
                 for n, s in zip(sizes[1:], starts[1:])]
         first = evaluate(env_id, controller, episodes=sizes[0], seed=starts[0], expert=expert,

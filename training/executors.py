@@ -14,9 +14,12 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import multiprocessing as mp
+import time
 from typing import Any, Callable, Iterable, Iterator
 
-__all__ = ["EXECUTORS", "run", "WorkerPool"]
+__all__ = ["EXECUTORS", "run", "WorkerPool", "die_with_parent"]
+
+_GUARDED = False
 
 EXECUTORS = ("local", "ray")
 
@@ -26,9 +29,48 @@ def _serial(fn, items) -> Iterator[tuple[Any, Any]]:
         yield it, fn(it)
 
 
+def die_with_parent() -> None:
+    """Make this worker process end when the process that started it dies
+    (SIGKILL included): Linux's parent-death signal, and a watchdog thread
+    that polls the parent id (other platforms, and a parent gone before the
+    signal was armed). A no-op in a main process and when armed already."""
+    global _GUARDED
+    import multiprocessing as mp
+
+    if _GUARDED or mp.parent_process() is None:
+        return
+    _GUARDED = True
+    import os
+    import signal
+    import sys
+    import threading
+
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # gone already
+        os._exit(1)
+
+    def _watch():
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=_watch, name="die-with-parent", daemon=True).start()
+
+
 def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
     ctx = mp.get_context("spawn")  # no fork after torch/CasADi threads started
-    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    # every worker ends with its parent (a SIGKILLed parent leaves no orphans
+    # that go on writing episodes)
+    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent)
 
 
 def _stop(ex: cf.ProcessPoolExecutor, futs) -> None:
