@@ -340,6 +340,13 @@ class Robot:
         q, v = dyn.project(q, np.zeros(self.nq))
         return q, v
 
+    def __reduce__(self):
+        # a Robot is its spec (plain data) and default pose: pickling sends
+        # those and the receiver derives the CasADi model again (SX
+        # expressions do not pickle), so results, tasks and envs that hold a
+        # robot go through pickle, multiprocessing and SubprocVecEnv
+        return (Robot, (self.spec, dict(self._default_q)))
+
     def __repr__(self) -> str:
         return (
             f"Robot({self.name!r}, coordinates={self.coordinates}, actuators={self.actuators})"
