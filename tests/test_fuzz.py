@@ -247,16 +247,24 @@ def _cli_ok(argv, capsys):
         assert sum("error:" in ln for ln in err.splitlines()) == 1, (argv, err)
 
 
-@_twice(dict(duration=st.sampled_from(["0.04", "0.1", "nan", "-1", "0", "inf", "x"]), dt=ARG,
+# valid periods from a fixed set: each new dt is a new compiled step (seconds to build), and a
+# long one an enormous one; the invalid values are fuzzed freely
+DT = st.one_of(st.sampled_from(["0.02", "0.01", "1e200", "200", "1.5"]), NUMBER_TEXT.filter(lambda t: not _valid_dt(t)))
+
+
+def _valid_dt(text: str) -> bool:
+    try:
+        x = float(text)
+    except ValueError:
+        return False
+    return 0 < x < float("inf")
+
+
+@_twice(dict(duration=st.sampled_from(["0.04", "0.1", "nan", "-1", "0", "inf", "x"]), dt=DT,
              params=st.lists(PARAM_KV, max_size=2), control=CONTROL,
              robot=st.sampled_from(["tracked_ellipse", "nonexistent", ""])))
 def _prop_cli_simulate(duration, dt, params, control, robot, capsys):
     argv = ["simulate", robot, "--duration", duration, "--control", control]
-    try:
-        if float(duration) / float(dt) > 20:  # keep each run to a few steps
-            dt = "0.02"
-    except (ValueError, ZeroDivisionError):
-        pass
     argv += ["--dt", dt]
     for k, v in params:
         argv += ["--param", f"{k}={v}"]

@@ -76,7 +76,9 @@ def _params(items):
 MAX_STEPS = 1_000_000
 """Most control periods one ``simulate`` run may take (--duration / --dt): the
 trajectory of a catalog robot at this length is a few hundred MB."""
-MAX_SUBSTEPS = 10_000
+MAX_SUBSTEPS = 100
+"""Most RK4 sub-steps per period (given or implied by --dt): the compiled step unrolls them
+(100 sub-steps is a C file of a few MB and minutes of compiling)."""
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -89,6 +91,14 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                          f"{MAX_STEPS:,} are accepted (a longer --dt or a shorter --duration)")
     if args.substeps is not None and not (1 <= args.substeps <= MAX_SUBSTEPS):
         raise ValueError(f"--substeps {args.substeps} is not accepted: need 1 <= substeps <= {MAX_SUBSTEPS}")
+    if args.substeps is None:
+        from .simulator import MAX_SUBSTEP
+
+        auto = math.ceil(args.dt / MAX_SUBSTEP - 1e-9)
+        if auto > MAX_SUBSTEPS:
+            raise ValueError(f"--dt {args.dt:g} is not accepted: it needs {auto:.3g} RK4 sub-steps of at most "
+                             f"{MAX_SUBSTEP:g} s, over the {MAX_SUBSTEPS:,} accepted (need dt <= "
+                             f"{MAX_SUBSTEPS * MAX_SUBSTEP:g} s)")
     robot = robots.load(args.robot, **_params(args.param))
     q0, v0 = robot.default_state(args.mode)
     controls = parse_control(args.control, robot)
