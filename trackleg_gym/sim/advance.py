@@ -171,7 +171,7 @@ def advance_steps(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np
                 x[:n], x[n : 2 * n], x[-1] = qe, ve, rem
                 y = None
                 continue
-            res = sw.apply(ms, col, qe, ve, te, x[2 * n : -1], held)
+            res = yield from sw.apply(ms, col, qe, ve, te, x[2 * n : -1], held)
             if isinstance(res, str):
                 xe = x.copy()
                 xe[:n], xe[n : 2 * n] = qe, ve
@@ -195,7 +195,7 @@ def advance_steps(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np
             return fail(x, ms, f"numerical failure while locating a {ms.specs[col].kind} event")
         qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
         te = t + tau
-        res = sw.apply(ms, col, qe, ve, te, x[2 * n : -1], held)
+        res = yield from sw.apply(ms, col, qe, ve, te, x[2 * n : -1], held)
         t = te
         if isinstance(res, str):
             xe = x.copy()
@@ -205,7 +205,7 @@ def advance_steps(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np
         rem = max(0.0, float(x[-1]) - tau) + rest
         rest = 0.0
         calls += 1
-        if probe is not None and not sw.separates(target, qn, vn, x[2 * n : -1], *probe):
+        if probe is not None and not (yield from sw.separates(target, qn, vn, x[2 * n : -1], *probe)):
             # released, the contact would sink back at once: held, tensile, until release
             # becomes consistent (the release search, sim.release) or the step ends
             sp = ms.specs[col]
@@ -312,7 +312,7 @@ def release_candidate(sw: ModeSwitches, ms: ModeStep, x: np.ndarray, y: np.ndarr
             X[j, : 2 * n] = y[ms.layout.bound(j)]
         X[ns, : 2 * n] = y[: 2 * n]
         X[:, 2 * n :] = u
-        R = -np.array([fnr(X[j])[0] for j in range(ns + 1)])
+        R = -fnr.batch(X)[:, 0]  # (one call for the ns + 1 boundaries)
         trig = np.flatnonzero(R < -RELEASE_TOL)
         if trig.size == 0:
             continue

@@ -196,7 +196,8 @@ class ModeStep:
                 lambda: _release.build_release_function(self.events, col), 2 * r.nq + r.nu, 1, self._backend)
         return fn
 
-    def _enter_fn(self) -> _compiled.CompiledFunction:
+    def enter_fn(self) -> _compiled.CompiledFunction:
+        """The compiled mode entry ``[q; v] -> [q1; v1; impulses; res]`` (:meth:`enter`)."""
         if self._enter is None:
             n = self.dyn.robot.nq
             self._enter = _compiled.compile_function(
@@ -208,14 +209,14 @@ class ModeStep:
         """Compiled mode entry (integrator.build_enter_function): returns
         (q1, v1, impulses (n_active, 2), res)."""
         n = self.dyn.robot.nq
-        y = self._enter_fn()(np.concatenate([q, v]))
+        y = self.enter_fn()(np.concatenate([q, v]))
         return y[:n], y[n : 2 * n], y[2 * n : -1].reshape(-1, 2), float(y[-1])
 
     def enter_batch(self, Q: np.ndarray, V: np.ndarray):
         """:meth:`enter` of K states at once: (Q1, V1, impulses (K, n_active,
         2), res (K,))."""
         n = self.dyn.robot.nq
-        fn = self._enter_fn()
+        fn = self.enter_fn()
         X = np.concatenate([Q, V], axis=1)
         Y = fn.batch(X) if X.shape[0] > 1 else fn(X[0])[None, :]
         return Y[:, :n], Y[:, n : 2 * n], Y[:, 2 * n : -1].reshape(len(Y), -1, 2), Y[:, -1]

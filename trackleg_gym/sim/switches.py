@@ -37,6 +37,14 @@ def _pack(q, v, u, dt) -> np.ndarray:
     return np.concatenate([q, v, u, [dt]])
 
 
+def _entered(target: ModeStep, q, v):
+    """The compiled entry into ``target``'s mode as a request of the event loop
+    (:mod:`trackleg_gym.sim.advance`): (q1, v1, impulses (n_active, 2), res)."""
+    n = len(q)
+    y = yield (target.enter_fn(), np.concatenate([q, v]), None)
+    return y[:n], y[n : 2 * n], y[2 * n : -1].reshape(-1, 2), float(y[-1])
+
+
 def impact(dyn: Dynamics, q: np.ndarray, v_minus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Plastic impact into ``dyn``'s mode: ``[[M, -A^T], [A, 0]] [v+; Lambda]
     = [M v-; 0]`` (the M-weighted projection of ``v-`` onto ``A v = 0``; M is
@@ -218,17 +226,17 @@ class ModeSwitches:
                     f"{sp.feature!r} at t = {te:.6g} s")
         if sp.kind == "wedge-release":  # B lets go: roll on A
             target = self.ms(ms.mode)
-            qn, vn, _, _ = target.enter(q, v)
+            qn, vn, _, _ = (yield from _entered(target, q, v))
             return qn, vn, target, [new_event(te, sp.contact, sp.feature, "lift-off", sp.feature)], \
                 (sp.contact, sp.feature)
         if sp.kind == "wedge-slide":  # A lets go: roll on B
             md[sp.contact] = sp.feature
             target = self.ms(Mode(tuple((c, md[c]) for c in contacts if c in md)))
-            qn, vn, _, _ = target.enter(q, v)
+            qn, vn, _, _ = (yield from _entered(target, q, v))
             return qn, vn, target, [new_event(te, sp.contact, sp.feature, "feature-change", prev)], \
                 (sp.contact, prev)
         if sp.kind == "touch-down" and prev is not None and self._is_concave(prev, sp.feature):
-            out = self._try_wedge(ms, sp, q, v, te, prev)
+            out = yield from self._try_wedge(ms, sp, q, v, te, prev)
             if out is not None:
                 return out
         evs = []
@@ -242,7 +250,7 @@ class ModeSwitches:
         for _ in range(len(contacts) + 1):
             mode = Mode(tuple((c, md[c]) for c in contacts if c in md))  # valid by construction
             target = self.ms(mode)
-            qn, vn, imp_a, res = target.enter(q, v)
+            qn, vn, imp_a, res = (yield from _entered(target, q, v))
             if res > RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
                 try:  # far from the new constraints: the iterative numeric path
                     qn, vn, lam, dyn = enter_mode(self.robot, self.terrain, mode, q, v)
@@ -259,7 +267,7 @@ class ModeSwitches:
             if not pulling:
                 return qn, vn, target, evs, probe
             if u is not None and len(evs) == 1:
-                found = self._impact_active_set(sp, md, q, v, te, u, stay)
+                found = yield from self._impact_active_set(sp, md, q, v, te, u, stay)
                 if found is not None:
                     return (*found[:3], evs + found[3], probe)
             for c in pulling:
@@ -290,14 +298,19 @@ class ModeSwitches:
                 md2 = {c: md[c] for c in (*keep, *fixed, sp.contact)}
                 mode = Mode(tuple((c, md2[c]) for c in contacts if c in md2))
                 target = self.ms(mode)
-                qn, vn, imp_a, res = target.enter(q, v)
+                qn, vn, imp_a, res = (yield from _entered(target, q, v))
                 if res > RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
                     continue
                 tol = 1e-9 * (1.0 + float(np.abs(imp_a[:, 1]).max(initial=0.0)))
                 if any(imp_a[k, 1] < -tol for k, c in enumerate(target.active) if c != sp.contact and c not in stay):
                     continue
                 dropped = [c for c in others if c not in keep]
-                if all(self.separates(target, qn, vn, u, c, md[c]) for c in dropped):
+                sep = True
+                for c in dropped:
+                    if not (yield from self.separates(target, qn, vn, u, c, md[c])):
+                        sep = False
+                        break
+                if sep:
                     return qn, vn, target, [new_event(te, c, md[c], "lift-off", md[c]) for c in dropped]
         return None
 
@@ -320,7 +333,7 @@ class ModeSwitches:
             mode = Mode(tuple((c, md[c]) for c in contacts if c in md))
             target = mode_step(self.robot, self.terrain, mode, self.substeps, self.backend,
                                 (sp.contact, sp.feature))
-            qn, vn, imp_a, res = target.enter(q, v)
+            qn, vn, imp_a, res = (yield from _entered(target, q, v))
             if res > RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
                 return None
             tol = 1e-9 * (1.0 + float(np.abs(imp_a).max(initial=0.0)))
@@ -348,7 +361,7 @@ class ModeSwitches:
         col = ms.touch_col.get((contact, feature))
         if col is None:
             return True
-        y = ms.sub_fn()(_pack(q, v, u, 0.01 * self.dt))  # one sub-step of 1 % of dt
+        y = yield (ms.sub_fn(), _pack(q, v, u, 0.01 * self.dt), None)  # one sub-step of 1 % of dt
         if not np.isfinite(y).all():
             return True
         o, ne = ms.layout.off_events, ms.layout.n_events
