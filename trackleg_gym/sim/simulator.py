@@ -52,6 +52,9 @@ __all__ = [
 
 MAX_SUBSTEP = 0.01
 """Longest RK4 sub-step (s) when ``substeps`` is not given."""
+MAX_SUBSTEPS = 1000
+"""Most RK4 sub-steps per control period, given or implied by ``dt`` (the
+compiled step unrolls them: 100 make a C file of a few MB)."""
 
 _STATE_TOL = 1e-8  # initial_state: accepted |phi| (m, rad) and |A v|
 _PENETRATION_TOL = 1e-6  # initial_state: accepted penetration (m)
@@ -95,6 +98,10 @@ class Simulator:
             substeps = max(1, math.ceil(dt / MAX_SUBSTEP - 1e-9))
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps = {substeps!r} is not accepted: need an integer >= 1")
+        if substeps > MAX_SUBSTEPS:
+            raise ValueError(f"substeps = {float(substeps):.6g} (dt = {dt!r} s) is not accepted: need at most "
+                             f"{MAX_SUBSTEPS} RK4 sub-steps per period (sub-steps of at most {MAX_SUBSTEP} s "
+                             f"by default: dt <= {MAX_SUBSTEPS * MAX_SUBSTEP:g} s)")
         if friction is not None:
             friction = float(friction)
             if not (math.isfinite(friction) and friction >= 0):
