@@ -41,7 +41,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from .compiled import Evaluator, Kinematics, Projector, SymKin, TerrainHeight
+from .compiled import VERDICT, Evaluator, Kinematics, Projector, SymKin, TerrainHeight
 
 __all__ = [
     "Core",
@@ -351,7 +351,6 @@ class StepResult:
     success: np.ndarray
     failure: list
     events: list = field(default_factory=list)
-    terms_one: dict | None = None  # one env: {"reward_<term>": float}
 
 
 @dataclass
@@ -472,9 +471,9 @@ class Core:
         # the evaluator's input after (q, v) for current(): no goal, free contacts, no force, no action
         self._limits_list = self.limits.tolist()
         sl = self._esl
-        self._i_pot, self._sl_below, self._sl_obs = sl["pot"].start, sl["below"], sl["obs"]
-        if [sl[k].start - self._i_pot for k in ("at_goal", "rest", "fall", "away", "effort")] != [1, 2, 3, 4, 5]:
-            raise RuntimeError("evaluator layout changed: step_one reads pot..effort as one slice")
+        self._i_kind, self._sl_below, self._sl_obs = sl["kind"].start, sl["below"], sl["obs"]
+        if [sl[k].start - self._i_kind for k in VERDICT] != list(range(len(VERDICT))):
+            raise RuntimeError("evaluator layout changed: step_one reads the verdict as one slice")
         self._projector = None  # the default mode's start-state projection (_initial_plain)
         self._default_lists = (self._default_state[0].tolist(), self._default_state[1].tolist())
         # the goal draw needs the start's achieved goal (else _initial_plain skips computing it)
@@ -482,7 +481,7 @@ class Core:
         self._no_ach = np.zeros((1, self.ng))
         self._mode_one_ids: dict[int, tuple] = {}
         self._current_pad = np.concatenate([np.zeros(self.ng), -np.ones(self.nc), np.zeros(self.nc),
-                                            np.zeros(self.nu)])
+                                            np.zeros(self.nu), np.zeros(3)])
 
     # ------------------------------------------------------------------ layout
     def _base_layout(self) -> list[ObsEntry]:
@@ -943,8 +942,20 @@ class Core:
         return Q2, V2, modes2, forces, failures, events, None
 
     # ------------------------------------------------------------------ evaluation
-    def _eval(self, state: EnvState, a: np.ndarray) -> np.ndarray:
-        return self.evaluator(state.q, state.v, state.goal, state.feat, state.forces[:, :, 1], a)
+    def _eval(self, state: EnvState, a: np.ndarray, prev: np.ndarray | None = None) -> np.ndarray:
+        return self.evaluator(state.q, state.v, state.goal, state.feat, state.forces[:, :, 1], a, prev)
+
+    def failure_text(self, kind: int, below) -> str | None:
+        """The message of the evaluator's failure ``kind`` (2-4; ``below``: its
+        forbidden-contact flags); None for 0 and 1 (a numerical failure keeps
+        the simulator's message)."""
+        if kind == 2:
+            return f"forbidden contact: the {self._rod_links[int(np.argmax(np.asarray(below) > 0.5))]} rod touches the terrain"
+        if kind == 3:
+            return f"fall: {self.task.fall_reason}"
+        if kind == 4:
+            return f"left the terrain: |x| > {_X_LIMIT:g} m"
+        return None
 
     def observe(self, state: EnvState, Y: np.ndarray | None = None) -> np.ndarray:
         """Observations (N, n_obs) float32, clipped to the space's bounds."""
@@ -965,39 +976,29 @@ class Core:
     def evaluate(self, prev: EnvState, new: EnvState, a: np.ndarray, failures: list,
                  events: list) -> StepResult:
         """Observation, reward, success and failure after a transition
-        ``prev -> new`` driven by the clipped actions ``a`` (N, nu)."""
-        t = self.task
+        ``prev -> new`` driven by the clipped actions ``a`` (N, nu): the
+        compiled evaluator's verdict (:class:`~trackleg_gym.envs.compiled.Evaluator`,
+        the one computation of them; the scalar env's :meth:`step_one` reads
+        the same outputs). A tracking task's reward replaces the progress
+        term by its tracking term."""
         N = new.q.shape[0]
-        Y = self._eval(new, a)
-        if N == 1 and not self.tracking:
-            return self._evaluate_one(prev, new, Y, failures, events)
-        s = self._esl
-        pot = Y[:, s["pot"]][:, 0]
-        failure = list(failures)
         if failures.count(None) == N:
             numeric = np.zeros(N, bool)
         else:
             numeric = np.fromiter((f is not None for f in failures), bool, N)
-        failed = numeric.copy()
-        # forbidden contact (a rod's centre line below the terrain), fall, leaving the terrain
-        if self._rod_links:
-            below = Y[:, s["below"]] > 0.5
-            hit = below.any(axis=1)
-            for i in np.flatnonzero(hit & ~failed):
-                k = int(np.argmax(below[i]))
-                failure[i] = f"forbidden contact: the {self._rod_links[k]} rod touches the terrain"
-            failed |= hit
-        flags = Y[:, s["fall"].start : s["away"].stop] > 0.5
-        if flags.any():
-            for i in np.flatnonzero(flags[:, 0] & ~failed):
-                failure[i] = f"fall: {t.fall_reason}"
-            failed |= flags[:, 0]
-            for i in np.flatnonzero(flags[:, 1] & ~failed):
-                failure[i] = f"left the terrain: |x| > {_X_LIMIT:g} m"
-            failed |= flags[:, 1]
-        ok = (Y[:, s["at_goal"]][:, 0] > 0.5) & (Y[:, s["rest"]][:, 0] > 0.5) & ~failed
-        new.hold = np.where(ok, prev.hold + 1, 0)
-        success = new.hold >= self.hold_steps
+        J = np.empty((N, 3))
+        J[:, 0], J[:, 1], J[:, 2] = prev.potential, prev.hold, numeric
+        Y = self._eval(new, a, J)
+        s = self._esl
+        V = Y[:, self._i_kind : self._i_kind + len(VERDICT)]
+        kind, hold, success, r_prog, r_eff, r_succ, r_fail, reward, pot = V.T
+        failure = list(failures)
+        for i in np.flatnonzero(kind > 1.5).tolist():
+            failure[i] = self.failure_text(int(kind[i]), Y[i, s["below"]])
+        failed = kind > 0.5
+        success = success > 0.5
+        new.hold = hold.astype(int)
+        new.potential = pot.copy()
         terms: dict[str, np.ndarray] = {}
         if self.tracking:
             from .tracking import tracking_reward
@@ -1005,13 +1006,12 @@ class Core:
             cur = Current(Y[:, s["ach"]], Y[:, s["base"]], Y[:, s["ang"]])
             terms["tracking"] = np.where(numeric, 0.0, tracking_reward(self, new, cur))
         else:
-            terms["progress"] = np.where(numeric, 0.0, pot - prev.potential)
-        terms["effort"] = (-t.effort_weight * self.dt) * Y[:, s["effort"]][:, 0]
-        terms["success"] = t.success_bonus * success
-        terms["failure"] = -t.failure_penalty * failed
-        new.potential = np.where(numeric, prev.potential, pot)
-        reward = terms["tracking" if self.tracking else "progress"] + terms["effort"] \
-            + terms["success"] + terms["failure"]
+            terms["progress"] = r_prog.copy()
+        terms["effort"], terms["success"], terms["failure"] = r_eff.copy(), r_succ.copy(), r_fail.copy()
+        if self.tracking:
+            reward = terms["tracking"] + terms["effort"] + terms["success"] + terms["failure"]
+        else:
+            reward = reward.copy()
         terminated = success | failed
         if self.tracking:
             ends = np.array([self.tables[i].n_steps if i >= 0 else 0 for i in new.ref_ids])
@@ -1020,41 +1020,6 @@ class Core:
             truncated = np.zeros(N, bool)
         return StepResult(obs=self.observe(new, Y), reward=reward, terms=terms, terminated=terminated,
                           truncated=truncated, success=success, failure=failure, events=events)
-
-    def _evaluate_one(self, prev: EnvState, new: EnvState, Y: np.ndarray, failures: list,
-                      events: list) -> StepResult:
-        """:meth:`evaluate` for one env in Python scalars (the same arithmetic,
-        in the same order, as the batched path: a test compares them)."""
-        t, s, y = self.task, self._esl, Y[0]
-        yl = y.tolist()  # Python floats: the same IEEE arithmetic, less overhead
-        pot = yl[s["pot"].start]
-        failure = failures[0]
-        numeric = failure is not None
-        if failure is None and self._rod_links:
-            below = yl[s["below"]]
-            if max(below) > 0.5:
-                failure = f"forbidden contact: the {self._rod_links[int(np.argmax(np.array(below) > 0.5))]} rod touches the terrain"
-        if failure is None and yl[s["fall"].start] > 0.5:
-            failure = f"fall: {t.fall_reason}"
-        if failure is None and yl[s["away"].start] > 0.5:
-            failure = f"left the terrain: |x| > {_X_LIMIT:g} m"
-        failed = failure is not None
-        ok = yl[s["at_goal"].start] > 0.5 and yl[s["rest"].start] > 0.5 and not failed
-        hold = int(prev.hold[0]) + 1 if ok else 0
-        new.hold = np.array([hold])
-        success = hold >= self.hold_steps
-        progress = 0.0 if numeric else pot - float(prev.potential[0])
-        effort = (-t.effort_weight * self.dt) * yl[s["effort"].start]
-        r_success = t.success_bonus * success
-        r_failure = -t.failure_penalty * failed
-        new.potential = np.array([float(prev.potential[0]) if numeric else pot])
-        reward = progress + effort + r_success + r_failure
-        one = {"reward_progress": progress, "reward_effort": effort,
-               "reward_success": float(r_success), "reward_failure": float(r_failure)}
-        terms = {k[7:]: np.array([v]) for k, v in one.items()}
-        return StepResult(obs=y[None, s["obs"]].astype(np.float32), reward=np.array([reward]), terms=terms,
-                          terminated=np.array([success or failed]), truncated=np.zeros(1, bool),
-                          success=np.array([success]), failure=[failure], events=events, terms_one=one)
 
     def advance(self, prev: EnvState, a: np.ndarray, clipped: np.ndarray, batched: bool):
         """transition + evaluate. Returns (new state, StepResult)."""
@@ -1085,11 +1050,12 @@ class Core:
         return out
 
     def step_one(self, state: EnvState, action) -> tuple:
-        """One step of one non-tracking env (row 0 of ``state``), in Python
-        scalars: :meth:`check_actions`, :meth:`transition_one`,
-        :meth:`evaluate` and :meth:`info_one` in one pass, with the same
-        arithmetic in the same order (a test compares it with the batched
-        path). ``state`` is updated in place.
+        """One step of one non-tracking env (row 0 of ``state``) with little
+        overhead: the action check, the simulator step, the compiled
+        evaluator's verdict (reward, success, failure: the outputs
+        :meth:`evaluate` reads too, not a second computation) and the info
+        dict in one pass; anything unusual (a failure, a non-finite state)
+        goes the general way. ``state`` is updated in place.
 
         Returns:
             (observation (n_obs,) float32, reward, terminated, truncated, info).
@@ -1125,31 +1091,16 @@ class Core:
         if not math.isfinite(sum(ql) + sum(vl)):  # non-finite state: the general path reports it
             return self._slow_one(state, al, nclip, self._post_one(state, s, s2, info))
         fl = [cf.get(c, _NO_FORCE) for c in self.contacts]
-        X = np.array(ql + vl + state.goal[0].tolist() + feat_list + [f[1] for f in fl] + al)
+        X = np.array(ql + vl + state.goal[0].tolist() + feat_list + [f[1] for f in fl] + al
+                     + [float(state.potential[0]), float(state.hold[0]), 0.0])
         y = self.evaluator.fn(X)
-        # --- evaluation, as _evaluate_one
-        t = self.task
         yl = y.tolist()
-        i = self._i_pot  # pot, at_goal, rest, fall, away, effort are consecutive outputs
-        pot, at_goal, rest, fall, away, eff = yl[i : i + 6]
-        failure = None
-        if self._rod_links:
-            below = yl[self._sl_below]
-            if max(below) > 0.5:
-                failure = f"forbidden contact: the {self._rod_links[int(np.argmax(np.array(below) > 0.5))]} rod touches the terrain"
-        if failure is None and fall > 0.5:
-            failure = f"fall: {t.fall_reason}"
-        if failure is None and away > 0.5:
-            failure = f"left the terrain: |x| > {_X_LIMIT:g} m"
+        i = self._i_kind  # the verdict (Evaluator), consecutive outputs
+        kind, hold, success, progress, effort, r_success, r_failure, reward, pot = yl[i : i + len(VERDICT)]
+        failure = self.failure_text(int(kind), yl[self._sl_below]) if kind > 0.5 else None
         failed = failure is not None
-        ok = at_goal > 0.5 and rest > 0.5 and not failed
-        hold = int(state.hold[0]) + 1 if ok else 0
-        success = hold >= self.hold_steps
-        progress = pot - float(state.potential[0])
-        effort = (-t.effort_weight * self.dt) * eff
-        r_success = t.success_bonus * success
-        r_failure = -t.failure_penalty * failed
-        reward = progress + effort + r_success + r_failure
+        success = success > 0.5
+        hold = int(hold)
         # --- the new state (in place: the scalar env holds the only reference)
         state.q, state.v = q2[None], v2[None]
         state.modes = [mode]
@@ -1237,8 +1188,6 @@ class Core:
         if res is None:
             for k in (("tracking" if self.tracking else "progress"), "effort", "success", "failure"):
                 info[f"reward_{k}"] = 0.0
-        elif res.terms_one is not None:
-            info.update(res.terms_one)
         else:
             for k, val in res.terms.items():
                 info[f"reward_{k}"] = float(val[0])
@@ -1249,7 +1198,7 @@ _EVALUATORS: dict = {}
 
 
 def _evaluator(core: Core, lo: np.ndarray, hi: np.ndarray) -> Evaluator:
-    key = (id(core.robot), core.task, tuple(core.rod_points), core.layout_key)
+    key = (id(core.robot), core.task, tuple(core.rod_points), core.layout_key, core.dt, core.hold_steps)
     hit = _EVALUATORS.get(key)
     if hit is None or hit[0] is not core.robot:
         hit = _EVALUATORS[key] = (core.robot, Evaluator(core, Core._sym_obs, lo, hi))

@@ -29,6 +29,8 @@ import casadi as ca
 import numpy as np
 
 __all__ = [
+    "FAILURE_KINDS",
+    "VERDICT",
     "Evaluator",
     "KinState",
     "Kinematics",
@@ -38,7 +40,7 @@ __all__ = [
     "sym_kinematics",
 ]
 
-_VERSION = "envs.compiled.v3"  # part of every cache key: bump when the generated code changes
+_VERSION = "envs.compiled.v4"  # part of every cache key: bump when the generated code changes
 
 
 def _key(robot, *parts) -> str:
@@ -226,15 +228,33 @@ class EvalInputs:
     action: Any
 
 
+VERDICT = ("kind", "hold", "success", "r_progress", "r_effort", "r_success", "r_failure", "reward", "potential")
+"""The evaluator's verdict outputs, consecutive, in this order (see :class:`Evaluator`)."""
+FAILURE_KINDS = (None, "numerical", "forbidden contact", "fall", "left the terrain")
+"""The verdict's ``kind`` codes 0-4."""
+_NO_PREV = np.zeros(3)
+
+
 class Evaluator:
-    """One compiled function ``y = f(q, v, goal, feat, normal, a)`` per env kind.
+    """One compiled function ``y = f(q, v, goal, feat, normal, a, prev)`` per env kind.
 
     Outputs (slices in :attr:`sl`): ``obs`` (the non-tracking observation,
     clipped to its bounds), ``ach`` (achieved goal), ``pot`` (progress
     potential), ``at_goal``, ``rest``, ``fall``, ``away`` (0/1 flags),
     ``effort`` (mean squared normalized action), ``below`` (0/1 per forbidden
-    rod sample point: below the terrain), ``base`` (base x, y, vx, vy) and
-    ``ang`` (link angles).
+    rod sample point: below the terrain), ``base`` (base x, y, vx, vy),
+    ``ang`` (link angles), and the step's verdict, the one computation of the
+    env's reward, success and failure (``prev = (potential, hold, numeric)``
+    of the state before the step: its progress potential, the steps the
+    success condition has held, 1 if the simulator step failed
+    numerically): ``kind`` (0 no failure, 1 numerical, 2 a forbidden rod
+    contact, 3 a fall, 4 left the terrain, the first that applies),
+    ``hold`` (the new hold count: +1 while at the goal at rest and not
+    failed, else 0), ``success`` (hold count >= the task's hold steps),
+    ``r_progress`` (potential gain, 0 after a numerical failure),
+    ``r_effort`` (``-effort_weight dt effort``), ``r_success``,
+    ``r_failure`` (bonus and penalty), ``reward`` (their sum, in that order)
+    and ``potential`` (the new one: kept after a numerical failure).
 
     Args:
         core: the :class:`~trackleg_gym.envs.base.Core` (robot, task, layout).
@@ -249,19 +269,23 @@ class Evaluator:
         points = core.rod_points
         P, nl = len(points), len(core.link_names)
         sizes = [("obs", lo.size), ("ach", ng), ("pot", 1), ("at_goal", 1), ("rest", 1), ("fall", 1),
-                 ("away", 1), ("effort", 1), ("below", P), ("base", 4), ("ang", nl)]
+                 ("away", 1), ("effort", 1), ("below", P), ("base", 4), ("ang", nl)] + \
+            [(k, 1) for k in VERDICT]
+        verdict = (int(core.hold_steps), float(core.dt), float(task.effort_weight), float(task.success_bonus),
+                   float(task.failure_penalty))
         self.sl, off = {}, 0
         for name, n in sizes:
             self.sl[name] = slice(off, off + n)
             off += n
         self.ny = off
-        self.nx = 2 * nq + ng + 2 * nc + nu
-        self.off = np.cumsum([0, nq, nq, ng, nc, nc, nu])
+        self.nx = 2 * nq + ng + 2 * nc + nu + 3
+        self.off = np.cumsum([0, nq, nq, ng, nc, nc, nu, 3])
 
         def build():
             q, v = r.symbols
             goal, feat = ca.SX.sym("goal", ng), ca.SX.sym("feat", nc)
             normal, act = ca.SX.sym("normal", nc), ca.SX.sym("a", nu)
+            prev = ca.SX.sym("prev", 3)  # potential, hold count, numerical failure (0/1) before the step
             inp = EvalInputs(q, v, goal, feat, normal, act)
             k = sym_kinematics(r, points)
             ach = task.sym_achieved(core, k)
@@ -277,19 +301,36 @@ class Evaluator:
             below = [ry < core.height.sym(rx) for rx, ry in zip(k.rx, k.ry)]
             obs = ca.vertcat(*build_obs(core, k, inp, ach))
             obs = ca.fmin(ca.fmax(obs, ca.DM(lo)), ca.DM(hi))
+            hold_steps, dt, w_effort, bonus, penalty = verdict
+            numeric = prev[2] > 0.5
+            rod = ca.mmax(ca.vertcat(*below)) > 0.5 if below else ca.SX(0)
+            kind = ca.if_else(numeric, 1, ca.if_else(rod, 2, ca.if_else(fall > 0.5, 3, ca.if_else(away > 0.5, 4, 0))))
+            failed = kind > 0.5
+            ok = (at_goal > 0.5) * (rest > 0.5) * (1 - failed)
+            hold = ok * (prev[1] + 1)
+            success = hold >= hold_steps
+            r_progress = ca.if_else(numeric, 0.0, pot - prev[0])
+            r_effort = (-w_effort * dt) * effort
+            r_success = bonus * success
+            r_failure = -penalty * failed
+            reward = r_progress + r_effort + r_success + r_failure
+            potential = ca.if_else(numeric, prev[0], pot)
             y = ca.vertcat(obs, ach, pot, at_goal, rest, fall, away, effort, *below,
-                           k.px[b], k.py[b], k.vx[b], k.vy[b], *k.ang)
-            x = ca.vertcat(q, v, goal, feat, normal, act)
+                           k.px[b], k.py[b], k.vx[b], k.vy[b], *k.ang,
+                           kind, hold, success, r_progress, r_effort, r_success, r_failure, reward, potential)
+            x = ca.vertcat(q, v, goal, feat, normal, act, prev)
             return ca.Function("tl_env_eval", [x], [ca.densify(y)])
 
-        key = _key(r, "evaluator", task, tuple(points), core.layout_key, lo.tolist(), hi.tolist())
+        key = _key(r, "evaluator", task, tuple(points), core.layout_key, lo.tolist(), hi.tolist(), verdict)
         self.fn = _compile(key, build, self.nx, self.ny)
 
-    def __call__(self, Q, V, goal, feat, normal, A) -> np.ndarray:
-        """(N, ny) outputs at N states (arguments with N rows)."""
+    def __call__(self, Q, V, goal, feat, normal, A, prev=None) -> np.ndarray:
+        """(N, ny) outputs at N states (arguments with N rows; ``prev`` (N, 3)
+        the verdict's inputs, see the class doc; None: zeros)."""
         N = Q.shape[0]
         if N == 1:  # one env: the common case, kept cheap
-            return self.fn(np.concatenate((Q[0], V[0], goal[0], feat[0], normal[0], A[0])))[None]
+            p = _NO_PREV if prev is None else prev[0]
+            return self.fn(np.concatenate((Q[0], V[0], goal[0], feat[0], normal[0], A[0], p)))[None]
         o = self.off
         X = np.empty((N, self.nx))
         X[:, o[0]:o[1]] = Q
@@ -298,6 +339,7 @@ class Evaluator:
         X[:, o[3]:o[4]] = feat
         X[:, o[4]:o[5]] = normal
         X[:, o[5]:o[6]] = A
+        X[:, o[6]:o[7]] = 0.0 if prev is None else prev
         return self.fn(X[0])[None] if N == 1 else self.fn.batch(X)
 
 
