@@ -257,7 +257,7 @@ class Evaluator:
     and ``potential`` (the new one: kept after a numerical failure).
 
     Args:
-        core: the :class:`~trackleg_gym.envs.base.Core` (robot, task, layout).
+        core: the :class:`~trackleg_gym.envs.core.Core` (robot, task, layout).
         build_obs: ``f(core, kin, inputs, ach) -> list of SX`` (the observation
             before clipping, in layout order).
         lo, hi: observation bounds.

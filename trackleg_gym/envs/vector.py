@@ -3,7 +3,7 @@
 :class:`TrackLegVectorEnv` steps N environments of one task with a single call
 of the simulator's batched step (:meth:`trackleg_gym.sim.Simulator.step_batch`,
 one compiled call per contact mode present) and the same functional core as
-the scalar env (:class:`~trackleg_gym.envs.base.Core`), so that env ``i`` of a
+the scalar env (:class:`~trackleg_gym.envs.core.Core`), so that env ``i`` of a
 vector env reset with ``seed`` follows the scalar env reset with ``seed + i``
 through the same actions (a test checks it).
 
@@ -34,7 +34,9 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .base import Core, EnvState, StepResult, Task, mode_groups
+from .core import Core
+from .state import EnvState, StepResult, mode_groups
+from .task import Task
 from .tasks import TASKS
 
 __all__ = [
