@@ -161,7 +161,9 @@ def _pipeline(args) -> int:
     cfg = config_for(args.env_id, demos=args.episodes, bc_steps=args.bc_steps, hidden=hidden,
                      dagger_iterations=args.dagger_iterations, dagger_rollouts=args.dagger_rollouts,
                      relabel=args.relabel, noise=args.noise, final_steps=args.final_steps,
-                     eval_episodes=args.eval_episodes, val_episodes=args.val_episodes)
+                     eval_episodes=args.eval_episodes, val_episodes=args.val_episodes,
+                     baselines=None if args.baselines is None else
+                     tuple(b for b in args.baselines.split(",") if b and b != "none"))
     run(args.out, env_id=args.env_id, config=cfg, seed=args.seed, workers=args.workers,
         progress=not args.no_progress)
     return 0
@@ -359,5 +361,9 @@ def register(subparsers) -> None:
     pl.add_argument("--eval-episodes", type=int, default=None, help="held-out evaluation episodes")
     pl.add_argument("--val-episodes", type=int, default=None,
                     help="validation episodes after each round (learning curves)")
+    pl.add_argument("--baselines", default=None, metavar="LIST",
+                    help="controllers evaluated beside the policy on the same plans, comma-separated "
+                         "(open-loop, tvlqr, expert) or 'none'; default: open-loop,tvlqr. They do not "
+                         "depend on the training seed: one seed's run is enough")
     pl.add_argument("--no-progress", action="store_true", help="no progress bars")
     pl.set_defaults(func=_pipeline)

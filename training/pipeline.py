@@ -86,6 +86,10 @@ class PipelineConfig:
                 raise ValueError(f"{name}={v!r}: need an integer >= 0")
         if not (self.noise >= 0 and self.noise < 1):
             raise ValueError(f"noise={self.noise!r}: accepted [0, 1)")
+        known = ("open-loop", "tvlqr", "expert")
+        bad = [b for b in self.baselines if b not in known]
+        if bad:
+            raise ValueError(f"baselines {bad}: accepted {', '.join(known)}")
 
 
 PIPELINES: dict[str, PipelineConfig] = {
