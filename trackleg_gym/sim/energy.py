@@ -82,6 +82,7 @@ class EnergyCheck:
         # the input's work u . B^T dq as sums over B's nonzero entries (B selects coordinates)
         self._work = [[(int(j), float(self.B[j, i])) for j in np.flatnonzero(self.B[:, i])]
                       for i in range(robot.nu)]
+        self._work_any = bool(self._work)
 
     def energy(self, q, v) -> float:
         """Kinetic plus potential energy (J)."""
@@ -144,18 +145,38 @@ def _control(sim, u) -> np.ndarray:
 def checked_step(sim, state, u):
     """``sim._step_once`` with the energy balance (see the module doc)."""
     s1, info = sim._step_once(state, u)
-    chk = _checker(sim)
+    chk = sim.__dict__.get("_energy_check", False)
+    if chk is False:
+        chk = _checker(sim)
     if chk is None:
         return s1, info
+    q0, v0, q1, v1 = state.q, state.v, s1.q, s1.v
     last = sim._energy_last
-    if last is not None and last[0] is state.q and last[1] is state.v:
+    if last is not None and last[0] is q0 and last[1] is v0:
         e0 = last[2]
     else:
-        e0 = chk.energy(state.q, state.v)
-    ua = _control(sim, u)
-    gain, allowed, e1 = chk.excess(e0, state.q, s1.q, s1.v, ua)
+        e0 = chk.energy(q0, v0)
+    fast = chk._fast
+    if fast is not None and type(u) is np.ndarray and u.dtype == np.float64:  # the common case, inlined
+        n = chk.n
+        xb = fast[1]
+        xb[:n] = q1
+        xb[n:] = v1
+        fast[0]()
+        e1 = fast[2].item(0)
+        w = 0.0
+        ul = u.tolist()
+        for i, col in enumerate(chk._work):
+            ui = ul[i]
+            if ui:
+                for j, b in col:
+                    w += ui * b * (q1.item(j) - q0.item(j))
+        gain, allowed = e1 - e0 - w, chk.rtol * (1.0 + abs(e0) + abs(w))
+    else:
+        ua = _control(sim, u)
+        gain, allowed, e1 = chk.excess(e0, q0, q1, v1, ua)
     if not (gain <= allowed):  # NaN too; a failed step's last state is checked as well
-        s1, info, e1 = _halves(sim, chk, state, u, ua, e0, 1)
+        s1, info, e1 = _halves(sim, chk, state, u, _control(sim, u), e0, 1)
     sim._energy_last = (s1.q, s1.v, e1) if info.failure is None else None
     return s1, info
 
