@@ -86,3 +86,17 @@ def test_learning_table_names_a_bad_file(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 2
     assert str(bad) in r.stderr and r.stderr.startswith("error:")
+
+
+def test_learning_table_lists_rl_baselines(tmp_path):
+    d = tmp_path / "TrackedEllipse-sac"
+    d.mkdir()
+    (d / "summary.json").write_text(json.dumps({
+        "kind": "rl", "env_id": "TrackLeg/TrackedEllipse-v0", "algo": "SAC", "timesteps": 50000,
+        "success_rate": 0.0, "train_seconds": 120.0, "date": "2026-12-16 10:00 UTC",
+        "command": "python scripts/rl_baselines.py --out x"}))
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "learning_table.py"), str(tmp_path)],
+                       capture_output=True, text=True, check=True)
+    row = next(ln for ln in r.stdout.splitlines() if ln.startswith("| TrackedEllipse | SAC |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2] == "50000" and cells[3] == "0 %" and cells[4] == "2.0 min"
