@@ -51,6 +51,14 @@ def rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # peak, where /proc is missing
 
 
+def _libraries() -> int:
+    """Compiled libraries this process has loaded (new contact modes load new ones; a
+    library cannot be unloaded, so their number explains RSS growth)."""
+    from trackleg_gym.sim import compiled
+
+    return len(getattr(compiled, "_OPENED", ()))
+
+
 def soak_one(env_id: str, steps: int, warmup: int, seed: int, samples: int = 10) -> dict:
     """Run one env in this process; returns the counts (see the module doc)."""
     import gymnasium as gym
@@ -77,6 +85,7 @@ def soak_one(env_id: str, steps: int, warmup: int, seed: int, samples: int = 10)
     nonfinite = 0
     episodes = 0
     rss_start = None
+    libs_start = 0
     trace = []
     every = max(1, (steps - warmup) // max(1, samples))
     t0 = time.perf_counter()
@@ -87,6 +96,7 @@ def soak_one(env_id: str, steps: int, warmup: int, seed: int, samples: int = 10)
 
             gc.collect()
             rss_start = rss_mb()
+            libs_start = _libraries()
             t_warm = time.perf_counter()
             trace.append((k, round(rss_start, 1)))
         try:
@@ -111,9 +121,11 @@ def soak_one(env_id: str, steps: int, warmup: int, seed: int, samples: int = 10)
 
     gc.collect()
     rss_end = rss_mb()
+    libs_end = _libraries()
     wall = time.perf_counter() - t0
     if rss_start is None:
         rss_start = trace[0][1] if trace else rss_end
+        libs_start = libs_end
     sim_failures = {k: v for k, v in ends.items() if k.startswith("sim:")}
     return {
         "env": env_id, "steps": steps, "warmup": warmup, "seed": seed, "episodes": episodes,
@@ -122,6 +134,7 @@ def soak_one(env_id: str, steps: int, warmup: int, seed: int, samples: int = 10)
         "episode_ends": dict(ends), "warnings": dict(warned),
         "rss_start_mb": round(rss_start, 1), "rss_end_mb": round(rss_end, 1),
         "rss_growth_mb": round(rss_end - rss_start, 1), "rss_trace": trace,
+        "compiled_libraries": [libs_start, libs_end],
         "wall_s": round(wall, 1),
         "steps_per_s": round((steps - min(warmup, steps)) / max(1e-9, time.perf_counter() - t_warm), 1),
     }
@@ -177,6 +190,9 @@ def main(argv=None) -> int:
                 print(f"    {k} x{v}")
             for k, v in row["warnings"].items():
                 print(f"    warning x{v}: {k}")
+            l0, l1 = row["compiled_libraries"]
+            if l1 != l0:
+                print(f"    compiled libraries loaded after warm-up: {l0} -> {l1} (contact modes first visited)")
         rows.append(row)
     print(f"load at the end {os.getloadavg()[0]:.2f}")
     if a.json:
