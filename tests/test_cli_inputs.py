@@ -1,0 +1,25 @@
+"""Option values that are words, not paths, pass the command line's input
+checks (``train ppo --init bc`` used to be refused as a missing file), while
+a missing policy file is still refused before the work."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.mark.parametrize("word", ["bc", "residual", "none"])
+def test_train_ppo_init_words_are_not_paths(word):
+    from trackleg_gym.cli import build_parser, check_arguments
+
+    args = build_parser().parse_args(["train", "ppo", "TrackLeg/TrackedEllipse-v0", "--out", "/tmp/x.pt",
+                                      "--init", word])
+    check_arguments(args)  # no CommandError
+
+
+def test_a_missing_dagger_init_file_is_refused():
+    from trackleg_gym.cli import CommandError, build_parser, check_arguments
+
+    args = build_parser().parse_args(["train", "dagger", "TrackLeg/TrackedEllipse-v0", "--demos", "/tmp",
+                                      "--out", "/tmp/x.pt", "--init", "/nonexistent/bc.pt"])
+    with pytest.raises(CommandError, match="/nonexistent/bc.pt"):
+        check_arguments(args)
