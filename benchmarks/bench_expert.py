@@ -43,6 +43,8 @@ import time
 
 import numpy as np
 
+import trackleg_gym  # noqa: F401  (registers the envs)
+
 ENVS = ("WheelRamp", "RollingEllipse", "TrackedEllipse", "TrackedDoublePendulum", "TrackedBicycle",
         "WheeledBicycle", "ArticulatedUGV")
 

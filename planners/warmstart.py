@@ -84,12 +84,14 @@ def shifted(result: Result, task: Task, shift: float, transcription: str = "trap
         new = [H]
     else:
         new = list(old)
+        # (a duration at its lower bound may sit a rounding error below it)
         new[0] = old[0] - shift
-        if new[0] < task.phases[0].min_duration:
+        if new[0] < task.phases[0].min_duration - 1e-6:
             return None
         new[-1] = H - sum(new[:-1])
-        if new[-1] < task.phases[-1].min_duration:
+        if new[-1] < task.phases[-1].min_duration - 1e-6:
             return None
+        new = [max(d, p.min_duration) for d, p in zip(new, task.phases)]
     new_start = [old_start[0] + shift + sum(new[:k]) for k in range(K)]
     S = tr.S
     x = np.array(raw["x"], float) / S       # the NLP's (scaled) variables

@@ -369,6 +369,14 @@ class GoalTask:
             shrinks to end there (at rest), but not below this (s).
         guess: ``guess(robot, start_mode, horizon) -> key frames`` of the
             default initial guess (``planners.Task.guess``), or None.
+        mpc_nodes: nodes of the receding-horizon expert's goal re-plans
+            (:class:`training.mpc.ExpertController`), or None for 31 (enough
+            for the small robots' short plans). The bicycles and the UGV use
+            their plans' node count: the first re-plan then has the cold
+            plan's NLP structure and starts from its solution and multipliers
+            (at 31 nodes the UGV's first re-plans did not converge in 30
+            iterations, and 0.29 s apart the re-plans' first controls drove
+            the tracked bicycle 0.7 m behind its plan).
     """
 
     robot: str
@@ -382,6 +390,7 @@ class GoalTask:
     track_nodes: int = 31
     track_min_horizon: float = 2.0
     guess: Callable | None = None
+    mpc_nodes: int | None = None
 
 
 def _base_x(robot, q) -> float:
@@ -551,13 +560,13 @@ GOAL_TASKS: dict[str, GoalTask] = {
     # in 8 of 8 rollouts); a window shrinking to 0.5 s lowers in time (8 of 8)
     "TrackLeg/TrackedBicycle-v0": GoalTask("tracked_bicycle", _build_tracked_bicycle, _x_distance,
                                            _sqrt_horizon(10.0, 10.0, 5.0), 61, 0.2, 2.0,
-                                           track_min_horizon=0.5),
+                                           track_min_horizon=0.5, mpc_nodes=61),
     "TrackLeg/WheeledBicycle-v0": GoalTask("wheeled_bicycle", _build_wheeled_bicycle, _x_distance,
-                                           _sqrt_horizon(10.0, 10.0, 7.0), 61, 0.2, 2.0),
+                                           _sqrt_horizon(10.0, 10.0, 7.0), 61, 0.2, 2.0, mpc_nodes=61),
     # the env's goal is FW2's axle 0.5-1 m past the step edge: the climb, not
     # the distance, sets the time (Table I: 4 s for its two phases, + 2 s)
     "TrackLeg/ArticulatedUGV-v0": GoalTask("articulated_ugv", _build_articulated_ugv, _x_distance,
-                                           lambda d: 6.0, 71, 0.2, 2.0, guess=_ugv_guess_of),
+                                           lambda d: 6.0, 71, 0.2, 2.0, guess=_ugv_guess_of, mpc_nodes=71),
 }
 
 

@@ -64,8 +64,9 @@ class MPCSettings:
             ``track_horizon`` (shrinking to end at the reference's end, at
             least ``track_min_horizon``). Not used by ``"goal"``.
         nodes: nodes of a re-plan (``"goal"``: the whole re-plan, split over
-            its phases; ``"track"``: a one-phase window); None = 31
-            (``"goal"``) or the goal task's ``track_nodes``.
+            its phases; ``"track"``: a one-phase window); None = the goal
+            task's ``mpc_nodes`` or 31 (``"goal"``), the goal task's
+            ``track_nodes`` (``"track"``).
         max_iter: IPOPT iteration limit of a re-plan.
         warm: ``"shift"`` (the previous solution shifted by one period, primal
             and multipliers; the default), ``"previous"`` (the previous
@@ -153,7 +154,10 @@ class ExpertController:
             raise ValueError("ExpertController.start: need a successful reference plan")
         self.reference = reference
         self.goal = np.asarray(goal, float)
-        self._last = None
+        # the reference is the first "last good plan": the first re-plan starts
+        # from its solution and multipliers where the structures agree, and a
+        # failure before any good re-plan falls back to it
+        self._last, self._last_tref = reference, 0.0
         self._tref = None
         self._t_end = float(reference.t[-1])
         self.records = []
@@ -213,10 +217,8 @@ class ExpertController:
             self._last, self._last_tref = res, tau
             u = mean_controls(res, np.array([0.0]), float(dt))[0]
             worst = ""
-        elif self._last is not None:
-            u = mean_controls(self._last, np.array([tau - self._last_tref]), float(dt))[0]
         else:
-            u = mean_controls(ref, np.array([min(tau, float(ref.t[-1]))]), float(dt))[0]
+            u = mean_controls(self._last, np.array([tau - self._last_tref]), float(dt))[0]
         self.records.append(ReplanRecord(float(t), float(tau), res is not None, status, iters,
                                          time.perf_counter() - t0, warm_kind, attempts, worst))
         return np.asarray(u, float)
@@ -232,7 +234,7 @@ class ExpertController:
             task, window = ex.window(q, v, mode, tau, ref, H, s.nodes, multiphase=True, keep=ex._keep)
             return task, lambda: window
         H = max(self._t_end - tau, s.min_horizon)
-        task = ex.task(self.goal, q, v, mode, horizon=H, nodes=s.nodes or 31)
+        task = ex.task(self.goal, q, v, mode, horizon=H, nodes=self._nodes(H))
 
         def window():
             if tau >= t_end - 1e-6:
@@ -244,6 +246,17 @@ class ExpertController:
             return tail if tuple(tail.modes) == tuple(task.modes()) else None
         return task, window
 
+    def _nodes(self, H: float) -> int:
+        """Nodes of a goal re-plan: ``MPCSettings.nodes``, else the goal
+        task's ``mpc_nodes``, else 31 (fixed: one NLP structure per mode
+        sequence; the spacing shrinks with the horizon)."""
+        s, ex = self.settings, self.expert
+        if s.nodes is not None:
+            return int(s.nodes)
+        if ex.spec.mpc_nodes is not None:
+            return int(ex.spec.mpc_nodes) if ex.settings.nodes is None else int(ex.nodes)
+        return 31
+
     def _warm(self, task, tau: float):
         """The warm start from the last good re-plan and its kind, or
         (None, "reference") where it has another structure."""
@@ -252,6 +265,14 @@ class ExpertController:
             return None, "reference"
         key = last._raw.get("key")
         if key is None or key[0] != task.structure_key():
+            # another structure of the same modes (e.g. the pinned start's
+            # coordinates changed): the previous solution's remainder,
+            # interpolated (primal)
+            if tuple(last.modes) == tuple(task.modes()) and s.warm == "shift":
+                try:
+                    return _result_tail(last, max(tau - self._last_tref, 0.0)), "previous remainder"
+                except ValueError:
+                    return None, "reference"
             return None, "reference"
         if s.warm == "previous":
             return last, "previous"
