@@ -9,7 +9,7 @@ import pytest
 
 @pytest.mark.parametrize("word", ["bc", "residual", "none"])
 def test_train_ppo_init_words_are_not_paths(word):
-    from trackleg_gym.cli import build_parser, check_arguments
+    from trackleg_cli import build_parser, check_arguments
 
     args = build_parser().parse_args(["train", "ppo", "TrackLeg/TrackedEllipse-v0", "--out", "/tmp/x.pt",
                                       "--init", word])
@@ -17,7 +17,7 @@ def test_train_ppo_init_words_are_not_paths(word):
 
 
 def test_a_missing_dagger_init_file_is_refused():
-    from trackleg_gym.cli import CommandError, build_parser, check_arguments
+    from trackleg_cli import CommandError, build_parser, check_arguments
 
     args = build_parser().parse_args(["train", "dagger", "TrackLeg/TrackedEllipse-v0", "--demos", "/tmp",
                                       "--out", "/tmp/x.pt", "--init", "/nonexistent/bc.pt"])

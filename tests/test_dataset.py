@@ -181,7 +181,7 @@ def test_minari_export_loads_recovers_the_env_and_replays(made, tmp_path, monkey
 def test_cli_demos_format_minari(tmp_path, monkeypatch):
     _minari_env(tmp_path, monkeypatch)
     out = tmp_path / "d"
-    cmd = [sys.executable, "-m", "trackleg_gym.cli", "demos", ENV, "--episodes", "1", "--out", str(out),
+    cmd = [sys.executable, "-m", "trackleg_cli", "demos", ENV, "--episodes", "1", "--out", str(out),
            "--format", "minari", "--dataset-id", "trackleg/TrackedEllipse/test-v0", "--no-progress"]
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600,
                        env={**os.environ, "MINARI_DATASETS_PATH": str(tmp_path / "minari")})
@@ -220,7 +220,7 @@ def _alive(pid: int) -> bool:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_workers_die_with_their_parent(tmp_path):
     out = tmp_path / "d"
-    cmd = [sys.executable, "-m", "trackleg_gym.cli", "demos", ENV, "--episodes", "40", "--out", str(out),
+    cmd = [sys.executable, "-m", "trackleg_cli", "demos", ENV, "--episodes", "40", "--out", str(out),
            "--workers", "2", "--nodes", "201", "--no-progress"]
     p = subprocess.Popen(cmd, cwd=ROOT, env={**os.environ, "OMP_NUM_THREADS": "1"},
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -502,7 +502,7 @@ def test_vector_tracking_matches_scalar():
 def test_render_cli_writes_a_gif(tmp_path, capsys):
     from PIL import Image
 
-    from trackleg_gym import cli
+    import trackleg_cli as cli
 
     out = tmp_path / "roll.gif"
     assert cli.main(["render", WR, "--policy", "pd", "--out", str(out), "--steps", "4",

@@ -231,7 +231,7 @@ PARAM_KV = st.tuples(st.sampled_from(robots.parameter_names("tracked_ellipse") +
 
 
 def _cli_ok(argv, capsys):
-    from trackleg_gym import cli
+    import trackleg_cli as cli
 
     try:
         rc = cli.main(argv)

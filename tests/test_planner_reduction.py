@@ -199,7 +199,7 @@ def test_rolling_plan_rolls_without_slip_and_warm_starts(bicycle, plans):
 def test_plan_command_takes_the_elimination(capsys):
     """``trackleg plan --eliminate`` reaches solve (a level the task does not
     admit is refused by name, exit status 2; argparse refuses unknown levels)."""
-    from trackleg_gym.cli import main
+    from trackleg_cli import main
 
     assert main(["plan", "wheeled_bicycle", "--nodes", "13", "--eliminate", "contacts"]) == 0
     assert "wheeled_bicycle: solved" in capsys.readouterr().out

@@ -12,7 +12,7 @@ import pytest
 
 from planners import solve, tasks
 from trackleg_gym import robots
-from trackleg_gym.cli import main
+from trackleg_cli import main
 
 
 @pytest.fixture(scope="module")

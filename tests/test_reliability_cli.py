@@ -20,7 +20,7 @@ import sys
 
 import pytest
 
-from trackleg_gym import cli
+import trackleg_cli as cli
 
 ENV = "TrackLeg/TrackedEllipse-v0"
 
@@ -148,7 +148,7 @@ def test_the_installed_entry_point_prints_no_traceback(tmp_path):
     """The real process: stderr is the one error line, exit status 2."""
     regular = tmp_path / "file"
     regular.write_text("x")
-    p = subprocess.run([sys.executable, "-c", "import sys; from trackleg_gym.cli import main; sys.exit(main())",
+    p = subprocess.run([sys.executable, "-c", "import sys; from trackleg_cli import main; sys.exit(main())",
                         "table1", "--json", str(regular / "t.json")], capture_output=True, text=True,
                        timeout=300, check=False)
     assert p.returncode == 2

@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from trackleg_gym import cli, render, robots
+import trackleg_cli as cli
+from trackleg_gym import render, robots
 from trackleg_gym.render import DEFAULT_PALETTE as PAL
 
 NAMES = robots.names()

@@ -113,7 +113,7 @@ def test_cli_train_ppo_from_scratch_with_tensorboard(tmp_path):
     pytest.importorskip("tensorboard")
     out = tmp_path / "ppo.pt"
     tb = tmp_path / "tb"
-    cmd = [sys.executable, "-m", "trackleg_gym.cli", "train", "ppo", ENV, "--out", str(out),
+    cmd = [sys.executable, "-m", "trackleg_cli", "train", "ppo", ENV, "--out", str(out),
            "--timesteps", "128", "--num-envs", "2", "--log-every", "64", "--tensorboard", str(tb)]
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-2000:]

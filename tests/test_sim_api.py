@@ -204,7 +204,7 @@ def test_rollout_arrays_controls_and_friction(wheel, tmp_path):
 
 
 def test_cli_simulate(tmp_path, capsys):
-    from trackleg_gym.cli import main
+    from trackleg_cli import main
 
     out = tmp_path / "t.npz"
     rc = main(["simulate", "wheel_ramp", "--duration", "1.2", "--param", "start_arc=0.5",

@@ -27,7 +27,7 @@ import pytest
 
 import trackleg_gym  # noqa: F401
 from trackleg_gym import render, robots
-from trackleg_gym.cli import build_parser, main
+from trackleg_cli import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -133,9 +133,12 @@ def test_png_and_gif_modes_follow_the_umask(tmp_path, mask):
 
 def test_render_of_a_tracking_policy_without_reference_says_to_pass_it(tmp_path):
     pytest.importorskip("torch")
+    from training.cli import register_policy_loader
     from training.policy import MLPConfig, Policy
 
     from trackleg_gym.envs.cli import run_render
+
+    register_policy_loader()  # the trackleg command does it; envs does not import training
 
     env = gym.make("TrackLeg/TrackedEllipse-v0", tracking=True)
     pol = Policy(MLPConfig(env.observation_space.shape[0], 1, (8,), "tanh", "tanh"),

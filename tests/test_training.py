@@ -120,7 +120,7 @@ def test_a_directory_of_another_env_is_refused(dataset, tmp_path):
 def test_resume_after_interrupt_loses_and_duplicates_nothing(tmp_path):
     out = tmp_path / "d"
     n = 30  # finer plans (201 nodes) so that the interrupt lands mid-run
-    cmd = [sys.executable, "-m", "trackleg_gym.cli", "demos", ENV, "--episodes", str(n), "--out", str(out),
+    cmd = [sys.executable, "-m", "trackleg_cli", "demos", ENV, "--episodes", str(n), "--out", str(out),
            "--nodes", "201", "--no-progress"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     p = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -299,9 +298,3 @@ def register(subparsers) -> None:
             s.add_arguments(p)
     p.set_defaults(func=_cmd_demo)
     _DEMO_PARSER = p
-
-
-if __name__ == "__main__":  # pragma: no cover
-    from .cli import main
-
-    sys.exit(main())

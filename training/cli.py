@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-__all__ = ["register"]
+__all__ = ["register", "register_policy_loader"]
 
 
 def _expert(args):
@@ -188,8 +188,18 @@ def _bc_args(p):
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default %(default)s)")
 
 
+def register_policy_loader() -> None:
+    """Let the env renderer (``trackleg render ENV --policy FILE``) read policy files."""
+    from trackleg_gym.envs.cli import set_policy_loader
+
+    from .policy import load_policy
+
+    set_policy_loader(load_policy)
+
+
 def register(subparsers) -> None:
     """Add ``demos``, ``train`` and ``evaluate`` to the ``trackleg`` command."""
+    register_policy_loader()
     from .dagger import RELABELS
     from .evaluate import HELD_OUT_SEED
 

@@ -5,7 +5,8 @@ an animation of one rollout of an environment.
 ``zero``, ``pd`` (the scripted :class:`~trackleg_gym.envs.controllers.GoalPD`
 of the single-body tasks), or a path: an ``.npy``/``.npz`` file of actions
 (steps x actuators, normalized; key ``actions`` in an ``.npz``) replayed open
-loop, or a policy file that ``training.load_policy`` reads.
+loop, or a policy file, read by the loader the training layer registers
+(:func:`set_policy_loader`; this layer does not import training).
 ``--reference FILE.npz`` makes it a tracking rollout (the ghost shows the
 reference).
 """
@@ -17,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["load_policy", "register", "run_render"]
+__all__ = ["load_policy", "register", "run_render", "set_policy_loader"]
 
 
 def register(subparsers) -> None:
@@ -41,6 +42,19 @@ def register(subparsers) -> None:
                    help="reference trajectory .npz (t, q, v, u[, mode]): a tracking rollout, the ghost "
                         "shows the reference; needed by policies trained on the tracking env")
     p.set_defaults(func=_main)
+
+
+_POLICY_LOADER = None  # path -> policy; a higher layer (training) registers it
+
+
+def set_policy_loader(loader) -> None:
+    """Register the reader of policy files (``path -> policy`` with ``predict``
+    or ``__call__``). The training layer registers its ``load_policy``: this
+    layer renders policies without importing the layer that makes them."""
+    global _POLICY_LOADER
+    if loader is not None and not callable(loader):
+        raise TypeError(f"policy loader {loader!r} is not accepted: need a callable path -> policy or None")
+    _POLICY_LOADER = loader
 
 
 def load_policy(spec: str, env):
@@ -67,11 +81,11 @@ def load_policy(spec: str, env):
             raise ValueError(f"actions in {spec} have shape {acts.shape}; need (steps, {nu})")
         it = iter(acts)
         return lambda obs: next(it, np.zeros(nu, np.float32))
-    try:
-        import training
-    except ImportError as e:
-        raise ValueError(f"--policy {spec}: reading policy files needs the training layer ({e})") from e
-    pol = training.load_policy(str(path))
+    if _POLICY_LOADER is None:
+        raise ValueError(f"--policy {spec}: reading policy files needs the training layer, which registers "
+                         "its reader with set_policy_loader() (the trackleg command does; or call "
+                         "training.cli.register_policy_loader())")
+    pol = _POLICY_LOADER(str(path))
     need = getattr(getattr(pol, "config", None), "obs_dim", None)
     have = env.observation_space.shape[0]
     if need is not None and need != have:
@@ -84,7 +98,7 @@ def load_policy(spec: str, env):
         return lambda obs: np.asarray(pol.predict(obs, deterministic=True)[0], np.float32)
     if callable(pol):
         return lambda obs: np.asarray(pol(obs), np.float32)
-    raise ValueError(f"{spec}: training.load_policy returned {type(pol).__name__}, not a policy")
+    raise ValueError(f"{spec}: the policy loader returned {type(pol).__name__}, not a policy")
 
 
 def run_render(env_id: str, policy: str, out, seed: int = 0, steps: int | None = None,

@@ -1,7 +1,8 @@
-"""The ``trackleg`` command.
+"""The ``trackleg`` command, above every layer.
 
 Each layer contributes its subcommands through a module with a
-``register(subparsers)`` function, so this file only wires them together:
+``register(subparsers)`` function; this package, which no layer imports,
+only wires them together (see :data:`trackleg_gym.layers.LAYERS`):
 ``trackleg_gym.cli_model`` (robots, render-robot, demo), ``trackleg_gym.sim.cli``
 (simulate), ``trackleg_gym.envs.cli`` (render), ``planners.cli`` (plan, table1)
 and ``training.cli`` (demos, train, evaluate).
@@ -206,7 +207,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"trackleg {name}: error: {_message(e)}", file=sys.stderr)
         return 2
     return int(rc or 0)
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
