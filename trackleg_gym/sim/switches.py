@@ -183,6 +183,8 @@ class ModeSwitches:
         self._ms_last: tuple = (None, None)
         self._concave: dict[tuple[str, str], bool] = {}
         self._release_targets: dict[tuple, tuple] = {}
+        self._contacts = list(robot.contacts)
+        self._first_modes: dict[tuple, Mode] = {}  # (mode, wedge, event column) -> the mode a plain event switches to
 
     def ms(self, mode: Mode) -> ModeStep:
         """The compiled step of a (normalized) mode, cached."""
@@ -220,7 +222,7 @@ class ModeSwitches:
         stay = {c for c, k in held if k == "lift-off"} if held else set()
         md = ms.mode.as_dict()
         prev = md.get(sp.contact)
-        contacts = self.robot.contacts
+        contacts = self._contacts
         if sp.kind == "terrain-end":
             return (f"contact {sp.contact!r} ran off the modelled terrain at the end of feature "
                     f"{sp.feature!r} at t = {te:.6g} s")
@@ -247,9 +249,13 @@ class ModeSwitches:
             md[sp.contact] = sp.feature
             evs.append(new_event(te, sp.contact, sp.feature, sp.kind, prev))
         probe = (sp.contact, sp.feature) if sp.kind == "lift-off" else None
-        for _ in range(len(contacts) + 1):
-            mode = Mode(tuple((c, md[c]) for c in contacts if c in md))  # valid by construction
-            target = self.ms(mode)
+        for it in range(len(contacts) + 1):
+            mode = self._first_modes.get((ms.mode, ms.wedge, col)) if it == 0 else None
+            if mode is None:
+                mode = Mode(tuple((c, md[c]) for c in contacts if c in md))  # valid by construction
+                if it == 0:
+                    self._first_modes[(ms.mode, ms.wedge, col)] = mode
+            target = self.ms(mode)  # (the bounded cache of mode steps decides what stays built)
             qn, vn, imp_a, res = (yield from _entered(target, q, v))
             if res > RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
                 try:  # far from the new constraints: the iterative numeric path
