@@ -344,6 +344,8 @@ def evaluate(
             if name == EXPERT and stats[-1].replan_ms:
                 post["replan_ms"] = f"{np.median(stats[-1].replan_ms):.0f}"
                 post["fallbacks"] = sum(e.fallbacks for e in stats)
+            if stats[-1].failures:
+                post["last_failure"] = stats[-1].failures[-1][:60]
             bar.set_postfix(post)
     if bar is not None:
         bar.close()
