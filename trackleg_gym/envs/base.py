@@ -22,6 +22,7 @@ from gymnasium import spaces
 from .core import Core, build_robot_and_sim
 from .state import Current, EnvState, StepResult, mode_groups, pick, scatter_list
 from .task import G, ObsEntry, Task, wrap
+from .tracking import TRACKING, plain_spec, reference_data
 
 __all__ = ["Core", "Current", "EnvState", "G", "ObsEntry", "StepResult", "Task", "TrackLegEnv", "build_robot_and_sim",
            "mode_groups", "pick", "scatter_list", "wrap"]
@@ -61,8 +62,7 @@ class TrackLegEnv(gym.Env):
             raise ValueError(
                 f"render_mode = {render_mode!r} is not accepted; use one of {self.metadata['render_modes']} or None"
             )
-        from .tracking import reference_data  # a planner result becomes plain arrays (picklable)
-
+        # reference_data: a planner result becomes plain arrays (picklable)
         self._kwargs = dict(render_mode=render_mode, dt=dt, reference=reference_data(reference), tracking=tracking,
                             lookahead=tuple(lookahead), start_noise=start_noise,
                             robot_kwargs=dict(robot_kwargs or {}), substeps=substeps,
@@ -71,7 +71,7 @@ class TrackLegEnv(gym.Env):
         tracking = (reference is not None) if tracking is None else bool(tracking)
         self.core = Core(self.task, dt=dt, robot_kwargs=robot_kwargs, substeps=substeps,
                          friction=friction, tracking=tracking, lookahead=lookahead,
-                         start_noise=start_noise, reference_hold=reference_hold)
+                         start_noise=start_noise, reference_hold=reference_hold, extension=TRACKING)
         self._ref_id = self.core.add_reference(reference) if reference is not None else -1
         self.dt = self.core.dt
         self.robot = self.core.robot
@@ -122,8 +122,6 @@ class TrackLegEnv(gym.Env):
 
     @spec.setter
     def spec(self, spec) -> None:  # spec.kwargs keep the reference as plain data (JSON, picklable)
-        from .tracking import plain_spec
-
         self.__dict__["_spec"] = plain_spec(spec)
 
     # ------------------------------------------------------------------ state access

@@ -110,7 +110,7 @@ class Core:
 
     def __init__(self, task: Task, *, dt: float | None = None, robot_kwargs=None, substeps=None,
                  friction=None, tracking: bool = False, lookahead: Sequence[int] = (1, 5, 10),
-                 start_noise: float | None = None, reference_hold: float = 1.0):
+                 start_noise: float | None = None, reference_hold: float = 1.0, extension=None):
         self.task = task
         dt = task.dt if dt is None else dt
         if not isinstance(dt, (int, float, np.floating)) or not math.isfinite(dt) or dt <= 0:
@@ -162,6 +162,11 @@ class Core:
         self._mode_ids: dict[int, tuple[Any, tuple[np.ndarray, str]]] = {}
         # tracking
         self.tracking = bool(tracking)
+        # what tracking adds (envs.tracking.TRACKING, passed in by the gym classes above this module)
+        self.extension = extension
+        if self.tracking and extension is None:
+            raise ValueError("tracking = True needs the tracking extension: "
+                             "Core(..., extension=trackleg_gym.envs.tracking.TRACKING)")
         la = tuple(int(k) for k in lookahead)
         if any(k < 1 for k in la) or len(set(la)) != len(la):
             raise ValueError(f"lookahead = {lookahead!r} is not accepted: need distinct step offsets >= 1")
@@ -176,9 +181,7 @@ class Core:
         self.layout_key = tuple(e.name for e in base_entries)
         self.entries = list(base_entries)
         if self.tracking:
-            from .tracking import tracking_entries
-
-            self.entries += tracking_entries(self)
+            self.entries += self.extension.entries(self)
         names = [e.name for e in self.entries]
         assert len(set(names)) == len(names), names
         self.obs_low = np.array([e.low for e in self.entries], np.float32)
@@ -577,12 +580,10 @@ class Core:
 
     def add_reference(self, reference) -> int:
         """Register a reference trajectory; returns its table index."""
-        from .tracking import Reference, ReferenceTable
-
-        if isinstance(reference, ReferenceTable):
-            table = reference
-        else:
-            table = ReferenceTable.build(self, Reference.coerce(reference, self.robot))
+        if self.extension is None:
+            raise ValueError("a reference needs the tracking extension: "
+                             "Core(..., extension=trackleg_gym.envs.tracking.TRACKING)")
+        table = self.extension.table(self, reference)
         for i, t in enumerate(self.tables):
             if t is table:
                 return i
@@ -685,10 +686,8 @@ class Core:
         s = self._esl
         if not self.tracking:
             return Y[:, s["obs"]].astype(np.float32)
-        from .tracking import tracking_obs
-
         cur = Current(Y[:, s["ach"]], Y[:, s["base"]], Y[:, s["ang"]])
-        extra = tracking_obs(self, state, cur)
+        extra = self.extension.obs(self, state, cur)
         np.minimum(np.maximum(extra, self._lo64[self.n_base_obs:], out=extra),
                    self._hi64[self.n_base_obs:], out=extra)
         return np.concatenate([Y[:, s["obs"]], extra], axis=1).astype(np.float32)
@@ -721,10 +720,8 @@ class Core:
         new.potential = pot.copy()
         terms: dict[str, np.ndarray] = {}
         if self.tracking:
-            from .tracking import tracking_reward
-
             cur = Current(Y[:, s["ach"]], Y[:, s["base"]], Y[:, s["ang"]])
-            terms["tracking"] = np.where(numeric, 0.0, tracking_reward(self, new, cur))
+            terms["tracking"] = np.where(numeric, 0.0, self.extension.reward(self, new, cur))
         else:
             terms["progress"] = r_prog.copy()
         terms["effort"], terms["success"], terms["failure"] = r_eff.copy(), r_succ.copy(), r_fail.copy()

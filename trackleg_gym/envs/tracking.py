@@ -21,10 +21,13 @@ from typing import Any
 
 import numpy as np
 
-from .base import Core, Current, EnvState, ObsEntry
+from .core import Core
+from .state import Current, EnvState
+from .task import ObsEntry
 from .compiled import KinState
 
 __all__ = [
+    "TRACKING",
     "Reference",
     "ReferenceTable",
     "observations_along",
@@ -445,3 +448,32 @@ def observations_along(env, reference, q, v, modes=None, u=None) -> np.ndarray:
         return core.observe(state)
     finally:
         core.tables = saved
+
+
+class Tracking:
+    """The tracking extension of the env :class:`~trackleg_gym.envs.core.Core`.
+
+    The core knows nothing of references: the gym classes (``TrackLegEnv``,
+    the VectorEnv) pass this object in as ``Core(..., extension=TRACKING)``,
+    and the core calls it for what tracking adds: observation entries, a
+    reference's table, the reference observation and the tracking reward.
+    (The core is below this module; this module imports the core, never the
+    other way.)
+    """
+
+    def entries(self, core: Core) -> list[ObsEntry]:
+        return tracking_entries(core)
+
+    def table(self, core: Core, reference) -> ReferenceTable:
+        if isinstance(reference, ReferenceTable):
+            return reference
+        return ReferenceTable.build(core, Reference.coerce(reference, core.robot))
+
+    def obs(self, core: Core, state: EnvState, cur: Current) -> np.ndarray:
+        return tracking_obs(core, state, cur)
+
+    def reward(self, core: Core, state: EnvState, cur: Current) -> np.ndarray:
+        return tracking_reward(core, state, cur)
+
+
+TRACKING = Tracking()

@@ -38,6 +38,7 @@ from .core import Core
 from .state import EnvState, StepResult, mode_groups
 from .task import Task
 from .tasks import TASKS
+from .tracking import TRACKING
 
 __all__ = [
     "ArticulatedUGVVectorEnv",
@@ -115,7 +116,7 @@ class TrackLegVectorEnv(VectorEnv):
         tracking = (reference is not None) if tracking is None else bool(tracking)
         self.core = Core(self.task, dt=dt, robot_kwargs=robot_kwargs, substeps=substeps,
                          friction=friction, tracking=tracking, lookahead=lookahead,
-                         start_noise=start_noise, reference_hold=reference_hold)
+                         start_noise=start_noise, reference_hold=reference_hold, extension=TRACKING)
         self._default_ref = self.core.add_reference(reference) if reference is not None else -1
         self.dt = self.core.dt
         self.robot = self.core.robot
