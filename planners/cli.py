@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from trackleg_gym.cli_model import parse_overrides
+
 from . import tasks
 from .nlp import solve
 from .result import Result
@@ -69,15 +71,6 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--verbose", action="store_true", help="print IPOPT's log")
 
 
-def _parse_value(s: str) -> Any:
-    for f in (int, float):
-        try:
-            return f(s)
-        except ValueError:
-            pass
-    return s
-
-
 def _progress_line(d) -> None:
     """Every 10th IPOPT iteration of a long plan on stderr (``--verbose`` prints IPOPT's own log)."""
     if d["iteration"] and d["iteration"] % 10 == 0:
@@ -88,12 +81,7 @@ def _progress_line(d) -> None:
 def _plan(args) -> int:
     if args.gif and not args.out:
         raise ValueError("--gif needs --out DIR (the GIF is written there, beside the PNG and NPZ)")
-    kw = {}
-    for item in args.set:
-        if "=" not in item:
-            raise ValueError(f"--set {item!r}: expected NAME=VALUE")
-        k, v = item.split("=", 1)
-        kw[k.strip()] = _parse_value(v.strip())
+    kw = parse_overrides(args.set, "--set", ints=True)
     task = tasks.get(args.task, **kw)
     res = solve(task, nodes=args.nodes, transcription=args.transcription,
                 constraint_level=args.constraint_level, verbose=args.verbose,

@@ -67,7 +67,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from trackleg_gym.model.robot import Dynamics, Robot
+from trackleg_gym.model.robot import G, Dynamics, Robot
 
 from .reduction import ContactElimination, RollingElimination, _axle_joint, eliminable, rolling_eliminable
 from .tasks import NodeVars, Task, _body_kind
@@ -311,7 +311,7 @@ class Transcription:
         self.phases: list[_PhaseVars] = []
         # variable scaling: inputs by their limits, multipliers by the weight
         u_scale = np.where(r.effort_limits > 0, r.effort_limits, 1.0) if self.scale_variables else None
-        lam_scale = r.total_mass * 9.81 if self.scale_variables else None
+        lam_scale = r.total_mass * G if self.scale_variables else None
         body_idx = [i for i, c in enumerate(coords) if not (c.startswith("phi_") or c.startswith("arc_"))]
         self.body_idx = body_idx
         wheel_names = [w.name for w in r.wheels]

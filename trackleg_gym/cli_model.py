@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["register", "DemoStep", "DemoContext", "DEMO_STEPS", "add_demo_step", "run_demo"]
+__all__ = ["register", "DemoStep", "DemoContext", "DEMO_STEPS", "add_demo_step", "run_demo", "parse_overrides"]
 
 
 # ------------------------------------------------------------------ demo steps
@@ -190,22 +190,38 @@ def run_demo(out, args: argparse.Namespace, steps: list[str] | None = None) -> D
 
 
 # ------------------------------------------------------------------ commands
-def _parse_params(items: list[str] | None) -> dict[str, Any]:
+def parse_overrides(items: list[str] | None, option: str = "--param", *, ints: bool = False,
+                    words: tuple[str, ...] | None = None) -> dict[str, Any]:
+    """``NAME=VALUE`` items (``--param``, ``--set``) as a dict, the one parser of them.
+
+    A value is a number (an ``int`` for an integer literal when ``ints``, else
+    a ``float``; it must be finite) or, if it is not a number, a word: any word
+    when ``words`` is None, else one of ``words``. A later item overrides an
+    earlier one of the same name. Raises ValueError naming the item."""
     out: dict[str, Any] = {}
     for it in items or []:
-        if "=" not in it:
-            raise ValueError(f"--param {it!r} is not accepted: use NAME=VALUE")
-        k, v = it.split("=", 1)
-        k = k.strip()
-        try:
-            val: Any = float(v)
-            if not math.isfinite(val):
-                raise ValueError(f"--param {it!r}: value must be finite")
-        except ValueError:
-            if v.strip() in ("paper", "consistent"):
-                val = v.strip()
+        if not isinstance(it, str) or "=" not in it:
+            raise ValueError(f"{option} {it!r} is not accepted: use NAME=VALUE")
+        k, v = (x.strip() for x in it.split("=", 1))
+        if not k:
+            raise ValueError(f"{option} {it!r} is not accepted: the NAME before '=' is empty")
+        val: Any = None
+        if ints:
+            try:
+                val = int(v)
+            except ValueError:
+                pass
+        if val is None:
+            try:
+                val = float(v)
+            except ValueError:
+                if words is not None and v not in words:
+                    raise ValueError(f"{option} {it!r}: value {v!r} is not a number"
+                                     + (f" or one of {list(words)}" if words else "")) from None
+                val = v
             else:
-                raise ValueError(f"--param {it!r}: value {v!r} is not a number") from None
+                if not math.isfinite(val):
+                    raise ValueError(f"{option} {it!r}: value must be finite")
         out[k] = val
     return out
 
@@ -233,7 +249,7 @@ def _cmd_robots(args: argparse.Namespace) -> int:
 def _cmd_render_robot(args: argparse.Namespace) -> int:
     from . import render, robots
 
-    robot = robots.load(args.name, **_parse_params(args.param))
+    robot = robots.load(args.name, **parse_overrides(args.param, "--param", words=("paper", "consistent")))
     q, _ = robot.default_state(args.mode)
     path = render.save_png(robot, q, args.out, width=args.width, height=args.height,
                            text=args.text if args.text is not None else robot.name)

@@ -180,12 +180,30 @@ def _planner_args(p):
                    help="collocation rule of the expert's plans (default %(default)s)")
 
 
+def _default(cls, name: str):
+    """The default of the config dataclass ``cls``'s field ``name``: the CLI
+    declares no default of its own beside the config's."""
+    import dataclasses
+
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            if f.default is not dataclasses.MISSING:
+                return f.default
+            return f.default_factory()  # type: ignore[misc]
+    raise AttributeError(f"{cls.__name__} has no field {name!r}")
+
+
 def _bc_args(p):
-    p.add_argument("--steps", type=int, default=10000, help="gradient steps (default %(default)s)")
-    p.add_argument("--hidden", default="128,128", help="hidden widths (default %(default)s)")
-    p.add_argument("--batch-size", type=int, default=256,
+    from .bc import BCConfig
+
+    p.add_argument("--steps", type=int, default=_default(BCConfig, "steps"),
+                   help="gradient steps (default %(default)s)")
+    p.add_argument("--hidden", default=",".join(map(str, _default(BCConfig, "hidden"))),
+                   help="hidden widths (default %(default)s)")
+    p.add_argument("--batch-size", type=int, default=_default(BCConfig, "batch_size"),
                    help="samples per gradient step (default %(default)s)")
-    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default %(default)s)")
+    p.add_argument("--lr", type=float, default=_default(BCConfig, "lr"),
+                   help="Adam learning rate (default %(default)s)")
 
 
 def register_policy_loader() -> None:
@@ -200,7 +218,7 @@ def register_policy_loader() -> None:
 def register(subparsers) -> None:
     """Add ``demos``, ``train`` and ``evaluate`` to the ``trackleg`` command."""
     register_policy_loader()
-    from .dagger import RELABELS
+    from .dagger import RELABELS, DaggerConfig
     from .evaluate import HELD_OUT_SEED
 
     p = subparsers.add_parser("demos", help="plan expert demonstrations into a dataset",
@@ -250,11 +268,12 @@ def register(subparsers) -> None:
     d.add_argument("--demos", required=True, help="a demos directory (trackleg demos --out)")
     d.add_argument("--out", required=True, help="policy file to write (.pt)")
     d.add_argument("--init", default=None, help="start from this policy instead of BC on the demos")
-    d.add_argument("--iterations", type=int, default=4, help="DAgger rounds (default %(default)s)")
-    d.add_argument("--rollouts", type=int, default=16, help="episodes per iteration")
-    d.add_argument("--relabel-every", type=int, default=2,
+    d.add_argument("--iterations", type=int, default=_default(DaggerConfig, "iterations"), help="DAgger rounds (default %(default)s)")
+    d.add_argument("--rollouts", type=int, default=_default(DaggerConfig, "rollouts"),
+                   help="episodes per iteration (default %(default)s)")
+    d.add_argument("--relabel-every", type=int, default=_default(DaggerConfig, "relabel_every"),
                    help="label every k-th visited state (default %(default)s)")
-    d.add_argument("--relabel", default="track", choices=RELABELS,
+    d.add_argument("--relabel", default=_default(DaggerConfig, "relabel"), choices=RELABELS,
                    help="expert label: a short re-plan back onto the reference (track), to the goal, "
                         "or the plan plus TVLQR feedback (tvlqr)")
     d.add_argument("--track-nodes", type=int, default=None,
@@ -262,23 +281,24 @@ def register(subparsers) -> None:
     d.add_argument("--tvlqr-weights", default=None, metavar="POS,ANGLE,VEL,EFFORT",
                    help="TVLQR weights of the tvlqr label (training.baselines.TVLQRWeights; default "
                         "0.1,0.2,0.5,1.0; a larger effort gives softer gains)")
-    d.add_argument("--final-steps", type=int, default=20000,
+    d.add_argument("--final-steps", type=int, default=_default(DaggerConfig, "final_steps"),
                    help="gradient steps of a last fit of a new network on the whole aggregate "
                         "(default %(default)s; 0 = the last round's policy)")
     d.add_argument("--fresh-rounds", action="store_true",
                    help="fit a new network (and normalization) to the aggregate every round")
     d.add_argument("--save-samples", default=None, help="write the relabelled samples to this .npz")
-    d.add_argument("--beta0", type=float, default=0.5,
+    d.add_argument("--beta0", type=float, default=_default(DaggerConfig, "beta0"),
                    help="the expert acts with probability beta0^(i-1) in round i (default %(default)s)")
     d.add_argument("--learner-first", action="store_true",
                    help="beta0^i in round i: the learner acts from round 1")
-    d.add_argument("--onpolicy-weight", type=float, default=0.5,
+    d.add_argument("--onpolicy-weight", type=float, default=_default(DaggerConfig, "onpolicy_weight"),
                    help="least share of the relabelled samples in the training set (default %(default)s)")
-    d.add_argument("--noise", type=float, default=0.0, help="std of action noise (normalized units)")
+    d.add_argument("--noise", type=float, default=_default(DaggerConfig, "noise"),
+                   help="std of action noise (normalized units)")
     d.add_argument("--dart", action="store_true", help="roll out the expert with noise (DART)")
-    d.add_argument("--retrain-steps", type=int, default=None,
+    d.add_argument("--retrain-steps", type=int, default=_default(DaggerConfig, "retrain_steps"),
                    help="gradient steps per round (default: --steps)")
-    d.add_argument("--workers", type=int, default=2,
+    d.add_argument("--workers", type=int, default=_default(DaggerConfig, "workers"),
                    help="processes for rollouts and labels (default %(default)s)")
     _bc_args(d)
     _planner_args(d)

@@ -26,10 +26,9 @@ import math
 import numpy as np
 
 from ..geometry import dmu, mu
+from ..model import G as _G  # m/s^2, the model's gravity
 
 __all__ = ["GoalPD"]
-
-_G = 9.81
 
 
 class GoalPD:

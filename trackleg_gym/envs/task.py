@@ -15,15 +15,13 @@ from typing import TYPE_CHECKING, Any
 import casadi as ca
 import numpy as np
 
+from ..model import G  # m/s^2: the model's gravity, the one constant (re-exported here)
 from .compiled import SymKin
 
 if TYPE_CHECKING:  # (annotations only: the core imports this module)
     from .core import Core
 
 __all__ = ["G", "ObsEntry", "Task", "wrap"]
-
-G = 9.81  # m/s^2
-
 
 
 def wrap(a):

@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from ..cli_model import parse_overrides
+
 __all__ = ["parse_control", "register"]
 
 _CONTROL_HELP = (
@@ -60,19 +62,6 @@ def parse_control(spec: str, robot):
                      f"has {nu} actuator(s) {robot.actuators}")
 
 
-def _params(items):
-    out = {}
-    for it in items or []:
-        if "=" not in it:
-            raise ValueError(f"--param {it!r} is not accepted: use NAME=VALUE")
-        k, v = it.split("=", 1)
-        try:
-            out[k.strip()] = float(v)
-        except ValueError:
-            out[k.strip()] = v.strip()
-    return out
-
-
 MAX_STEPS = 1_000_000
 """Most control periods one ``simulate`` run may take (--duration / --dt): the
 trajectory of a catalog robot at this length is a few hundred MB."""
@@ -99,7 +88,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             raise ValueError(f"--dt {args.dt:g} is not accepted: it needs {auto:.3g} RK4 sub-steps of at most "
                              f"{MAX_SUBSTEP:g} s, over the {MAX_SUBSTEPS:,} accepted (need dt <= "
                              f"{MAX_SUBSTEPS * MAX_SUBSTEP:g} s)")
-    robot = robots.load(args.robot, **_params(args.param))
+    robot = robots.load(args.robot, **parse_overrides(args.param, "--param"))
     q0, v0 = robot.default_state(args.mode)
     controls = parse_control(args.control, robot)
     t0 = time.perf_counter()
