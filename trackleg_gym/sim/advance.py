@@ -185,15 +185,19 @@ def advance_steps(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np
             x[:n], x[n : 2 * n], x[-1] = qn, vn, rem
             y = None
             continue
-        xx = x.copy()
-        if j > 1:
-            xx[: 2 * n] = y[ms.layout.bound(j - 1)]
-        tau, yb = yield (ms.sub_fn(), xx, (float(x[-1]) / ms.substeps, j,
-                                           el[(j - 1) * ne + col] if j > 0 else 0.0, el[j * ne + col],
-                                           0.1 * ms.tol_list[col], float(x[-1]), ms.event_index[col]))
-        if yb is None:
-            return fail(x, ms, f"numerical failure while locating a {ms.specs[col].kind} event")
-        qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
+        if j == 0:  # triggered at the call's start: the event is at its state (no search)
+            tau, qe, ve = 0.0, x[:n].copy(), x[n : 2 * n].copy()
+        else:
+            xx = x.copy()
+            if j > 1:
+                xx[: 2 * n] = y[ms.layout.bound(j - 1)]
+            tau, yb = yield (ms.sub_fn(), xx, (float(x[-1]) / ms.substeps, j, el[(j - 1) * ne + col],
+                                               el[j * ne + col], 0.1 * ms.tol_list[col], float(x[-1]),
+                                               ms.event_index[col]))
+            if yb is None:
+                return fail(x, ms, f"numerical failure while locating a {ms.specs[col].kind} event")
+            qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
+        same = j == 0 and rest == 0.0  # held below: the next call is this call again (its y kept)
         te = t + tau
         res = yield from sw.apply(ms, col, qe, ve, te, x[2 * n : -1], held)
         t = te
@@ -212,6 +216,8 @@ def advance_steps(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np
             held.add((sp.contact, sp.kind))
             pending.add((sp.contact, sp.kind))
             x[:n], x[n : 2 * n], x[-1] = qe, ve, rem
+            if same:
+                continue  # (y is this interval's output from this state: held, it is the next call's)
         else:
             for e in new_evs:
                 if e.kind == "lift-off":
