@@ -444,10 +444,38 @@ def _parse_transmissions(src: _Source, root: _El, joints: list[Joint]) -> list[J
 
 
 def _parse(text: str, src: _Source):
-    """Parse into (spec, default_q, elements for later error messages)."""
+    """Parse into (spec, default_q, elements for later error messages), in
+    named steps: the XML, the links, the joints and their tree, the
+    transmissions, the ``<trackleg>`` extension, the spec."""
     root = _parse_xml(text, src)
     robot_name = _attr(src, root, "name", "the robot name")
+    link_els, links = _read_links(src, root)
+    joint_els = root.find_all("joint")
+    joints = _read_joints(src, joint_els, link_els)
+    base = _check_tree(src, link_els, joints, joint_els)
+    joints = _parse_transmissions(src, root, joints)
+    ext = _Extension(src, root, link_els).read()
+    try:
+        spec = RobotSpec(
+            name=robot_name,
+            links=tuple(links),
+            joints=tuple(joints),
+            wheels=tuple(ext.wheels),
+            ellipses=tuple(ext.ellipses),
+            rods=tuple(ext.rods),
+            base=base,
+            base_torque_limit=ext.base_torque,
+            track_model=ext.track_model,
+            terrain=ext.terrain,
+            default_mode=tuple(ext.mode),
+            parameters=tuple(ext.params),
+        )
+    except ValueError as exc:
+        raise src.error(root, str(exc)) from None
+    return spec, ext.default_q, ext.elements
 
+
+def _read_links(src: _Source, root: _El) -> tuple[dict[str, _El], list[Link]]:
     link_els: dict[str, _El] = {}
     links = []
     for el in root.find_all("link"):
@@ -460,8 +488,10 @@ def _parse(text: str, src: _Source):
         links.append(lk)
     if not links:
         raise src.error(root, "no <link>; a robot needs at least one link (its floating base)")
+    return link_els, links
 
-    joint_els = root.find_all("joint")
+
+def _read_joints(src: _Source, joint_els: list[_El], link_els: dict[str, _El]) -> list[Joint]:
     joints, seen = [], {}
     for el in joint_els:
         j = _parse_joint(src, el, link_els)
@@ -471,26 +501,52 @@ def _parse(text: str, src: _Source):
             )
         seen[j.name] = el
         joints.append(j)
-    base = _check_tree(src, link_els, joints, joint_els)
-    joints = _parse_transmissions(src, root, joints)
+    return joints
 
-    ext = _one(src, root, "trackleg", False, "")
-    wheels, ellipses, rods = [], [], []
-    terrain = RobotSpec.__dataclass_fields__["terrain"].default
-    mode, default_q, params = [], {}, []
-    base_torque, track_model = 0.0, "paper"
-    elements: dict[str, Any] = {"contact": [], "default_q": {}, "trackleg": ext, "root": root}
-    if ext is not None:
+
+class _Extension:
+    """The ``<trackleg>`` element, read in steps (:meth:`read`): its header
+    (version, track model, children, base torque), the contact shapes, the
+    terrain, the default mode, the default coordinates, the parameters.
+    Without the element every field keeps its default."""
+
+    def __init__(self, src: _Source, root: _El, link_els: dict[str, _El]):
+        self.src, self.root, self.link_els = src, root, link_els
+        self.el = _one(src, root, "trackleg", False, "")
+        self.wheels: list[Wheel] = []
+        self.ellipses: list[EllipseShape] = []
+        self.rods: list[Rod] = []
+        self.terrain = RobotSpec.__dataclass_fields__["terrain"].default
+        self.mode: list[tuple[str, str]] = []
+        self.default_q: dict[str, float] = {}
+        self.params: list[tuple[str, float]] = []
+        self.base_torque, self.track_model = 0.0, "paper"
+        self.contact_names: dict[str, _El] = {}
+        self.elements: dict[str, Any] = {"contact": [], "default_q": {}, "trackleg": self.el,
+                                         "root": root}
+
+    def read(self) -> _Extension:
+        if self.el is not None:
+            self._read_header()
+            self._read_shapes()
+            self._read_terrain()
+            self._read_default_mode()
+            self._read_default_q()
+            self._read_parameters()
+        return self
+
+    def _read_header(self) -> None:
+        src, ext = self.src, self.el
         ver = ext.attrib.get("version", EXTENSION_VERSION).strip()
         if ver != EXTENSION_VERSION:
             raise src.error(
                 ext,
                 f"version={ver!r} is not accepted; this reader knows version {EXTENSION_VERSION!r}",
             )
-        track_model = ext.attrib.get("track_model", "paper").strip()
-        if track_model not in TRACK_MODELS:
+        self.track_model = ext.attrib.get("track_model", "paper").strip()
+        if self.track_model not in TRACK_MODELS:
             raise src.error(
-                ext, f"track_model={track_model!r} is not accepted; accepted: {TRACK_MODELS}"
+                ext, f"track_model={self.track_model!r} is not accepted; accepted: {TRACK_MODELS}"
             )
         for c in ext.children:
             if c.tag not in _TRACKLEG_CHILDREN:
@@ -499,100 +555,94 @@ def _parse(text: str, src: _Source):
                 )
         bt = _one(src, ext, "base_torque", False, "")
         if bt is not None:
-            base_torque = _num(src, bt, "effort", positive=True, unit="N m")
+            self.base_torque = _num(src, bt, "effort", positive=True, unit="N m")
 
-        def link_of(c: _El) -> str:
-            ln = _attr(src, c, "link", "the link it is attached to")
-            if ln not in link_els:
-                raise src.error(
-                    c, f"link {ln!r} is not a <link> of this robot; known links: {list(link_els)}"
-                )
-            return ln
-
-        contact_names: dict[str, _El] = {}
-
-        def contact_name(c: _El) -> str:
-            nm = _attr(src, c, "name", "the contact name")
-            if nm in contact_names:
-                raise src.error(
-                    c, f"duplicate contact name {nm!r} (first on line {contact_names[nm].line})"
-                )
-            contact_names[nm] = c
-            return nm
-
-        for c in ext.find_all("wheel"):
-            nm, ln = contact_name(c), link_of(c)
-            wheels.append(Wheel(nm, ln, _num(src, c, "radius", positive=True, unit="m")))
-        for c in ext.find_all("ellipse"):
-            ellipses.append(_parse_ellipse(src, c, contact_name(c), link_of(c)))
-        for c in ext.find_all("rod"):
-            rods.append(Rod(link_of(c), _vec(src, c, "start", 2), _vec(src, c, "end", 2)))
-        ter = _one(src, ext, "terrain", False, "")
-        if ter is not None:
-            for c in ter.children:
-                if c.tag != "vertex":
-                    raise src.error(
-                        c, f"unknown element <{c.tag}>; <terrain> accepts <vertex x= y=>"
-                    )
-            pts = tuple(
-                (_num(src, v, "x", unit="m"), _num(src, v, "y", unit="m"))
-                for v in ter.find_all("vertex")
+    def _link_of(self, c: _El) -> str:
+        ln = _attr(self.src, c, "link", "the link it is attached to")
+        if ln not in self.link_els:
+            raise self.src.error(
+                c, f"link {ln!r} is not a <link> of this robot; known links: {list(self.link_els)}"
             )
-            if len(pts) < 2:
-                raise src.error(ter, f"has {len(pts)} <vertex>; need at least 2, left to right")
-            for i in range(1, len(pts)):
-                if pts[i][0] < pts[i - 1][0] or pts[i] == pts[i - 1]:
-                    raise src.error(
-                        ter.find_all("vertex")[i],
-                        f"vertex {pts[i]} after {pts[i - 1]}: "
-                        "vertices go left to right (x not decreasing), none repeated",
-                    )
-            bad = polyline_problem(pts)
-            if bad is not None:
-                raise src.error(ter.find_all("vertex")[bad[0]], bad[1])
-            terrain = pts
-        for c in ext.find_all("contact"):
-            nm = _attr(src, c, "name", "a wheel or ellipse name")
-            if nm not in contact_names:
+        return ln
+
+    def _contact_name(self, c: _El) -> str:
+        nm = _attr(self.src, c, "name", "the contact name")
+        if nm in self.contact_names:
+            raise self.src.error(
+                c, f"duplicate contact name {nm!r} (first on line {self.contact_names[nm].line})"
+            )
+        self.contact_names[nm] = c
+        return nm
+
+    def _read_shapes(self) -> None:
+        src, ext = self.src, self.el
+        for c in ext.find_all("wheel"):
+            nm, ln = self._contact_name(c), self._link_of(c)
+            self.wheels.append(Wheel(nm, ln, _num(src, c, "radius", positive=True, unit="m")))
+        for c in ext.find_all("ellipse"):
+            self.ellipses.append(_parse_ellipse(src, c, self._contact_name(c), self._link_of(c)))
+        for c in ext.find_all("rod"):
+            self.rods.append(Rod(self._link_of(c), _vec(src, c, "start", 2), _vec(src, c, "end", 2)))
+
+    def _read_terrain(self) -> None:
+        src = self.src
+        ter = _one(src, self.el, "terrain", False, "")
+        if ter is None:
+            return
+        for c in ter.children:
+            if c.tag != "vertex":
                 raise src.error(
-                    c, f"contact {nm!r} is not a <wheel> or <ellipse>; known: {list(contact_names)}"
+                    c, f"unknown element <{c.tag}>; <terrain> accepts <vertex x= y=>"
                 )
-            if nm in dict(mode):
+        pts = tuple(
+            (_num(src, v, "x", unit="m"), _num(src, v, "y", unit="m"))
+            for v in ter.find_all("vertex")
+        )
+        if len(pts) < 2:
+            raise src.error(ter, f"has {len(pts)} <vertex>; need at least 2, left to right")
+        for i in range(1, len(pts)):
+            if pts[i][0] < pts[i - 1][0] or pts[i] == pts[i - 1]:
+                raise src.error(
+                    ter.find_all("vertex")[i],
+                    f"vertex {pts[i]} after {pts[i - 1]}: "
+                    "vertices go left to right (x not decreasing), none repeated",
+                )
+        bad = polyline_problem(pts)
+        if bad is not None:
+            raise src.error(ter.find_all("vertex")[bad[0]], bad[1])
+        self.terrain = pts
+
+    def _read_default_mode(self) -> None:
+        src = self.src
+        for c in self.el.find_all("contact"):
+            nm = _attr(src, c, "name", "a wheel or ellipse name")
+            if nm not in self.contact_names:
+                raise src.error(
+                    c, f"contact {nm!r} is not a <wheel> or <ellipse>; known: {list(self.contact_names)}"
+                )
+            if nm in dict(self.mode):
                 raise src.error(c, f"contact {nm!r} appears twice in the default mode")
-            mode.append((nm, _attr(src, c, "feature", 'a terrain feature, "seg<i>" or "v<i>"')))
-            elements["contact"].append(c)
-        for c in ext.find_all("default_q"):
+            self.mode.append((nm, _attr(src, c, "feature", 'a terrain feature, "seg<i>" or "v<i>"')))
+            self.elements["contact"].append(c)
+
+    def _read_default_q(self) -> None:
+        src = self.src
+        for c in self.el.find_all("default_q"):
             nm = _attr(src, c, "name", "a coordinate name")
-            if nm in default_q:
+            if nm in self.default_q:
                 raise src.error(c, f"coordinate {nm!r} appears twice")
-            default_q[nm] = _num(src, c, "value", unit="m or rad")
-            elements["default_q"][nm] = c
+            self.default_q[nm] = _num(src, c, "value", unit="m or rad")
+            self.elements["default_q"][nm] = c
+
+    def _read_parameters(self) -> None:
+        src = self.src
         pnames = set()
-        for c in ext.find_all("parameter"):
+        for c in self.el.find_all("parameter"):
             nm = _attr(src, c, "name", "the parameter name")
             if nm in pnames:
                 raise src.error(c, f"duplicate parameter {nm!r}")
             pnames.add(nm)
-            params.append((nm, _num(src, c, "value")))
-
-    try:
-        spec = RobotSpec(
-            name=robot_name,
-            links=tuple(links),
-            joints=tuple(joints),
-            wheels=tuple(wheels),
-            ellipses=tuple(ellipses),
-            rods=tuple(rods),
-            base=base,
-            base_torque_limit=base_torque,
-            track_model=track_model,
-            terrain=terrain,
-            default_mode=tuple(mode),
-            parameters=tuple(params),
-        )
-    except ValueError as exc:
-        raise src.error(root, str(exc)) from None
-    return spec, default_q, elements
+            self.params.append((nm, _num(src, c, "value")))
 
 
 def _parse_ellipse(src: _Source, c: _El, name: str, link: str) -> EllipseShape:
