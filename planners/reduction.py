@@ -103,39 +103,50 @@ class ContactElimination:
     """
 
     def __init__(self, robot: Robot, mode, terrain):
+        """In named steps: check the mode, the embedding ``q = q(q_b)``, the
+        reduced equations of motion, the reduced constraint rows, the full
+        multipliers from the reduced ones."""
+        self._check(robot, mode, terrain)
+        self.robot, self.dyn = robot, robot.dynamics(mode, terrain)
+        self._feats = terrain.features
+        self._embed()
+        M_r, h_r, B_r = self._reduce_dynamics()
+        self.expr = {"M": M_r, "h": h_r, "B": B_r, **self._reduce_rows()}
+        self.full_lam = ca.Function("full_lam", [self.symbols[0], self._lr], [self._full_multipliers()])
+
+    @staticmethod
+    def _check(robot: Robot, mode, terrain) -> None:
         if not eliminable(robot, mode, terrain):
             md = robot.mode(mode, terrain).as_dict()
             off = [f"{w.name} ({md.get(w.name) or 'in the air'})" for w in robot.wheels
                    if md.get(w.name) is None or terrain.features[md[w.name]].kind != "segment"]
             raise ValueError(f"contact elimination needs every wheel on a segment; in mode {mode!r} "
                              f"{', '.join(off) or 'no wheel'} is not")
-        dyn: Dynamics = robot.dynamics(mode, terrain)
-        self.robot, self.dyn = robot, dyn
+
+    def _on_body(self, expr):
+        """An expression of the full q with only body coordinates in it, in q_b."""
+        return ca.substitute([ca.SX(expr)], [self.robot.symbols[0]], [self._q_body])[0]
+
+    def _embed(self) -> None:
+        """The embedding q = q(q_b): body coordinates, then the closed forms."""
+        robot, dyn = self.robot, self.dyn
         nq = robot.nq
-        contact = _contact_index(robot)
+        self._contact = contact = _contact_index(robot)
         body = [i for i in range(nq) if i not in contact]
         self.body_idx, self.nb = body, len(body)
         self.body_names = [robot.coordinates[i] for i in body]
-        qf, vf = robot.symbols
         qb, vb, ab = ca.SX.sym("qb", self.nb), ca.SX.sym("vb", self.nb), ca.SX.sym("ab", self.nb)
         self.symbols = (qb, vb)
-        feats = terrain.features
         md = dyn.mode.as_dict()
-
-        # the embedding q = q(q_b): body coordinates, then the closed forms
         parts = [ca.SX(0)] * nq
         for j, i in enumerate(body):
             parts[i] = qb[j]
-        q_tmp = ca.vertcat(*parts)
-
-        def on_body(expr):  # an expression of the full q with only body coordinates in it
-            return ca.substitute([ca.SX(expr)], [qf], [q_tmp])[0]
-
+        self._q_body = ca.vertcat(*parts)
         self.arcs = []
         for w in robot.wheels:
-            seg = feats[md[w.name]].segment
+            seg = self._feats[md[w.name]].segment
             c, th = robot.link_pose_expr(w.link)
-            c, th = on_body(c), on_body(th)
+            c, th = self._on_body(c), self._on_body(th)
             nvec, tvec = seg.normal_vec, seg.tangent_vec
             # as Dynamics.init_contact_coordinates: the wheel point nearest the line
             parts[robot.index(f"phi_{w.name}")] = float(np.arctan2(-nvec[1], -nvec[0])) - th
@@ -145,35 +156,40 @@ class ContactElimination:
         q_e = ca.vertcat(*parts)
         v_e = ca.jtimes(q_e, qb, vb)
         a_e = ca.jtimes(q_e, qb, ab) + ca.jtimes(v_e, qb, vb)
+        self._q_e, self._v_e = q_e, v_e
         self.embed_q = ca.Function("embed_q", [qb], [q_e])
         self.embed_v = ca.Function("embed_v", [qb, vb], [v_e])
         self.embed_a = ca.Function("embed_a", [qb, vb, ab], [a_e])
 
-        # the massless coordinates carry no mass, force or input (eq. 5)
-        E = dyn.expr
+    def _reduce_dynamics(self):
+        """M_bb, h_b, B_b: the massless coordinates carry no mass, force or input (eq. 5)."""
+        robot, E, contact, body = self.robot, self.dyn.expr, self._contact, self.body_idx
+        qf, vf = robot.symbols
+        nq = robot.nq
         f_Mh = ca.Function("Mh", [qf, vf], [E["M"], E["h"]])
         rng = np.random.default_rng(0)
         Mn, hn = f_Mh(rng.normal(size=nq), rng.normal(size=nq))
         Mn, hn = np.asarray(Mn), np.asarray(hn).ravel()
         if np.any(Mn[:, contact] != 0) or np.any(hn[contact] != 0) or np.any(robot.B[contact] != 0):
             raise ValueError("contact elimination: the wheel contact coordinates are not massless in this model")
-        M_e, h_e = f_Mh(q_e, v_e)
-        M_r, h_r = M_e[body, body], h_e[body]
-        B_r = ca.DM(robot.B[body, :])
+        M_e, h_e = f_Mh(self._q_e, self._v_e)
+        return M_e[body, body], h_e[body], ca.DM(robot.B[body, :])
 
-        # reduced constraint rows
-        A_full = E["A"]
-        Av_full = ca.mtimes(A_full, vf)
-        Av_e = ca.substitute([Av_full], [qf, vf], [q_e, v_e])[0]
+    def _reduce_rows(self) -> dict:
+        """The reduced constraint rows (two per contact: rolling and height),
+        their guess map ``reduce_lam`` and the row expressions A, bias, phi, phi_q."""
+        robot, dyn, feats = self.robot, self.dyn, self._feats
+        E = dyn.expr
+        qf, vf = robot.symbols
+        qb, vb = self.symbols
+        Av_e = ca.substitute([ca.mtimes(E["A"], vf)], [qf, vf], [self._q_e, self._v_e])[0]
         vel: list[ca.SX] = []
         pos: list[ca.SX] = []
         pos_rows: list[int] = []
         crs: list[ReducedRows] = []
         names: list[str] = []
-        # lam_r = P lam (the guess); lam = L(q) lam_r (the result)
-        P = []
+        P = []  # lam_r = P lam (the guess)
         nc_full = dyn.nc
-        lam_parts: list = [None] * nc_full
         lr_syms = []
 
         def add(expr_v, is_pos=None, name=""):
@@ -192,7 +208,7 @@ class ContactElimination:
                 seg = feats[cr.feature].segment
                 nvec, tvec = seg.normal_vec, seg.tangent_vec
                 c, _ = robot.link_pose_expr(w.link)
-                c = on_body(c)
+                c = self._on_body(c)
                 r_arc, r_tan, rx, ry = cr.rows
                 height = nvec[0] * (c[0] - seg.start[0]) + nvec[1] * (c[1] - seg.start[1]) - w.radius
                 i_roll = add(Av_e[r_arc], None, f"{cr.contact}@{cr.feature} rolling")
@@ -206,7 +222,7 @@ class ContactElimination:
                 r_t, r_n = cr.rows
                 pi = dyn.position_rows.index(r_n)
                 i_t = add(Av_e[r_t], None, f"{cr.contact}@{cr.feature} rolling")
-                phi_n = ca.substitute([E["phi"][pi]], [qf], [q_e])[0]
+                phi_n = ca.substitute([E["phi"][pi]], [qf], [self._q_e])[0]
                 i_n = add(ca.jtimes(phi_n, qb, vb), phi_n, f"{cr.contact}@{cr.feature} height")
                 crs.append(ReducedRows(cr.contact, cr.feature, (i_t, i_n), cr.kind, tuple(cr.rows)))
                 p_t, p_n = np.zeros(nc_full), np.zeros(nc_full)
@@ -214,7 +230,7 @@ class ContactElimination:
                 P += [p_t, p_n]
             else:
                 raise ValueError(f"contact elimination: cannot reduce a {cr.kind!r} contact")
-        lr = ca.vertcat(*lr_syms) if lr_syms else ca.SX(0, 1)
+        self._lr = ca.vertcat(*lr_syms) if lr_syms else ca.SX(0, 1)
         self.nc = len(vel)
         self.contact_rows = crs
         self.position_rows = pos_rows
@@ -224,13 +240,16 @@ class ContactElimination:
         A_r = ca.jacobian(Av_r, vb) if vel else ca.SX(0, self.nb)
         bias_r = ca.mtimes(ca.jacobian(ca.mtimes(A_r, vb), qb), vb) if vel else ca.SX(0, 1)
         phi_r = ca.vertcat(*pos) if pos else ca.SX(0, 1)
-        self.expr = {"M": M_r, "h": h_r, "B": B_r, "A": A_r, "bias": bias_r, "phi": phi_r,
-                     "phi_q": ca.jacobian(phi_r, qb)}
+        return {"A": A_r, "bias": bias_r, "phi": phi_r, "phi_q": ca.jacobian(phi_r, qb)}
 
-        # the full multipliers: force rows from the reduced ones, then the rows
-        # of the massless coordinates (A^T lam)[phi_W, arc_W] = 0 for the other two
-        A_e = ca.substitute([A_full], [qf], [q_e])[0]
-        for cr, rc in zip(dyn.contact_rows, crs):
+    def _full_multipliers(self):
+        """The full multipliers lam = L(q_b) lam_r: force rows from the reduced
+        ones, then the rows of the massless coordinates (A^T lam)[phi_W, arc_W] = 0
+        for the other two."""
+        robot, dyn, feats, lr = self.robot, self.dyn, self._feats, self._lr
+        lam_parts: list = [None] * dyn.nc
+        A_e = ca.substitute([dyn.expr["A"]], [robot.symbols[0]], [self._q_e])[0]
+        for cr, rc in zip(dyn.contact_rows, self.contact_rows):
             if cr.kind == "ellipse_segment":
                 lam_parts[cr.rows[0]], lam_parts[cr.rows[1]] = lr[rc.rows[0]], lr[rc.rows[1]]
                 continue
@@ -249,9 +268,7 @@ class ContactElimination:
             lam_parts[rx], lam_parts[ry] = fx, fy
         if any(p is None for p in lam_parts):
             raise ValueError("contact elimination: a full multiplier row is not reconstructed")
-        lam_e = ca.vertcat(*lam_parts) if lam_parts else ca.SX(0, 1)
-        self.full_lam = ca.Function("full_lam", [qb, lr], [lam_e])
-        self._lr = lr
+        return ca.vertcat(*lam_parts) if lam_parts else ca.SX(0, 1)
 
     # ------------------------------------------------------------ conversion
     nconst = 0  # per-phase constants of the embedding (RollingElimination: one per wheel)
