@@ -31,15 +31,19 @@ The constraints on the manifold itself are held in one of two ways
   (one gamma per position row and one delta per velocity row and interval);
   gamma and delta vanish at the collocation error's order.
 
-Measured (Table I tasks at the paper's node counts, trapezoid): ``"first"``
-converges on the single-phase tasks (tracked ellipse 10 iterations,
-double pendulum 6, tracked bicycle 40) but not on the multiphase ones
-(wheeled bicycle, articulated UGV: no convergence in 500 iterations):
-with every velocity fixed at a rest node, the acceleration-level rows
-propagate ``A v`` exactly where ``A`` is constant, so those rest conditions
-are (nearly) redundant and the Jacobian nearly rank-deficient. ``"all"``
-has exactly the right number of conditions and converges on all of them
-(4, 5, 41, 17, 18 iterations), so it is the default.
+Why ``"all"`` is the default: with every velocity fixed at a rest node, the
+acceleration-level rows of ``"first"`` propagate ``A v`` exactly where ``A``
+is constant, so those rest conditions are (nearly) redundant and the
+Jacobian of a multiphase task nearly rank-deficient; ``"all"`` has exactly
+the right number of conditions. (The iteration counts of both on the
+Table I tasks: ``benchmarks/bench_planner.py``, whose peer is ``"first"``;
+see ``docs/architecture-notes.md``.)
+
+The build (:meth:`Transcription._build`) is a sequence of named steps per
+phase (variables, dynamics, integration, manifold, task constraints,
+clearances, objective) and then the links between phases; the integration
+rule is an object (:class:`Trapezoid`, :class:`HermiteSimpson`) with one
+interface, so the steps hold no branch on the rule's name.
 
 Eliminated coordinates (``eliminate``, :mod:`planners.reduction`): where
 every wheel rolls on a segment, the wheel contact coordinates ``phi_W,
@@ -60,7 +64,6 @@ velocities continuous.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -72,8 +75,8 @@ from trackleg_gym.model.robot import G, Dynamics, Robot
 from .reduction import ContactElimination, RollingElimination, _axle_joint, eliminable, rolling_eliminable
 from .tasks import NodeVars, Task, _body_kind
 
-__all__ = ["CONSTRAINT_LEVELS", "ELIMINATIONS", "TRANSCRIPTIONS", "Block", "Transcription", "can_eliminate",
-           "resolve_elimination"]
+__all__ = ["CONSTRAINT_LEVELS", "ELIMINATIONS", "RULES", "TRANSCRIPTIONS", "Block", "HermiteSimpson", "Transcription",
+           "Trapezoid", "can_eliminate", "resolve_elimination"]
 
 TRANSCRIPTIONS = ("trapezoid", "hermite-simpson")
 CONSTRAINT_LEVELS = ("first", "all")
@@ -131,6 +134,93 @@ class _PhaseVars:
 
 def _fmt_node(c: float) -> str:
     return f"{c:g}"
+
+
+def _at(F: ca.Function, X, n: int):
+    """``F`` on ``n`` columns of its arguments (mapped for n > 1)."""
+    return F.map(n)(*X) if n > 1 else F(*X)
+
+
+class Trapezoid:
+    """The trapezoidal rule (the paper's): values at the nodes only.
+
+    The interface of an integration rule (:class:`HermiteSimpson` is the
+    other): ``name``, ``mids`` (whether the interval midpoints carry
+    variables and collocation rows), :meth:`interpolation` (rows tying the
+    midpoint values to the nodes', None without midpoints), :meth:`defect`
+    (the integration rows of ``dX/dt = D`` over each interval) and
+    :meth:`quadrature` (the integral of a row of node, and midpoint, values).
+    """
+
+    name = "trapezoid integration"
+    mids = False
+
+    def interpolation(self, X, D, Xm, h):
+        return None
+
+    def defect(self, X, D, Dm, h):
+        return X[:, 1:] - X[:, :-1] - h / 2 * (D[:, :-1] + D[:, 1:])
+
+    def quadrature(self, Fn, Fm, h):
+        return h / 2 * ca.sum2(Fn[:, :-1] + Fn[:, 1:])
+
+
+class HermiteSimpson:
+    """Separated Hermite-Simpson: values at the nodes and the interval
+    midpoints, the midpoints tied to the nodes by Hermite interpolation and
+    the intervals integrated by Simpson's rule (interface: :class:`Trapezoid`)."""
+
+    name = "Simpson integration"
+    mids = True
+
+    def interpolation(self, X, D, Xm, h):
+        return Xm - (X[:, :-1] + X[:, 1:]) / 2 - h / 8 * (D[:, :-1] - D[:, 1:])
+
+    def defect(self, X, D, Dm, h):
+        return X[:, 1:] - X[:, :-1] - h / 6 * (D[:, :-1] + 4 * Dm + D[:, 1:])
+
+    def quadrature(self, Fn, Fm, h):
+        return h / 6 * (ca.sum2(Fn[:, :-1] + Fn[:, 1:]) + 4 * ca.sum2(Fm))
+
+
+RULES = {"trapezoid": Trapezoid(), "hermite-simpson": HermiteSimpson()}
+"""The integration rule of each name of :data:`TRANSCRIPTIONS`."""
+
+
+@dataclass
+class _Phase:
+    """What the build steps of one phase share (see :meth:`Transcription._build`)."""
+
+    k: int
+    ph: Any
+    dyn: Dynamics
+    red: ContactElimination | None
+    N: int
+    nodes: list
+    mids: list
+    mq: ca.SX          # the symbols of the model the rows are written in (full or reduced)
+    mv: ca.SX
+    ma: ca.SX
+    nqm: int
+    nc: int
+    vcoords: list
+    vidx: list
+    lam_rows: list
+    E: dict
+    pos_rows: list
+    lsym: ca.SX
+    lsym_f: ca.SX
+    live: list
+    live_q: list
+    live_v: list
+    pv: Any = None     # _PhaseVars
+    Qx: Any = None     # the NLP's q, v, a, u, lam variables (reduced model's rows)
+    Vx: Any = None
+    Ax: Any = None
+    U: Any = None
+    Lx: Any = None
+    h: Any = None
+    node_syms: Any = None
 
 
 ELIMINATIONS = ("none", "contacts", "rolling")
@@ -250,7 +340,8 @@ class Transcription:
         self.eliminate = self.elimination != "none"
         self.method, self.level = method, level
         self.scale_variables = scale_variables
-        self.hs = method == "hermite-simpson"
+        self.rule = RULES[method]
+        self.hs = self.rule.mids  # midpoint variables (Hermite-Simpson)
         self.robot: Robot = task.robot
         self.task_key = task.structure_key()
         self.nphase = len(task.phases)
@@ -301,257 +392,277 @@ class Transcription:
 
     # ------------------------------------------------------------------ build
     def _build(self, task: Task) -> None:
+        """The NLP in named steps, per phase: its variables, the dynamics, the
+        integration, the manifold, the task constraints, the clearances, the
+        objective; then the links between phases. (The order of the steps is
+        the order of the rows in g and of the variables in x.)"""
         r = self.robot
-        nq, nu = self.nq, self.nu
-        qs, vs = r.symbols
-        asym = ca.SX.sym("a", nq)
-        usym = ca.SX.sym("u", nu)
-        coords = list(r.coordinates)
-        acts = list(r.actuators)
+        self._qs, self._vs = r.symbols
+        self._asym = ca.SX.sym("a", self.nq)
+        self._usym = ca.SX.sym("u", self.nu)
         self.phases: list[_PhaseVars] = []
         # variable scaling: inputs by their limits, multipliers by the weight
-        u_scale = np.where(r.effort_limits > 0, r.effort_limits, 1.0) if self.scale_variables else None
-        lam_scale = r.total_mass * G if self.scale_variables else None
-        body_idx = [i for i, c in enumerate(coords) if not (c.startswith("phi_") or c.startswith("arc_"))]
-        self.body_idx = body_idx
-        wheel_names = [w.name for w in r.wheels]
-        K = self.nphase
+        self._u_scale = np.where(r.effort_limits > 0, r.effort_limits, 1.0) if self.scale_variables else None
+        self._lam_scale = r.total_mass * G if self.scale_variables else None
+        coords = list(r.coordinates)
+        self.body_idx = [i for i, c in enumerate(coords) if not (c.startswith("phi_") or c.startswith("arc_"))]
         # coordinates frozen by equal bounds (e.g. a level base): q fixed, v = a = 0,
         # and no integration rows for them (they would be redundant)
         self.frozen = sorted(r.index(c) for c, (lo, hi) in task.bounds.items() if lo == hi)
-        live = [i for i in range(nq) if i not in self.frozen]
-        live_q = [f"q[{coords[i]}]" for i in live]
-        live_v = [f"v[{coords[i]}]" for i in live]
-        need = [coords[i] for i in body_idx] if self.eliminate else coords
-        fully_fixed_start = task.start_at_rest and all(c in task.initial for c in need)
-        self.fully_fixed_start = fully_fixed_start
+        need = [coords[i] for i in self.body_idx] if self.eliminate else coords
+        self.fully_fixed_start = task.start_at_rest and all(c in task.initial for c in need)
         self.cone_specs: list[tuple] = []  # (phase, clearance index, feature, lo, hi)
-        objective_terms = []
-        reg_terms = []
-        rate_terms = []
-        ulim = np.where(r.effort_limits > 0, r.effort_limits, 1.0)
-        f_reg = ca.Function("reg", [usym], [ca.sumsqr(usym / ca.DM(ulim))])
+        self._objective_terms: list = []
+        self._reg_terms: list = []
+        self._rate_terms: list = []
+        self._ulim = np.where(r.effort_limits > 0, r.effort_limits, 1.0)
+        self._f_reg = ca.Function("reg", [self._usym], [ca.sumsqr(self._usym / ca.DM(self._ulim))])
 
         for k, ph in enumerate(task.phases):
-            dyn = r.dynamics(ph.mode, task.terrain)
-            red = {"none": None, "contacts": ContactElimination, "rolling": RollingElimination}[self.elimination]
-            red = red(r, ph.mode, task.terrain) if red is not None else None
-            N = ph.nodes
-            nodes = list(range(N))
-            mids = [j + 0.5 for j in range(N - 1)]
-            # the model the dynamics, integration and manifold rows are written
-            # in: the full one, or the reduced one without the wheel contact
-            # coordinates (planners.reduction); task constraints, clearances and
-            # the objective always see the full coordinates and multipliers
+            c = self._phase_model(task, k, ph)
+            self._add_variables(c)
+            self._add_dynamics(c)
+            self._add_integration(c)
+            self._add_manifold(task, c)
+            self._add_task_constraints(task, c)
+            self._add_clearances(task, c)
+            self._add_objective(task, c)
+        self._link_phases(task)
+        self._finish()
+
+    def _phase_model(self, task: Task, k: int, ph) -> _Phase:
+        """The model phase ``k``'s dynamics, integration and manifold rows are
+        written in: the full one, or the reduced one without the wheel contact
+        coordinates (planners.reduction); task constraints, clearances and the
+        objective always see the full coordinates and multipliers."""
+        r = self.robot
+        dyn = r.dynamics(ph.mode, task.terrain)
+        red = {"none": None, "contacts": ContactElimination, "rolling": RollingElimination}[self.elimination]
+        red = red(r, ph.mode, task.terrain) if red is not None else None
+        N = ph.nodes
+        if red is None:
+            mq, mv, ma = self._qs, self._vs, self._asym
+            nqm, nc = self.nq, dyn.nc
+            vcoords, vidx = list(r.coordinates), list(range(self.nq))
+            lam_rows = self._lam_names(dyn)
+            E = dyn.expr
+            pos_rows = list(dyn.position_rows)
+        else:
+            mq, mv = red.symbols
+            ma = ca.SX.sym("ab", red.nb)
+            nqm, nc = red.nb, red.nc
+            vcoords, vidx = red.body_names, red.body_idx
+            lam_rows = list(red.lam_names)
+            E = red.expr
+            pos_rows = list(red.position_rows)
+        lsym = ca.SX.sym("lam", nc)
+        lsym_f = lsym if red is None else ca.SX.sym("lamf", dyn.nc)
+        live = [j for j, i in enumerate(vidx) if i not in self.frozen]
+        return _Phase(k=k, ph=ph, dyn=dyn, red=red, N=N, nodes=list(range(N)), mids=[j + 0.5 for j in range(N - 1)],
+                      mq=mq, mv=mv, ma=ma, nqm=nqm, nc=nc, vcoords=vcoords, vidx=vidx, lam_rows=lam_rows, E=E,
+                      pos_rows=pos_rows, lsym=lsym, lsym_f=lsym_f, live=live,
+                      live_q=[f"q[{vcoords[j]}]" for j in live], live_v=[f"v[{vcoords[j]}]" for j in live])
+
+    def _add_variables(self, c: _Phase) -> None:
+        """The phase's variables: q, v, a, u, lam at the nodes (and the
+        midpoints of a rule that has them), the rolling constants, the
+        stabilization corrections, a free duration."""
+        k, N, red, nodes, mids = c.k, c.N, c.red, c.nodes, c.mids
+        acts = list(self.robot.actuators)
+        c.Qx = self._var("q", k, c.vcoords, nodes)
+        c.Vx = self._var("v", k, c.vcoords, nodes)
+        c.Ax = self._var("a", k, c.vcoords, nodes)
+        c.U = self._var("u", k, acts, nodes, self._u_scale)
+        c.Lx = self._var("lam", k, c.lam_rows, nodes, self._lam_scale)
+
+        # the rolling constants C_W (rolling elimination): one per wheel and phase
+        Cx = (self._var("rolling constant", k, [f"C[{w}]" for w in red.wheels], [0])
+              if red is not None and red.nconst else ca.SX(0, 1))
+
+        def full(Qv, Vv, Av, Uv, Lv, n):
             if red is None:
-                mq, mv, ma = qs, vs, asym
-                nqm, nc = nq, dyn.nc
-                vcoords, vidx = coords, list(range(nq))
-                lam_rows = self._lam_names(dyn)
-                E = dyn.expr
-                pos_rows = list(dyn.position_rows)
-            else:
-                mq, mv = red.symbols
-                ma = ca.SX.sym("ab", red.nb)
-                nqm, nc = red.nb, red.nc
-                vcoords, vidx = red.body_names, red.body_idx
-                lam_rows = list(red.lam_names)
-                E = red.expr
-                pos_rows = list(red.position_rows)
-            lsym = ca.SX.sym("lam", nc)
-            lsym_f = lsym if red is None else ca.SX.sym("lamf", dyn.nc)
-            live = [j for j, i in enumerate(vidx) if i not in self.frozen]
-            live_q = [f"q[{vcoords[j]}]" for j in live]
-            live_v = [f"v[{vcoords[j]}]" for j in live]
-            Qx = self._var("q", k, vcoords, nodes)
-            Vx = self._var("v", k, vcoords, nodes)
-            Ax = self._var("a", k, vcoords, nodes)
-            U = self._var("u", k, acts, nodes, u_scale)
-            Lx = self._var("lam", k, lam_rows, nodes, lam_scale)
+                return Qv, Vv, Av, Lv
+            return red.to_full(Qv, Vv, Av, Uv, Lv, Cx, n)
 
-            # the rolling constants C_W (rolling elimination): one per wheel and phase
-            Cx = (self._var("rolling constant", k, [f"C[{w}]" for w in red.wheels], [0])
-                  if red is not None and red.nconst else ca.SX(0, 1))
+        Q, V, Acc, L = full(c.Qx, c.Vx, c.Ax, c.U, c.Lx, N)
+        pv = _PhaseVars(k, c.dyn, N, Q, V, Acc, c.U, L)
+        pv.red, pv.vidx = red, c.vidx
+        if self.rule.mids:
+            pv.mid = dict(
+                Q=self._var("q", k, c.vcoords, mids), V=self._var("v", k, c.vcoords, mids),
+                A=self._var("a", k, c.vcoords, mids), U=self._var("u", k, acts, mids, self._u_scale),
+                L=self._var("lam", k, c.lam_rows, mids, self._lam_scale),
+            )
+            m_ = pv.mid
+            fm = full(m_["Q"], m_["V"], m_["A"], m_["U"], m_["L"], N - 1)
+            pv.mid_full = dict(Q=fm[0], V=fm[1], A=fm[2], U=m_["U"], L=fm[3])
+        if self.level == "all":
+            pv.gam = self._var("gamma", k, [f"position row {i}" for i in range(c.E["phi"].numel())], mids)
+            pv.dlt = self._var("delta", k, c.lam_rows, mids)
+        if c.ph.duration is None:
+            pv.T = self._var("duration", k, ["T"], [0])[0, 0]
+            pv.free = True
+        else:
+            pv.T = self.p[k]
+        self.phases.append(pv)
+        c.pv = pv
+        c.h = pv.T / (N - 1)
 
-            def full(Qv, Vv, Av, Uv, Lv, n):
-                if red is None:
-                    return Qv, Vv, Av, Lv
-                return red.to_full(Qv, Vv, Av, Uv, Lv, Cx, n)
+    def _add_dynamics(self, c: _Phase) -> None:
+        """Eq. 1-3 at acceleration level at every collocation point."""
+        k, E, N = c.k, c.E, c.N
+        M, hv, A, bias = E["M"], E["h"], E["A"], E["bias"]
+        Bm = ca.DM(self.robot.B) if c.red is None else E["B"]
+        res_dyn = ca.mtimes(M, c.ma) + hv - ca.mtimes(Bm, self._usym) - ca.mtimes(A.T, c.lsym)
+        res_acc = ca.mtimes(A, c.ma) + bias
+        f_dyn = ca.Function(f"dyn{k}", [c.mq, c.mv, c.ma, self._usym, c.lsym], [ca.vertcat(res_dyn, res_acc)])
 
-            Q, V, Acc, L = full(Qx, Vx, Ax, U, Lx, N)
-            pv = _PhaseVars(k, dyn, N, Q, V, Acc, U, L)
-            pv.red, pv.vidx = red, vidx
-            if self.hs:
-                pv.mid = dict(
-                    Q=self._var("q", k, vcoords, mids), V=self._var("v", k, vcoords, mids),
-                    A=self._var("a", k, vcoords, mids), U=self._var("u", k, acts, mids, u_scale),
-                    L=self._var("lam", k, lam_rows, mids, lam_scale),
-                )
-                m_ = pv.mid
-                fm = full(m_["Q"], m_["V"], m_["A"], m_["U"], m_["L"], N - 1)
-                pv.mid_full = dict(Q=fm[0], V=fm[1], A=fm[2], U=m_["U"], L=fm[3])
-            nphi = E["phi"].numel()
-            if self.level == "all":
-                pv.gam = self._var("gamma", k, [f"position row {i}" for i in range(nphi)], mids)
-                pv.dlt = self._var("delta", k, lam_rows, mids)
-            if ph.duration is None:
-                pv.T = self._var("duration", k, ["T"], [0])[0, 0]
-                pv.free = True
-            else:
-                pv.T = self.p[k]
-            self.phases.append(pv)
-            h = pv.T / (N - 1)
+        def dyn_blocks(vals, cols):
+            self._con("dynamics", k, vals[:c.nqm, :], c.vcoords, cols)
+            if c.nc:
+                self._con("acceleration constraint", k, vals[c.nqm:, :], c.lam_rows, cols)
 
-            # --- node functions (eq. 1-3 at acceleration level)
-            M, hv, A, bias = E["M"], E["h"], E["A"], E["bias"]
-            Bm = ca.DM(r.B) if red is None else E["B"]
-            res_dyn = ca.mtimes(M, ma) + hv - ca.mtimes(Bm, usym) - ca.mtimes(A.T, lsym)
-            res_acc = ca.mtimes(A, ma) + bias
-            f_dyn = ca.Function(f"dyn{k}", [mq, mv, ma, usym, lsym], [ca.vertcat(res_dyn, res_acc)])
-            f_phi = ca.Function(f"phi{k}", [mq], [E["phi"]])
-            f_Av = ca.Function(f"Av{k}", [mq, mv], [ca.mtimes(A, mv)])
+        dyn_blocks(_at(f_dyn, (c.Qx, c.Vx, c.Ax, c.U, c.Lx), N), c.nodes)
+        if self.rule.mids:
+            m_ = c.pv.mid
+            dyn_blocks(_at(f_dyn, (m_["Q"], m_["V"], m_["A"], m_["U"], m_["L"]), N - 1), c.mids)
 
-            def at(F, X, n):
-                return F.map(n)(*X) if n > 1 else F(*X)
+    def _add_integration(self, c: _Phase) -> None:
+        """The rule's interpolation and integration rows for q (rate v) and v
+        (rate a), with the stabilization corrections at level ``"all"``."""
+        k, h, live, rule, m_ = c.k, c.h, c.live, self.rule, c.pv.mid
+        Qx, Vx, Ax = c.Qx, c.Vx, c.Ax
+        iq = rule.interpolation(Qx, Vx, m_.get("Q"), h)
+        if iq is not None:
+            self._con("Hermite interpolation", k, iq[live, :], c.live_q, c.mids)
+            iv = rule.interpolation(Vx, Ax, m_.get("V"), h)
+            self._con("Hermite interpolation", k, iv[live, :], c.live_v, c.mids)
+        dq = rule.defect(Qx, Vx, m_.get("V"), h)
+        dv = rule.defect(Vx, Ax, m_.get("A"), h)
+        if self.level == "all":
+            E, A = c.E, c.E["A"]
+            gsym, dsym = ca.SX.sym("g", E["phi"].numel()), ca.SX.sym("d", c.nc)
+            f_corr = ca.Function(f"corr{k}", [c.mq, gsym, dsym],
+                                 [ca.mtimes(ca.jacobian(E["phi"], c.mq).T, gsym), ca.mtimes(A.T, dsym)])
+            cq, cv = _at(f_corr, (Qx[:, 1:], c.pv.gam, c.pv.dlt), c.N - 1)
+            dq = dq - cq
+            dv = dv - cv
+        self._con(rule.name, k, dq[live, :], c.live_q, c.mids)
+        self._con(rule.name, k, dv[live, :], c.live_v, c.mids)
 
-            def dyn_blocks(vals, cols):
-                self._con("dynamics", k, vals[:nqm, :], vcoords, cols)
-                if nc:
-                    self._con("acceleration constraint", k, vals[nqm:, :], lam_rows, cols)
+    def _add_manifold(self, task: Task, c: _Phase) -> None:
+        """phi = 0 and A v = 0 (at every node, or at the phase's first), and
+        an eliminated contact point's arc length on its real segment."""
+        k, N, Qx, Vx, lam_rows = c.k, c.N, c.Qx, c.Vx, c.lam_rows
+        f_phi = ca.Function(f"phi{k}", [c.mq], [c.E["phi"]])
+        f_Av = ca.Function(f"Av{k}", [c.mq, c.mv], [ca.mtimes(c.E["A"], c.mv)])
+        hold = c.nodes if self.level == "all" else [0]
+        at_rest_first = (k == 0 and task.start_at_rest) or (k > 0 and task.switch == "rest")
+        hold_phi = [j for j in hold if not (j == 0 and k == 0 and self.fully_fixed_start)]
+        hold_v = [j for j in hold
+                  if not ((j == 0 and at_rest_first) or (j == N - 1 and k == self.nphase - 1 and task.end_at_rest)
+                          or (j == N - 1 and k < self.nphase - 1 and task.switch == "rest"))]
+        # at a switch with every node held, the rows of contacts that persist
+        # (same feature, or a wheel free in both modes) already hold at the
+        # previous phase's last node: holding them again would be redundant
+        skip = self._persistent_rows(task, k, c.red) if (self.level == "all" and k > 0) else set()
+        for nm, F, rows_all, sel_nodes, args in (
+                ("position constraint", f_phi, c.pos_rows, hold_phi, lambda cols: (Qx[:, cols],)),
+                ("velocity constraint", f_Av, list(range(c.nc)), hold_v, lambda cols: (Qx[:, cols], Vx[:, cols]))):
+            if not rows_all or not sel_nodes:
+                continue
+            first, rest_nodes = [j for j in sel_nodes if j == 0], [j for j in sel_nodes if j > 0]
+            if first and skip:
+                keep_i = [i for i, rw in enumerate(rows_all) if rw not in skip]
+                if keep_i:
+                    val = F(*args([0]))[keep_i, :]
+                    self._con(nm, k, val, [lam_rows[rows_all[i]] for i in keep_i], [0])
+                sel_nodes = rest_nodes
+            if sel_nodes:
+                self._con(nm, k, _at(F, args(sel_nodes), len(sel_nodes)), [lam_rows[i] for i in rows_all],
+                          sel_nodes)
 
-            dyn_blocks(at(f_dyn, (Qx, Vx, Ax, U, Lx), N), nodes)
-            if self.hs:
-                m_ = pv.mid
-                dyn_blocks(at(f_dyn, (m_["Q"], m_["V"], m_["A"], m_["U"], m_["L"]), N - 1), mids)
-
-            # --- integration
-            if self.hs:
-                m_ = pv.mid
-                self._con("Hermite interpolation", k,
-                          (m_["Q"] - (Qx[:, :-1] + Qx[:, 1:]) / 2 - h / 8 * (Vx[:, :-1] - Vx[:, 1:]))[live, :],
-                          live_q, mids)
-                self._con("Hermite interpolation", k,
-                          (m_["V"] - (Vx[:, :-1] + Vx[:, 1:]) / 2 - h / 8 * (Ax[:, :-1] - Ax[:, 1:]))[live, :],
-                          live_v, mids)
-                dq = Qx[:, 1:] - Qx[:, :-1] - h / 6 * (Vx[:, :-1] + 4 * m_["V"] + Vx[:, 1:])
-                dv = Vx[:, 1:] - Vx[:, :-1] - h / 6 * (Ax[:, :-1] + 4 * m_["A"] + Ax[:, 1:])
-                qname = "Simpson integration"
-            else:
-                dq = Qx[:, 1:] - Qx[:, :-1] - h / 2 * (Vx[:, :-1] + Vx[:, 1:])
-                dv = Vx[:, 1:] - Vx[:, :-1] - h / 2 * (Ax[:, :-1] + Ax[:, 1:])
-                qname = "trapezoid integration"
-            if self.level == "all":
-                gsym, dsym = ca.SX.sym("g", nphi), ca.SX.sym("d", nc)
-                f_corr = ca.Function(f"corr{k}", [mq, gsym, dsym],
-                                     [ca.mtimes(ca.jacobian(E["phi"], mq).T, gsym), ca.mtimes(A.T, dsym)])
-                cq, cv = at(f_corr, (Qx[:, 1:], pv.gam, pv.dlt), N - 1)
-                dq = dq - cq
-                dv = dv - cv
-            self._con(qname, k, dq[live, :], live_q, mids)
-            self._con(qname, k, dv[live, :], live_v, mids)
-
-            # --- the manifold: phi = 0 and A v = 0
-            if self.level == "all":
-                hold = nodes
-            else:
-                hold = [0]
-            at_rest_first = (k == 0 and task.start_at_rest) or (k > 0 and task.switch == "rest")
-            hold_phi = [j for j in hold if not (j == 0 and k == 0 and fully_fixed_start)]
-            hold_v = [j for j in hold
-                      if not ((j == 0 and at_rest_first) or (j == N - 1 and k == self.nphase - 1 and task.end_at_rest)
-                              or (j == N - 1 and k < self.nphase - 1 and task.switch == "rest"))]
-            # at a switch with every node held, the rows of contacts that persist
-            # (same feature, or a wheel free in both modes) already hold at the
-            # previous phase's last node: holding them again would be redundant
-            skip = self._persistent_rows(task, k, red) if (self.level == "all" and k > 0) else set()
-            for nm, F, rows_all, sel_nodes, args in (
-                    ("position constraint", f_phi, pos_rows, hold_phi, lambda c: (Qx[:, c],)),
-                    ("velocity constraint", f_Av, list(range(nc)), hold_v, lambda c: (Qx[:, c], Vx[:, c]))):
-                if not rows_all or not sel_nodes:
+        # contact points stay on the real segment (not its extension):
+        # bounds on arc_W in the full form, rows on its closed form here
+        if c.red is not None:
+            for wname, feat, f_arc, length in c.red.arcs:
+                lo, hi = self._arc_limits(task, k, wname, feat, length)
+                if lo == -np.inf and hi == np.inf:
                     continue
-                first, rest_nodes = [j for j in sel_nodes if j == 0], [j for j in sel_nodes if j > 0]
-                if first and skip:
-                    keep_i = [i for i, rw in enumerate(rows_all) if rw not in skip]
-                    if keep_i:
-                        val = F(*args([0]))[keep_i, :]
-                        self._con(nm, k, val, [lam_rows[rows_all[i]] for i in keep_i], [0])
-                    sel_nodes = rest_nodes
-                if sel_nodes:
-                    self._con(nm, k, at(F, args(sel_nodes), len(sel_nodes)), [lam_rows[i] for i in rows_all],
-                              sel_nodes)
+                self._con("contact on segment", k, _at(f_arc, (Qx,), N), [f"arc_{wname} on {feat}"], c.nodes,
+                          lo, hi)
+                if self.rule.mids:
+                    self._con("contact on segment", k, _at(f_arc, (c.pv.mid["Q"],), N - 1),
+                              [f"arc_{wname} on {feat}"], c.mids, lo, hi)
 
-            # --- contact points stay on the real segment (not its extension):
-            # bounds on arc_W in the full form, rows on its closed form here
-            if red is not None:
-                for wname, feat, f_arc, length in red.arcs:
-                    lo, hi = self._arc_limits(task, k, wname, feat, length)
-                    if lo == -np.inf and hi == np.inf:
-                        continue
-                    self._con("contact on segment", k, at(f_arc, (Qx,), N), [f"arc_{wname} on {feat}"], nodes,
-                              lo, hi)
-                    if self.hs:
-                        self._con("contact on segment", k, at(f_arc, (pv.mid["Q"],), N - 1),
-                                  [f"arc_{wname} on {feat}"], mids, lo, hi)
+    def _add_task_constraints(self, task: Task, c: _Phase) -> None:
+        """The friction cone (optional, beyond the paper) and the task's own
+        constraints, on the full coordinates and multipliers."""
+        k, N, pv, dyn = c.k, c.N, c.pv, c.dyn
+        qs, vs, asym, usym = self._qs, self._vs, self._asym, self._usym
+        Q, V, Acc, U, L = pv.Q, pv.V, pv.A, pv.U, pv.L
+        if task.mu is not None and dyn.contact_rows:
+            musym = ca.SX.sym("mu")
+            fexp, fnames = self._friction_rows(dyn, qs, c.lsym_f, musym)
+            f_fr = ca.Function(f"fric{k}", [qs, c.lsym_f, musym], [fexp])
+            self._con("friction cone", k, _at(f_fr, (Q, L, ca.repmat(self.p[self.nphase + 1], 1, N)), N),
+                      fnames, c.nodes, -np.inf, 0.0)
+        c.node_syms = NodeVars(self.robot, dyn, k, qs, vs, asym, usym, c.lsym_f)
+        for ci, con in enumerate(task.constraints):
+            sel = self._select(con.where, con.phases, k, N)
+            if not sel:
+                continue
+            ex = ca.SX(con.expr(c.node_syms))
+            ex = ca.vec(ex)
+            f_c = ca.Function(f"c{k}_{ci}", [qs, vs, asym, usym, c.lsym_f], [ex])
+            cols = (Q[:, sel], V[:, sel], Acc[:, sel], U[:, sel], L[:, sel])
+            val = _at(f_c, cols, len(sel))
+            rows = [con.name] if ex.numel() == 1 else [f"{con.name}[{i}]" for i in range(ex.numel())]
+            b = self._con("constraint", k, val, rows, sel)
+            b.task_constraint = ci  # type: ignore[attr-defined]
 
-            # --- friction cone (optional, beyond the paper)
-            if task.mu is not None and dyn.contact_rows:
-                musym = ca.SX.sym("mu")
-                fexp, fnames = self._friction_rows(dyn, qs, lsym_f, musym)
-                f_fr = ca.Function(f"fric{k}", [qs, lsym_f, musym], [fexp])
-                self._con("friction cone", k, at(f_fr, (Q, L, ca.repmat(self.p[K + 1], 1, N)), N),
-                          fnames, nodes, -np.inf, 0.0)
-
-            # --- task constraints
-            node_syms = NodeVars(r, dyn, k, qs, vs, asym, usym, lsym_f)
-            for ci, c in enumerate(task.constraints):
-                sel = self._select(c.where, c.phases, k, N)
-                if not sel:
+    def _add_clearances(self, task: Task, c: _Phase) -> None:
+        """Non-penetration of the task's clearance bodies and the features
+        they do not touch in this phase's mode."""
+        for ci, cl in enumerate(task.clearances):
+            if cl.phases is not None and c.k not in cl.phases:
+                continue
+            for feat in cl.features:
+                if self._in_contact(c.dyn, cl.body, feat):
                     continue
-                ex = ca.SX(c.expr(node_syms))
-                ex = ca.vec(ex)
-                f_c = ca.Function(f"c{k}_{ci}", [qs, vs, asym, usym, lsym_f], [ex])
-                cols = (Q[:, sel], V[:, sel], Acc[:, sel], U[:, sel], L[:, sel])
-                val = at(f_c, cols, len(sel))
-                rows = [c.name] if ex.numel() == 1 else [f"{c.name}[{i}]" for i in range(ex.numel())]
-                b = self._con("constraint", k, val, rows, sel)
-                b.task_constraint = ci  # type: ignore[attr-defined]
+                self._clearance(task, c.pv, ci, cl, feat, self._qs, c.nodes)
 
-            # --- clearances (non-penetration)
-            for ci, cl in enumerate(task.clearances):
-                if cl.phases is not None and k not in cl.phases:
-                    continue
-                for feat in cl.features:
-                    if self._in_contact(dyn, cl.body, feat):
-                        continue
-                    self._clearance(task, pv, ci, cl, feat, qs, nodes)
+    def _add_objective(self, task: Task, c: _Phase) -> None:
+        """The task's integrand by the rule's quadrature, and the
+        regularization eps * int sum (u_i / limit_i)^2 dt and its rate term
+        (which kills the trapezoid's alternating null mode of (a, u))."""
+        k, N, h, pv, rule = c.k, c.N, c.h, c.pv, self.rule
+        U = pv.U
+        dU = (U[:, 1:] - U[:, :-1]) / ca.DM(self._ulim)
+        self._rate_terms.append(ca.sumsqr(dU) / h)
+        Rn = _at(self._f_reg, (U,), N)
+        Rm = _at(self._f_reg, (pv.mid["U"],), N - 1) if rule.mids else None
+        self._reg_terms.append(rule.quadrature(Rn, Rm, h))
+        integrand = self._integrand(task, c.node_syms)
+        if integrand is not None:
+            f_L = ca.Function(f"L{k}", [self._qs, self._vs, self._asym, self._usym, c.lsym_f], [integrand])
+            Ln = _at(f_L, (pv.Q, pv.V, pv.A, pv.U, pv.L), N)
+            Lm = None
+            if rule.mids:
+                m_ = pv.mid_full
+                Lm = _at(f_L, (m_["Q"], m_["V"], m_["A"], m_["U"], m_["L"]), N - 1)
+            self._objective_terms.append(rule.quadrature(Ln, Lm, h))
 
-            # --- objective (and the regularization eps * int sum (u_i / limit_i)^2 dt)
-            # the rate term kills the trapezoid's alternating null mode of (a, u)
-            dU = (U[:, 1:] - U[:, :-1]) / ca.DM(ulim)
-            rate_terms.append(ca.sumsqr(dU) / h)
-            Rn = at(f_reg, (U,), N)
-            if self.hs:
-                Rm = at(f_reg, (pv.mid["U"],), N - 1)
-                reg_terms.append(h / 6 * (ca.sum2(Rn[:, :-1] + Rn[:, 1:]) + 4 * ca.sum2(Rm)))
-            else:
-                reg_terms.append(h / 2 * ca.sum2(Rn[:, :-1] + Rn[:, 1:]))
-            integrand = self._integrand(task, node_syms)
-            if integrand is not None:
-                f_L = ca.Function(f"L{k}", [qs, vs, asym, usym, lsym_f], [integrand])
-                Ln = at(f_L, (Q, V, Acc, U, L), N)
-                if self.hs:
-                    m_ = pv.mid_full
-                    Lm = at(f_L, (m_["Q"], m_["V"], m_["A"], m_["U"], m_["L"]), N - 1)
-                    objective_terms.append(h / 6 * (ca.sum2(Ln[:, :-1] + Ln[:, 1:]) + 4 * ca.sum2(Lm)))
-                else:
-                    objective_terms.append(h / 2 * ca.sum2(Ln[:, :-1] + Ln[:, 1:]))
-
-        # --- phase boundaries
-        for k in range(1, self.nphase):
+    def _link_phases(self, task: Task) -> None:
+        """Continuity at each phase boundary, and the free durations filling the horizon."""
+        r = self.robot
+        coords = list(r.coordinates)
+        K = self.nphase
+        for k in range(1, K):
             a, b = self.phases[k - 1], self.phases[k]
-            keep = [i for i in body_idx if i not in self.frozen]
+            keep = [i for i in self.body_idx if i not in self.frozen]
             mda, mdb = a.dyn.mode.as_dict(), b.dyn.mode.as_dict()
-            for w in wheel_names:
+            for w in (w.name for w in r.wheels):
                 # (eliminated contact coordinates are functions of the body ones)
                 if (mda.get(w) == mdb.get(w) or mdb.get(w) is None) and not self.eliminate:
                     keep += [r.index(f"phi_{w}"), r.index(f"arc_{w}")]
@@ -559,17 +670,20 @@ class Transcription:
             self._con("continuity", k, b.Q[keep, 0] - a.Q[keep, -1], [f"q[{coords[i]}]" for i in keep], [0])
             if task.switch == "continuous":
                 self._con("continuity", k, b.V[keep, 0] - a.V[keep, -1], [f"v[{coords[i]}]" for i in keep], [0])
-        # --- free durations fill the horizon
         free = [pv.T for pv in self.phases if pv.free]
         if free:
             fixed = sum(self.p[pv.k] for pv in self.phases if not pv.free)
             self._con("horizon", -1, ca.sum1(ca.vertcat(*free)) + fixed - self.p[K], ["sum of phase durations"], [0])
 
+    def _finish(self) -> None:
+        """x, g, f and p from the parts."""
+        K = self.nphase
         self.x = ca.vertcat(*self._xparts)
         self.S = np.concatenate(self._scales) if self._scales else np.zeros(0)
         self.g = ca.vertcat(*self._gparts) if self._gparts else ca.SX(0, 1)
-        self.f_task = ca.SX(sum(objective_terms) if objective_terms else ca.SX(0))
-        self.f = self.f_task + self.p[K + 2] * sum(reg_terms) + self.p[K + 3] * sum(rate_terms)
+        obj, reg, rate = self._objective_terms, self._reg_terms, self._rate_terms
+        self.f_task = ca.SX(sum(obj) if obj else ca.SX(0))
+        self.f = self.f_task + self.p[K + 2] * sum(reg) + self.p[K + 3] * sum(rate)
         # proximal term w * ||x - x_ref||^2 (scaled variables): positive
         # curvature on the flat directions of a feasibility problem, whose
         # Hessian is otherwise ~0 on the null space of the Jacobian
@@ -577,7 +691,7 @@ class Transcription:
         if self._nx:
             self.f = self.f + self.p[K + 4] * ca.sumsqr(self.x - xref)
         self.p = ca.vertcat(self.p, xref)
-        del self._xparts, self._gparts
+        del self._xparts, self._gparts, self._objective_terms, self._reg_terms, self._rate_terms
 
     # -------------------------------------------------------------- sub-builders
     @staticmethod
