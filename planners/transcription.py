@@ -64,6 +64,7 @@ velocities continuous.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
