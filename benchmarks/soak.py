@@ -67,9 +67,9 @@ def soak_one(env_id: str, steps: int, warmup: int, seed: int, samples: int = 10)
     import trackleg_gym  # noqa: F401
 
     sys.path.insert(0, str(HERE))
-    from random_actions import classify
-
     import warnings
+
+    from random_actions import classify
 
     warned: collections.Counter = collections.Counter()
 

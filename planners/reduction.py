@@ -39,7 +39,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from trackleg_gym.model.robot import Dynamics, Robot
+from trackleg_gym.model.robot import Robot
 
 __all__ = ["ContactElimination", "ReducedRows", "RollingElimination", "eliminable", "rolling_eliminable"]
 

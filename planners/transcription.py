@@ -71,7 +71,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from trackleg_gym.model.robot import G, Dynamics, Robot
+from trackleg_gym.model.robot import Dynamics, G, Robot
 
 from .reduction import ContactElimination, RollingElimination, _axle_joint, eliminable, rolling_eliminable
 from .tasks import NodeVars, Task, _body_kind

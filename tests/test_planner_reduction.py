@@ -12,13 +12,11 @@ import dataclasses
 
 import casadi as ca
 import numpy as np
-
 import pytest
 
 from planners import solve, tasks
 from planners.reduction import ContactElimination, RollingElimination, eliminable, rolling_eliminable
 from planners.transcription import can_eliminate, resolve_elimination
-
 
 NODES = 19  # the three phases of the wheeled bicycle at 19 nodes in all
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from planners import solve, tasks
-from trackleg_gym import robots
 from trackleg_cli import main
+from trackleg_gym import robots
 
 
 @pytest.fixture(scope="module")

@@ -64,7 +64,6 @@ def test_no_silent_energy_gain_at_1e3_rad_per_s(coord):
     nothing; the checked step either ends with at most the energy it started
     with (plastic impacts only remove energy) or names the integration error."""
     from trackleg_gym.sim import Simulator
-    from trackleg_gym.sim.energy import INTEGRATION_ERROR
 
     r, q, v = _fast_ugv_state(coord, 1e3)
     s = Simulator(r, dt=0.02)

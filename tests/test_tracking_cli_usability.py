@@ -26,8 +26,8 @@ import numpy as np
 import pytest
 
 import trackleg_gym  # noqa: F401
-from trackleg_gym import render, robots
 from trackleg_cli import build_parser, main
+from trackleg_gym import render, robots
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -133,10 +133,9 @@ def test_png_and_gif_modes_follow_the_umask(tmp_path, mask):
 
 def test_render_of_a_tracking_policy_without_reference_says_to_pass_it(tmp_path):
     pytest.importorskip("torch")
+    from trackleg_gym.envs.cli import run_render
     from training.cli import register_policy_loader
     from training.policy import MLPConfig, Policy
-
-    from trackleg_gym.envs.cli import run_render
 
     register_policy_loader()  # the trackleg command does it; envs does not import training
 

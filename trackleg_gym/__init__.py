@@ -7,8 +7,7 @@ made).
 
 from __future__ import annotations
 
-from . import geometry, terrain
-from . import robots
+from . import geometry, robots, terrain
 from .model import Mode, Robot
 
 __all__ = ["geometry", "terrain", "robots", "Mode", "Robot", "__version__"]

@@ -105,7 +105,7 @@ class Ellipse:
     b: float
 
     @classmethod
-    def from_eccentricity(cls, a: float, e: float) -> "Ellipse":
+    def from_eccentricity(cls, a: float, e: float) -> Ellipse:
         if not (0.0 <= e < 1.0):
             raise ValueError(f"eccentricity {e!r} is not accepted: need 0 <= e < 1")
         return cls(a, a * float(np.sqrt(1.0 - e * e)))

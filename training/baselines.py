@@ -50,7 +50,7 @@ class PlanSamples:
         return int(self.u.shape[0])
 
     @classmethod
-    def from_episode(cls, ep, dt: float) -> "PlanSamples":
+    def from_episode(cls, ep, dt: float) -> PlanSamples:
         """From a dataset :class:`~training.dataset.Episode` (modes from its plan)."""
         tp = np.asarray(ep.plan_t, float)
         modes = []
@@ -85,7 +85,7 @@ class OpenLoop(_Bound):
 
     name = "open-loop"
 
-    def bind(self, env, plan: PlanSamples) -> "OpenLoop":
+    def bind(self, env, plan: PlanSamples) -> OpenLoop:
         self._env, self._plan = env, plan
         self._limits = np.asarray(env.unwrapped.robot.effort_limits, float)
         return self
@@ -165,7 +165,7 @@ class TVLQR(_Bound):
         Q[n:, n:] = J.T @ Wv @ J
         return Q + 1e-6 * np.eye(2 * n)
 
-    def bind(self, env, plan: PlanSamples) -> "TVLQR":
+    def bind(self, env, plan: PlanSamples) -> TVLQR:
         self._env, self._plan = env, plan
         robot = env.unwrapped.robot
         self._robot = robot

@@ -132,9 +132,8 @@ def _train_rl(args) -> int:
 
 
 def _evaluate(args) -> int:
-    from .evaluate import evaluate, write_json
-
     from .demos import DEFAULT_LOOKAHEAD, tracking_env_kwargs
+    from .evaluate import evaluate, write_json
 
     kw = (tracking_env_kwargs(DEFAULT_LOOKAHEAD, reference_hold=args.reference_hold)
           if args.reference_hold is not None else None)

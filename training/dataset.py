@@ -71,9 +71,10 @@ import hashlib
 import json
 import os
 import re
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -131,7 +132,7 @@ class DatasetMeta:
         return json.dumps(d, indent=2, sort_keys=True, default=_json_default)
 
     @classmethod
-    def from_json(cls, text: str) -> "DatasetMeta":
+    def from_json(cls, text: str) -> DatasetMeta:
         d = json.loads(text)
         if d.get("format") != FORMAT:
             raise ValueError(f"not a {FORMAT} dataset (format={d.get('format')!r})")
@@ -142,7 +143,7 @@ class DatasetMeta:
         known = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in d.items() if k in known})
 
-    def compatible(self, other: "DatasetMeta") -> bool:
+    def compatible(self, other: DatasetMeta) -> bool:
         """Same env, kwargs, dt and shapes (a resumed run must match)."""
         a, b = json.loads(self.to_json()), json.loads(other.to_json())
         keys = ("env_id", "env_kwargs", "dt", "obs_dim", "act_dim", "coordinates", "actuators")

@@ -32,13 +32,13 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
-from .executors import die_with_parent  # re-exported; the pools' initializer
 from .dataset import (
     Dataset,
     DatasetMeta,
@@ -53,6 +53,7 @@ from .dataset import (
     write_episode,
     write_meta,
 )
+from .executors import die_with_parent  # re-exported; the pools' initializer
 from .experts import Expert, ExpertSettings, holding_control, mean_controls
 
 __all__ = ["DemoConfig", "GenerationReport", "generate", "make_episode", "reference_from_result",

@@ -415,11 +415,10 @@ def _evaluate_block(args) -> EvalReport:
 
 def _evaluate_parallel(env_id, controller, episodes, seed, expert, env_kwargs, plot, gif, plot_episodes,
                        progress, workers, noise=0.0, mpc=MPCSettings()) -> EvalReport:
+    import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     from .executors import die_with_parent
-    import multiprocessing as mp
-
     from .policy import Policy
 
     if isinstance(controller, Policy):

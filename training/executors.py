@@ -15,7 +15,8 @@ from __future__ import annotations
 import concurrent.futures as cf
 import multiprocessing as mp
 import time
-from typing import Any, Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
 
 __all__ = ["EXECUTORS", "run", "WorkerPool", "die_with_parent"]
 
@@ -115,7 +116,7 @@ class WorkerPool:
             self._ex.shutdown(wait=True)
             self._ex = None
 
-    def __enter__(self) -> "WorkerPool":
+    def __enter__(self) -> WorkerPool:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:

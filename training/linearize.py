@@ -19,7 +19,7 @@ that holds each action for one period.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import casadi as ca
 import numpy as np

@@ -23,9 +23,10 @@ signature, so SB3 evaluation helpers accept it.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -121,7 +122,7 @@ class Policy(nn.Module):
         obs_std=None,
         act_mean=None,
         act_std=None,
-        base: "Policy | None" = None,
+        base: Policy | None = None,
         residual_scale: float = 1.0,
         metadata: Mapping[str, Any] | None = None,
     ):
@@ -227,7 +228,7 @@ class Policy(nn.Module):
         return path
 
     @classmethod
-    def from_payload(cls, payload: Mapping[str, Any]) -> "Policy":
+    def from_payload(cls, payload: Mapping[str, Any]) -> Policy:
         if payload.get("format") != FORMAT:
             raise ValueError(f"not a {FORMAT} file (format={payload.get('format')!r})")
         if int(payload.get("version", 0)) > FORMAT_VERSION:
@@ -251,7 +252,7 @@ class Policy(nn.Module):
         pol.eval()
         return pol
 
-    def clone(self) -> "Policy":
+    def clone(self) -> Policy:
         return Policy.from_payload(self.to_payload())
 
     def make_env(self, reference=None, **kwargs):

@@ -14,7 +14,6 @@ from operator import itemgetter
 
 import numpy as np
 
-
 __all__ = ["Current", "EnvState", "StepResult", "mode_groups", "pick", "scatter_list"]
 
 @dataclass

@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
+from .compiled import KinState
 from .core import Core
 from .state import Current, EnvState
 from .task import ObsEntry
-from .compiled import KinState
 
 __all__ = [
     "TRACKING",

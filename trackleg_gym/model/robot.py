@@ -26,9 +26,10 @@ the null space of ``A``.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, Mapping
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -320,7 +321,7 @@ class Robot:
                     )
         return Mode(tuple((c, d[c]) for c in self.contacts if c in d))
 
-    def dynamics(self, mode: Mode | Mapping | str | None = None, terrain: Terrain | None = None) -> "Dynamics":
+    def dynamics(self, mode: Mode | Mapping | str | None = None, terrain: Terrain | None = None) -> Dynamics:
         """Equations of motion in a contact mode (built once, cached)."""
         terrain = terrain or self.terrain
         m = self.mode(mode, terrain)

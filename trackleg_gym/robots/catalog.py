@@ -12,9 +12,9 @@ import functools
 import inspect
 import math
 import numbers
-from typing import Callable
+from collections.abc import Callable
 
-from ..model.spec import TRACK_MODELS, EllipseShape, Joint, Link, Rod, RobotSpec, Wheel
+from ..model.spec import TRACK_MODELS, EllipseShape, Joint, Link, RobotSpec, Rod, Wheel
 from ..model.urdf import MAX_MAGNITUDE, MIN_POSITIVE
 from ..terrain import ramp, step
 

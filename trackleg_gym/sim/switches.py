@@ -18,8 +18,8 @@ import numpy as np
 
 from ..model.robot import Dynamics, Mode, Robot
 from ..terrain import Terrain
-from .events import ContactEvent
 from . import modestep as _modestep
+from .events import ContactEvent
 from .modestep import LRU, ModeStep, mode_step
 from .records import new_event
 from .wedge import concave_neighbours
