@@ -553,8 +553,11 @@ GOAL_TASKS: dict[str, GoalTask] = {
                                            _sqrt_horizon(4.0, 3.0, 2.0), 51),
     "TrackLeg/TrackedEllipse-v0": GoalTask("tracked_ellipse", _build_x_goal, _x_distance,
                                            _sqrt_horizon(5.0, 7.0, 2.5), 61),
+    # mpc_nodes 51: balancing the rods at 31 nodes (0.15 s apart) the expert
+    # left them swaying past the episode's end in 3 of 4 rollouts (seeds
+    # 10000-10003), at 51 in 1 of 4
     "TrackLeg/TrackedDoublePendulum-v0": GoalTask("tracked_double_pendulum", _build_double_pendulum,
-                                                  _x_distance, _sqrt_horizon(5.0, 2.0, 3.0), 51),
+                                                  _x_distance, _sqrt_horizon(5.0, 2.0, 3.0), 51, mpc_nodes=51),
     # track_min_horizon 0.5 s: straight legs hold the base up at no effort, so
     # a minimum-effort window that recedes past the reference's end (2 s)
     # keeps putting the final lowering off (the expert ended 0.10-0.47 m high
