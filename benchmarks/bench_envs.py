@@ -257,7 +257,8 @@ def main(argv=None) -> int:
                     r64 = float(np.median([row[i64][1] / sm[ts][1] for _, row, sm in reps]))
                     line += f"; SyncVectorEnv 64 {p64:7.1f} sim-s/s, TrackLeg batched 64 / peer {r64:5.2f}x"
                 print(line, flush=True)
-                peer_rows.append(f"{name} {ts:g} s: scalar {r1:.2f}x" + (f", 64 envs {r64:.2f}x" if i64 is not None else ""))
+                peer_rows.append(f"{name} {ts:g} s: scalar {r1:.2f}x"
+                                 + (f", 64 envs {r64:.2f}x" if i64 is not None else ""))
     if peer_rows:
         print("\nTrackLeg env / same-robot MuJoCo peer (same run): " + "; ".join(peer_rows))
     return 0

@@ -50,7 +50,7 @@ ENVS = ("WheelRamp", "RollingEllipse", "TrackedEllipse", "TrackedDoublePendulum"
 
 
 def _load() -> str:
-    return "load %.1f/%.1f/%.1f" % os.getloadavg()
+    return "load {:.1f}/{:.1f}/{:.1f}".format(*os.getloadavg())
 
 
 def _stats(ms) -> dict:

@@ -79,7 +79,8 @@ if N == 0:
             if te or tr: env.reset()
 else:
     env = gym.make_vec(f"TrackLeg/{name}-v0", num_envs=N, vectorization_mode="vector_entry_point"); env.reset(seed=0)
-    rng = np.random.default_rng(0); acts = [rng.uniform(-1, 1, env.action_space.shape).astype(np.float32) for _ in range(steps)]
+    rng = np.random.default_rng(0)
+    acts = [rng.uniform(-1, 1, env.action_space.shape).astype(np.float32) for _ in range(steps)]
     def run():
         for a in acts: env.step(a)
 run()
@@ -88,4 +89,8 @@ acc["sim"] = 0.0; nev[0] = 0
 t0 = pc(); run(); tot = pc() - t0
 rows = steps * max(N, 1)
 u = lambda x: 1e6 * x / rows
-print(f"{name} {'scalar' if N == 0 else f'batched {N}'}: {u(tot):6.1f} us per env step | env layer {u(tot - acc['sim']):6.1f} | simulator {u(acc['sim']):6.1f} = compiled C {u(T['c']):6.1f} + Python {u(acc['sim'] - T['c']):6.1f} | compiled calls/step {T['ncalls']/steps:5.1f}" + (f" | events/step {nev[0]/steps:.2f}" if N == 0 else ""))
+print(f"{name} {'scalar' if N == 0 else f'batched {N}'}: {u(tot):6.1f} us per env step"
+      f" | env layer {u(tot - acc['sim']):6.1f} | simulator {u(acc['sim']):6.1f}"
+      f" = compiled C {u(T['c']):6.1f} + Python {u(acc['sim'] - T['c']):6.1f}"
+      f" | compiled calls/step {T['ncalls']/steps:5.1f}"
+      + (f" | events/step {nev[0]/steps:.2f}" if N == 0 else ""))

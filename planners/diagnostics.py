@@ -28,7 +28,8 @@ def violations(tr: Transcription, x, g, lbx, ubx, lbg, ubg, top: int = 10) -> tu
     vg = constraint_residuals(g, lbg, ubg)
     # bounds are judged relative to their size (IPOPT relaxes them by
     # bound_relax_factor * max(1, |bound|))
-    sx = np.maximum(1.0, np.maximum(np.where(np.isfinite(lbx), np.abs(lbx), 0), np.where(np.isfinite(ubx), np.abs(ubx), 0)))
+    sx = np.maximum(1.0, np.maximum(np.where(np.isfinite(lbx), np.abs(lbx), 0),
+                                    np.where(np.isfinite(ubx), np.abs(ubx), 0)))
     vx = np.maximum(np.maximum(lbx - x, x - ubx), 0.0) / sx
     vx[~np.isfinite(x)] = np.inf
     worst = max(float(vg.max(initial=0.0)), float(vx.max(initial=0.0)))

@@ -127,34 +127,11 @@ def _entry(task: Task, method: str, level: str, eliminate: bool | str | None = N
     return e, False
 
 
-# Measured (wheeled bicycle, 101 nodes), the full model (eliminate_contacts=
-# False: KKT 11,780 rows, MUMPS factor 0.89M reals with the METIS order it
-# picks): 17 iterations, 27 numeric factorizations (inertia corrections in
-# iterations 1-6, also with the phase durations fixed at the optimum, so not
-# caused by them) of ~23 ms CPU each, 0.13 s of symbolic analysis per solve,
-# 0.11 s of function evaluations.
-# Tried and not taken there (iterations / effect): mumps_pivot_order AMD 19,
-# AMF 17 (analysis 0.05 s, total -8 %, within the noise of a loaded machine),
-# SCOTCH / PORD / QAMD 17 (no gain); mumps scaling off 24-27; mu_strategy
-# monotone 25; mu_oracle probing 23, loqo 46; mumps_pivtol 1e-8 30;
-# fast_step_computation 17 (-10 %), with AMF 36; constr_mult_init_max 0: 16
-# (23 factorizations); bound_push/frac 1e-4: 15 (24); both 31; spral 17
-# iterations but 15x slower; the HSL solvers are not in this build.
-# What did help is a smaller NLP (planners.reduction; CPU seconds of the
-# IPOPT call, median of 5, on the loaded 2-core machine):
-#   full model                      17 it, 1.1-1.6 s
-#   contact coordinates eliminated  15 it, 0.33 s (KKT 7,758 rows incl. the
-#       slacks, factor 0.42M reals; 24 factorizations of ~10 ms; the arc
-#       bounds kept only where no clearance implies them: 18 -> 15 it)
-#   axles eliminated too (default)  15 it, 0.21-0.30 s (KKT 5,786 rows, factor
-#       0.24M reals, 22 factorizations of ~7 ms; with the guess ending each
-#       phase on the next mode's contacts: 21 -> 15 it)
-# Where it goes now (IPOPT timing statistics, CPU): ~67 % MUMPS
-# (factorizations, 7 of the 22 inertia corrections in the first iterations,
-# which neither mu_init, the first
-# Hessian perturbation, its growth or decay factors nor the pivot order
-# remove reliably), ~20 % function evaluations (Hessian 1.5 ms, Jacobian
-# 1.1 ms per call), the rest IPOPT's own vector work.
+# MUMPS with its own pivot order and scaling, adaptive mu: the alternatives
+# tried on the wheeled bicycle (pivot orders, scaling, mu strategies, ...)
+# gained nothing beyond noise; what helped is a smaller NLP
+# (planners.reduction). The figures and how to measure them again:
+# docs/architecture-notes.md.
 def _ipopt_options(tol: float, max_iter: int, verbose: bool, warm: bool, jit: bool,
                    extra: dict | None) -> dict:
     o: dict[str, Any] = {
@@ -272,7 +249,7 @@ def initial_guess(task: Task, tr: Transcription) -> np.ndarray:
     knots = list(np.cumsum(durs)[:-1]) if task.switch == "rest" else []
     t0 = 0.0
     prev_q = None
-    for pv, ph, D in zip(tr.phases, task.phases, durs):
+    for pv, _ph, D in zip(tr.phases, task.phases, durs):
         dyn = pv.dyn
         N = pv.N
         times = t0 + np.linspace(0.0, D, N)
@@ -314,7 +291,7 @@ def initial_guess(task: Task, tr: Transcription) -> np.ndarray:
                 tr.set_full(x, nm, pv.k, 0.5 * (arr[:-1] + arr[1:]).T, mid=True)
         if pv.free:
             tr.set(x, "duration", pv.k, D)
-        for (k, ci, feat, lo, hi, b, fpt, P) in tr.cone_specs:
+        for (k, _ci, _feat, lo, hi, b, fpt, P) in tr.cone_specs:
             if k != pv.k:
                 continue
             ang = []
@@ -455,7 +432,8 @@ def _from_result(task: Task, tr: Transcription, res: Result) -> np.ndarray:
         s = res.interpolate(times)
         lam = res.lam_phases[pv.k]
         tl = np.linspace(0, 1, lam.shape[0])
-        L = np.array([np.interp(np.linspace(0, 1, pv.N), tl, lam[:, i]) for i in range(lam.shape[1])]) if lam.size else np.zeros((0, pv.N))
+        L = (np.array([np.interp(np.linspace(0, 1, pv.N), tl, lam[:, i]) for i in range(lam.shape[1])])
+             if lam.size else np.zeros((0, pv.N)))
         for nm, arr in (("q", s.q.T), ("v", s.v.T), ("a", s.a.T), ("u", s.u.T), ("lam", L)):
             tr.set_full(x, nm, pv.k, arr)
             if tr.hs:

@@ -206,7 +206,7 @@ class ContactElimination:
             if cr.kind == "wheel_segment":
                 w = next(w for w in robot.wheels if w.name == cr.contact)
                 seg = feats[cr.feature].segment
-                nvec, tvec = seg.normal_vec, seg.tangent_vec
+                nvec = seg.normal_vec
                 c, _ = robot.link_pose_expr(w.link)
                 c = self._on_body(c)
                 r_arc, r_tan, rx, ry = cr.rows

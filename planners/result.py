@@ -156,7 +156,7 @@ class Result:
 
     def phase_at(self, t: float) -> int:
         """Phase in force at time t (the later one at a switch)."""
-        for k, (t0, t1) in enumerate(self.phase_times):
+        for k, (_t0, t1) in enumerate(self.phase_times):
             if t < t1 or k == len(self.phase_times) - 1:
                 return k
         return len(self.phase_times) - 1  # pragma: no cover

@@ -1033,7 +1033,7 @@ class Transcription:
                 b = self.xblock("duration", k)
                 lbx[b.start] = task.phases[k].min_duration
                 ubx[b.start] = task.horizon
-        for (k, ci, feat, lo, hi, b, _, _) in self.cone_specs:
+        for (_k, _ci, _feat, lo, hi, b, _, _) in self.cone_specs:
             lbx[b.start:b.start + b.size] = lo
             ubx[b.start:b.start + b.size] = hi
         bad = np.nonzero(lbx > ubx + 1e-12)[0]
@@ -1049,8 +1049,8 @@ class Transcription:
                 c = task.constraints[ci]
                 lo, hi = c.lower, c.upper
             m, n = len(b.rows), len(b.nodes)
-            lo = np.broadcast_to(np.asarray(lo, float).reshape(-1, 1) if np.size(lo) > 1 else np.asarray(lo, float), (m, n))
-            hi = np.broadcast_to(np.asarray(hi, float).reshape(-1, 1) if np.size(hi) > 1 else np.asarray(hi, float), (m, n))
+            lo, hi = (np.broadcast_to(np.asarray(x, float).reshape(-1, 1) if np.size(x) > 1 else np.asarray(x, float),
+                                      (m, n)) for x in (lo, hi))
             lbg[b.start:b.start + b.size] = lo.T.ravel()
             ubg[b.start:b.start + b.size] = hi.T.ravel()
         return lbx, ubx, lbg, ubg

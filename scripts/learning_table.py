@@ -74,7 +74,7 @@ def table(runs: list[dict]) -> str:
         succ = [r["evaluation"]["policy"]["success_rate"] for r in rs]
         eps = {r["evaluation"]["policy"]["episodes"] for r in rs}
 
-        def base(name):
+        def base(name, rs=rs):
             vals = [r["evaluation"][name]["success_rate"] for r in rs if name in r.get("evaluation", {})]
             return sum(vals) / len(vals) if vals else None
 

@@ -83,7 +83,7 @@ def test_a_goal_reaching_rollout_is_paid_the_success_bonus_by_compute_reward():
     a, o, r, rf, te, info = rows[-1]
     assert te and info["is_success"], "GoalPD reaches the goal"
     assert r == pytest.approx(rf, rel=1e-9) and r > 0.9  # the bonus (1.0) is in it
-    for _, o, r, rf, _, info in rows:
+    for _, _o, r, rf, _, _info in rows:
         assert r == pytest.approx(rf, rel=1e-9, abs=1e-12)
 
 

@@ -186,7 +186,7 @@ def test_consistent_track_model_differs_and_conserves_energy_balance():
     a_p, _ = paper.dynamics().forward(q, v, [2.0])
     a_c, _ = cons.dynamics().forward(q, v, [2.0])
     assert a_p[3] == pytest.approx(2.0 / 0.2)  # I2 s_dd = u exactly (eq. 18)
-    m, I2 = 1.0, 0.2
+    m = 1.0
     # consistent: at theta = 0 the rolling constraint freezes beta, so the body
     # moves with -s: (m + I2) s_dd = u - (reaction through theta, zero at rest on flat)
     assert a_c[3] < a_p[3]
@@ -231,7 +231,7 @@ def test_default_state_is_consistent_and_at_rest(name):
     assert np.all(v == 0)
     np.testing.assert_allclose(dyn.phi(q), 0.0, atol=1e-10)
     qdd, lam = dyn.forward(q, v, np.zeros(rob.nu))
-    for c, (ft, fn) in dyn.contact_forces(q, lam).items():
+    for c, (_ft, fn) in dyn.contact_forces(q, lam).items():
         assert fn > 0, f"{name}: contact {c} is not pressed onto the ground at rest"
     # the weight is carried by the contacts when nothing accelerates vertically
     assert np.isfinite(qdd).all()

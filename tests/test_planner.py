@@ -61,7 +61,7 @@ def replay(res, rtol=1e-11, atol=1e-11):
             u0, u1 = U[j], U[j + 1]
             um = res.mid[k]["u"][j] if hs else 0.5 * (u0 + u1)
 
-            def f(tt, xx, u0=u0, um=um, u1=u1, h=h):
+            def f(tt, xx, u0=u0, um=um, u1=u1, h=h, F=F):
                 tau = tt / h
                 u = u0 * (2 * tau - 1) * (tau - 1) + um * 4 * tau * (1 - tau) + u1 * tau * (2 * tau - 1)
                 qdd = np.asarray(F(xx[:nq], xx[nq:], u)).ravel()

@@ -168,7 +168,7 @@ def test_eliminated_plans_agree_with_the_full_one(bicycle, plans):
             res = plans[method, elim]
             assert abs(res.objective - full.objective) < gap, (method, elim)
             if method == "hermite-simpson":
-                for (a0, a1), (b0, b1) in zip(res.phase_times, full.phase_times):
+                for (_a0, a1), (b0, b1) in zip(res.phase_times, full.phase_times):
                     assert abs(a1 - b1) < 0.1 * (b1 - b0), elim
 
 

@@ -467,7 +467,7 @@ def test_tracking_relabel_warm_started_from_the_previous_label_gives_the_same_la
     obs, info = env.reset(seed=11, options={"reference": demos.reference_from_result(ref)})
     goal = np.asarray(info["goal"], float)
     prev = None
-    for k in range(4):
+    for _ in range(4):
         cold, r0 = expert_label(ex, env, ref, goal, env.unwrapped.dt)
         warm, r1 = expert_label(ex, env, ref, goal, env.unwrapped.dt, previous=prev)
         assert cold is not None and warm is not None, (r0.status, r1.status)

@@ -267,7 +267,8 @@ def register(subparsers) -> None:
     d.add_argument("--demos", required=True, help="a demos directory (trackleg demos --out)")
     d.add_argument("--out", required=True, help="policy file to write (.pt)")
     d.add_argument("--init", default=None, help="start from this policy instead of BC on the demos")
-    d.add_argument("--iterations", type=int, default=_default(DaggerConfig, "iterations"), help="DAgger rounds (default %(default)s)")
+    d.add_argument("--iterations", type=int, default=_default(DaggerConfig, "iterations"),
+                   help="DAgger rounds (default %(default)s)")
     d.add_argument("--rollouts", type=int, default=_default(DaggerConfig, "rollouts"),
                    help="episodes per iteration (default %(default)s)")
     d.add_argument("--relabel-every", type=int, default=_default(DaggerConfig, "relabel_every"),

@@ -399,7 +399,7 @@ def _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, roun
     payload = policy.to_payload()
     picks = rng.integers(0, len(eps), size=config.rollouts)
     jobs = []
-    for r, j in enumerate(picks):
+    for j in picks:
         jobs.append((ds.meta.env_id, dict(ds.meta.env_kwargs), config.expert, payload, eps[int(j)],
                      seed, beta, config.noise, config.mode, config.relabel_every, config.relabel, config.tvlqr))
         seed += 1

@@ -424,7 +424,7 @@ def generate(
                                         f"inf {d['infeasibility']:.1e}", refresh=True)
             _PLAN_PROGRESS[0] = _sink
     try:
-        for (_, s, _o), (sd, status, ok, path, sha) in executors.run(
+        for (_, _s, _o), (sd, status, ok, path, sha) in executors.run(
                 _demo_worker, [(cfg, s, str(out)) for s in todo], workers, executor):
             record_checksum(out, path, sha)
             written.append(sd)

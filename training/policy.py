@@ -330,5 +330,5 @@ def parse_hidden(hidden: Sequence[int] | str) -> tuple[int, ...]:
         try:
             return tuple(int(h) for h in hidden.split(",") if h.strip())
         except ValueError:
-            raise ValueError(f"hidden={hidden!r}: expected comma-separated widths like '256,256'")
+            raise ValueError(f"hidden={hidden!r}: expected comma-separated widths like '256,256'") from None
     return tuple(int(h) for h in hidden)

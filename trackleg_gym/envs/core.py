@@ -671,7 +671,8 @@ class Core:
         forbidden-contact flags); None for 0 and 1 (a numerical failure keeps
         the simulator's message)."""
         if kind == 2:
-            return f"forbidden contact: the {self._rod_links[int(np.argmax(np.asarray(below) > 0.5))]} rod touches the terrain"
+            rod = self._rod_links[int(np.argmax(np.asarray(below) > 0.5))]
+            return f"forbidden contact: the {rod} rod touches the terrain"
         if kind == 3:
             return f"fall: {self.task.fall_reason}"
         if kind == 4:

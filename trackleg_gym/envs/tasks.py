@@ -488,7 +488,9 @@ class TrackedDoublePendulumEnv(TrackLegEnv):
         "a rod more than 60 deg from upright (a fall), a rod touching the ground, ",
         TASKS["TrackedDoublePendulum"], "ellipse@seg0", "(x, m)",
     )
-    __doc__ = __doc__.replace("## Episode End", "Success also needs both rods within 5 deg of upright.\n\n    ## Episode End", 1)
+    __doc__ = __doc__.replace("## Episode End",
+                              "Success also needs both rods within 5 deg of upright.\n\n"
+                              "    ## Episode End", 1)
 
 
 class TrackedBicycleEnv(TrackLegEnv):
@@ -522,7 +524,9 @@ class TrackedBicycleEnv(TrackLegEnv):
         "the base tilted more than 60 deg (a fall), the base or a leg touching the ground, ",
         TASKS["TrackedBicycle"], "rear@seg0,front@seg0", "(x, y of the base centre, m)",
     )
-    __doc__ = __doc__.replace("## Episode End", "Success needs both goal coordinates within 5 cm and the base within 3 deg of level.\n\n    ## Episode End", 1)
+    __doc__ = __doc__.replace("## Episode End",
+                              "Success needs both goal coordinates within 5 cm and the base within 3 deg of level.\n\n"
+                              "    ## Episode End", 1)
 
 
 class WheeledBicycleEnv(TrackLegEnv):
@@ -553,7 +557,10 @@ class WheeledBicycleEnv(TrackLegEnv):
         "the base tilted more than 60 deg (a fall), the base or a leg touching the terrain, ",
         TASKS["WheeledBicycle"], "rear@seg0,front@seg0", "(x of the base centre, m)",
     )
-    __doc__ = __doc__.replace("## Episode End", "Success needs the base within 10 cm of the goal and both wheels in contact with the ramp.\n\n    ## Episode End", 1)
+    __doc__ = __doc__.replace("## Episode End",
+                              "Success needs the base within 10 cm of the goal and both wheels in contact "
+                              "with the ramp.\n\n"
+                              "    ## Episode End", 1)
 
 
 class ArticulatedUGVEnv(TrackLegEnv):
@@ -587,4 +594,6 @@ class ArticulatedUGVEnv(TrackLegEnv):
         "the base tilted more than 75 deg (a fall), the base, thigh or shank touching the terrain, ",
         TASKS["ArticulatedUGV"], "BW1@seg0,FW2@seg0", "(x, y of FW2's axle, m)",
     )
-    __doc__ = __doc__.replace("## Episode End", "Success needs FW1 and FW2 in contact with the upper level (``seg2``).\n\n    ## Episode End", 1)
+    __doc__ = __doc__.replace("## Episode End",
+                              "Success needs FW1 and FW2 in contact with the upper level (``seg2``).\n\n"
+                              "    ## Episode End", 1)

@@ -29,9 +29,9 @@ fewer:
 
 The massless wheel contact coordinates (``phi_W``, ``arc_W``) have zero rows
 and columns in both. :func:`constraint_terms` writes the wheels' contact rows
-of ``A`` and their bias ``Adot v`` (eq. 3-4) from the same recursion. :func:`recursive_terms` checks the result against the
-Lagrangian expressions at random states (an internal invariant: a mismatch is
-a bug here and raises).
+of ``A`` and their bias ``Adot v`` (eq. 3-4) from the same recursion.
+:func:`recursive_terms` checks the result against the Lagrangian expressions
+at random states (an internal invariant: a mismatch is a bug here and raises).
 """
 
 from __future__ import annotations

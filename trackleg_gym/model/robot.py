@@ -497,7 +497,8 @@ class Dynamics:
         q = self._check("q", q, self.robot.nq)
         v = self._check("v", v, self.robot.nq)
         M, h, A, b = self._f_eom(q, v)
-        return (np.asarray(M), np.asarray(h).ravel(), self.robot.B, np.asarray(A).reshape(self.nc, self.robot.nq), np.asarray(b).ravel())
+        return (np.asarray(M), np.asarray(h).ravel(), self.robot.B, np.asarray(A).reshape(self.nc, self.robot.nq),
+                np.asarray(b).ravel())
 
     def kkt(self, q, v, u):
         """Solve the KKT system; returns (qdd, lam)."""

@@ -8,8 +8,9 @@ Backends:
     ``$TRACKLEG_CACHE_DIR`` (default ``$XDG_CACHE_HOME/trackleg_gym/sim`` or
     ``~/.cache/trackleg_gym/sim``) and keyed by a hash of everything the code
     depends on (compiler flags: ``$TRACKLEG_CFLAGS``, default ``-O1``, which
-    compiles about twice as fast as ``-O2`` for a few per cent of speed); it is called through :mod:`ctypes` with preallocated buffers
-    (a few microseconds of overhead per call).
+    compiles about twice as fast as ``-O2`` for a few per cent of speed); it is
+    called through :mod:`ctypes` with preallocated buffers (a few microseconds
+    of overhead per call).
 ``"casadi"``
     the :class:`casadi.Function` itself (no compiler needed; slower per call);
     the batch uses ``Function.map``.

@@ -209,7 +209,8 @@ def lane_source(fun: ca.Function, width: int, name: str = "tl_lanes", parallel_m
     funcs = []
     for c, part in enumerate(chunks):
         body = "\n".join("  " + ln for ln in part)
-        funcs.append(f"static __attribute__((noinline)) void {name}_part{c}(const tl_v* restrict x, tl_v* restrict y, tl_v* restrict w) {{\n"
+        funcs.append(f"static __attribute__((noinline)) void {name}_part{c}"
+                     f"(const tl_v* restrict x, tl_v* restrict y, tl_v* restrict w) {{\n"
                      f"  tl_v t;\n  (void)t; (void)x; (void)y;\n{body}\n}}")
     calls = " ".join(f"{name}_part{c}(x, y, w);" for c in range(len(chunks)))
     src_funcs = "\n".join(funcs)

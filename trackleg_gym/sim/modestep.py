@@ -48,8 +48,8 @@ def _code_hash() -> str:
     if _CODE_HASH is None:
         root = Path(__file__).resolve().parent.parent
         h = hashlib.sha256()
-        for rel in ("sim/integrator.py", "sim/events.py", "sim/compiled.py", "sim/modestep.py", "sim/wedge.py", "model/robot.py", "model/recursive.py",
-                    "model/spec.py", "geometry.py", "terrain.py"):
+        for rel in ("sim/integrator.py", "sim/events.py", "sim/compiled.py", "sim/modestep.py", "sim/wedge.py",
+                    "model/robot.py", "model/recursive.py", "model/spec.py", "geometry.py", "terrain.py"):
             p = root / rel
             if p.exists():
                 h.update(p.read_bytes())

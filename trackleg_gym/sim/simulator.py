@@ -273,7 +273,8 @@ class Simulator:
             return {self.mode(modes): np.arange(N)}
         if len(modes) != N:
             raise ValueError(f"modes has {len(modes)} entries; expected {N}")
-        if N and isinstance(modes, (list, tuple)) and modes.count(modes[0]) == N:  # the common case: one mode for all (identity first)
+        # the common case: one mode for all (identity first)
+        if N and isinstance(modes, (list, tuple)) and modes.count(modes[0]) == N:
             return {self.mode(modes[0]): np.arange(N)}
         # group by object identity first (a batch's rows share a few mode objects), then
         # normalize one representative per group; groups whose modes normalize alike merge
