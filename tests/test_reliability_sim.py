@@ -29,6 +29,11 @@ def test_mode_step_caches_stay_bounded_over_a_run(monkeypatch):
     (mode_step's per robot, the switches' per simulator) hold at most the
     bound, and the run goes on (a dropped mode step is made again)."""
     monkeypatch.setattr(modestep, "MODE_STEP_CACHE_SIZE", 3)
+    # a fresh per-robot cache: an earlier test's run may have made this
+    # robot's cache already, at the default bound
+    import weakref
+
+    monkeypatch.setattr(modestep, "_STEP_CACHE", weakref.WeakKeyDictionary())
     env = gym.make("TrackLeg/ArticulatedUGV-v0")
     env.reset(seed=0)
     env.action_space.seed(0)
