@@ -12,7 +12,6 @@ from __future__ import annotations
 import os
 import sys
 from collections import deque
-from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -20,6 +19,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .core import Core, build_robot_and_sim
+from .options import EnvOptions, with_env_options
 from .state import Current, EnvState, StepResult, mode_groups, pick, scatter_list
 from .task import G, ObsEntry, Task, wrap
 from .tracking import TRACKING, plain_spec, reference_data
@@ -52,12 +52,12 @@ class TrackLegEnv(gym.Env):
 
         return GoalConditioned(cls(*args, **kwargs))
 
-    def __init__(self, render_mode: str | None = None, *, dt: float | None = None,
-                 reference=None, tracking: bool | None = None, lookahead: Sequence[int] = (1, 5, 10),
-                 start_noise: float | None = None, robot_kwargs: Mapping[str, Any] | None = None,
-                 substeps: int | None = None, friction: float | None = None,
-                 reference_hold: float = 1.0, width: int = 640, height: int = 360,
-                 goal_conditioned: bool = False):  # True: see __new__ and envs/goal.py
+    @with_env_options
+    def __init__(self, render_mode: str | None = None, *,
+                 goal_conditioned: bool = False,  # True: see __new__ and envs/goal.py
+                 **options):  # envs/options.py: EnvOptions
+        (dt, reference, tracking, lookahead, start_noise, robot_kwargs, substeps, friction, reference_hold,
+         width, height) = EnvOptions.parse(options, type(self).__name__).values()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode = {render_mode!r} is not accepted; use one of {self.metadata['render_modes']} or None"

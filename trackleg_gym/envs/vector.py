@@ -35,6 +35,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .core import Core
+from .options import EnvOptions, with_env_options
 from .state import EnvState, StepResult, mode_groups
 from .task import Task
 from .tasks import TASKS
@@ -92,14 +93,13 @@ class TrackLegVectorEnv(VectorEnv):
                 "autoreset_mode": AutoresetMode.NEXT_STEP}
     task: Task = TASKS["TrackedEllipse"]
 
+    @with_env_options
     def __init__(self, num_envs: int = 1, *, max_episode_steps: int | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  render_mode: str | None = None, render_envs: Sequence[int] = (0,),
-                 dt: float | None = None, reference=None, tracking: bool | None = None,
-                 lookahead: Sequence[int] = (1, 5, 10), start_noise: float | None = None,
-                 robot_kwargs: Mapping[str, Any] | None = None, substeps: int | None = None,
-                 friction: float | None = None, reference_hold: float = 1.0, width: int = 640,
-                 height: int = 360):
+                 **options):  # envs/options.py: EnvOptions
+        (dt, reference, tracking, lookahead, start_noise, robot_kwargs, substeps, friction, reference_hold,
+         width, height) = EnvOptions.parse(options, type(self).__name__).values()
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs = {num_envs!r} is not accepted: need an integer >= 1")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
