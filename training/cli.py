@@ -215,11 +215,17 @@ def register_policy_loader() -> None:
 
 
 def register(subparsers) -> None:
-    """Add ``demos``, ``train`` and ``evaluate`` to the ``trackleg`` command."""
+    """Add ``demos``, ``train`` (bc, dagger, ppo, sac), ``evaluate`` and ``pipeline`` to the ``trackleg`` command."""
     register_policy_loader()
-    from .dagger import RELABELS, DaggerConfig
-    from .evaluate import HELD_OUT_SEED
+    _register_demos(subparsers)
+    t = _register_train(subparsers)
+    _register_dagger(t)
+    _register_rl(t)
+    _register_evaluate(subparsers)
+    _register_pipeline(subparsers)
 
+
+def _register_demos(subparsers) -> None:
     p = subparsers.add_parser("demos", help="plan expert demonstrations into a dataset",
                               description="Draw N goals from ENV_ID (seeds S..S+N-1), plan each with the "
                                           "collocation planner, replay the plan's actions through the "
@@ -247,6 +253,9 @@ def register(subparsers) -> None:
     _common(p)
     p.set_defaults(func=_demos)
 
+
+def _register_train(subparsers):
+    """``train`` and ``train bc``; returns the ``train`` subparsers for the other algorithms."""
     t = subparsers.add_parser("train", help="train a policy (bc, dagger, ppo, sac)",
                               description="Train a policy: behaviour cloning or DAgger on planner demos, "
                                           "or stable-baselines3 PPO/SAC (from scratch or from a BC policy).")
@@ -259,6 +268,11 @@ def register(subparsers) -> None:
     _bc_args(b)
     _common(b)
     b.set_defaults(func=_train_bc)
+    return ts
+
+
+def _register_dagger(ts) -> None:
+    from .dagger import RELABELS, DaggerConfig
 
     d = ts.add_parser("dagger", help="DAgger with the planner as expert (or --dart)",
                       description="BC on the demos, then rounds of rollouts whose visited states the "
@@ -305,6 +319,8 @@ def register(subparsers) -> None:
     _common(d)
     d.set_defaults(func=_train_dagger)
 
+
+def _register_rl(ts) -> None:
     for algo in ("ppo", "sac"):
         r = ts.add_parser(algo, help=f"stable-baselines3 {algo.upper()} on the batched env",
                           description=f"stable-baselines3 {algo.upper()} on the batched env. Without --demos "
@@ -342,6 +358,10 @@ def register(subparsers) -> None:
         _common(r)
         r.set_defaults(func=_train_rl, algo=algo)
 
+
+def _register_evaluate(subparsers) -> None:
+    from .evaluate import HELD_OUT_SEED
+
     e = subparsers.add_parser("evaluate", help="evaluate a policy or a baseline on held-out episodes",
                               description="Track planned references from held-out seeds with a policy "
                                           "file or a baseline and report success rate, tracking error "
@@ -368,6 +388,8 @@ def register(subparsers) -> None:
     _common(e, HELD_OUT_SEED)
     e.set_defaults(func=_evaluate)
 
+
+def _register_pipeline(subparsers) -> None:
     pl = subparsers.add_parser(
         "pipeline", help="plan, demos, BC, DAgger, evaluate, learning curves and GIF on one env",
         description="The whole learning pipeline on one env with its defaults (training.pipeline.PIPELINES): "
