@@ -345,52 +345,74 @@ class RollingElimination(ContactElimination):
     (q, v), (q, v, a), (q, v, a, u, lam).
     """
 
-    def __init__(self, robot: Robot, mode, terrain):  # noqa: C901 - one derivation
+    def __init__(self, robot: Robot, mode, terrain):
+        """In named steps on top of the mode's :class:`ContactElimination`:
+        the axles and the kept coordinates, the cyclic check, the embedding
+        q_b(q2, C), the reduced equations of motion, the remaining rows, the
+        multipliers and the embeddings into the full model. (One random
+        generator runs through the checks in this order.)"""
         ce = ContactElimination(robot, mode, terrain)
         self.stage1 = ce
         self.robot, self.dyn = robot, ce.dyn
-        feats = terrain.features
-        md = ce.dyn.mode.as_dict()
-        qb, vb = ce.symbols
-        nb = ce.nb
+        self._feats = terrain.features
+        self._rng = np.random.default_rng(1)
+        self._axles_and_kept()
+        self._check_cyclic()
+        self._embed()
+        self._reduce_dynamics()
+        self._reduce_rows()
+        self._multipliers_and_embeddings()
+
+    def _axles_and_kept(self) -> None:
+        robot, ce = self.robot, self.stage1
         axles = []
         for w in robot.wheels:
             j = _axle_joint(robot, w.link)
             if j is None:
                 raise ValueError(f"rolling elimination: wheel {w.name!r} has no free leaf axle joint")
             axles.append(ce.body_names.index(j.name))
-        keep = [i for i in range(nb) if i not in axles]
+        keep = [i for i in range(ce.nb) if i not in axles]
+        self._axles, self._keep = axles, keep
         self.body_idx = [ce.body_idx[i] for i in keep]
         self.body_names = [ce.body_names[i] for i in keep]
         self.nb = len(keep)
         self.wheels = [w.name for w in robot.wheels]
         self.nconst = len(axles)
-        q2, v2, a2 = ca.SX.sym("q2", self.nb), ca.SX.sym("v2", self.nb), ca.SX.sym("a2", self.nb)
-        Csym = ca.SX.sym("C", self.nconst)
-        u = ca.SX.sym("u", robot.nu)
-        self.symbols = (q2, v2)
+        self._q2, self._v2, self._a2 = (ca.SX.sym("q2", self.nb), ca.SX.sym("v2", self.nb),
+                                        ca.SX.sym("a2", self.nb))
+        self._C = ca.SX.sym("C", self.nconst)
+        self._u = ca.SX.sym("u", robot.nu)
+        self.symbols = (self._q2, self._v2)
 
-        rng = np.random.default_rng(1)
+    def _check_cyclic(self) -> None:
+        """M and h must not depend on the axle angles."""
+        ce, rng, axles = self.stage1, self._rng, self._axles
+        qb, vb = ce.symbols
         E1 = ce.expr
         f_Mh = ca.Function("Mh1", [qb, vb], [E1["M"], E1["h"]])
-        x1, v1 = rng.normal(size=nb), rng.normal(size=nb)
+        x1, v1 = rng.normal(size=ce.nb), rng.normal(size=ce.nb)
         x2 = x1.copy()
         x2[axles] += rng.normal(size=len(axles))
         Ma, ha = f_Mh(x1, v1)
         Mb, hb = f_Mh(x2, v1)
         if np.max(np.abs(np.asarray(Ma - Mb))) > 1e-12 or np.max(np.abs(np.asarray(ha - hb))) > 1e-12:
             raise ValueError("rolling elimination: the model is not cyclic in the wheel axle angles")
+        self._x1 = x1
 
-        # q_b(q2, C): body coordinates, axle angles from the integrated rolling rows
+    def _embed(self) -> None:
+        """q_b(q2, C): body coordinates, axle angles from the integrated rolling rows."""
+        robot, ce, md = self.robot, self.stage1, self.stage1.dyn.mode.as_dict()
+        qb, _ = ce.symbols
+        nb, q2, Csym = ce.nb, self._q2, self._C
         parts = [ca.SX(0)] * nb
-        for j, i in enumerate(keep):
+        for j, i in enumerate(self._keep):
             parts[i] = q2[j]
         q_b0 = ca.vertcat(*parts)  # axle angles 0 (M, h, A do not depend on them)
         qf, _ = robot.symbols
         emb0 = ce.embed_q(q_b0)
         consts = []
-        for n_, (w, ia) in enumerate(zip(robot.wheels, axles)):
-            seg = feats[md[w.name]].segment
+        for n_, (w, ia) in enumerate(zip(robot.wheels, self._axles)):
+            seg = self._feats[md[w.name]].segment
             tvec = seg.tangent_vec
             c, th = robot.link_pose_expr(w.link)
             f_ct = ca.Function("ct", [qf], [c, th])
@@ -399,15 +421,22 @@ class RollingElimination(ContactElimination):
             e1 = np.zeros(nb)
             e1[ia] = 1.0
             fq = ca.Function("cth", [qb], [ca.vertcat(*f_ct(ce.embed_q(qb)))])
-            d = np.asarray(fq(x1 + e1) - fq(x1)).ravel()
+            d = np.asarray(fq(self._x1 + e1) - fq(self._x1)).ravel()
             if np.max(np.abs(d[:2])) > 1e-12 or abs(d[2] - 1.0) > 1e-12:
                 raise ValueError(f"rolling elimination: wheel {w.name!r}'s angle is not theta + axle")
             roll0 = tvec[0] * c0[0] + tvec[1] * c0[1]
             parts[ia] = (Csym[n_] - roll0) / w.radius - th0
             cq, thq = f_ct(qf)
             consts.append(w.radius * thq + tvec[0] * cq[0] + tvec[1] * cq[1])
-        q_b = ca.vertcat(*parts)
+        self._q_b, self._q_b0 = ca.vertcat(*parts), q_b0
         self.constants = ca.Function("rolling_constants", [qf], [ca.vertcat(*consts)])
+
+    def _reduce_dynamics(self) -> None:
+        """T^T (M (T a + Tdot v) + h - B u - A^T lam) = 0 with T = dq_b/dq2."""
+        ce, q2, v2, a2, Csym = self.stage1, self._q2, self._v2, self._a2, self._C
+        qb, vb = ce.symbols
+        E1 = ce.expr
+        q_b = self._q_b
         v_b = ca.jtimes(q_b, q2, v2)  # C is constant in a phase; T does not depend on C
         a_b = ca.jtimes(q_b, q2, a2) + ca.jtimes(v_b, q2, v2)
         zC = np.zeros(self.nconst)
@@ -417,16 +446,21 @@ class RollingElimination(ContactElimination):
         T = ca.substitute([T], [Csym], [ca.DM(zC)])[0]
         Tdv = ca.jtimes(v_b, q2, v2)  # Tdot v
         f_E1 = ca.Function("E1", [qb, vb], [E1["M"], E1["h"]])
-        M1, h1 = f_E1(q_b0, v_b)
+        M1, h1 = f_E1(self._q_b0, v_b)
         B1 = E1["B"]
+        self._v_b, self._a_b, self._M1, self._h1, self._B1 = v_b, a_b, M1, h1, B1
         self.expr = {"M": ca.mtimes([T.T, M1, T]), "h": ca.mtimes(T.T, ca.mtimes(M1, Tdv) + h1),
                      "B": ca.mtimes(T.T, B1)}
 
-        # rows: heights (and ellipse rows) of stage 1; rolling rows of wheels drop
+    def _reduce_rows(self) -> None:
+        """The rows left: heights (and ellipse rows) of stage 1; the wheels' rolling rows drop."""
+        ce, q2, v2 = self.stage1, self._q2, self._v2
+        qb, vb = ce.symbols
+        E1 = ce.expr
         f_rows = ca.Function("rows1", [qb, vb], [ca.mtimes(E1["A"], vb)])
-        Av1 = f_rows(q_b0, v_b)
+        Av1 = f_rows(self._q_b0, self._v_b)
         f_phi1 = ca.Function("phi1", [qb], [E1["phi"]])
-        phi1 = f_phi1(q_b0)
+        phi1 = f_phi1(self._q_b0)
         vel, pos, pos_rows, names, crs, P = [], [], [], [], [], []
         roll_of = {}
         for rc in ce.contact_rows:
@@ -443,6 +477,7 @@ class RollingElimination(ContactElimination):
                     pos_rows.append(len(vel) - 1)
                 rows.append(len(vel) - 1)
             crs.append(ReducedRows(rc.contact, rc.feature, tuple(rows), rc.kind, rc.full_rows))
+        self._roll_of = roll_of
         self.nc = len(vel)
         self.contact_rows, self.position_rows, self.lam_names = crs, pos_rows, names
         self.reduce_lam = np.array(P).reshape(self.nc, ce.dyn.nc)
@@ -452,26 +487,31 @@ class RollingElimination(ContactElimination):
         self.expr.update({"A": A, "bias": ca.mtimes(ca.jacobian(ca.mtimes(A, v2), q2), v2), "phi": phi,
                           "phi_q": ca.jacobian(phi, q2)})
 
-        # multipliers: stage 1's, with each wheel's rolling one from its axle's row
+    def _multipliers_and_embeddings(self) -> None:
+        """Stage 1's multipliers, each wheel's rolling one from its axle's row;
+        the embeddings of (q2, v2, a2, u, lam2) into the full model."""
+        robot, ce, q2, v2, a2, u = self.robot, self.stage1, self._q2, self._v2, self._a2, self._u
+        qb, _ = ce.symbols
+        E1, q_b0 = ce.expr, self._q_b0
         lam2 = ca.SX.sym("lam2", self.nc)
         A1 = ca.Function("A1", [qb], [E1["A"]])(q_b0)
-        res1 = ca.mtimes(M1, a_b) + h1 - ca.mtimes(B1, u)
+        res1 = ca.mtimes(self._M1, self._a_b) + self._h1 - ca.mtimes(self._B1, u)
         lam1 = [None] * ce.nc
         for j, i1 in enumerate(i for rc in ce.contact_rows for i in rc.rows
                                if not (rc.kind == "wheel_segment" and i == rc.rows[0])):
             lam1[i1] = lam2[j]
-        A1n = np.asarray(ca.Function("A1n", [q2], [A1])(rng.normal(size=self.nb)))
-        for w, ia in zip(robot.wheels, axles):
-            ir = roll_of[w.name]
+        A1n = np.asarray(ca.Function("A1n", [q2], [A1])(self._rng.normal(size=self.nb)))
+        for w, ia in zip(robot.wheels, self._axles):
+            ir = self._roll_of[w.name]
             col = A1n[:, ia]
             if np.any(np.delete(col, ir) != 0) or col[ir] == 0:
                 raise ValueError(f"rolling elimination: wheel {w.name!r}'s axle enters other rows")
             # (A1^T lam1)[axle] = A1[roll, axle] lam_roll = res1[axle]
             lam1[ir] = res1[ia] / A1[ir, ia]
         lam_full = ce.full_lam(q_b0, ca.vertcat(*lam1))
-        self.embed_q = ca.Function("embed_q", [q2, Csym], [ce.embed_q(q_b)])
-        self.embed_v = ca.Function("embed_v", [q2, v2], [ce.embed_v(q_b0, v_b)])
-        self.embed_a = ca.Function("embed_a", [q2, v2, a2], [ce.embed_a(q_b0, v_b, a_b)])
+        self.embed_q = ca.Function("embed_q", [q2, self._C], [ce.embed_q(self._q_b)])
+        self.embed_v = ca.Function("embed_v", [q2, v2], [ce.embed_v(q_b0, self._v_b)])
+        self.embed_a = ca.Function("embed_a", [q2, v2, a2], [ce.embed_a(q_b0, self._v_b, self._a_b)])
         self.full_lam = ca.Function("full_lam", [q2, v2, a2, u, lam2], [lam_full])
         self.arcs = [(wn, ft, ca.Function(f"arc_{wn}", [q2], [f(q_b0)]), L) for wn, ft, f, L in ce.arcs]
 
