@@ -160,6 +160,7 @@ def _pipeline(args) -> int:
     cfg = config_for(args.env_id, demos=args.episodes, bc_steps=args.bc_steps, hidden=hidden,
                      dagger_iterations=args.dagger_iterations, dagger_rollouts=args.dagger_rollouts,
                      relabel=args.relabel, noise=args.noise, final_steps=args.final_steps,
+                     fresh_rounds=args.fresh_rounds,
                      eval_episodes=args.eval_episodes, val_episodes=args.val_episodes,
                      baselines=None if args.baselines is None else
                      tuple(b for b in args.baselines.split(",") if b and b != "none"))
@@ -409,6 +410,9 @@ def _register_pipeline(subparsers) -> None:
     pl.add_argument("--dagger-rollouts", type=int, default=None, help="rollouts per DAgger round")
     pl.add_argument("--relabel", default=None, choices=("tvlqr", "track", "goal"), help="the expert's label")
     pl.add_argument("--noise", type=float, default=None, help="action-noise std of the rollouts")
+    pl.add_argument("--fresh-rounds", action="store_true", default=None,
+                    help="fit a new network (and normalization) every DAgger round (labels wider than "
+                         "the demos' actions)")
     pl.add_argument("--final-steps", type=int, default=None, help="steps of the final fit on the aggregate")
     pl.add_argument("--eval-episodes", type=int, default=None, help="held-out evaluation episodes")
     pl.add_argument("--val-episodes", type=int, default=None,
