@@ -157,7 +157,7 @@ class ExpertController:
         # the reference is the first "last good plan": the first re-plan starts
         # from its solution and multipliers where the structures agree, and a
         # failure before any good re-plan falls back to it
-        self._last, self._last_tref = reference, 0.0
+        self._last, self._last_tref, self._last_t = reference, 0.0, 0.0
         self._tref = None
         self._t_end = float(reference.t[-1])
         self.records = []
@@ -186,15 +186,15 @@ class ExpertController:
             task = None
             for extend, how in plan:
                 if extend and task is not None:
-                    self._t_end = max(self._t_end, tau + float(task.horizon) + s.extend)
+                    self._t_end = max(self._t_end, float(t) + float(task.horizon) + s.extend)
                     task = None
                 if task is None:
                     try:
-                        task, window = self._task(q, v, mode, tau)
+                        task, window = self._task(q, v, mode, tau, float(t))
                     except ValueError as err:
                         status = f"no re-plan task: {err}"
                         break
-                w, kind = self._warm(task, tau) if how == "warm" else (None, "reference")
+                w, kind = self._warm(task, tau, float(t)) if how == "warm" else (None, "reference")
                 if w is None:
                     if how == "warm" and attempts and s.retry:
                         continue  # the reference window comes next anyway
@@ -214,18 +214,22 @@ class ExpertController:
                 worst = str(r.violations[0]) if r.violations else ""
         self._tref = tau
         if res is not None:
-            self._last, self._last_tref = res, tau
+            self._last, self._last_tref, self._last_t = res, tau, float(t)
             u = mean_controls(res, np.array([0.0]), float(dt))[0]
             worst = ""
         else:
-            u = mean_controls(self._last, np.array([tau - self._last_tref]), float(dt))[0]
+            u = mean_controls(self._last, np.array([float(t) - self._last_t]), float(dt))[0]
         self.records.append(ReplanRecord(float(t), float(tau), res is not None, status, iters,
                                          time.perf_counter() - t0, warm_kind, attempts, worst))
         return np.asarray(u, float)
 
-    def _task(self, q, v, mode, tau: float):
+    def _task(self, q, v, mode, tau: float, t: float | None = None):
         """(re-plan task, a function giving its primal warm start from the
-        reference, or None)."""
+        reference, or None). ``tau``: the reference clock; ``t``: the episode
+        time (default tau), which sets a goal re-plan's horizon: the arrival
+        stays put in episode time when the robot reaches a switch late (a
+        clamped clock would let it recede and the plan put the climb off)."""
+        t = tau if t is None else t
         ex, s, ref = self.expert, self.settings, self.reference
         t_end = float(ref.t[-1])
         if s.kind == "track":
@@ -233,7 +237,7 @@ class ExpertController:
                                                             max(t_end - tau, ex.spec.track_min_horizon))
             task, window = ex.window(q, v, mode, tau, ref, H, s.nodes, multiphase=True, keep=ex._keep)
             return task, lambda: window
-        H = max(self._t_end - tau, s.min_horizon)
+        H = max(self._t_end - t, s.min_horizon)
         task = ex.task(self.goal, q, v, mode, horizon=H, nodes=self._nodes(H))
 
         def window():
@@ -257,7 +261,15 @@ class ExpertController:
             return int(ex.spec.mpc_nodes) if ex.settings.nodes is None else int(ex.nodes)
         return 31
 
-    def _warm(self, task, tau: float):
+    def _elapsed(self, tau: float, t: float | None) -> float:
+        """Time since the last good re-plan: on the episode clock for goal
+        re-plans (anchored in episode time), on the reference clock for
+        tracking windows (anchored to the reference)."""
+        if self.settings.kind == "goal" and t is not None:
+            return t - self._last_t
+        return tau - self._last_tref
+
+    def _warm(self, task, tau: float, t: float | None = None):
         """The warm start from the last good re-plan and its kind, or
         (None, "reference") where it has another structure."""
         last, s = self._last, self.settings
@@ -270,7 +282,7 @@ class ExpertController:
             # interpolated (primal)
             if tuple(last.modes) == tuple(task.modes()) and s.warm == "shift":
                 try:
-                    return _result_tail(last, max(tau - self._last_tref, 0.0)), "previous remainder"
+                    return _result_tail(last, max(self._elapsed(tau, t), 0.0)), "previous remainder"
                 except ValueError:
                     return None, "reference"
             return None, "reference"
@@ -279,6 +291,6 @@ class ExpertController:
         from planners.warmstart import shifted
 
         ex = self.expert
-        w = shifted(last, task, max(tau - self._last_tref, 0.0), ex.settings.transcription,
+        w = shifted(last, task, max(self._elapsed(tau, t), 0.0), ex.settings.transcription,
                     ex.settings.constraint_level)
         return (w, "shift") if w is not None else (None, "reference")
