@@ -56,6 +56,8 @@ class PipelineConfig:
         noise: std of the action noise of the rollouts (normalized units).
         final_steps: gradient steps of the final fit on the whole aggregate.
         fresh_rounds: fit a new network each round.
+        learner_first: the learner acts from round 1 (else round 1 rolls out the
+            expert, then the expert acts with probability ``0.5 ** (i - 1)``).
         eval_episodes: held-out episodes of the final evaluation.
         val_episodes: validation episodes after each round (learning curves; 0 = none).
         baselines: controllers evaluated beside the policy on the same plans.
@@ -71,6 +73,7 @@ class PipelineConfig:
     noise: float = 0.02
     final_steps: int = 20000
     fresh_rounds: bool = False
+    learner_first: bool = True
     eval_episodes: int = 100
     val_episodes: int = 10
     baselines: tuple[str, ...] = ("open-loop", "tvlqr")
@@ -92,14 +95,22 @@ class PipelineConfig:
             raise ValueError(f"baselines {bad}: accepted {', '.join(known)}")
 
 
+# TVLQR labels (the plan's control plus feedback; no re-plan per label) where
+# they were measured to teach a policy that reaches the targets (3 training
+# seeds, 100 held-out episodes each: README); on the double pendulum and the
+# bicycles TVLQR-labelled DAgger stayed far below its own teacher (74 % and
+# 0 % at seed 0), so those take the planner's tracking re-plans, the recipes
+# that reached 100 % and 83 % in the previous session (docs/training.md)
+_TRACK = dict(relabel="track", relabel_every=2, learner_first=False)
 PIPELINES: dict[str, PipelineConfig] = {
     "TrackLeg/TrackedEllipse-v0": PipelineConfig(),
     "TrackLeg/RollingEllipse-v0": PipelineConfig(),
     "TrackLeg/WheelRamp-v0": PipelineConfig(),
-    "TrackLeg/TrackedDoublePendulum-v0": PipelineConfig(),
-    "TrackLeg/TrackedBicycle-v0": PipelineConfig(),
-    "TrackLeg/WheeledBicycle-v0": PipelineConfig(),
-    "TrackLeg/ArticulatedUGV-v0": PipelineConfig(),
+    "TrackLeg/TrackedDoublePendulum-v0": PipelineConfig(demos=200, dagger_iterations=4, dagger_rollouts=16,
+                                                        noise=0.03, **_TRACK),
+    "TrackLeg/TrackedBicycle-v0": PipelineConfig(dagger_iterations=2, dagger_rollouts=8, **_TRACK),
+    "TrackLeg/WheeledBicycle-v0": PipelineConfig(demos=40, dagger_iterations=2, dagger_rollouts=8, **_TRACK),
+    "TrackLeg/ArticulatedUGV-v0": PipelineConfig(dagger_iterations=2, dagger_rollouts=8, **_TRACK),
 }
 """Per-env defaults of ``trackleg pipeline ENV_ID``."""
 
@@ -252,7 +263,7 @@ def run(out: str | Path, env_id: str = "TrackLeg/TrackedEllipse-v0", config: Pip
         t0 = time.perf_counter()
         dcfg = DaggerConfig(iterations=cfg.dagger_iterations, rollouts=cfg.dagger_rollouts, workers=workers,
                             bc=bc_cfg, relabel=cfg.relabel, relabel_every=cfg.relabel_every,
-                            noise=cfg.noise, learner_first=True, final_steps=cfg.final_steps,
+                            noise=cfg.noise, learner_first=cfg.learner_first, final_steps=cfg.final_steps,
                             fresh_rounds=cfg.fresh_rounds, rollout_seed=50_000 + 10_000 * seed)
         policy, dh = train_dagger(ds, dcfg, policy=bc.clone(), progress=progress, callback=validate)
         policy.save(out / "dagger.pt")
