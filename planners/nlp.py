@@ -167,8 +167,11 @@ def _solver(e: _Entry, opts: dict) -> tuple[Any, float, bool]:
     t0 = time.perf_counter()
     # common subexpressions merged once: the derivative graphs IPOPT evaluates
     # shrink ~3x (measured: 26 -> 9 ms of function time per iteration, wheeled bicycle)
-    nlp = {"x": e.tr.x, "p": e.tr.p, "f": ca.cse(e.tr.f), "g": ca.cse(e.tr.g)}
-    s = ca.nlpsol("planner", "ipopt", nlp, opts)
+    # long C++ calls: a Ctrl-C inside them is swallowed by CasADi unless
+    # turned back into KeyboardInterrupt (a demo run would go on to the end)
+    with _interruptible():
+        nlp = {"x": e.tr.x, "p": e.tr.p, "f": ca.cse(e.tr.f), "g": ca.cse(e.tr.g)}
+        s = ca.nlpsol("planner", "ipopt", nlp, opts)
     dt = time.perf_counter() - t0
     e.solvers[key] = (s, dt)
     return s, dt, False

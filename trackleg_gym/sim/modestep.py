@@ -245,11 +245,17 @@ again from the compile cache when its mode comes back."""
 
 class LRU(OrderedDict):
     """A dict of at most ``size`` entries; ``get`` and ``[]=`` mark an entry
-    recently used, and the least recently used one is dropped past ``size``."""
+    recently used, and the least recently used one is dropped past ``size``.
+    ``size=None``: the module's :data:`MODE_STEP_CACHE_SIZE` at each insertion
+    (a live setting, also for caches made before it changed)."""
 
-    def __init__(self, size: int):
+    def __init__(self, size: int | None = None):
         super().__init__()
-        self.size = size
+        self._size = size
+
+    @property
+    def size(self) -> int:
+        return self._size if self._size is not None else MODE_STEP_CACHE_SIZE
 
     def get(self, key, default=None):
         try:
@@ -272,7 +278,7 @@ def mode_step(robot: Robot, terrain: Terrain, mode: Mode, substeps: int, backend
                wedge: tuple[str, str] | None = None) -> ModeStep:
     d = _STEP_CACHE.get(robot)
     if d is None:
-        d = _STEP_CACHE[robot] = LRU(MODE_STEP_CACHE_SIZE)
+        d = _STEP_CACHE[robot] = LRU()
     key = (terrain, mode, substeps, backend, wedge)
     ms = d.get(key)
     if ms is None:

@@ -18,7 +18,6 @@ import numpy as np
 
 from ..model.robot import Dynamics, Mode, Robot
 from ..terrain import Terrain
-from . import modestep as _modestep
 from .events import ContactEvent
 from .modestep import LRU, ModeStep, mode_step
 from .records import new_event
@@ -179,7 +178,7 @@ class ModeSwitches:
 
     def __init__(self, robot: Robot, terrain: Terrain, substeps: int, backend: str, dt: float):
         self.robot, self.terrain, self.substeps, self.backend, self.dt = robot, terrain, substeps, backend, dt
-        self._ms_cache: LRU = LRU(_modestep.MODE_STEP_CACHE_SIZE)  # bounded, as mode_step's own cache
+        self._ms_cache: LRU = LRU()  # bounded by MODE_STEP_CACHE_SIZE, as mode_step's own cache
         self._ms_last: tuple = (None, None)
         self._concave: dict[tuple[str, str], bool] = {}
         self._release_targets: dict[tuple, tuple] = {}
