@@ -63,6 +63,9 @@ __all__ = ["DemoConfig", "GenerationReport", "generate", "make_episode", "refere
 DEFAULT_LOOKAHEAD = (1, 5, 10)
 
 
+DEMO_ACTORS = ("tvlqr", "open-loop")
+
+
 @dataclass(frozen=True)
 class DemoConfig:
     """What a demonstration run makes (the same for every worker).
@@ -75,6 +78,14 @@ class DemoConfig:
         robot_kwargs: robot parameter overrides.
         reference_hold: s the episode goes on after the reference (the env's
             default, 1 s); the demo holds the final state and control.
+        actor: what acts in the env while the episode is recorded: "tvlqr"
+            (default: the plan's control plus TVLQR feedback on the env's
+            true state, :class:`training.baselines.TVLQR`; the stored actions
+            are the executed ones, near the plan and corrected where the
+            simulated robot drifts from it) or "open-loop" (the plan's
+            controls replayed; on robots whose open loop drifts off the plan,
+            e.g. the double pendulum and the bicycles, those episodes fail and
+            teach a policy to ignore the reference).
     """
 
     env_id: str
@@ -83,6 +94,11 @@ class DemoConfig:
     start_noise: float | None = None
     robot_kwargs: Mapping[str, Any] = field(default_factory=dict)
     reference_hold: float = 1.0
+    actor: str = "tvlqr"
+
+    def __post_init__(self):
+        if self.actor not in DEMO_ACTORS:
+            raise ValueError(f"actor={self.actor!r}: accepted {', '.join(map(repr, DEMO_ACTORS))}")
 
     def env_kwargs(self) -> dict[str, Any]:
         """``gym.make`` keyword arguments of the tracking env (without the reference)."""
@@ -90,7 +106,7 @@ class DemoConfig:
 
     def key(self) -> tuple:
         return (self.env_id, self.expert, tuple(self.lookahead), self.start_noise,
-                tuple(sorted(self.robot_kwargs.items())), self.reference_hold)
+                tuple(sorted(self.robot_kwargs.items())), self.reference_hold, self.actor)
 
 
 def tracking_env_kwargs(lookahead=DEFAULT_LOOKAHEAD, start_noise=None, robot_kwargs=None,
@@ -260,7 +276,12 @@ def make_episode(cfg: DemoConfig, seed: int) -> dict[str, Any]:
     ref = reference_from_result(res)
     hold = int(round(cfg.reference_hold / core.dt))
     conv = plan_observations(core, res, ref, core.dt, hold)
-    data.update(env_transitions(tenv, ref, q0, v0, str(res.modes[int(res.phase[0])]), int(seed), conv))
+    ctrl = None
+    if cfg.actor == "tvlqr":
+        from .baselines import TVLQR
+
+        ctrl = TVLQR()
+    data.update(env_transitions(tenv, ref, q0, v0, str(res.modes[int(res.phase[0])]), int(seed), conv, ctrl))
     return data
 
 
@@ -280,8 +301,14 @@ def _scalar_infos(infos: list[dict]) -> dict[str, np.ndarray]:
     return out
 
 
-def env_transitions(tenv, reference, q0, v0, mode: str, seed: int, conv: Mapping[str, Any]) -> dict[str, Any]:
-    """Replay a plan's actions through the tracking env and record what it returns.
+def env_transitions(tenv, reference, q0, v0, mode: str, seed: int, conv: Mapping[str, Any],
+                    controller=None) -> dict[str, Any]:
+    """Run a plan through the tracking env and record what it returns.
+
+    The actions are the plan's (``conv["actions"]``), or, with
+    ``controller`` (a baseline bound to ``tenv`` after the reset, e.g.
+    :class:`training.baselines.TVLQR`), the controller's at each visited
+    state; the stored actions are the executed ones either way.
 
     Args:
         tenv: the tracking env (the dataset's kwargs).
@@ -298,8 +325,16 @@ def env_transitions(tenv, reference, q0, v0, mode: str, seed: int, conv: Mapping
     obs, info = tenv.reset(seed=int(seed), options={
         "reference": reference, "state": {"q": q0, "v": v0, "mode": mode}, "noise": 0.0})
     actions = np.asarray(conv["actions"], np.float32)
-    O, R, TE, TR, I = [obs], [], [], [], [info]
-    for a in actions:
+    if controller is not None:
+        from .baselines import PlanSamples
+
+        controller.bind(tenv, PlanSamples(float(tenv.unwrapped.core.dt), np.asarray(conv["ref_q"]),
+                                          np.asarray(conv["ref_v"]), np.asarray(conv["ref_u"]),
+                                          tuple(conv["modes"])))
+    O, R, TE, TR, I, A = [obs], [], [], [], [info], []
+    for k in range(len(actions)):
+        a = actions[k] if controller is None else np.asarray(controller.act(obs), np.float32)
+        A.append(a)
         obs, r, te, tr, info = tenv.step(a)
         O.append(obs)
         R.append(r)
@@ -310,7 +345,7 @@ def env_transitions(tenv, reference, q0, v0, mode: str, seed: int, conv: Mapping
             break
     T = len(R)
     return {"t": np.asarray(conv["t"])[: T + 1], "observations": np.array(O, np.float32),
-            "actions": actions[:T], "ref_q": np.asarray(conv["ref_q"])[: T + 1],
+            "actions": np.array(A, np.float32).reshape(T, -1), "ref_q": np.asarray(conv["ref_q"])[: T + 1],
             "ref_v": np.asarray(conv["ref_v"])[: T + 1], "ref_u": np.asarray(conv["ref_u"])[:T],
             "rewards": np.array(R, float), "terminations": np.array(TE, bool),
             "truncations": np.array(TR, bool), "infos": _scalar_infos(I)}
@@ -346,7 +381,7 @@ def _meta(cfg: DemoConfig) -> DatasetMeta:
         act_dim=int(env.action_space.shape[0]), coordinates=tuple(r.coordinates),
         actuators=tuple(r.actuators), effort_limits=tuple(float(x) for x in r.effort_limits),
         env_kwargs=cfg.env_kwargs(), planner=cfg.expert.as_dict(),
-        extra={"obs_names": core.obs_names, "reference_hold": cfg.reference_hold},
+        extra={"obs_names": core.obs_names, "reference_hold": cfg.reference_hold, "actor": cfg.actor},
     )
     env.close()
     return meta

@@ -95,22 +95,19 @@ class PipelineConfig:
             raise ValueError(f"baselines {bad}: accepted {', '.join(known)}")
 
 
-# TVLQR labels (the plan's control plus feedback; no re-plan per label) where
-# they were measured to teach a policy that reaches the targets (3 training
-# seeds, 100 held-out episodes each: README); on the double pendulum and the
-# bicycles TVLQR-labelled DAgger stayed far below its own teacher (74 % and
-# 0 % at seed 0), so those take the planner's tracking re-plans, the recipes
-# that reached 100 % and 83 % in the previous session (docs/training.md)
-_TRACK = dict(relabel="track", relabel_every=2, learner_first=False)
+# Every env: demonstrations recorded with TVLQR acting on the plan
+# (training.demos.DemoConfig.actor), DAgger with TVLQR labels (no re-plan per
+# label). With demos replayed open loop, DAgger reached 74 % (double pendulum)
+# and 0 % (tracked bicycle): open loop drifts off those plans, and BC learned
+# to ignore the reference.
 PIPELINES: dict[str, PipelineConfig] = {
     "TrackLeg/TrackedEllipse-v0": PipelineConfig(),
     "TrackLeg/RollingEllipse-v0": PipelineConfig(),
     "TrackLeg/WheelRamp-v0": PipelineConfig(),
-    "TrackLeg/TrackedDoublePendulum-v0": PipelineConfig(demos=200, dagger_iterations=4, dagger_rollouts=16,
-                                                        noise=0.03, **_TRACK),
-    "TrackLeg/TrackedBicycle-v0": PipelineConfig(dagger_iterations=2, dagger_rollouts=8, **_TRACK),
-    "TrackLeg/WheeledBicycle-v0": PipelineConfig(demos=40, dagger_iterations=2, dagger_rollouts=8, **_TRACK),
-    "TrackLeg/ArticulatedUGV-v0": PipelineConfig(dagger_iterations=2, dagger_rollouts=8, **_TRACK),
+    "TrackLeg/TrackedDoublePendulum-v0": PipelineConfig(),
+    "TrackLeg/TrackedBicycle-v0": PipelineConfig(),
+    "TrackLeg/WheeledBicycle-v0": PipelineConfig(),
+    "TrackLeg/ArticulatedUGV-v0": PipelineConfig(),
 }
 """Per-env defaults of ``trackleg pipeline ENV_ID``."""
 
