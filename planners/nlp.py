@@ -9,10 +9,7 @@ CasADi's exact Hessian of the SX graph.
 
 from __future__ import annotations
 
-import contextlib
 import math
-import signal
-import threading
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -20,6 +17,8 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+
+from trackleg_gym.errors import interruptible as _interruptible
 
 from .diagnostics import violations
 from .result import Result
@@ -585,32 +584,6 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     success = bool(st.get("success", False) and status in _OK and worst <= SUCCESS_TOL and np.all(np.isfinite(x)))
     return _package(task, tr, x, sol, st, status, success, float(f), viol, worst, setup, hit and shit,
                     transcription, constraint_level, t_solve)
-
-
-@contextlib.contextmanager
-def _interruptible():
-    """Turn a Ctrl-C during an IPOPT solve back into ``KeyboardInterrupt``.
-
-    CasADi catches the interrupt inside IPOPT's callbacks and lets the solve
-    return a failed status; the caller (a demo run, a table) must stop instead.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    hit = []
-    prev = signal.getsignal(signal.SIGINT)
-
-    def handler(signum, frame):
-        hit.append(signum)
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGINT, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, prev)
-    if hit:
-        raise KeyboardInterrupt("interrupted during the IPOPT solve")
 
 
 def _check_initial(task: Task) -> None:

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -33,6 +32,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from proc_checks import assert_workers_die_with_parent, children
 
 import trackleg_gym  # noqa: F401
 from training import demos
@@ -192,31 +192,6 @@ def test_cli_demos_format_minari(tmp_path, monkeypatch):
     assert minari.load_dataset("trackleg/TrackedEllipse/test-v0").total_episodes == 1
 
 
-def _children(pid: int) -> list[int]:
-    """Live (not zombie) processes whose parent is ``pid``, running a multiprocessing worker."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            stat = (d / "stat").read_text()
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
-        except OSError:
-            continue
-        fields = stat.rsplit(")", 1)[1].split()
-        if int(fields[1]) == pid and fields[0] != "Z" and "spawn_main" in cmd:
-            out.append(int(d.name))
-    return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_workers_die_with_their_parent(tmp_path):
     out = tmp_path / "d"
@@ -228,22 +203,11 @@ def test_workers_die_with_their_parent(tmp_path):
     try:
         t0 = time.time()
         while time.time() - t0 < 300:
-            workers = _children(p.pid)
+            workers = children(p.pid, b"spawn_main")
             if len(workers) >= 2 and len(list(out.glob("ep-*.npz"))) >= 2:
                 break
             assert p.poll() is None, "the run ended before the test could kill it"
             time.sleep(0.05)
         assert len(workers) >= 2, workers
-        p.send_signal(signal.SIGKILL)
-        p.wait(timeout=10)
-        t1 = time.monotonic()
-        while time.monotonic() - t1 < 5 and any(_alive(w) for w in workers):
-            time.sleep(0.05)
-        left = [w for w in workers if _alive(w)]
-        assert not left, f"workers {left} outlived their parent by 5 s"
     finally:
-        if p.poll() is None:
-            p.kill()
-        for w in workers:  # only if the test failed: do not leave them running
-            if _alive(w):
-                os.kill(w, signal.SIGKILL)
+        assert_workers_die_with_parent(p, workers)

@@ -41,8 +41,6 @@ _OUTPUTS = ("out", "json", "gif", "plot", "save_samples")
 _DIR_OUTPUTS = {("demo", "out"), ("plan", "out"), ("table1", "out"), ("demos", "out"), ("pipeline", "out")}
 # input option dest -> "dir" or "file"
 _INPUTS = {"demos": "dir", "init": "file", "bc": "file", "reference": "file"}
-# values of those options that are words, not paths (train ppo|sac --init bc|residual|none)
-_INPUT_WORDS = {"init": ("bc", "residual", "none")}
 # positional policy arguments: dest -> names that are not files
 _POLICY_ARGS = {"controller": ("open-loop", "tvlqr", "expert", "zero", "random"),
                 "policy": ("random", "zero", "pd")}
@@ -159,7 +157,7 @@ def check_arguments(args: argparse.Namespace) -> None:
                     raise CommandError(f"{_option(dest)} {x!r} is not accepted: need finite numbers")
     for dest, kind in _INPUTS.items():
         v = getattr(args, dest, None)
-        if isinstance(v, str) and v and v not in _INPUT_WORDS.get(dest, ()):
+        if isinstance(v, str) and v:
             check_input_path(v, kind, _option(dest))
     for dest, names in _POLICY_ARGS.items():
         v = getattr(args, dest, None)

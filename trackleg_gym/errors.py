@@ -10,7 +10,40 @@ This module imports nothing from the package, so every layer may use it.
 
 from __future__ import annotations
 
-__all__ = ["CacheWarning", "DegradedWarning", "NAMED_ERRORS", "TracklegWarning"]
+import contextlib
+import signal
+import threading
+
+__all__ = ["CacheWarning", "DegradedWarning", "NAMED_ERRORS", "TracklegWarning", "interruptible"]
+
+
+@contextlib.contextmanager
+def interruptible():
+    """Turn a Ctrl-C during long CasADi calls back into ``KeyboardInterrupt``.
+
+    CasADi catches an interrupt inside its C++ code (IPOPT's callbacks,
+    ``nlpsol`` construction, code generation) and returns a failed status or
+    raises a ``RuntimeError`` that a fallback would take for a solver or
+    compiler failure; the caller (a demo run, a table) must stop instead. In
+    the main thread only (signal handlers live there).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    hit = []
+    prev = signal.getsignal(signal.SIGINT)
+
+    def handler(signum, frame):
+        hit.append(signum)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, prev)
+    if hit:
+        raise KeyboardInterrupt("interrupted during a CasADi call")
 
 
 class TracklegWarning(RuntimeWarning):

@@ -74,6 +74,7 @@ def attach_anchor(model, anchor: float, batch_size: int = 256, seed: int = 0):
     sigma2 = float(torch.exp(2 * policy.log_std.detach()).mean())
     rng = np.random.default_rng(seed)
     buf = model.rollout_buffer
+    params = [p for p in policy.parameters() if p.requires_grad]
     stats = {"calls": 0, "last": float("nan")}
 
     def hook(optimizer, args, kwargs):
@@ -87,9 +88,8 @@ def attach_anchor(model, anchor: float, batch_size: int = 256, seed: int = 0):
                 mu0 = actor_mean(ref, o)
             mu = actor_mean(policy, o)
             loss = anchor * 0.5 * ((mu - mu0) ** 2).sum(dim=1).mean() / sigma2
-            grads = torch.autograd.grad(loss, [p for p in policy.parameters() if p.requires_grad],
-                                        allow_unused=True)
-        for p, g in zip([p for p in policy.parameters() if p.requires_grad], grads):
+            grads = torch.autograd.grad(loss, params, allow_unused=True)
+        for p, g in zip(params, grads):
             if g is None:
                 continue
             p.grad = g if p.grad is None else p.grad + g

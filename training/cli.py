@@ -115,7 +115,7 @@ def _train_dagger(args) -> int:
 def _train_rl(args) -> int:
     from .rl import RLConfig, progress_bar_available, sb3_path, train_rl
 
-    init = args.init or ("bc" if args.bc else "none")
+    init = args.rl_init or ("bc" if args.bc else "none")
     cfg = RLConfig(algo=args.algo, timesteps=args.timesteps, num_envs=args.num_envs, init=init,
                    residual_scale=args.residual_scale, seed=args.seed, learning_rate=args.lr,
                    **({"anchor": args.anchor, "target_kl": args.target_kl} if args.algo == "ppo" else {}))
@@ -334,7 +334,8 @@ def _register_rl(ts) -> None:
                             "(default: the plain env, no demos)")
         r.add_argument("--out", required=True, help="policy file to write (.pt); the SB3 zip goes beside it")
         r.add_argument("--bc", default=None, help="a BC/DAgger policy to start from (init bc/residual)")
-        r.add_argument("--init", default=None, choices=("bc", "residual", "none"),
+        # its own dest: `init` is a policy file elsewhere (train dagger), a word here
+        r.add_argument("--init", dest="rl_init", default=None, choices=("bc", "residual", "none"),
                        help="start: the BC policy (bc), a residual on it, or SB3's default (none); "
                             "default bc with --bc, else none")
         r.add_argument("--residual-scale", type=float, default=0.2,

@@ -28,24 +28,27 @@ import scipy.linalg
 __all__ = ["continuous_jacobians", "discrete_jacobians", "riccati_gains", "dare_iterate",
            "consistent_basis"]
 
-_CACHE: dict[int, tuple[object, ca.Function]] = {}
-_GCACHE: dict[int, tuple[object, ca.Function]] = {}
+_CACHE: dict[tuple[int, str], tuple[object, ca.Function]] = {}
 
 
-def _constraint_jacobian_function(dyn) -> ca.Function:
-    """``(q, v) -> G``: the Jacobian of the state constraints ``[phi(q); A(q) v]``
-    with respect to ``(q, v)``."""
-    key = id(dyn)
-    hit = _GCACHE.get(key)
+def _per_dynamics(dyn, name: str, build) -> ca.Function:
+    """``build(dyn)`` once per Dynamics object (keyed by identity, checked)."""
+    key = (id(dyn), name)
+    hit = _CACHE.get(key)
     if hit is not None and hit[0] is dyn:
         return hit[1]
-    robot = dyn.robot
-    q, v = robot.symbols
-    e = dyn.expr
-    g = ca.vertcat(e["phi"], ca.mtimes(e["A"], v)) if dyn.nc else ca.SX(0, 1)
-    f = ca.Function("state_constraints_jac", [q, v], [ca.jacobian(g, ca.vertcat(q, v))])
-    _GCACHE[key] = (dyn, f)
+    f = build(dyn)
+    _CACHE[key] = (dyn, f)
     return f
+
+
+def _constraint_jacobian(dyn) -> ca.Function:
+    """``(q, v) -> G``: the Jacobian of the state constraints ``[phi(q); A(q) v]``
+    with respect to ``(q, v)``."""
+    q, v = dyn.robot.symbols
+    e = dyn.expr
+    g = ca.vertcat(e["phi"], ca.mtimes(e["A"], v))
+    return ca.Function("state_constraints_jac", [q, v], [ca.jacobian(g, ca.vertcat(q, v))])
 
 
 def consistent_basis(dyn, q, v, tol: float = 1e-9) -> np.ndarray:
@@ -59,20 +62,13 @@ def consistent_basis(dyn, q, v, tol: float = 1e-9) -> np.ndarray:
     state error has (and the zero-order-hold model of those directions is
     not the robot's); designed on this basis it acts on the real ones only.
     """
-    n = dyn.robot.nq
     if not dyn.nc:
-        return np.eye(2 * n)
-    G = np.asarray(_constraint_jacobian_function(dyn)(np.asarray(q, float), np.asarray(v, float)))
-    _, s, Vt = np.linalg.svd(G)
-    rank = int(np.sum(s > tol * max(1.0, s[0]))) if s.size else 0
-    return Vt[rank:].T
+        return np.eye(2 * dyn.robot.nq)
+    G = np.asarray(_per_dynamics(dyn, "G", _constraint_jacobian)(np.asarray(q, float), np.asarray(v, float)))
+    return scipy.linalg.null_space(G, rcond=tol)
 
 
-def _jac_function(dyn) -> ca.Function:
-    key = id(dyn)
-    hit = _CACHE.get(key)
-    if hit is not None and hit[0] is dyn:
-        return hit[1]
+def _kkt_jacobians(dyn) -> ca.Function:
     robot = dyn.robot
     q, v = robot.symbols
     n, nu, nc = robot.nq, robot.nu, dyn.nc
@@ -87,9 +83,7 @@ def _jac_function(dyn) -> ca.Function:
     r = ca.vertcat(r1, r2)
     x = ca.vertcat(q, v, u)
     z = ca.vertcat(a, lam)
-    f = ca.Function("kkt_jac", [q, v, u, a, lam], [ca.jacobian(r, x), ca.jacobian(r, z)])
-    _CACHE[key] = (dyn, f)
-    return f
+    return ca.Function("kkt_jac", [q, v, u, a, lam], [ca.jacobian(r, x), ca.jacobian(r, z)])
 
 
 def continuous_jacobians(dyn, q, v, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -108,7 +102,7 @@ def continuous_jacobians(dyn, q, v, u) -> tuple[np.ndarray, np.ndarray, np.ndarr
     v = np.asarray(v, float).reshape(n)
     u = np.asarray(u, float).reshape(nu)
     a, lam = dyn.forward(q, v, u)
-    Jx, Jz = _jac_function(dyn)(q, v, u, a, lam)
+    Jx, Jz = _per_dynamics(dyn, "kkt", _kkt_jacobians)(q, v, u, a, lam)
     Jx, Jz = np.asarray(Jx), np.asarray(Jz)
     d = -np.linalg.solve(Jz, Jx)  # d(a, lam)/d(q, v, u)
     da = d[:n]

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .experts import GOAL_TASKS
+
 __all__ = ["PipelineConfig", "PIPELINES", "run", "config_for"]
 
 VALIDATION_SEED = 90_000
@@ -95,20 +97,13 @@ class PipelineConfig:
             raise ValueError(f"baselines {bad}: accepted {', '.join(known)}")
 
 
-# Every env: demonstrations recorded with TVLQR acting on the plan
-# (training.demos.DemoConfig.actor), DAgger with TVLQR labels (no re-plan per
-# label). With demos replayed open loop, DAgger reached 74 % (double pendulum)
-# and 0 % (tracked bicycle): open loop drifts off those plans, and BC learned
-# to ignore the reference.
-PIPELINES: dict[str, PipelineConfig] = {
-    "TrackLeg/TrackedEllipse-v0": PipelineConfig(),
-    "TrackLeg/RollingEllipse-v0": PipelineConfig(),
-    "TrackLeg/WheelRamp-v0": PipelineConfig(),
-    "TrackLeg/TrackedDoublePendulum-v0": PipelineConfig(),
-    "TrackLeg/TrackedBicycle-v0": PipelineConfig(),
-    "TrackLeg/WheeledBicycle-v0": PipelineConfig(),
-    "TrackLeg/ArticulatedUGV-v0": PipelineConfig(),
-}
+# Every env, the same defaults: demonstrations recorded with TVLQR acting on
+# the plan (training.demos.DemoConfig.actor), DAgger with TVLQR labels (no
+# re-plan per label). With demos replayed open loop, DAgger reached 74 %
+# (double pendulum) and 0 % (tracked bicycle): open loop drifts off those
+# plans, and BC learned to ignore the reference. An env that needs its own
+# settings gets its own entry here.
+PIPELINES: dict[str, PipelineConfig] = {env_id: PipelineConfig() for env_id in GOAL_TASKS}
 """Per-env defaults of ``trackleg pipeline ENV_ID``."""
 
 
@@ -175,8 +170,6 @@ def run(out: str | Path, env_id: str = "TrackLeg/TrackedEllipse-v0", config: Pip
         raise ValueError(f"seed={seed!r}: accepted 0, 1, 2 or 3 (the seed ranges of the module doc)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    if not os.access(out, os.W_OK):
-        raise ValueError(f"--out {out}: not writable")
     summary: dict[str, Any] = {
         "env_id": env_id, "seed": seed, "config": dataclasses.asdict(cfg), "steps": {},
         "command": command if command is not None else " ".join(["trackleg"] + sys.argv[1:]),

@@ -58,7 +58,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from ..errors import CacheWarning, DegradedWarning
+from ..errors import CacheWarning, DegradedWarning, interruptible
 
 __all__ = ["BACKENDS", "LANE_MIN_ROWS", "CompiledFunction", "cache_dir", "compile_function"]
 
@@ -634,7 +634,9 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
     so = d / f"tl_{h}.so"
     width = _lane_width()
     lane_builder = (lambda: _build_lanes(h, cc, build, nx, ny, width)) if width > 1 else None
-    with _LOCK, _file_lock(d, so.stem):
+    # a Ctrl-C inside CasADi's code generation would surface as a RuntimeError
+    # and be taken for a compiler failure (a slow fallback, the run going on)
+    with _LOCK, _file_lock(d, so.stem), interruptible():
         cf = _load_cached(so, "tl_batch", lambda lib: _load(so, nx, ny, lane_builder, lib=lib))
         if cf is not None:
             return cf
