@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .linearize import consistent_basis, dare_iterate, discrete_jacobians, riccati_gains
+from .linearize import consistent_basis, dare_iterate, discrete_jacobians, in_mode, riccati_gains
 
 __all__ = ["PlanSamples", "OpenLoop", "TVLQR", "TVLQRWeights", "BASELINES"]
 
@@ -211,7 +211,14 @@ class TVLQR(_Bound):
             K, kr, uref = self._K[k], k, p.u[k]
         else:
             K, kr, uref = self._Kf, p.steps, p.u[-1]
-        e = np.concatenate([st["q"] - p.q[kr], st["v"] - p.v[kr]])
+        q, v = st["q"], st["v"]
+        if str(st["mode"]) != str(p.modes[kr]):
+            # the env is in another contact mode than the plan at this step
+            # (a wheel meets the ramp a step before or after the plan):
+            # compare in the plan mode's contact coordinates, not the arc
+            # length of another segment
+            q, v = in_mode(self._robot.dynamics(p.modes[kr]), q, v, like=p.q[kr])
+        e = np.concatenate([q - p.q[kr], v - p.v[kr]])
         u = uref - K @ e
         return np.clip(u / self._limits, -1.0, 1.0).astype(np.float32)
 

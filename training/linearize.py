@@ -26,7 +26,7 @@ import numpy as np
 import scipy.linalg
 
 __all__ = ["continuous_jacobians", "discrete_jacobians", "riccati_gains", "dare_iterate",
-           "consistent_basis"]
+           "consistent_basis", "in_mode"]
 
 _CACHE: dict[tuple[int, str], tuple[object, ca.Function]] = {}
 
@@ -66,6 +66,45 @@ def consistent_basis(dyn, q, v, tol: float = 1e-9) -> np.ndarray:
         return np.eye(2 * dyn.robot.nq)
     G = np.asarray(_per_dynamics(dyn, "G", _constraint_jacobian)(np.asarray(q, float), np.asarray(v, float)))
     return scipy.linalg.null_space(G, rcond=tol)
+
+
+def in_mode(dyn, q, v, like=None) -> tuple[np.ndarray, np.ndarray]:
+    """A state in another contact mode's coordinates: ``(q, v)`` with the
+    wheel contact coordinates (``phi_<wheel>``, ``arc_<wheel>``) and their
+    velocities set for the mode of ``dyn``; the other coordinates unchanged.
+
+    A wheel's arc length is measured along the segment of its mode (and its
+    contact angle from that segment's normal), so a state in one mode and a
+    plan sample in the next (the wheel on the flat, the plan already on the
+    ramp) differ by metres in ``arc_<wheel>`` while the robot is millimetres
+    away. Re-expressed here, the difference is the physical one: the contact
+    coordinates of the point of the wheel nearest the plan's feature
+    (:meth:`~trackleg_gym.model.Dynamics.init_contact_coordinates`), and the
+    contact velocities that satisfy the mode's velocity constraints
+    ``A(q) v = 0`` best for the given body velocities (least squares).
+
+    Args:
+        dyn: the :class:`~trackleg_gym.model.Dynamics` of the target mode.
+        q, v: the state (nq,).
+        like: optional (nq,) coordinates whose contact angles the result's
+            are wrapped to (within pi), e.g. the plan sample compared against.
+    """
+    robot = dyn.robot
+    q = np.asarray(q, float)
+    v = np.array(v, float)
+    cols = [i for i, c in enumerate(robot.coordinates) if c.startswith(("phi_", "arc_"))]
+    if not cols:
+        return q.copy(), v
+    q1 = dyn.init_contact_coordinates(q)
+    if like is not None:
+        phis = [i for i in cols if robot.coordinates[i].startswith("phi_")]
+        ref = np.asarray(like, float)[phis]
+        q1[phis] = ref + (q1[phis] - ref + np.pi) % (2 * np.pi) - np.pi
+    if dyn.nc:
+        A = np.asarray(dyn.A(q1), float)
+        rest = [i for i in range(robot.nq) if i not in cols]
+        v[cols] = np.linalg.lstsq(A[:, cols], -A[:, rest] @ v[rest], rcond=None)[0]
+    return q1, v
 
 
 def _kkt_jacobians(dyn) -> ca.Function:
