@@ -12,14 +12,19 @@ resetting at every episode end, and counts
   "numerical failure", by kind, as ``benchmarks/random_actions.py`` classifies
   them) and the env's normal episode ends,
 
-and records the resident set size (RSS, ``/proc/self/status``) after
-``--warmup`` steps and at the end, with samples in between. Goal (issue 16):
-zero exceptions, zero NaN, RSS growth under 10 MB after warm-up.
+and records the resident set size (RSS, ``/proc/self/status``) right after
+``gym.make``, after ``--warmup`` steps and at the end, with a sample every
+``--every`` steps in between (each sample also gives the compiled libraries
+loaded, the compiled mode steps alive and the mode steps built so far: a
+mode step evicted from its bounded cache and built again counts twice).
+Goal (issue 16): zero exceptions, zero NaN, RSS growth under 10 MB after
+warm-up. ``--plot FILE.png`` draws RSS against steps for every env.
 
 Usage::
 
     nice -n 10 .venv/bin/python benchmarks/soak.py [--steps 1000000] [--warmup 20000]
-        [--envs ArticulatedUGV,TrackedBicycle] [--seed 0] [--json soak.json]
+        [--every 10000] [--envs ArticulatedUGV,TrackedBicycle] [--seed 0] [--json soak.json]
+        [--plot soak.png]
 """
 
 from __future__ import annotations
@@ -52,19 +57,52 @@ def rss_mb() -> float:
 
 
 def _libraries() -> int:
-    """Compiled libraries this process has loaded (new contact modes load new ones; a
-    library cannot be unloaded, so their number explains RSS growth)."""
+    """Compiled libraries this process holds open (new contact modes load new ones)."""
     from trackleg_gym.sim import compiled
 
     return len(getattr(compiled, "_OPENED", ()))
 
 
-def soak_one(env_id: str, steps: int, warmup: int, seed: int, samples: int = 10) -> dict:
+_BUILT = [0]
+
+
+def _count_mode_steps() -> None:
+    """Count every ModeStep construction (first visits and rebuilds after an eviction)."""
+    from trackleg_gym.sim import modestep
+
+    init = modestep.ModeStep.__init__
+
+    def counted(self, *args, **kwargs):
+        _BUILT[0] += 1
+        init(self, *args, **kwargs)
+
+    modestep.ModeStep.__init__ = counted
+
+
+def _mode_steps_alive() -> int:
+    """Compiled mode steps held by the per-robot caches."""
+    from trackleg_gym.sim import modestep
+
+    return sum(len(c) for c in modestep._STEP_CACHE.values())
+
+
+def _sample(k: int) -> list:
+    return [k, round(rss_mb(), 1), _libraries(), _mode_steps_alive(), _BUILT[0]]
+
+
+TRACE_COLUMNS = ["step", "rss_mb", "libraries", "mode_steps_alive", "mode_steps_built"]
+
+
+def soak_one(env_id: str, steps: int, warmup: int, seed: int, every: int | None = None) -> dict:
     """Run one env in this process; returns the counts (see the module doc)."""
+    import gc
+
     import gymnasium as gym
     import numpy as np
 
     import trackleg_gym  # noqa: F401
+
+    _count_mode_steps()
 
     sys.path.insert(0, str(HERE))
     import warnings
@@ -80,25 +118,26 @@ def soak_one(env_id: str, steps: int, warmup: int, seed: int, samples: int = 10)
     env = gym.make(env_id)
     env.action_space.seed(seed)
     env.reset(seed=seed)
+    gc.collect()
+    trace = [_sample(0)]
+    rss_initial = trace[0][1]
     exceptions: collections.Counter = collections.Counter()
     ends: collections.Counter = collections.Counter()
     nonfinite = 0
     episodes = 0
     rss_start = None
     libs_start = 0
-    trace = []
-    every = max(1, (steps - warmup) // max(1, samples))
+    every = every or max(1, steps // 100)
     t0 = time.perf_counter()
     t_warm = t0
     for k in range(steps):
-        if k == warmup:
-            import gc
-
+        if k == warmup and k > 0:
             gc.collect()
             rss_start = rss_mb()
             libs_start = _libraries()
             t_warm = time.perf_counter()
-            trace.append((k, round(rss_start, 1)))
+            if trace[-1][0] != k:
+                trace.append(_sample(k))
         try:
             obs, r, term, trunc, info = env.step(env.action_space.sample())
         except Exception as e:  # noqa: BLE001  (counted: the goal is zero)
@@ -115,29 +154,59 @@ def soak_one(env_id: str, steps: int, warmup: int, seed: int, samples: int = 10)
                 env.reset(seed=seed + episodes)
             except Exception as e:  # noqa: BLE001
                 exceptions[f"reset {type(e).__name__}: {str(e)[:160]}"] += 1
-        if k > warmup and (k - warmup) % every == 0:
-            trace.append((k, round(rss_mb(), 1)))
-    import gc
-
+        if (k + 1) % every == 0 and k + 1 < steps:
+            trace.append(_sample(k + 1))
     gc.collect()
     rss_end = rss_mb()
     libs_end = _libraries()
+    trace.append(_sample(steps))
     wall = time.perf_counter() - t0
     if rss_start is None:
-        rss_start = trace[0][1] if trace else rss_end
-        libs_start = libs_end
+        rss_start = rss_initial
+        libs_start = trace[0][2]
     sim_failures = {k: v for k, v in ends.items() if k.startswith("sim:")}
     return {
         "env": env_id, "steps": steps, "warmup": warmup, "seed": seed, "episodes": episodes,
         "exceptions": sum(exceptions.values()), "exception_kinds": dict(exceptions),
         "nonfinite": nonfinite, "sim_failures": sum(sim_failures.values()), "sim_failure_kinds": sim_failures,
         "episode_ends": dict(ends), "warnings": dict(warned),
-        "rss_start_mb": round(rss_start, 1), "rss_end_mb": round(rss_end, 1),
-        "rss_growth_mb": round(rss_end - rss_start, 1), "rss_trace": trace,
-        "compiled_libraries": [libs_start, libs_end],
+        "rss_initial_mb": rss_initial, "rss_start_mb": round(rss_start, 1), "rss_end_mb": round(rss_end, 1),
+        "rss_growth_mb": round(rss_end - rss_start, 1), "rss_peak_after_warmup_mb":
+            max([r[1] for r in trace if r[0] >= warmup] + [round(rss_end, 1)]),
+        "trace_columns": TRACE_COLUMNS, "rss_trace": trace,
+        "compiled_libraries": [libs_start, libs_end], "mode_steps_built": _BUILT[0],
         "wall_s": round(wall, 1),
         "steps_per_s": round((steps - min(warmup, steps)) / max(1e-9, time.perf_counter() - t_warm), 1),
     }
+
+
+def plot(rows: list[dict], path: str) -> None:
+    """RSS against steps for every soaked env (one small PNG)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("--plot needs matplotlib (pip install matplotlib); no figure written")
+        return
+    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
+    for r in rows:
+        if "rss_trace" not in r:
+            continue
+        tr = r["rss_trace"]
+        name = r["env"].split("/")[-1]
+        ax.plot([t[0] for t in tr], [t[1] for t in tr], label=f"{name} ({r['rss_growth_mb']:+.1f} MB after warm-up)")
+        ax.axvline(r["warmup"], color="0.8", lw=0.8)
+    ax.set_xlabel("random-action steps")
+    ax.set_ylabel("RSS (MB)")
+    ax.set_title("soak: resident memory (grey: end of warm-up)", fontsize=9)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    print(f"wrote {path}")
 
 
 def main(argv=None) -> int:
@@ -145,16 +214,22 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=1_000_000, help="random-action steps per env (default 1e6)")
     p.add_argument("--warmup", type=int, default=None,
                    help="steps before the start RSS is taken (default min(20000, steps/10))")
+    p.add_argument("--every", type=int, default=None, help="RSS sample period in steps (default steps/100)")
     p.add_argument("--envs", default=None, help="comma-separated env names (default: every registered env)")
+    p.add_argument("--plot", default=None, help="write a PNG of RSS against steps here (needs matplotlib)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default=None, help="write the rows here")
     p.add_argument("--one", default=None, help=argparse.SUPPRESS)  # the child process
     a = p.parse_args(argv)
     if a.steps < 1:
         p.error(f"--steps {a.steps}: need >= 1")
+    if a.every is not None and a.every < 1:
+        p.error(f"--every {a.every}: need >= 1")
     warmup = a.warmup if a.warmup is not None else min(20000, a.steps // 10)
+    if not 0 <= warmup < a.steps:
+        p.error(f"--warmup {warmup}: need 0 <= warmup < steps ({a.steps})")
     if a.one:
-        print(json.dumps(soak_one(a.one, a.steps, warmup, a.seed)), flush=True)
+        print(json.dumps(soak_one(a.one, a.steps, warmup, a.seed, a.every)), flush=True)
         return 0
     sys.path.insert(0, str(HERE.parent))
     from trackleg_gym.envs.registration import ENV_IDS
@@ -173,7 +248,7 @@ def main(argv=None) -> int:
     rows = []
     for env_id in ids:
         cmd = [sys.executable, str(Path(__file__).resolve()), "--one", env_id, "--steps", str(a.steps),
-               "--warmup", str(warmup), "--seed", str(a.seed)]
+               "--warmup", str(warmup), "--seed", str(a.seed)] + (["--every", str(a.every)] if a.every else [])
         pr = subprocess.run(cmd, capture_output=True, text=True, check=False)
         if pr.returncode != 0:
             row = {"env": env_id, "crash": pr.returncode, "stderr": pr.stderr[-2000:]}
@@ -191,13 +266,16 @@ def main(argv=None) -> int:
             for k, v in row["warnings"].items():
                 print(f"    warning x{v}: {k}")
             l0, l1 = row["compiled_libraries"]
-            if l1 != l0:
-                print(f"    compiled libraries loaded after warm-up: {l0} -> {l1} (contact modes first visited)")
+            print(f"    RSS after gym.make {row['rss_initial_mb']:.1f} MB, peak after warm-up "
+                  f"{row['rss_peak_after_warmup_mb']:.1f} MB; compiled libraries open {l0} -> {l1}; "
+                  f"mode steps built {row['mode_steps_built']} (alive at the end {row['rss_trace'][-1][3]})")
         rows.append(row)
     print(f"load at the end {os.getloadavg()[0]:.2f}")
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=2))
         print(f"wrote {a.json}")
+    if a.plot:
+        plot(rows, a.plot)
     bad = sum(r.get("exceptions", 0) + r.get("nonfinite", 0) + (1 if "crash" in r else 0) for r in rows)
     return 1 if bad else 0
 
