@@ -4,7 +4,8 @@ A :class:`Task` is a robot, a terrain, a hand-scheduled sequence of contact
 modes (:class:`Phase`), a fixed total horizon, boundary conditions, path
 constraints, non-penetration (:class:`Clearance`) and an objective. The five
 tasks of the paper's Table I and a small ``wheel_ramp`` task are in the
-registry::
+registry, one per robot record (:mod:`trackleg_gym.robots.registry`; a
+record's ``planner`` names its builder here, ``_tracked_ellipse`` and so on)::
 
     from planners import tasks
     tasks.names()
@@ -20,6 +21,7 @@ compiled NLP; a plain function or lambda works too (cached by identity).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -30,6 +32,7 @@ import numpy as np
 
 from trackleg_gym import robots as _robots
 from trackleg_gym.model.robot import Dynamics, Robot
+from trackleg_gym.robots.registry import ROBOTS, RegistryView, RobotEntry, resolve
 from trackleg_gym.terrain import Terrain
 
 # ------------------------------------------------------------------ size and value checks
@@ -547,23 +550,46 @@ def _body_kind(robot: Robot, body: str) -> str:
 
 
 # -------------------------------------------------------------------- the registry
+# The robots' own tasks come from their records (trackleg_gym.robots.registry:
+# a record's ``planner`` names its builder here); register() adds others.
 _REGISTRY: dict[str, tuple[Callable[..., Task], tuple[str, ...]]] = {}
 
 
 def register(name: str, builder: Callable[..., Task], task_parameters: Sequence[str]) -> None:
-    """Add a task builder. ``builder(robot_overrides: dict, **task_parameters) -> Task``."""
+    """Add a task builder. ``builder(robot_overrides: dict, **task_parameters) -> Task``
+    (a robot's own task is declared in its record instead: ``docs/adding-a-robot.md``)."""
     _REGISTRY[name] = (builder, tuple(task_parameters))
 
 
+def _record_task(entry: RobotEntry) -> tuple[Callable[..., Task], tuple[str, ...]]:
+    builder = resolve(entry.planner.builder, __name__)
+    if not callable(builder):
+        raise TypeError(f"robot {entry.name!r}: planner builder {entry.planner.builder!r} is not callable")
+    return functools.partial(builder, robot=entry.name), tuple(entry.planner.parameters)
+
+
+_RECORD_TASKS = RegistryView(lambda e: None if e.planner is None else e.name, _record_task)
+"""robot name -> (builder, task parameters) of every record with a planner task."""
+
+
+def _lookup(name: str) -> tuple[Callable[..., Task], tuple[str, ...]]:
+    if name in _RECORD_TASKS:
+        return _RECORD_TASKS[name]
+    if name in _REGISTRY:
+        return _REGISTRY[name]
+    raise ValueError(f"unknown task {name!r}; registered: {names()}")
+
+
 def names() -> list[str]:
-    """Registered task names."""
-    return list(_REGISTRY)
+    """Registered task names: the robot records' tasks, then those of :func:`register`."""
+    return list(_RECORD_TASKS) + [n for n in _REGISTRY if n not in _RECORD_TASKS]
 
 
 def table1() -> list[str]:
-    """The paper's Table I tasks, in its order."""
-    return ["tracked_ellipse", "tracked_double_pendulum", "tracked_bicycle", "wheeled_bicycle",
-            "articulated_ugv"]
+    """The paper's Table I tasks, in its order (the records' ``planner.table1`` rows)."""
+    rows = sorted((e.planner.table1, e.name) for e in ROBOTS.values()
+                  if e.planner is not None and e.planner.table1 is not None)
+    return [n for _, n in rows]
 
 
 def get(name: str, **overrides) -> Task:
@@ -576,11 +602,8 @@ def get(name: str, **overrides) -> Task:
     Raises:
         ValueError: unknown task or parameter.
     """
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown task {name!r}; registered: {names()}")
-    builder, tparams = _REGISTRY[name]
-    robot_name = _ROBOT_OF.get(name, name)
-    rparams = _robots.parameter_names(robot_name)
+    builder, tparams = _lookup(name)
+    rparams = _robots.parameter_names(name) if name in _robots.names() else []
     bad = [k for k in overrides if k not in tparams and k not in rparams]
     if bad:
         raise ValueError(
@@ -596,12 +619,7 @@ def get(name: str, **overrides) -> Task:
 
 def parameters(name: str) -> list[str]:
     """Task parameters of a registered task."""
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown task {name!r}; registered: {names()}")
-    return list(_REGISTRY[name][1])
-
-
-_ROBOT_OF: dict[str, str] = {}
+    return list(_lookup(name)[1])
 
 
 def _rest_q(robot: Robot) -> dict[str, float]:
@@ -610,13 +628,13 @@ def _rest_q(robot: Robot) -> dict[str, float]:
 
 
 # ------------------------------------------------------------------------ the tasks
-def _wheel_ramp(rkw, distance=3.0, horizon=3.0, nodes=51, mu=None):
+def _wheel_ramp(rkw, distance=3.0, horizon=3.0, nodes=51, mu=None, *, robot: str):
     """Roll ``distance`` m up the ramp in ``horizon`` s, rest to rest, effort."""
-    robot = _robots.load("wheel_ramp", **rkw)
+    name, robot = robot, _robots.load(robot, **rkw)
     q0 = _rest_q(robot)
     arc1 = q0["arc_wheel"] + distance
     return Task(
-        name="wheel_ramp",
+        name=name,
         robot=robot,
         phases=(Phase(None, nodes),),
         horizon=horizon,
@@ -630,12 +648,12 @@ def _wheel_ramp(rkw, distance=3.0, horizon=3.0, nodes=51, mu=None):
     )
 
 
-def _tracked_ellipse(rkw, distance=7.0, horizon=5.0, nodes=101, mu=None):
+def _tracked_ellipse(rkw, distance=7.0, horizon=5.0, nodes=101, mu=None, *, robot: str):
     """Net CoM x 0 -> distance in horizon s by track drive alone (Fig. 7)."""
-    robot = _robots.load("tracked_ellipse", **rkw)
+    name, robot = robot, _robots.load(robot, **rkw)
     q0 = _rest_q(robot)
     return Task(
-        name="tracked_ellipse",
+        name=name,
         robot=robot,
         phases=(Phase(None, nodes),),
         horizon=horizon,
@@ -651,7 +669,7 @@ def _tracked_ellipse(rkw, distance=7.0, horizon=5.0, nodes=101, mu=None):
     )
 
 
-def _tracked_double_pendulum(rkw, distance=2.0, horizon=4.0, nodes=51, mu=None):
+def _tracked_double_pendulum(rkw, distance=2.0, horizon=4.0, nodes=51, mu=None, *, robot: str):
     """Balance two passive rods upright while driving distance m (Fig. 8).
 
     The horizon is 4 s, not the 3 s of robots-and-tasks.md: with the catalog
@@ -660,11 +678,11 @@ def _tracked_double_pendulum(rkw, distance=2.0, horizon=4.0, nodes=51, mu=None):
     fails from goals of 1.8 or 2.2 m); from 3.4 s on it solves in a few
     iterations from the default guess.
     """
-    robot = _robots.load("tracked_double_pendulum", **rkw)
+    name, robot = robot, _robots.load(robot, **rkw)
     q0 = _rest_q(robot)
     up = math.pi / 2
     return Task(
-        name="tracked_double_pendulum",
+        name=name,
         robot=robot,
         phases=(Phase(None, nodes),),
         horizon=horizon,
@@ -685,13 +703,13 @@ def _tracked_double_pendulum(rkw, distance=2.0, horizon=4.0, nodes=51, mu=None):
     )
 
 
-def _tracked_bicycle(rkw, distance=10.0, lift=0.6, horizon=10.0, nodes=101, mu=None):
+def _tracked_bicycle(rkw, distance=10.0, lift=0.6, horizon=10.0, nodes=101, mu=None, *, robot: str):
     """Drive the base distance m and lift it by lift m, level (Fig. 9)."""
-    robot = _robots.load("tracked_bicycle", **rkw)
+    name, robot = robot, _robots.load(robot, **rkw)
     q0 = _rest_q(robot)
     x1, y1 = q0["x"] + distance, q0["y"] + lift
     return Task(
-        name="tracked_bicycle",
+        name=name,
         robot=robot,
         phases=(Phase(None, nodes),),
         horizon=horizon,
@@ -718,9 +736,9 @@ def _tracked_bicycle(rkw, distance=10.0, lift=0.6, horizon=10.0, nodes=101, mu=N
     )
 
 
-def _wheeled_bicycle(rkw, distance=10.0, horizon=10.0, nodes=(35, 16, 50), mu=None):
+def _wheeled_bicycle(rkw, distance=10.0, horizon=10.0, nodes=(35, 16, 50), mu=None, *, robot: str):
     """Climb onto the 15 deg ramp through three contact modes (Fig. 10)."""
-    robot = _robots.load("wheeled_bicycle", **rkw)
+    name, robot = robot, _robots.load(robot, **rkw)
     q0 = _rest_q(robot)
     x1 = q0["x"] + distance
     p = robot.parameters
@@ -733,7 +751,7 @@ def _wheeled_bicycle(rkw, distance=10.0, horizon=10.0, nodes=(35, 16, 50), mu=No
     n = tuple(nodes) if not isinstance(nodes, int) else _split(nodes, (35, 16, 50))
     both_lines = ("seg0", "seg1")
     return Task(
-        name="wheeled_bicycle",
+        name=name,
         robot=robot,
         phases=(
             Phase("rear@seg0,front@seg0", n[0], None, 0.2, t1),
@@ -762,9 +780,9 @@ def _wheeled_bicycle(rkw, distance=10.0, horizon=10.0, nodes=(35, 16, 50), mu=No
     )
 
 
-def _articulated_ugv(rkw, ahead=0.3, horizon=4.0, nodes=(26, 25), mu=None):
+def _articulated_ugv(rkw, ahead=0.3, horizon=4.0, nodes=(26, 25), mu=None, *, robot: str):
     """Put FW1 on the step, then bring FW2 ahead of it (Fig. 11)."""
-    robot = _robots.load("articulated_ugv", **rkw)
+    name, robot = robot, _robots.load(robot, **rkw)
     q0 = _rest_q(robot)
     n = tuple(nodes) if not isinstance(nodes, int) else _split(nodes, (26, 25))
     edge = "v2"  # the step's convex edge; its wedge covers the face and the top
@@ -777,7 +795,7 @@ def _articulated_ugv(rkw, ahead=0.3, horizon=4.0, nodes=(26, 25), mu=None):
     p = robot.parameters
     sx = p["step_x"]
     return Task(
-        name="articulated_ugv",
+        name=name,
         robot=robot,
         phases=(
             Phase("BW1@seg0,FW2@seg0", n[0], None, 0.2, horizon / 2),
@@ -832,14 +850,3 @@ def _split(total: int, weights: Sequence[int]) -> tuple[int, ...]:
     if n[-1] < 2:
         raise ValueError(f"nodes={total} is too few for {len(weights)} phases")
     return tuple(int(k) for k in n)
-
-
-for _name, _builder, _params in (
-    ("wheel_ramp", _wheel_ramp, ("distance", "horizon", "nodes", "mu")),
-    ("tracked_ellipse", _tracked_ellipse, ("distance", "horizon", "nodes", "mu")),
-    ("tracked_double_pendulum", _tracked_double_pendulum, ("distance", "horizon", "nodes", "mu")),
-    ("tracked_bicycle", _tracked_bicycle, ("distance", "lift", "horizon", "nodes", "mu")),
-    ("wheeled_bicycle", _wheeled_bicycle, ("distance", "horizon", "nodes", "mu")),
-    ("articulated_ugv", _articulated_ugv, ("ahead", "horizon", "nodes", "mu")),
-):
-    register(_name, _builder, _params)

@@ -13,8 +13,8 @@ Shown for each of the seven ids:
 * 1000 random-action steps (with resets) give finite observations inside the
   observation space, finite rewards whose ``reward_*`` terms add up, and every
   episode end carries its reason;
-* the class docstring is a Gymnasium-style manual that names every
-  observation entry.
+* the env's docstring is a Gymnasium-style manual whose observation table
+  lists every observation entry (name, unit, bounds) in order.
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import trackleg_gym
-from trackleg_gym.envs import ENV_IDS, register_envs
-from trackleg_gym.envs.registration import MAX_EPISODE_STEPS
+from trackleg_gym.envs import ENV_IDS, TASKS, register_envs
+from trackleg_gym.robots.registry import ROBOTS
 
 SECTIONS = ("Action Space", "Observation Space", "Rewards", "Starting State", "Episode End",
             "Arguments", "Version History")
@@ -56,7 +56,10 @@ def test_registration_is_idempotent_and_serializable():
         assert isinstance(spec.entry_point, str) and spec.entry_point.startswith("trackleg_gym.envs.")
         assert isinstance(spec.vector_entry_point, str)
         name = env_id.split("/")[1][:-3]
-        assert spec.max_episode_steps == MAX_EPISODE_STEPS[name]
+        entry = next(e for e in ROBOTS.values() if e.env is not None and e.env.name == name)
+        # one number: the record's time limit is the registered one and the task's
+        assert spec.max_episode_steps == entry.env.max_episode_steps == TASKS[name].max_episode_steps
+        assert spec.kwargs == {"task": name}
         assert pickle.loads(pickle.dumps(spec)).id == env_id
         assert gym.spec(spec.to_json() and env_id).id == env_id
     assert len(ENV_IDS) == 7 and len(set(ENV_IDS)) == 7
@@ -152,18 +155,22 @@ def test_thousand_random_steps(env_id):
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
 def test_docstring_is_a_manual(env_id):
+    from trackleg_gym.envs.manual import manual
+
     env = gym.make(env_id).unwrapped
-    doc = type(env).__doc__
+    doc = env.__doc__
+    assert doc == manual(env_id)
     for s in SECTIONS:
         assert f"## {s}" in doc, s
-    for act in env.robot.actuators:
-        assert act in doc
-    # every observation entry is named in the table (entries of a link group by prefix)
-    for name in env.core.obs_names:
-        stem = name.split("_")[0] + "_"
-        assert name in doc or (stem in doc and name.split("_", 1)[1].split("_")[0] in doc), name
+    for i, (act, lim) in enumerate(zip(env.robot.actuators, env.robot.effort_limits)):
+        assert f"| {i} | {act} | {float(lim):g} N" in doc
+    # the observation table is the core's entries, row by row
+    for i, e in enumerate(env.core.entries):
+        assert f"| {i} | {e.name} | {e.unit} | {e.low:g} .. {e.high:g} | {e.doc} |" in doc, e.name
+    assert f"``max_episode_steps`` = {env.task.max_episode_steps}," in " ".join(doc.split())
     assert env.observation_space.shape == (len(env.core.obs_names),)
     assert np.all(np.isfinite(env.observation_space.low)) and np.all(np.isfinite(env.observation_space.high))
+    assert "## Observation Space" not in type(env).__doc__  # the class's own text is the generic one
 
 
 def test_import_registers_without_building_anything():

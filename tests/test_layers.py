@@ -118,7 +118,7 @@ def test_every_module_has_a_layer():
 def test_the_walker_sees_function_level_and_string_imports():
     # the walker itself: a lazy import inside a function and a gym entry point string are edges
     reg = {m for m, _ in GRAPH["trackleg_gym.envs.registration"]}
-    assert "trackleg_gym.envs.tasks" in reg and "trackleg_gym.envs.vector" in reg
+    assert "trackleg_gym.envs.base" in reg and "trackleg_gym.envs.vector" in reg
     cli = {m for m, _ in GRAPH["trackleg_gym.envs.cli"]}
     assert "trackleg_gym.envs.controllers" in cli  # imported inside load_policy
     assert not allowed("trackleg_gym.envs.cli", "training.policy")

@@ -25,14 +25,17 @@ manifold changes the optimum).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 import scipy.linalg
+
+from trackleg_gym.robots.registry import RegistryView, RobotEntry, env_id, resolve
 
 __all__ = ["Expert", "ExpertSettings", "GOAL_TASKS", "expert_for", "pinned_start",
            "result_tail", "result_window", "mean_controls", "holding_control", "SpeedsOf", "AccelerationsOf",
@@ -546,32 +549,30 @@ def _ramp_distance(goal, q0, robot) -> float:
     return abs(float(goal[0]) - float((c - np.asarray(seg.start)) @ np.asarray(seg.tangent_vec)))
 
 
-GOAL_TASKS: dict[str, GoalTask] = {
-    "TrackLeg/WheelRamp-v0": GoalTask("wheel_ramp", _build_wheel_ramp, _ramp_distance,
-                                      _sqrt_horizon(3.0, 3.0, 1.5), 41),
-    "TrackLeg/RollingEllipse-v0": GoalTask("rolling_ellipse", _build_x_goal, _x_distance,
-                                           _sqrt_horizon(4.0, 3.0, 2.0), 51),
-    "TrackLeg/TrackedEllipse-v0": GoalTask("tracked_ellipse", _build_x_goal, _x_distance,
-                                           _sqrt_horizon(5.0, 7.0, 2.5), 61),
-    # mpc_nodes 51: balancing the rods at 31 nodes (0.15 s apart) the expert
-    # left them swaying past the episode's end in 3 of 4 rollouts (seeds
-    # 10000-10003), at 51 in 1 of 4
-    "TrackLeg/TrackedDoublePendulum-v0": GoalTask("tracked_double_pendulum", _build_double_pendulum,
-                                                  _x_distance, _sqrt_horizon(5.0, 2.0, 3.0), 51, mpc_nodes=51),
-    # track_min_horizon 0.5 s: straight legs hold the base up at no effort, so
-    # a minimum-effort window that recedes past the reference's end (2 s)
-    # keeps putting the final lowering off (the expert ended 0.10-0.47 m high
-    # in 8 of 8 rollouts); a window shrinking to 0.5 s lowers in time (8 of 8)
-    "TrackLeg/TrackedBicycle-v0": GoalTask("tracked_bicycle", _build_tracked_bicycle, _x_distance,
-                                           _sqrt_horizon(10.0, 10.0, 5.0), 61, 0.2, 2.0,
-                                           track_min_horizon=0.5, mpc_nodes=61),
-    "TrackLeg/WheeledBicycle-v0": GoalTask("wheeled_bicycle", _build_wheeled_bicycle, _x_distance,
-                                           _sqrt_horizon(10.0, 10.0, 7.0), 61, 0.2, 2.0, mpc_nodes=61),
-    # the env's goal is FW2's axle 0.5-1 m past the step edge: the climb, not
-    # the distance, sets the time (Table I: 4 s for its two phases, + 2 s)
-    "TrackLeg/ArticulatedUGV-v0": GoalTask("articulated_ugv", _build_articulated_ugv, _x_distance,
-                                           lambda d: 6.0, 71, 0.2, 2.0, guess=_ugv_guess_of, mpc_nodes=71),
-}
+def _horizon_rule(rule) -> Callable[[float], float]:
+    """An :class:`~trackleg_gym.robots.registry.ExpertEntry` horizon: a
+    constant (s) or ``(T0, d0, lowest)`` for :func:`_sqrt_horizon`."""
+    if isinstance(rule, (int, float)):
+        T = float(rule)
+        return lambda d: T
+    return _sqrt_horizon(*rule)
+
+
+def _goal_task(entry: RobotEntry) -> GoalTask:
+    x = entry.expert
+    ref = functools.partial(resolve, module=__name__)
+    return GoalTask(entry.name, ref(x.build), ref(x.distance), _horizon_rule(x.horizon), x.nodes,
+                    node_spacing=x.node_spacing, min_replan_horizon=x.min_replan_horizon,
+                    track_horizon=x.track_horizon, track_nodes=x.track_nodes,
+                    track_min_horizon=x.track_min_horizon, guess=None if x.guess is None else ref(x.guess),
+                    mpc_nodes=x.mpc_nodes)
+
+
+GOAL_TASKS: Mapping[str, GoalTask] = RegistryView(lambda e: env_id(e) if e.expert is not None else None,
+                                                  _goal_task)
+"""env id -> :class:`GoalTask`, one per robot record with an expert entry
+(``trackleg_gym/robots/catalog.py`` holds the numbers; the builders and
+distances named there are the functions above)."""
 
 
 # ------------------------------------------------------------ the expert

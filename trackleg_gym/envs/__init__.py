@@ -1,7 +1,8 @@
 """Gymnasium environments of the TrackLeg robots, scalar and batched.
 
-``import trackleg_gym`` registers ``TrackLeg/<Name>-v0`` for the seven tasks
-(:data:`ENV_IDS`); ``gym.make(id)`` builds a :class:`TrackLegEnv`,
+``import trackleg_gym`` registers ``TrackLeg/<Name>-v0`` for every robot record
+with an env (:data:`ENV_IDS`; see :mod:`trackleg_gym.robots.registry`);
+``gym.make(id)`` builds a :class:`TrackLegEnv` with ``task="<Name>"``,
 ``gym.make_vec(id, num_envs=N)`` the batched
 :class:`~trackleg_gym.envs.vector.TrackLegVectorEnv`, and
 :class:`~trackleg_gym.envs.sb3.SB3VecEnv` adapts the latter to
@@ -24,7 +25,9 @@ __all__ = [
     "Task",
     "TrackLegEnv",
     "TrackLegVectorEnv",
+    "get_task",
     "make_sb3",
+    "manual",
     "observations_along",
     "register_envs",
 ]
@@ -33,6 +36,8 @@ _LAZY = {
     "TrackLegEnv": "base",
     "Task": "base",
     "TASKS": "tasks",
+    "get_task": "tasks",
+    "manual": "manual",
     "TrackLegVectorEnv": "vector",
     "SB3VecEnv": "sb3",
     "make_sb3": "sb3",

@@ -19,9 +19,11 @@ import numpy as np
 from gymnasium import spaces
 
 from .core import Core, build_robot_and_sim
+from .manual import EnvManual
 from .options import EnvOptions, with_env_options
 from .state import Current, EnvState, StepResult, mode_groups, pick, scatter_list
 from .task import G, ObsEntry, Task, wrap
+from .tasks import get_task
 from .tracking import TRACKING, plain_spec, reference_data
 
 __all__ = ["Core", "Current", "EnvState", "G", "ObsEntry", "StepResult", "Task", "TrackLegEnv", "build_robot_and_sim",
@@ -36,14 +38,18 @@ def _has_display() -> bool:
 
 
 class TrackLegEnv(gym.Env):
-    """Base class of the TrackLeg environments (see each task's docstring).
+    __doc__ = EnvManual("""A TrackLeg environment: one robot and its task (``TrackLegEnv(task=...)``).
 
-    Subclasses set the class attribute ``task``. Constructor arguments are
-    documented in the task classes ("Arguments").
-    """
+    Every ``TrackLeg/<Name>-v0`` id makes this class with ``task="<Name>"``
+    (a key of :data:`~trackleg_gym.envs.tasks.TASKS`, or a
+    :class:`~trackleg_gym.envs.task.Task`). An env's ``__doc__`` is its
+    manual, generated from the robot's record, the task and the observation
+    entries (``trackleg_gym.envs.manual.manual(env_id)``); its "Arguments"
+    section documents the constructor's options.
+    """)
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 20}
-    task: Task = Task()
+    task: Task
 
     def __new__(cls, *args, goal_conditioned: bool = False, **kwargs):
         if not goal_conditioned:
@@ -53,9 +59,10 @@ class TrackLegEnv(gym.Env):
         return GoalConditioned(cls(*args, **kwargs))
 
     @with_env_options
-    def __init__(self, render_mode: str | None = None, *,
+    def __init__(self, render_mode: str | None = None, *, task: str | Task,
                  goal_conditioned: bool = False,  # True: see __new__ and envs/goal.py
                  **options):  # envs/options.py: EnvOptions
+        self.task = get_task(task)
         (dt, reference, tracking, lookahead, start_noise, robot_kwargs, substeps, friction, reference_hold,
          width, height) = EnvOptions.parse(options, type(self).__name__).values()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -63,7 +70,8 @@ class TrackLegEnv(gym.Env):
                 f"render_mode = {render_mode!r} is not accepted; use one of {self.metadata['render_modes']} or None"
             )
         # reference_data: a planner result becomes plain arrays (picklable)
-        self._kwargs = dict(render_mode=render_mode, dt=dt, reference=reference_data(reference), tracking=tracking,
+        self._kwargs = dict(render_mode=render_mode, task=task, dt=dt, reference=reference_data(reference),
+                            tracking=tracking,
                             lookahead=tuple(lookahead), start_noise=start_noise,
                             robot_kwargs=dict(robot_kwargs or {}), substeps=substeps,
                             friction=friction, reference_hold=reference_hold, width=width,

@@ -158,3 +158,31 @@ class Task:
         return ca.SX(0)
 
     fall_reason: str = ""
+
+    # --- the manual's texts (envs/manual.py), from the fields ----------------------------
+    def doc_goal(self) -> str:
+        """How the goal is drawn (the manual's Starting State)."""
+        parts = []
+        for n, u, lo, hi, rel in zip(self.goal_names, self.goal_units, self.goal_low, self.goal_high,
+                                     self.goal_relative):
+            how = f"the start's plus {lo:g}-{hi:g} {u}" if rel else f"uniform in {lo:g}-{hi:g} {u}"
+            parts.append(f"the goal {n} is {how}")
+        text = "; ".join(parts)
+        return text[:1].upper() + text[1:] + "." if text else ""
+
+    def doc_start(self) -> str:
+        """The start pose, where it is more than the rest state (the manual's Starting State)."""
+        return ""
+
+    def doc_potential(self) -> str:
+        """What the progress potential adds to minus the goal distance (the manual's Rewards)."""
+        return ""
+
+    def doc_success(self) -> str:
+        """The goal condition (the manual's Episode End)."""
+        return f"every goal coordinate within {self.tolerance * 100:g} cm of the goal"
+
+    def doc_goal_option(self) -> str:
+        """The coordinates of ``options["goal"]`` (the manual's Arguments)."""
+        units = sorted(set(self.goal_units))
+        return f"({', '.join(self.goal_names)}, {', '.join(units)})"

@@ -38,19 +38,10 @@ from .core import Core
 from .options import EnvOptions, with_env_options
 from .state import EnvState, StepResult, mode_groups
 from .task import Task
-from .tasks import TASKS
+from .tasks import get_task
 from .tracking import TRACKING
 
-__all__ = [
-    "ArticulatedUGVVectorEnv",
-    "RollingEllipseVectorEnv",
-    "TrackLegVectorEnv",
-    "TrackedBicycleVectorEnv",
-    "TrackedDoublePendulumVectorEnv",
-    "TrackedEllipseVectorEnv",
-    "WheelRampVectorEnv",
-    "WheeledBicycleVectorEnv",
-]
+__all__ = ["TrackLegVectorEnv"]
 
 _MODES = {
     "next_step": AutoresetMode.NEXT_STEP, "nextstep": AutoresetMode.NEXT_STEP,
@@ -75,6 +66,9 @@ class TrackLegVectorEnv(VectorEnv):
 
     Args:
         num_envs: N >= 1.
+        task: the task, a key of :data:`~trackleg_gym.envs.tasks.TASKS` (every
+            ``TrackLeg/<Name>-v0`` id passes ``task="<Name>"``) or a
+            :class:`~trackleg_gym.envs.task.Task`.
         max_episode_steps: time limit in control steps (``gym.make_vec``
             passes the registered one; default the task's).
         autoreset_mode: :class:`~gymnasium.vector.AutoresetMode` or its name.
@@ -91,15 +85,16 @@ class TrackLegVectorEnv(VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20,
                 "autoreset_mode": AutoresetMode.NEXT_STEP}
-    task: Task = TASKS["TrackedEllipse"]
+    task: Task
 
     @with_env_options
-    def __init__(self, num_envs: int = 1, *, max_episode_steps: int | None = None,
+    def __init__(self, num_envs: int = 1, *, task: str | Task, max_episode_steps: int | None = None,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  render_mode: str | None = None, render_envs: Sequence[int] = (0,),
                  **options):  # envs/options.py: EnvOptions
         (dt, reference, tracking, lookahead, start_noise, robot_kwargs, substeps, friction, reference_hold,
          width, height) = EnvOptions.parse(options, type(self).__name__).values()
+        self.task = get_task(task)
         if not isinstance(num_envs, (int, np.integer)) or isinstance(num_envs, bool) or num_envs < 1:
             raise ValueError(f"num_envs = {num_envs!r} is not accepted: need an integer >= 1")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -405,46 +400,3 @@ def _mask_rows(d: dict, mask: np.ndarray) -> dict:
         else:
             out[k] = v
     return out
-
-
-# ----------------------------------------------------------------------------- per id
-class WheelRampVectorEnv(TrackLegVectorEnv):
-    """Batched ``TrackLeg/WheelRamp-v0`` (see :class:`~trackleg_gym.envs.tasks.WheelRampEnv`)."""
-
-    task = TASKS["WheelRamp"]
-
-
-class RollingEllipseVectorEnv(TrackLegVectorEnv):
-    """Batched ``TrackLeg/RollingEllipse-v0``."""
-
-    task = TASKS["RollingEllipse"]
-
-
-class TrackedEllipseVectorEnv(TrackLegVectorEnv):
-    """Batched ``TrackLeg/TrackedEllipse-v0``."""
-
-    task = TASKS["TrackedEllipse"]
-
-
-class TrackedDoublePendulumVectorEnv(TrackLegVectorEnv):
-    """Batched ``TrackLeg/TrackedDoublePendulum-v0``."""
-
-    task = TASKS["TrackedDoublePendulum"]
-
-
-class TrackedBicycleVectorEnv(TrackLegVectorEnv):
-    """Batched ``TrackLeg/TrackedBicycle-v0``."""
-
-    task = TASKS["TrackedBicycle"]
-
-
-class WheeledBicycleVectorEnv(TrackLegVectorEnv):
-    """Batched ``TrackLeg/WheeledBicycle-v0``."""
-
-    task = TASKS["WheeledBicycle"]
-
-
-class ArticulatedUGVVectorEnv(TrackLegVectorEnv):
-    """Batched ``TrackLeg/ArticulatedUGV-v0``."""
-
-    task = TASKS["ArticulatedUGV"]

@@ -1,9 +1,14 @@
-"""Builders of the catalog robots (numbers of ``shared/design/robots-and-tasks.md``).
+"""Builders and records of the catalog robots (numbers of ``shared/design/robots-and-tasks.md``).
 
 Each builder takes the robot's named parameters as keyword arguments and returns
 ``(RobotSpec, default_q)``: the spec and the body coordinates of a rest pose in
 the default contact mode (contact coordinates and heights are completed by
 projection onto the constraints).
+
+The end of the file holds the seven :class:`~trackleg_gym.robots.registry.RobotEntry`
+records (builder, URDF asset, env, planner task, expert goal task), from
+which :data:`BUILDERS`, :data:`PARAMETER_RULES` and every other layer's
+per-robot table are generated.
 """
 
 from __future__ import annotations
@@ -12,11 +17,12 @@ import functools
 import inspect
 import math
 import numbers
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 from ..model.spec import TRACK_MODELS, EllipseShape, Joint, Link, RobotSpec, Rod, Wheel
 from ..model.urdf import MAX_MAGNITUDE, MIN_POSITIVE
 from ..terrain import ramp, step
+from .registry import ROBOTS, EnvEntry, ExpertEntry, PlannerEntry, RegistryView, RobotEntry, register_robot
 
 __all__ = ["BUILDERS", "PARAMETER_RULES", "check_parameter"]
 
@@ -29,7 +35,7 @@ _LENGTH = (0.0, math.inf, True, True, "m")
 _MASS = (0.0, math.inf, True, True, "kg")
 _LIMIT = (0.0, math.inf, True, True, "N m; the actuator's |effort| bound")
 _COORD = (-900.0, 900.0, False, False, "m, within the terrain's +-1000 m extent")
-PARAMETER_RULES: dict[str, tuple[float, float, bool, bool, str]] = {
+_RULES: dict[str, tuple[float, float, bool, bool, str]] = {
     **{k: _LENGTH for k in ("wheel_radius", "semi_major", "base_length", "leg_length", "rod_length",
                             "thigh_length", "shank_length", "step_height")},
     **{k: _MASS for k in ("wheel_mass", "mass", "rod_mass", "base_mass", "leg_mass", "ellipse_mass",
@@ -45,8 +51,34 @@ PARAMETER_RULES: dict[str, tuple[float, float, bool, bool, str]] = {
     "ramp_x": _COORD,
     "step_x": _COORD,
 }
-"""Accepted range of every numeric catalog parameter: ``(low, high,
-low_open, high_open, unit)``; NaN and inf are never accepted."""
+"""The shared parameter rules (a robot's record may add its own)."""
+
+
+class _Rules(Mapping):
+    """The shared rules, then each record's own (a record's rule wins for its robot)."""
+
+    def _merged(self) -> dict:
+        out = dict(_RULES)
+        for e in ROBOTS.values():
+            for k, v in e.parameter_rules.items():
+                out.setdefault(k, tuple(v))
+        return out
+
+    def __getitem__(self, k):
+        return self._merged()[k]
+
+    def __iter__(self):
+        return iter(self._merged())
+
+    def __len__(self):
+        return len(self._merged())
+
+
+def _rule(robot: str, name: str):
+    entry = ROBOTS.get(robot)
+    if entry is not None and name in entry.parameter_rules:
+        return tuple(entry.parameter_rules[name])
+    return _RULES.get(name)
 
 
 def _need(rule) -> str:
@@ -65,7 +97,7 @@ def check_parameter(robot: str, name: str, value):
         if value not in TRACK_MODELS:
             raise ValueError(f"robot {robot!r}: track_model={value!r} is not accepted; use one of {TRACK_MODELS}")
         return value
-    rule = PARAMETER_RULES.get(name)
+    rule = _rule(robot, name)
     if rule is None:
         return value
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -83,7 +115,7 @@ def check_parameter(robot: str, name: str, value):
     return v
 
 
-def _checked(builder: Callable) -> Callable:
+def _checked(builder: Callable, robot: str) -> Callable:
     """The builder with every keyword argument checked by :func:`check_parameter` first."""
     sig = inspect.signature(builder)
 
@@ -91,11 +123,12 @@ def _checked(builder: Callable) -> Callable:
     def wrapped(**kw):
         unknown = [k for k in kw if k not in sig.parameters]
         if unknown:
-            raise ValueError(f"robot {builder.__name__!r}: unknown parameter(s) {unknown}; "
+            raise ValueError(f"robot {robot!r}: unknown parameter(s) {unknown}; "
                              f"accepted: {list(sig.parameters)}")
-        return builder(**{k: check_parameter(builder.__name__, k, v) for k, v in kw.items()})
+        return builder(**{k: check_parameter(robot, k, v) for k, v in kw.items()})
 
     return wrapped
+
 
 _FLAT = ((-1.0, 0.0), (1.0, 0.0))
 
@@ -323,6 +356,98 @@ def articulated_ugv(base_length=1.0, base_mass=1.0, thigh_length=0.6, thigh_mass
     return spec, {"y": r, "hip": h, "knee": shank_abs - h}
 
 
-BUILDERS: dict[str, Callable] = {b.__name__: _checked(b) for b in (
-    wheel_ramp, rolling_ellipse, tracked_ellipse, tracked_double_pendulum, tracked_bicycle,
-    wheeled_bicycle, articulated_ugv)}
+# ----------------------------------------------------------------------------- the records
+# One record per robot (robots/registry.py): its builder and URDF, env, planner
+# task (Table I row) and expert goal task, side by side. Every per-robot table
+# of the package is generated from these.
+_REACH = ("distance", "horizon", "nodes", "mu")
+for _entry in (
+    RobotEntry(
+        "wheel_ramp", wheel_ramp, "wheel_ramp.urdf",
+        env=EnvEntry("WheelRamp", "WheelRampTask", 200, description=(
+            "A disc wheel (r 0.25 m, 1 kg) on a ramp rising at 20 deg, driven by a torque on its angle "
+            "(paper Sec. II-B, Fig. 3-4). Roll up the ramp and stop at the goal distance, 1-4 m further up.")),
+        planner=PlannerEntry("_wheel_ramp", _REACH),
+        expert=ExpertEntry("_build_wheel_ramp", "_ramp_distance", (3.0, 3.0, 1.5), 41),
+    ),
+    RobotEntry(
+        "rolling_ellipse", rolling_ellipse, "rolling_ellipse.urdf",
+        env=EnvEntry("RollingEllipse", "RollingEllipseTask", 200, description=(
+            "A rolling ellipse (a 0.5 m, e 0.7, 1 kg) on flat ground, driven by a torque on its angle "
+            "(paper Sec. II-C, Fig. 5). Roll to the goal x, 1-5 m, and stop there.")),
+        planner=None,  # no fixed planner task (the expert builds its tasks from the env's goals)
+        expert=ExpertEntry("_build_x_goal", "_x_distance", (4.0, 3.0, 2.0), 51),
+    ),
+    RobotEntry(
+        "tracked_ellipse", tracked_ellipse, "tracked_ellipse.urdf",
+        env=EnvEntry("TrackedEllipse", "TrackedEllipseTask", 200, description=(
+            "A tracked ellipse (a 0.5 m, e 0.7, 1 kg, track inertia 0.2 kg) on flat ground, driven only by "
+            "its track: the drive ``u`` acts on the track circulation ``s`` and ``-u`` on the body angle "
+            "(paper Sec. II-D, eq. 14-18, Fig. 6-7), so the body counter-rotates as the track accelerates. "
+            "Drive to the goal x, 2-10 m, and stop there. Coordinates ``[beta, y, theta, s]``, centre "
+            "``x = beta - s``.")),
+        planner=PlannerEntry("_tracked_ellipse", _REACH, table1=1),
+        expert=ExpertEntry("_build_x_goal", "_x_distance", (5.0, 7.0, 2.5), 61),
+    ),
+    RobotEntry(
+        "tracked_double_pendulum", tracked_double_pendulum, "tracked_double_pendulum.urdf",
+        env=EnvEntry("TrackedDoublePendulum", "TrackedDoublePendulumTask", 200, description=(
+            "The tracked ellipse carrying a passive double pendulum: rod 1 (0.5 m, 0.5 kg) pivots at the "
+            "ellipse centre, rod 2 at rod 1's tip (paper Fig. 8). Only the track is driven. Reach the goal "
+            "x, 1-3 m, with both rods upright (an inverted double pendulum on a tracked cart).")),
+        planner=PlannerEntry("_tracked_double_pendulum", _REACH, table1=2),
+        # mpc_nodes 51: balancing the rods at 31 nodes (0.15 s apart) the expert
+        # left them swaying past the episode's end in 3 of 4 rollouts (seeds
+        # 10000-10003), at 51 in 1 of 4
+        expert=ExpertEntry("_build_double_pendulum", "_x_distance", (5.0, 2.0, 3.0), 51, mpc_nodes=51),
+    ),
+    RobotEntry(
+        "tracked_bicycle", tracked_bicycle, "tracked_bicycle.urdf",
+        env=EnvEntry("TrackedBicycle", "TrackedBicycleTask", 400, description=(
+            "A base rod (2 m, 1 kg) on two legs (1.4 m, 0.5 kg, hips at the base's ends) that each end in a "
+            "tracked ellipse (a 0.75 m, e 0.9, 1 kg, track inertia 0.2 kg) on a revolute joint (paper "
+            "Fig. 9). Move the base to the goal x, 3-10 m, and height, 0.2-0.6 m above its start, and keep "
+            "it level.")),
+        planner=PlannerEntry("_tracked_bicycle", ("distance", "lift", "horizon", "nodes", "mu"), table1=3),
+        # track_min_horizon 0.5 s: straight legs hold the base up at no effort, so
+        # a minimum-effort window that recedes past the reference's end (2 s)
+        # keeps putting the final lowering off (the expert ended 0.10-0.47 m high
+        # in 8 of 8 rollouts); a window shrinking to 0.5 s lowers in time (8 of 8)
+        expert=ExpertEntry("_build_tracked_bicycle", "_x_distance", (10.0, 10.0, 5.0), 61, 0.2, 2.0,
+                           track_min_horizon=0.5, mpc_nodes=61),
+    ),
+    RobotEntry(
+        "wheeled_bicycle", wheeled_bicycle, "wheeled_bicycle.urdf",
+        env=EnvEntry("WheeledBicycle", "WheeledBicycleTask", 400, description=(
+            "A base rod (1.5 m, 1 kg) on two legs (0.8 m, 0.5 kg) with driven disc wheels (r 0.3 m, "
+            "0.5 kg); the ground is flat up to x = 4 m, then a ramp rises at 15 deg (paper Fig. 10). Climb "
+            "onto the ramp and stop with the base at the goal x, 6-10 m, both wheels on the ramp.")),
+        planner=PlannerEntry("_wheeled_bicycle", _REACH, table1=4),
+        expert=ExpertEntry("_build_wheeled_bicycle", "_x_distance", (10.0, 10.0, 7.0), 61, 0.2, 2.0,
+                           mpc_nodes=61),
+    ),
+    RobotEntry(
+        "articulated_ugv", articulated_ugv, "articulated_ugv.urdf",
+        env=EnvEntry("ArticulatedUGV", "ArticulatedUGVTask", 400, description=(
+            "An articulated UGV (paper Fig. 11): a base rod (1 m, 1 kg) with the back wheel BW1 at its rear; "
+            "a front leg of thigh (0.6 m, 0.3 kg, hip at the base's front) and shank (0.6 m, 0.3 kg) with "
+            "wheel FW1 on the knee axle and FW2 at the shank tip; every wheel r 0.2 m, 0.5 kg, driven. The "
+            "ground steps up 0.3 m at x = 2 m. Climb the step: FW1 and FW2 on the upper level (BW1 may stay "
+            "below).")),
+        planner=PlannerEntry("_articulated_ugv", ("ahead", "horizon", "nodes", "mu"), table1=5),
+        # the env's goal is FW2's axle 0.5-1 m past the step edge: the climb, not
+        # the distance, sets the time (Table I: 4 s for its two phases, + 2 s)
+        expert=ExpertEntry("_build_articulated_ugv", "_x_distance", 6.0, 71, 0.2, 2.0, guess="_ugv_guess_of",
+                           mpc_nodes=71),
+    ),
+):
+    register_robot(_entry)
+del _entry
+
+BUILDERS: Mapping[str, Callable] = RegistryView(lambda e: e.name, lambda e: _checked(e.builder, e.name))
+"""name -> the checked builder of every registered robot (generated from the records)."""
+
+PARAMETER_RULES: Mapping[str, tuple[float, float, bool, bool, str]] = _Rules()
+"""Accepted range of every numeric catalog parameter: ``(low, high,
+low_open, high_open, unit)``; NaN and inf are never accepted. The shared table
+and the records' own ``parameter_rules``."""
