@@ -38,6 +38,7 @@ rebuilt with one :class:`~trackleg_gym.errors.CacheWarning` naming the file.
 
 from __future__ import annotations
 
+import _ctypes
 import contextlib
 import ctypes
 import functools
@@ -52,6 +53,7 @@ import sys
 import tempfile
 import threading
 import warnings
+import weakref
 from collections.abc import Callable
 from pathlib import Path
 
@@ -428,33 +430,86 @@ def _warn_damaged(so: Path, reason: str) -> None:
             pass
 
 
-_OPENED: dict[str, ctypes.CDLL] = {}
+# Loaded libraries, one handle per distinct library and process while something
+# (a CompiledFunction, a function pointer of it) holds it; the last reference
+# gone, the library is unloaded (dlclose) and its memory file closed, so a long
+# run that visits ever more contact modes, with their compiled steps in bounded
+# caches, does not keep every library it ever loaded.
+_OPENED: weakref.WeakValueDictionary[str, ctypes.CDLL] = weakref.WeakValueDictionary()
 _MAX_MEMFDS = 256
+_MEMFDS: set[int] = set()  # memory files of the loaded libraries
+_KEPT: list = []  # the OpenMP runtime (pinned) and fds of libraries the loader did not unload
+_UNLOAD: list[bool] = []  # [whether unloading is safe here], decided after the first load
+
+
+def _unload_ready() -> bool:
+    """Pin the OpenMP runtime the libraries link (one extra reference, never
+    released: unloading it under its idle worker threads would crash) the first
+    time a library is loaded; True if unloading libraries is then safe (Linux,
+    with ``/proc/self/maps`` to find the runtime and ``_ctypes.dlclose``)."""
+    if not _UNLOAD:
+        ok = hasattr(_ctypes, "dlclose") and hasattr(os, "RTLD_NOLOAD")
+        try:
+            with open("/proc/self/maps") as fh:
+                runtimes = {ln.split()[-1] for ln in fh if "libgomp" in ln and "/" in ln}
+            _KEPT.extend(ctypes.CDLL(r) for r in sorted(runtimes))
+        except OSError:
+            runtimes = set()
+        ok = ok and bool(runtimes)  # (no runtime found: cannot pin it, so never unload)
+        _UNLOAD.append(ok)
+    return _UNLOAD[0]
+
+
+def _unload(handle: int, fd: int | None) -> None:
+    """Unload a library nothing refers to any more (a weakref.finalize callback:
+    takes no lock) and close its memory file. The loader knows a library by its
+    path, so ``/proc/self/fd/N`` is released for reuse only if the library is
+    really gone; if the loader kept it mapped, the fd stays open."""
+    try:
+        _ctypes.dlclose(handle)
+    except OSError:
+        return
+    if fd is None:
+        return
+    try:
+        still = _ctypes.dlopen(f"/proc/self/fd/{fd}", os.RTLD_NOLOAD)
+    except OSError:
+        still = 0
+    if still:
+        _ctypes.dlclose(still)
+        _KEPT.append(fd)
+    else:
+        _MEMFDS.discard(fd)
+        os.close(fd)
 
 
 def _dlopen(data: bytes, path: Path):
     """``ctypes.CDLL`` of the verified bytes ``data``: through a private memory
-    file where the platform has one (kept open: the loader knows a library by
-    its path, so ``/proc/self/fd/N`` must stay unique), else of ``path``. One
-    handle per distinct library and process."""
+    file where the platform has one (kept open while the library is loaded: the
+    loader knows a library by its path, so ``/proc/self/fd/N`` must stay
+    unique), else of ``path``. One handle per distinct library and process;
+    unloaded when the last reference to it goes (see :data:`_OPENED`)."""
     sha = hashlib.sha256(data).hexdigest()
     lib = _OPENED.get(sha)
     if lib is not None:
         return lib
-    if hasattr(os, "memfd_create") and os.path.isdir("/proc/self/fd") and len(_OPENED) < _MAX_MEMFDS:
-        fd = None
+    fd = None
+    if hasattr(os, "memfd_create") and os.path.isdir("/proc/self/fd") and len(_MEMFDS) < _MAX_MEMFDS:
         try:
             fd = os.memfd_create(path.name, getattr(os, "MFD_CLOEXEC", 0))
             view = memoryview(data)
             while view:
                 view = view[os.write(fd, view):]
             lib = ctypes.CDLL(f"/proc/self/fd/{fd}")
+            _MEMFDS.add(fd)
         except OSError:
             if fd is not None:
                 os.close(fd)
-            lib = None
+            fd, lib = None, None
     if lib is None:
         lib = ctypes.CDLL(str(path))
+    if _unload_ready():
+        weakref.finalize(lib, _unload, lib._handle, fd).atexit = False
     _OPENED[sha] = lib
     return lib
 

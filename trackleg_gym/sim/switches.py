@@ -19,7 +19,7 @@ import numpy as np
 from ..model.robot import Dynamics, Mode, Robot
 from ..terrain import Terrain
 from .events import ContactEvent
-from .modestep import LRU, ModeStep, mode_step
+from .modestep import ModeStep, mode_step
 from .records import new_event
 from .wedge import concave_neighbours
 
@@ -178,21 +178,21 @@ class ModeSwitches:
 
     def __init__(self, robot: Robot, terrain: Terrain, substeps: int, backend: str, dt: float):
         self.robot, self.terrain, self.substeps, self.backend, self.dt = robot, terrain, substeps, backend, dt
-        self._ms_cache: LRU = LRU()  # bounded by MODE_STEP_CACHE_SIZE, as mode_step's own cache
         self._ms_last: tuple = (None, None)
         self._concave: dict[tuple[str, str], bool] = {}
-        self._release_targets: dict[tuple, tuple] = {}
+        self._release_targets: dict[tuple, tuple] = {}  # (mode, wedge, column) -> (target mode, probe)
         self._contacts = list(robot.contacts)
         self._first_modes: dict[tuple, Mode] = {}  # (mode, wedge, event column) -> the mode a plain event switches to
 
     def ms(self, mode: Mode) -> ModeStep:
-        """The compiled step of a (normalized) mode, cached."""
+        """The compiled step of a (normalized) mode, from the robot's one bounded
+        cache (:func:`~trackleg_gym.sim.modestep.mode_step`; a second cache here
+        would keep other mode steps alive than that one's bound, and its hits
+        would not count as uses there)."""
         last = self._ms_last  # by identity first: hashing a Mode costs more than the lookup
         if last[0] is mode:
             return last[1]
-        ms = self._ms_cache.get(mode)
-        if ms is None:
-            ms = self._ms_cache[mode] = mode_step(self.robot, self.terrain, mode, self.substeps, self.backend)
+        ms = mode_step(self.robot, self.terrain, mode, self.substeps, self.backend)
         self._ms_last = (mode, ms)
         return ms
 
@@ -376,24 +376,25 @@ class ModeSwitches:
         """The mode step that event ``col`` of ``ms`` switches to and the
         release function of its probe (``ModeStep.release_fn``; None if the
         probe has no gap), cached."""
-        key = (ms, col)
+        # keyed by mode, not by the ModeStep, and holding the target's mode, not
+        # its ModeStep: an entry must not keep an evicted mode step alive
+        key = (ms.mode, ms.wedge, col)
         got = self._release_targets.get(key)
         if got is None:
             sp = ms.specs[col]
             md = ms.mode.as_dict()
             prev = md.get(sp.contact)
             if sp.kind == "wedge-release":
-                target, probe = self.ms(ms.mode), (sp.contact, sp.feature)
+                got = ms.mode, (sp.contact, sp.feature)
             elif sp.kind == "wedge-slide":
                 md[sp.contact] = sp.feature
-                target, probe = self.ms(Mode(tuple((c, md[c]) for c in self.robot.contacts if c in md))), \
-                    (sp.contact, prev)
+                got = Mode(tuple((c, md[c]) for c in self.robot.contacts if c in md)), (sp.contact, prev)
             else:  # lift-off
                 md.pop(sp.contact, None)
-                target, probe = self.ms(Mode(tuple((c, md[c]) for c in self.robot.contacts if c in md))), \
-                    (sp.contact, sp.feature)
-            got = self._release_targets[key] = (target, target.release_fn(*probe))
-        return got
+                got = Mode(tuple((c, md[c]) for c in self.robot.contacts if c in md)), (sp.contact, sp.feature)
+            self._release_targets[key] = got
+        target = self.ms(got[0])
+        return target, target.release_fn(*got[1])
 
     def zeno_message(self, evs: list) -> str:
         msg = f"more than {MAX_EVENTS_PER_STEP} contact events in one step (Zeno)"
