@@ -25,9 +25,10 @@ def test_lru_drops_the_least_recently_used():
 
 
 def test_mode_step_caches_stay_bounded_over_a_run(monkeypatch):
-    """A UGV run that visits more contact modes than the bound: both caches
-    (mode_step's per robot, the switches' per simulator) hold at most the
-    bound, and the run goes on (a dropped mode step is made again)."""
+    """A UGV run that visits more contact modes than the bound: the one cache
+    (mode_step's per robot, which the simulator's switches use) holds at most
+    the bound, no more mode steps than that (and the last one used) stay alive,
+    and the run goes on (a dropped mode step is made again)."""
     monkeypatch.setattr(modestep, "MODE_STEP_CACHE_SIZE", 3)
     # a fresh per-robot cache: an earlier test's run may have made this
     # robot's cache already, at the default bound
@@ -47,7 +48,11 @@ def test_mode_step_caches_stay_bounded_over_a_run(monkeypatch):
             env.reset(seed=k + 1)
     assert len(seen) > 3  # the run needed more modes than the bound
     assert len(modestep._STEP_CACHE[core.robot]) <= 3
-    assert len(core.sim._sw._ms_cache) <= 3
+    import gc
+
+    gc.collect()
+    alive = [o for o in gc.get_objects() if type(o) is modestep.ModeStep and o.dyn.robot is core.robot]
+    assert len(alive) <= 3 + 2  # (+ the last one used, which the simulator and its switches hold)
 
 
 def _fast_ugv_state(coord: str, rate: float):

@@ -26,6 +26,8 @@ the null space of ``A``.
 from __future__ import annotations
 
 import math
+import weakref
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
@@ -38,9 +40,17 @@ from ..geometry import Circle, rot, sigma
 from ..terrain import Terrain
 from .spec import EllipseShape, RobotSpec, Wheel
 
-__all__ = ["Robot", "Mode", "Dynamics", "ContactRows", "G"]
+__all__ = ["Robot", "Mode", "Dynamics", "ContactRows", "G", "DYNAMICS_KEPT"]
 
 G = 9.81  # m/s^2
+
+DYNAMICS_KEPT = 16
+"""Most recently used :class:`Dynamics` a robot keeps alive by itself. Beyond
+those, a robot remembers a contact mode's Dynamics only while something else
+holds it (a simulator's compiled mode step, a planner's transcription): a long
+simulation visits ever more contact modes, and each Dynamics holds its
+symbolic expressions and CasADi functions; one no longer held is freed and
+derived again if its mode comes back."""
 
 
 @dataclass(frozen=True)
@@ -101,7 +111,10 @@ class Robot:
         self.terrain = Terrain(spec.terrain, f"{spec.name}-terrain")
         self._default_q = dict(default_q or {})
         self._links = {lk.name: lk for lk in spec.links}
-        self._dyn_cache: dict[tuple[str, Terrain], Dynamics] = {}
+        # (mode, terrain) -> Dynamics: every one alive, whoever holds it (so one
+        # mode has one Dynamics), and the DYNAMICS_KEPT most recently used held here
+        self._dyn_cache: weakref.WeakValueDictionary[tuple[str, Terrain], Dynamics] = weakref.WeakValueDictionary()
+        self._dyn_kept: OrderedDict[tuple[str, Terrain], Dynamics] = OrderedDict()
         self._build()
 
     # ----------------------------------------------------------------- building
@@ -322,13 +335,20 @@ class Robot:
         return Mode(tuple((c, d[c]) for c in self.contacts if c in d))
 
     def dynamics(self, mode: Mode | Mapping | str | None = None, terrain: Terrain | None = None) -> Dynamics:
-        """Equations of motion in a contact mode (built once, cached)."""
+        """Equations of motion in a contact mode (cached: the same object while
+        it is in use, see :data:`DYNAMICS_KEPT`)."""
         terrain = terrain or self.terrain
         m = self.mode(mode, terrain)
         key = (str(m), terrain)
-        if key not in self._dyn_cache:
-            self._dyn_cache[key] = Dynamics(self, m, terrain)
-        return self._dyn_cache[key]
+        dyn = self._dyn_cache.get(key)
+        if dyn is None:
+            dyn = self._dyn_cache[key] = Dynamics(self, m, terrain)
+        kept = self._dyn_kept
+        kept[key] = dyn
+        kept.move_to_end(key)
+        while len(kept) > DYNAMICS_KEPT:
+            kept.popitem(last=False)
+        return dyn
 
     # ----------------------------------------------------------------- states
     def default_state(self, mode=None) -> tuple[np.ndarray, np.ndarray]:
@@ -459,9 +479,6 @@ class Dynamics:
             "T": T,
             "V": V,
         }
-        self._f_eom = ca.Function("eom", [q, v], [robot._M, robot._h, A, bias])
-        self._f_phi = ca.Function("phi", [q], [phi, ca.jacobian(phi, q)])
-        self._f_A = ca.Function("A", [q], [A])
         # contact frames (tangent, normal) per active contact, world frame
         frames = []
         for cr in crow:
@@ -475,9 +492,30 @@ class Dynamics:
                 d = c - ca.DM(feat.point)
                 nn = d / ca.norm_2(d)
                 frames.append(ca.horzcat(ca.vertcat(nn[1], -nn[0]), nn))
-        self._f_frames = ca.Function("frames", [q], [ca.horzcat(*frames)] if frames else [ca.DM(2, 0)])
+        self._frames = ca.horzcat(*frames) if frames else ca.DM(2, 0)
 
     # -------------------------------------------------------------- evaluation
+    # The numeric functions are made on first use: the simulator compiles its
+    # own steps from ``expr`` and never calls them, and each one holds a copy of
+    # the (large) M and h algorithm, two thirds of a Dynamics' memory.
+    @cached_property
+    def _f_eom(self) -> ca.Function:
+        q, v = self.robot.symbols
+        e = self.expr
+        return ca.Function("eom", [q, v], [e["M"], e["h"], e["A"], e["bias"]])
+
+    @cached_property
+    def _f_phi(self) -> ca.Function:
+        return ca.Function("phi", [self.robot.symbols[0]], [self.expr["phi"], self.expr["phi_q"]])
+
+    @cached_property
+    def _f_A(self) -> ca.Function:
+        return ca.Function("A", [self.robot.symbols[0]], [self.expr["A"]])
+
+    @cached_property
+    def _f_frames(self) -> ca.Function:
+        return ca.Function("frames", [self.robot.symbols[0]], [self._frames])
+
     @cached_property
     def functions(self) -> dict[str, ca.Function]:
         """Compiled functions: ``eom(q, v) -> (M, h, A, bias)``, ``phi(q) ->
