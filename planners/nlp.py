@@ -513,6 +513,53 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
         ValueError: bad arguments (unknown transcription, too few nodes, ...).
         TypeError: ``task`` is not a Task.
     """
+    _check_arguments(task, transcription, constraint_level, tol, warm_start)
+    task = task.with_nodes(nodes)
+    e, hit = _entry(task, transcription, constraint_level, eliminate_contacts)
+    tr = e.tr
+    lbx, ubx, lbg, ubg = tr.bounds(task)
+    regularization, rate_regularization, proximal = _weights(task, regularization, rate_regularization, proximal)
+    if tr.fully_fixed_start:
+        _check_initial(task)
+
+    warm_dual = warm_start is not None and warm_start._raw.get("key") == (task.structure_key(), transcription,
+                                                                            constraint_level, tr.elimination)
+    opts = _ipopt_options(tol, max_iter, verbose, warm_dual, jit, ipopt_options)
+    if progress is not None:
+        _attach_progress(e, opts, progress, lbg, ubg)
+    solver, t_solver, shit = _solver(e, opts)
+    setup = (0.0 if hit else e.build_time) + t_solver
+
+    args, x0 = _start_point(task, tr, warm_start, warm_dual, lbx, ubx, lbg, ubg)
+    p = tr.parameters(task, regularization, rate_regularization, proximal, x0)
+    args["p"] = p
+    sol, st, t_solve = _run_ipopt(solver, args, e if progress is not None else None)
+    x_nlp = np.asarray(sol["x"]).ravel()
+    g, f = e.g_fun(x_nlp, p)
+    x = x_nlp * tr.S
+    g = np.asarray(g).ravel()
+    viol, worst = violations(tr, x, g, lbx, ubx, lbg, ubg, top=top_violations)
+    status = str(st.get("return_status", "unknown"))
+    success = bool(st.get("success", False) and status in _OK and worst <= SUCCESS_TOL and np.all(np.isfinite(x)))
+    return _package(task, tr, x, sol, st, status, success, float(f), viol, worst, setup, hit and shit,
+                    transcription, constraint_level, t_solve)
+
+
+def _run_ipopt(solver, args: dict[str, Any], progress_entry) -> tuple[dict, dict, float]:
+    """One IPOPT run: (solution, stats, seconds); a progress sink is detached afterwards."""
+    t = time.perf_counter()
+    try:
+        with _interruptible():
+            sol = solver(**args)
+    finally:
+        if progress_entry is not None:
+            progress_entry.progress_cb.sink = None
+    t = time.perf_counter() - t
+    return sol, solver.stats(), t
+
+
+def _check_arguments(task, transcription: str, constraint_level: str, tol: float, warm_start) -> None:
+    """:func:`solve`'s argument checks (TypeError/ValueError naming the value)."""
     if not isinstance(task, Task):
         raise TypeError(f"solve: task must be a planners.Task (see planners.tasks.get), not {type(task).__name__}")
     if transcription not in TRANSCRIPTIONS:
@@ -523,10 +570,10 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
         raise ValueError(f"tol={tol!r} must be > 0")
     if warm_start is not None and not isinstance(warm_start, Result):
         raise TypeError(f"warm_start must be a planners Result, not {type(warm_start).__name__}")
-    task = task.with_nodes(nodes)
-    e, hit = _entry(task, transcription, constraint_level, eliminate_contacts)
-    tr = e.tr
-    lbx, ubx, lbg, ubg = tr.bounds(task)
+
+
+def _weights(task: Task, regularization, rate_regularization, proximal) -> tuple[float, float, float]:
+    """The objective's added weights: the arguments, or the task's choice, or the defaults (see :func:`solve`)."""
     if regularization is None:
         regularization = task.regularization if task.regularization is not None else DEFAULT_REGULARIZATION
     if not (regularization >= 0 and math.isfinite(regularization)):
@@ -539,21 +586,22 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
         proximal = DEFAULT_PROXIMAL if isinstance(task.objective, str) and task.objective == "zero" else 0.0
     if not (proximal >= 0 and math.isfinite(proximal)):
         raise ValueError(f"proximal={proximal!r} must be finite and >= 0")
-    if tr.fully_fixed_start:
-        _check_initial(task)
+    return regularization, rate_regularization, proximal
 
-    warm_dual = warm_start is not None and warm_start._raw.get("key") == (task.structure_key(), transcription,
-                                                                            constraint_level, tr.elimination)
-    opts = _ipopt_options(tol, max_iter, verbose, warm_dual, jit, ipopt_options)
-    if progress is not None:
-        if e.progress_cb is None:
-            e.progress_cb = _IterationCallback(tr.nx, tr.ng, tr.p.numel())
-        opts["iteration_callback"] = e.progress_cb
-        e.progress_cb.sink, e.progress_cb.iteration = progress, 0
-        e.progress_cb.lbg, e.progress_cb.ubg = lbg, ubg
-    solver, t_solver, shit = _solver(e, opts)
-    setup = (0.0 if hit else e.build_time) + t_solver
 
+def _attach_progress(e, opts: dict, progress, lbg, ubg) -> None:
+    """Route IPOPT's iterations to ``progress`` (the entry's one callback object)."""
+    tr = e.tr
+    if e.progress_cb is None:
+        e.progress_cb = _IterationCallback(tr.nx, tr.ng, tr.p.numel())
+    opts["iteration_callback"] = e.progress_cb
+    e.progress_cb.sink, e.progress_cb.iteration = progress, 0
+    e.progress_cb.lbg, e.progress_cb.ubg = lbg, ubg
+
+
+def _start_point(task: Task, tr, warm_start, warm_dual: bool, lbx, ubx, lbg, ubg) -> tuple[dict[str, Any], np.ndarray]:
+    """IPOPT's arguments but ``p`` (scaled bounds, initial point, multipliers
+    of a primal-dual warm start) and the unscaled initial point ``x0``."""
     S = tr.S
     args: dict[str, Any] = dict(lbx=lbx / S, ubx=ubx / S, lbg=lbg, ubg=ubg)
     if warm_dual:
@@ -564,26 +612,7 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     else:
         x0 = np.clip(initial_guess(task, tr), lbx, ubx)
     args["x0"] = x0 / S
-    p = tr.parameters(task, regularization, rate_regularization, proximal, x0)
-    args["p"] = p
-    t_solve = time.perf_counter()
-    try:
-        with _interruptible():
-            sol = solver(**args)
-    finally:
-        if progress is not None:
-            e.progress_cb.sink = None
-    t_solve = time.perf_counter() - t_solve
-    st = solver.stats()
-    x_nlp = np.asarray(sol["x"]).ravel()
-    g, f = e.g_fun(x_nlp, p)
-    x = x_nlp * S
-    g = np.asarray(g).ravel()
-    viol, worst = violations(tr, x, g, lbx, ubx, lbg, ubg, top=top_violations)
-    status = str(st.get("return_status", "unknown"))
-    success = bool(st.get("success", False) and status in _OK and worst <= SUCCESS_TOL and np.all(np.isfinite(x)))
-    return _package(task, tr, x, sol, st, status, success, float(f), viol, worst, setup, hit and shit,
-                    transcription, constraint_level, t_solve)
+    return args, x0
 
 
 def _check_initial(task: Task) -> None:
