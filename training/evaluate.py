@@ -220,18 +220,10 @@ def evaluate(
     Raises:
         ValueError: bad arguments (unknown controller, a policy of another env, ...).
     """
-    import gymnasium as gym
 
     import trackleg_gym  # noqa: F401
 
-    if int(episodes) < 1:
-        raise ValueError(f"episodes={episodes} must be >= 1")
-    if int(workers) < 1:
-        raise ValueError(f"workers={workers} must be >= 1")
-    if not (np.isfinite(noise) and noise >= 0):
-        raise ValueError(f"noise={noise!r} must be finite and >= 0 (normalized action units)")
-    if not isinstance(mpc, MPCSettings):
-        raise TypeError(f"mpc must be an MPCSettings, not {type(mpc).__name__}")
+    _check_evaluate_args(episodes, workers, noise, mpc)
     if int(workers) > 1 and int(episodes) > 1:
         if plans is not None:
             raise ValueError("evaluate: a plans cache needs workers=1")
@@ -240,15 +232,7 @@ def evaluate(
     ctrl, name, pol = resolve_controller(controller)
     if pol is not None and pol.env_id and pol.env_id != env_id:
         raise ValueError(f"the policy was trained on {pol.env_id!r}, not {env_id!r}")
-    kw = dict(env_kwargs) if env_kwargs is not None else (
-        dict(pol.env_kwargs) if pol is not None and pol.env_kwargs else tracking_env_kwargs(DEFAULT_LOOKAHEAD))
-    kw["tracking"] = True
-    base_kw = {k: kw[k] for k in ("start_noise", "robot_kwargs") if k in kw}
-    env = gym.make(env_id, **base_kw)
-    tenv = gym.make(env_id, **kw)
-    if pol is not None and tenv.observation_space.shape[0] != pol.config.obs_dim:
-        raise ValueError(f"the policy takes {pol.config.obs_dim} observations; {env_id} with {kw} gives "
-                         f"{tenv.observation_space.shape[0]}")
+    env, tenv, kw = _eval_envs(env_id, pol, env_kwargs)
     core = tenv.unwrapped.core
     robot = core.robot
     dt = core.dt
@@ -269,84 +253,20 @@ def evaluate(
         env.reset(seed=s)
         st = env.unwrapped.state
         q0, v0, mode, goal = st["q"], st["v"], st["mode"], st["goal"]
-        res = plans.get(s) if plans is not None else None
-        p_it, tp = -1, float("nan")
-        if res is None:
-            tp = time.perf_counter()
-            res, att = ex.plan(goal, q0, v0, mode, progress=_plan_progress(bar, i) if bar is not None else None)
-            tp = time.perf_counter() - tp
-            p_it = int(sum(max(a["iterations"], 0) for a in att))
-            if plans is not None:
-                plans[s] = res
+        res, p_it, tp = _reference_plan(ex, plans, s, goal, q0, v0, mode,
+                                        _plan_progress(bar, i) if bar is not None else None)
         if not res.success:
-            why = res.status + (f"; worst {res.violations[0]}" if res.violations else "")
-            stats.append(EpisodeStats(s, False, res.status, False, "plan failed", float("nan"),
-                                      float("nan"), float("nan"), 0, tuple(float(g) for g in goal),
-                                      p_it, tp, failures=(why,)))
+            stats.append(_failed_plan(s, res, goal, p_it, tp))
             if bar is not None:
                 bar.update(1)
             continue
-        ref = reference_from_result(res)
-        conv = plan_observations(core, res, ref, dt, hold)
-        plan = PlanSamples(dt, conv["ref_q"], conv["ref_v"], conv["ref_u"], tuple(conv["modes"]))
-        obs, info = tenv.reset(seed=s, options={"reference": ref, "state": (q0, v0, mode)})
-        if hasattr(ctrl, "reset"):
-            ctrl.reset()
-        if hasattr(ctrl, "bind"):
-            ctrl.bind(tenv, plan)
-        if name == EXPERT:
-            ctrl.start(res, goal)
-        rng = np.random.default_rng(s)
-        Q, V, U = [q0.copy()], [v0.copy()], []
-        success, failure = False, None
-        while True:
-            if name == EXPERT:
-                x = tenv.unwrapped.state
-                u = ctrl.act(x["q"], x["v"], x["mode"], x["t"], dt)
-                a = np.clip(u / robot.effort_limits, -1.0, 1.0)
-            else:
-                a = ctrl.act(obs)
-            if noise > 0:
-                a = np.clip(np.asarray(a, float) + rng.normal(0.0, noise, np.shape(a)), -1.0, 1.0)
-            a = np.asarray(a, np.float32)
-            obs, _, term, trunc, info = tenv.step(a)
-            x = tenv.unwrapped.state
-            Q.append(x["q"])
-            V.append(x["v"])
-            U.append(np.clip(np.asarray(a, float), -1, 1) * robot.effort_limits)
-            if term or trunc:
-                success, failure = bool(info["is_success"]), info.get("failure")
-                break
-        Q, V, U = np.array(Q), np.array(V), np.array(U)
-        P = _base_pos(core, Q, V)
-        R = _base_pos(core, plan.q[np.minimum(np.arange(len(Q)), plan.steps)],
-                      plan.v[np.minimum(np.arange(len(Q)), plan.steps)])
-        rms = float(np.sqrt(np.mean(np.sum((P - R) ** 2, axis=1))))
-        err = float(np.linalg.norm(np.asarray(info["goal"]) - _achieved(core, Q[-1], V[-1])))
-        effort = float(np.sum(U ** 2) * dt)
-        extra = {}
-        if name == EXPERT:
-            recs = ctrl.records
-            fails = [f"{r.status}; worst {r.worst}" if r.worst else r.status for r in recs if not r.success]
-            extra = dict(replans=len(recs), replan_failures=sum(1 for r in recs if not r.success),
-                         fallbacks=sum(1 for r in recs if not r.success),
-                         replan_ms=tuple(round(1e3 * r.seconds, 3) for r in recs),
-                         replan_iterations=tuple(int(r.iterations) for r in recs),
-                         failures=tuple(fails[:5]))
-        stats.append(EpisodeStats(s, True, res.status, success, failure, err, rms, effort, len(U),
-                                  tuple(float(g) for g in goal), p_it, tp, **extra))
+        episode, trace = _tracked_episode(tenv, ctrl, name == EXPERT, res, s, (q0, v0, mode), goal, hold,
+                                          noise, (p_it, tp))
+        stats.append(episode)
         if len(traces) < max(plot_episodes, 1 if gif else 0):
-            traces.append({"seed": s, "t": np.arange(len(Q)) * dt, "Q": Q, "P": P, "R": R, "U": U,
-                           "ref_q": plan.q, "goal": np.asarray(info["goal"]), "success": success})
+            traces.append(trace)
         if bar is not None:
-            bar.update(1)
-            post = {"success": sum(e.success for e in stats)}
-            if name == EXPERT and stats[-1].replan_ms:
-                post["replan_ms"] = f"{np.median(stats[-1].replan_ms):.0f}"
-                post["fallbacks"] = sum(e.fallbacks for e in stats)
-            if stats[-1].failures:
-                post["last_failure"] = stats[-1].failures[-1][:60]
-            bar.set_postfix(post)
+            _bar_step(bar, stats, name == EXPERT)
     if bar is not None:
         bar.close()
     files = {}
@@ -355,6 +275,136 @@ def evaluate(
     if gif and traces:
         files["gif"] = str(_gif(traces[0], Path(gif), core, dt))
     return _report(env_id, name, int(episodes), int(seed), stats, time.perf_counter() - t0, files, noise)
+
+
+def _eval_envs(env_id: str, pol, env_kwargs):
+    """(plain env for the starts and goals, tracking env, its kwargs): the
+    given kwargs, else the policy's, else the demos' default."""
+    import gymnasium as gym
+
+    kw = dict(env_kwargs) if env_kwargs is not None else (
+        dict(pol.env_kwargs) if pol is not None and pol.env_kwargs else tracking_env_kwargs(DEFAULT_LOOKAHEAD))
+    kw["tracking"] = True
+    base_kw = {k: kw[k] for k in ("start_noise", "robot_kwargs") if k in kw}
+    env = gym.make(env_id, **base_kw)
+    tenv = gym.make(env_id, **kw)
+    if pol is not None and tenv.observation_space.shape[0] != pol.config.obs_dim:
+        raise ValueError(f"the policy takes {pol.config.obs_dim} observations; {env_id} with {kw} gives "
+                         f"{tenv.observation_space.shape[0]}")
+    return env, tenv, kw
+
+
+def _reference_plan(ex, plans: dict | None, seed: int, goal, q0, v0, mode, progress):
+    """(plan, IPOPT iterations or -1 if cached, seconds or nan) of one
+    episode's reference: from the ``plans`` cache, else planned (and cached)."""
+    res = plans.get(seed) if plans is not None else None
+    if res is not None:
+        return res, -1, float("nan")
+    tp = time.perf_counter()
+    res, att = ex.plan(goal, q0, v0, mode, progress=progress)
+    tp = time.perf_counter() - tp
+    if plans is not None:
+        plans[seed] = res
+    return res, int(sum(max(a["iterations"], 0) for a in att)), tp
+
+
+def _failed_plan(seed: int, res, goal, p_it: int, tp: float) -> EpisodeStats:
+    """The record of an episode whose reference plan failed (not run)."""
+    why = res.status + (f"; worst {res.violations[0]}" if res.violations else "")
+    return EpisodeStats(seed, False, res.status, False, "plan failed", float("nan"), float("nan"), float("nan"), 0,
+                        tuple(float(g) for g in goal), p_it, tp, failures=(why,))
+
+
+def _check_evaluate_args(episodes, workers, noise, mpc) -> None:
+    if int(episodes) < 1:
+        raise ValueError(f"episodes={episodes} must be >= 1")
+    if int(workers) < 1:
+        raise ValueError(f"workers={workers} must be >= 1")
+    if not (np.isfinite(noise) and noise >= 0):
+        raise ValueError(f"noise={noise!r} must be finite and >= 0 (normalized action units)")
+    if not isinstance(mpc, MPCSettings):
+        raise TypeError(f"mpc must be an MPCSettings, not {type(mpc).__name__}")
+
+
+def _tracked_episode(tenv, ctrl, is_expert: bool, res, seed: int, start, goal, hold: int, noise: float,
+                     plan_cost: tuple[int, float]) -> tuple[EpisodeStats, dict[str, Any]]:
+    """One episode of ``ctrl`` tracking the plan ``res`` from ``start`` = (q0,
+    v0, mode): its :class:`EpisodeStats` and its trace for the figures."""
+    core = tenv.unwrapped.core
+    dt = core.dt
+    q0, v0, mode = start
+    ref = reference_from_result(res)
+    conv = plan_observations(core, res, ref, dt, hold)
+    plan = PlanSamples(dt, conv["ref_q"], conv["ref_v"], conv["ref_u"], tuple(conv["modes"]))
+    obs, info = tenv.reset(seed=seed, options={"reference": ref, "state": (q0, v0, mode)})
+    if hasattr(ctrl, "reset"):
+        ctrl.reset()
+    if hasattr(ctrl, "bind"):
+        ctrl.bind(tenv, plan)
+    if is_expert:
+        ctrl.start(res, goal)
+    Q, V, U, success, failure, info = _run_episode(tenv, ctrl, is_expert, obs, q0, v0, noise,
+                                                   np.random.default_rng(seed))
+    P = _base_pos(core, Q, V)
+    R = _base_pos(core, plan.q[np.minimum(np.arange(len(Q)), plan.steps)],
+                  plan.v[np.minimum(np.arange(len(Q)), plan.steps)])
+    rms = float(np.sqrt(np.mean(np.sum((P - R) ** 2, axis=1))))
+    err = float(np.linalg.norm(np.asarray(info["goal"]) - _achieved(core, Q[-1], V[-1])))
+    effort = float(np.sum(U ** 2) * dt)
+    extra = _replan_stats(ctrl.records) if is_expert else {}
+    episode = EpisodeStats(seed, True, res.status, success, failure, err, rms, effort, len(U),
+                           tuple(float(g) for g in goal), *plan_cost, **extra)
+    trace = {"seed": seed, "t": np.arange(len(Q)) * dt, "Q": Q, "P": P, "R": R, "U": U,
+             "ref_q": plan.q, "goal": np.asarray(info["goal"]), "success": success}
+    return episode, trace
+
+
+def _run_episode(tenv, ctrl, is_expert: bool, obs, q0, v0, noise: float, rng):
+    """One tracking episode from its reset observation ``obs`` to its end:
+    ``(Q, V, U, success, failure, last info)``, U in physical units. The
+    expert acts on the state, the others on the observation; ``noise`` (std,
+    normalized units) is added to every action."""
+    robot = tenv.unwrapped.core.robot
+    dt = tenv.unwrapped.core.dt
+    Q, V, U = [q0.copy()], [v0.copy()], []
+    while True:
+        if is_expert:
+            x = tenv.unwrapped.state
+            u = ctrl.act(x["q"], x["v"], x["mode"], x["t"], dt)
+            a = np.clip(u / robot.effort_limits, -1.0, 1.0)
+        else:
+            a = ctrl.act(obs)
+        if noise > 0:
+            a = np.clip(np.asarray(a, float) + rng.normal(0.0, noise, np.shape(a)), -1.0, 1.0)
+        a = np.asarray(a, np.float32)
+        obs, _, term, trunc, info = tenv.step(a)
+        x = tenv.unwrapped.state
+        Q.append(x["q"])
+        V.append(x["v"])
+        U.append(np.clip(np.asarray(a, float), -1, 1) * robot.effort_limits)
+        if term or trunc:
+            return np.array(Q), np.array(V), np.array(U), bool(info["is_success"]), info.get("failure"), info
+
+
+def _replan_stats(recs) -> dict[str, Any]:
+    """The expert controller's re-plans of one episode, as EpisodeStats fields."""
+    fails = [f"{r.status}; worst {r.worst}" if r.worst else r.status for r in recs if not r.success]
+    return dict(replans=len(recs), replan_failures=sum(1 for r in recs if not r.success),
+                fallbacks=sum(1 for r in recs if not r.success),
+                replan_ms=tuple(round(1e3 * r.seconds, 3) for r in recs),
+                replan_iterations=tuple(int(r.iterations) for r in recs),
+                failures=tuple(fails[:5]))
+
+
+def _bar_step(bar, stats: list[EpisodeStats], is_expert: bool) -> None:
+    bar.update(1)
+    post = {"success": sum(e.success for e in stats)}
+    if is_expert and stats[-1].replan_ms:
+        post["replan_ms"] = f"{np.median(stats[-1].replan_ms):.0f}"
+        post["fallbacks"] = sum(e.fallbacks for e in stats)
+    if stats[-1].failures:
+        post["last_failure"] = stats[-1].failures[-1][:60]
+    bar.set_postfix(post)
 
 
 def _plan_progress(bar, i: int):
