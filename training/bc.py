@@ -108,6 +108,26 @@ def _check_arrays(obs, actions) -> tuple[np.ndarray, np.ndarray]:
     return obs, actions
 
 
+def _policy_to_train(policy: Policy | None, obs, actions, tr_idx, config: BCConfig, env_id: str, env_kwargs,
+                     metadata) -> Policy:
+    """``policy`` checked against the data's sizes (its normalization kept), or
+    a new network normalized to the training rows ``tr_idx`` of ``obs``, ``actions``."""
+    if policy is None:
+        om, os_ = fit_normalization(obs[tr_idx], config.min_std)
+        am, as_ = fit_normalization(actions[tr_idx], config.min_act_std)
+        return Policy(
+            MLPConfig(obs.shape[1], actions.shape[1], config.hidden, config.activation, "clip"),
+            env_id=env_id, env_kwargs=env_kwargs, obs_mean=om, obs_std=os_, act_mean=am,
+            act_std=as_, metadata=metadata,
+        )
+    if policy.config.obs_dim != obs.shape[1] or policy.config.act_dim != actions.shape[1]:
+        raise ValueError(f"policy takes {policy.config.obs_dim} -> {policy.config.act_dim}; data is "
+                         f"{obs.shape[1]} -> {actions.shape[1]}")
+    if metadata:
+        policy.metadata.update(metadata)
+    return policy
+
+
 def train_bc(
     obs,
     actions,
@@ -144,20 +164,7 @@ def train_bc(
     n_val = int(round(config.val_fraction * n)) if config.val_fraction > 0 else 0
     n_val = min(n_val, n - 1)
     val_idx, tr_idx = idx[:n_val], idx[n_val:]
-    if policy is None:
-        om, os_ = fit_normalization(obs[tr_idx], config.min_std)
-        am, as_ = fit_normalization(actions[tr_idx], config.min_act_std)
-        policy = Policy(
-            MLPConfig(obs.shape[1], actions.shape[1], config.hidden, config.activation, "clip"),
-            env_id=env_id, env_kwargs=env_kwargs, obs_mean=om, obs_std=os_, act_mean=am,
-            act_std=as_, metadata=metadata,
-        )
-    else:
-        if policy.config.obs_dim != obs.shape[1] or policy.config.act_dim != actions.shape[1]:
-            raise ValueError(f"policy takes {policy.config.obs_dim} -> {policy.config.act_dim}; data is "
-                             f"{obs.shape[1]} -> {actions.shape[1]}")
-        if metadata:
-            policy.metadata.update(metadata)
+    policy = _policy_to_train(policy, obs, actions, tr_idx, config, env_id, env_kwargs, metadata)
     X = torch.from_numpy(obs)
     Y = torch.from_numpy(actions)
     Xtr, Ytr = X[tr_idx], Y[tr_idx]
