@@ -1,18 +1,21 @@
-"""The event loop: a control step through its contact events.
+"""The event loop: control steps of any number of rows through their contact events.
 
-:func:`advance_steps` is the one implementation of the event algorithm, for
-one state. It is a generator that hands out its compiled mode-step calls and
-event-crossing searches, ``(function, input, None)`` or ``(function, input,
-crossing parameters)``, and takes their results back, so that the same
-decisions can be driven for one state (:func:`advance`: each request served
-at once) or for many in lock-step (:func:`advance_batch`: per round, the
-requests of every row grouped by function and served by one batched
-compiled call each, the SIMD lane kernel and OpenMP threads included). It is
-the vmap of this loop, not a second copy of it: the single-state
-:meth:`~trackleg_gym.sim.Simulator.step` and every event row of
-:meth:`~trackleg_gym.sim.Simulator.step_batch` run the same generator (the
-rows of a batch without events take one batched compiled call per mode and
-never come here).
+:func:`advance_rows` is the one implementation of the event algorithm. It
+takes K rows (a single state is a batch of one), each ``x = [q, v, u, dt]``
+with its mode step, and works in rounds: per round, the rows still running
+are grouped by their mode step once, and each group is handled with one
+batched compiled call per stage (the mode step, the event-crossing search,
+the entry into the target mode, the release probe) and numpy over its rows
+(which event triggers first, where, and whether the entry is plain). Per-row
+Python is left to what is rare: a projection that did not converge (the
+halving retry), an entry that needs the active-set search or a wedge
+(:meth:`~trackleg_gym.sim.switches.ModeSwitches.apply`, served row by row),
+the release of a held contact, the event records, failures.
+
+:meth:`~trackleg_gym.sim.Simulator.step` calls it with one row,
+:meth:`~trackleg_gym.sim.Simulator.step_batch` with every row of the batch
+whose first call shows an event or a failure (the rows without take one
+batched call per mode and never come here).
 """
 
 from __future__ import annotations
@@ -22,12 +25,12 @@ import math
 import numpy as np
 
 from .modestep import ModeStep
-from .records import set_event_state
+from .records import new_event, set_event_state
 from .release import RELEASE_TOL
 from .roots import find_crossing
 from .switches import MAX_EVENTS_PER_STEP, RES_TOL, ModeSwitches
 
-__all__ = ["MAX_HALVINGS", "RETOUCH_TIME", "advance", "advance_batch", "advance_steps", "release_candidate"]
+__all__ = ["MAX_HALVINGS", "RETOUCH_TIME", "advance_rows", "release_candidates"]
 
 RETOUCH_TIME = 1e-6
 """A contact that touches the feature it lifted off within this time (s)
@@ -42,296 +45,458 @@ a full sub-step can exceed what the projection's Gauss-Newton iterations
 remove."""
 
 
-def advance_steps(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np.ndarray | None = None,
-                  events: list | None = None, held: set[tuple[str, str]] | None = None,
-                  lifted: dict[str, tuple[str, float]] | None = None, budget: int = MAX_EVENTS_PER_STEP,
-                  pending: set[tuple[str, str]] | None = None):
-    """Integrate one state (``x = [q, v, u, dt]``, mode step ``ms``, time
-    ``t``) over its ``dt`` through its contact events.
-
-    Per call: the mode's compiled step; if its projection failed (or the
-    state is not finite), the call is retried over half its interval, then
-    the rest (:data:`MAX_HALVINGS`); if an event function triggers, the first
-    triggering sub-step boundary and the event crossing first there (at
-    boundary 0: the deepest in units of its tolerance; else the earliest
-    linear-interpolation fraction; ties to the lowest column) are located by
-    :func:`~trackleg_gym.sim.roots.find_crossing`, the event is applied
-    (:meth:`ModeSwitches.apply`) and the rest of the interval is the next
-    call. A released contact that would sink back at once is held, tensile,
-    and let go where release becomes consistent (:func:`release_candidate`,
-    located by the same root search). Every row of
-    :meth:`~trackleg_gym.sim.Simulator.step_batch` with an event goes through
-    this same function.
-
-    Args:
-        sw: the simulator's event actions.
-        x: ``[q, v, u, dt]`` (not modified).
-        ms: the mode step at the start.
-        t: the start time (s).
-        y: ``ms.fn(x)`` if already evaluated.
-        events, held, lifted, budget, pending: the row's record so far
-            (events are appended to ``events``; ``held``: held (contact,
-            kind) pairs; ``lifted``: contact -> (feature, time) of its last
-            lift-off; ``pending``: held pairs awaiting their release).
-
-    Returns:
-        (q, v, t, mode step, y, events, failure): the end state, its time,
-        the end mode's step and its output at the end state (None if that is
-        not finite), the events and None or the failure message (then q, v
-        are the last good state).
-    """
-    n = ms.n
-    x = x.copy()
-    events = [] if events is None else events
-    held = set() if held is None else held
-    lifted = {} if lifted is None else lifted
-    pending = set() if pending is None else pending  # held contacts awaiting their release
-
-    def fail(xf, msf, msg):
-        xx = xf.copy()
-        xx[-1] = 0.0
-        yf = msf.fn(xx)
-        return xf[:n].copy(), xf[n : 2 * n].copy(), t, msf, (yf if np.isfinite(yf).all() else None), events, msg
-
-    rest = 0.0  # time still to integrate after this call's interval (halving retries)
-    halvings = 0
-    calls = 0
-    while calls < budget:
-        if y is None:
-            y = yield (ms.fn, x, None)
-        if not (math.isfinite(y.sum()) and y[ms.i_res] <= RES_TOL):
-            if halvings < MAX_HALVINGS and float(x[-1]) > 0.0:
-                # the projection did not converge (or the state is not finite): the
-                # integration error of this interval is too large for the projection's
-                # Gauss-Newton iterations; retry its first half, the rest after it
-                h = 0.5 * float(x[-1])
-                rest += float(x[-1]) - h
-                x[-1] = h
-                halvings += 1
-                y = None
-                continue
-            return fail(x, ms, sw.failure_message(y, ms) or "non-finite values")
-        ne = ms.layout.n_events
-        if ne:
-            ye = y[ms.sl_e]
-            hl = np.flatnonzero(ye < ms.tol_flat).tolist()  # (boundary, column) pairs, boundary-major
-            if held and hl:
-                hc = {ms.hold_col[h] for h in held if h in ms.hold_col}
-                if hc:
-                    hl = [p for p in hl if p % ne not in hc]
-        if not ne:
-            hl = []
-        rel = release_candidate(sw, ms, x, y, pending) if pending else None
-        if not hl and rel is None:
-            if rest > 0.0:  # a halved interval done: on to the rest of the step
-                t += float(x[-1])
-                x[:n], x[n : 2 * n], x[-1] = y[:n], y[n : 2 * n], rest
-                rest = 0.0
-                y = None
-                continue
-            return y[:n], y[n : 2 * n], t + float(x[-1]), ms, y, events, None
-        col = -1
-        if hl:
-            # first triggering boundary and the event crossing first there (as in _advance_many;
-            # in Python floats: the same divisions and comparisons, ties to the lowest column)
-            j = hl[0] // ne
-            lo = j * ne
-            c = [p - lo for p in hl if p < lo + ne]
-            el = ye.tolist()
-            if j == 0:
-                tl = ms.tol_list
-                sc = [el[k] / tl[k] for k in c]
-            else:
-                o = lo - ne
-                sc = [(el[o + k] / max(el[o + k] - el[lo + k], 1e-300) if el[o + k] > 0 else 0.0) for k in c]
-            col = c[sc.index(min(sc))]
-        if rel is not None and (col < 0 or rel[0] < j or (rel[0] == j and rel[1] < min(sc))):
-            # a held contact's release becomes consistent first
-            j, _, key, col, Er, value = rel
-            s0 = x[: 2 * n] if j <= 1 else y[ms.layout.bound(j - 1)]
-            xx = x.copy()
-            xx[: 2 * n] = s0
-            tau, yb = find_crossing(ms.sub_fn(), xx, (float(x[-1]) / ms.substeps, j,
-                                    float(Er[j - 1]) if j > 0 else 0.0, float(Er[j]), 0.1 * RELEASE_TOL,
-                                    float(x[-1]), -1), value)
-            if yb is None:
-                return fail(x, ms, "numerical failure while locating a release")
-            qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
-            te = t + tau
-            rem = max(0.0, float(x[-1]) - tau) + rest
-            rest = 0.0
-            calls += 1
-            t = te
-            pending.discard(key)
-            held.discard(key)
-            k = ms.contact_index_of.get(key[0])
-            if k is not None and yb[ms.sl_f][2 * k + 1] >= 0.0:
-                # compressive again before release became consistent: no longer held (its
-                # lift-off event decides from here)
-                x[:n], x[n : 2 * n], x[-1] = qe, ve, rem
-                y = None
-                continue
-            res = yield from sw.apply(ms, col, qe, ve, te, x[2 * n : -1], held)
-            if isinstance(res, str):
-                xe = x.copy()
-                xe[:n], xe[n : 2 * n] = qe, ve
-                return fail(xe, ms, res)
-            qn, vn, target, new_evs, _ = res  # (consistent by construction: no release probe)
-            for e in new_evs:
-                if e.kind == "lift-off":
-                    lifted[e.contact] = (e.feature, e.time)
-            events.extend(set_event_state(new_evs, qn, vn))
-            ms = target
-            x[:n], x[n : 2 * n], x[-1] = qn, vn, rem
-            y = None
-            continue
-        if j == 0:  # triggered at the call's start: the event is at its state (no search)
-            tau, qe, ve = 0.0, x[:n].copy(), x[n : 2 * n].copy()
-        else:
-            xx = x.copy()
-            if j > 1:
-                xx[: 2 * n] = y[ms.layout.bound(j - 1)]
-            tau, yb = yield (ms.sub_fn(), xx, (float(x[-1]) / ms.substeps, j, el[(j - 1) * ne + col],
-                                               el[j * ne + col], 0.1 * ms.tol_list[col], float(x[-1]),
-                                               ms.event_index[col]))
-            if yb is None:
-                return fail(x, ms, f"numerical failure while locating a {ms.specs[col].kind} event")
-            qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
-        same = j == 0 and rest == 0.0  # held below: the next call is this call again (its y kept)
-        te = t + tau
-        res = yield from sw.apply(ms, col, qe, ve, te, x[2 * n : -1], held)
-        t = te
-        if isinstance(res, str):
-            xe = x.copy()
-            xe[:n], xe[n : 2 * n] = qe, ve
-            return fail(xe, ms, res)
-        qn, vn, target, new_evs, probe = res
-        rem = max(0.0, float(x[-1]) - tau) + rest
-        rest = 0.0
-        calls += 1
-        if probe is not None and not (yield from sw.separates(target, qn, vn, x[2 * n : -1], *probe)):
-            # released, the contact would sink back at once: held, tensile, until release
-            # becomes consistent (the release search, sim.release) or the step ends
-            sp = ms.specs[col]
-            held.add((sp.contact, sp.kind))
-            pending.add((sp.contact, sp.kind))
-            x[:n], x[n : 2 * n], x[-1] = qe, ve, rem
-            if same:
-                continue  # (y is this interval's output from this state: held, it is the next call's)
-        else:
-            for e in new_evs:
-                if e.kind == "lift-off":
-                    lifted[e.contact] = (e.feature, e.time)
-                elif e.kind == "touch-down":
-                    lf = lifted.get(e.contact)
-                    if lf is not None and lf[0] == e.feature and e.time - lf[1] <= RETOUCH_TIME:
-                        held.add((e.contact, "lift-off"))  # back on it at once: stays in contact
-                        pending.discard((e.contact, "lift-off"))
-            events.extend(set_event_state(new_evs, qn, vn))
-            ms = target
-            x[:n], x[n : 2 * n], x[-1] = qn, vn, rem
-        y = None
-    return fail(x, ms, sw.zeno_message(events))
+def _call(fn, X: np.ndarray) -> np.ndarray:
+    """``fn`` at the rows of X: one batched call (a single row: the plain call)."""
+    return fn.batch(X) if X.shape[0] > 1 else fn(X[0])[None]
 
 
-def _serve(fn, x: np.ndarray, par):
-    """One request of :func:`advance_steps`: a compiled call or a crossing search."""
-    if par is None:
-        return fn(x)
-    return find_crossing(fn, x, par)
-
-
-def advance(sw: ModeSwitches, x: np.ndarray, ms: ModeStep, t: float, y: np.ndarray | None = None):
-    """:func:`advance_steps` of one state, its requests served one at a time;
-    returns its result."""
-    gen = advance_steps(sw, x, ms, t, y)
+def _serve(gen):
+    """Run an event-action generator of :class:`ModeSwitches` to its end,
+    serving its compiled requests one at a time; returns its result."""
     try:
         req = next(gen)
         while True:
-            req = gen.send(_serve(*req))
+            fn, x, par = req
+            req = gen.send(fn(x) if par is None else find_crossing(fn, x, par))
     except StopIteration as stop:
         return stop.value
 
 
-def advance_batch(gens: list) -> list:
-    """Drive the :func:`advance_steps` generators of many states in lock-step:
-    per round, the pending requests grouped by (function, kind), each group
-    one batched compiled call (``fn.batch`` or ``fn.crossing_batch``; a
-    single request served alone). Returns the results in order."""
-    out: list = [None] * len(gens)
-    reqs: dict[int, tuple] = {}
-    for k, gen in enumerate(gens):
-        try:
-            reqs[k] = next(gen)
-        except StopIteration as stop:
-            out[k] = stop.value
-    while reqs:
-        groups: dict[tuple, list[int]] = {}
-        for k, (fn, _, par) in reqs.items():
-            groups.setdefault((id(fn), par is None), []).append(k)
-        nxt: dict[int, tuple] = {}
-        for (_, plain), ks in groups.items():
-            fn = reqs[ks[0]][0]
-            if len(ks) == 1:
-                res = [_serve(*reqs[ks[0]])]
-            elif plain:
-                res = fn.batch(np.array([reqs[k][1] for k in ks]))
-            else:
-                got = fn.crossing_batch(np.array([reqs[k][1] for k in ks]), np.array([reqs[k][2] for k in ks]))
-                if got is None:
-                    res = [_serve(*reqs[k]) for k in ks]
+class _Rows:
+    """The rows of one :func:`advance_rows` call and their records (see there)."""
+
+    def __init__(self, sw: ModeSwitches, X: np.ndarray, mss: list, Ys: list, ts: list, budget: int):
+        K = len(mss)
+        self.sw = sw
+        self.X = np.array(X, dtype=float)
+        self.n = mss[0].n if K else 0
+        self.ms = list(mss)
+        self.y = list(Ys)
+        self.t = [float(t) for t in ts]
+        self.rest = [0.0] * K  # time still to integrate after the current call's interval (halvings)
+        self.halvings = [0] * K
+        self.calls = [0] * K
+        self.budget = budget
+        self.events: list[list] = [[] for _ in range(K)]
+        self.held: list[set | None] = [None] * K  # held (contact, kind) pairs
+        self.pending: list[set | None] = [None] * K  # held pairs awaiting their release
+        self.lifted: list[dict | None] = [None] * K  # contact -> (feature, time) of its last lift-off
+        self.out: list = [None] * K
+
+    # ------------------------------------------------------------------ endings
+    def fail(self, k: int, xf: np.ndarray, msf: ModeStep, msg: str) -> None:
+        n = self.n
+        xx = xf.copy()
+        xx[-1] = 0.0
+        yf = msf.fn(xx)
+        self.out[k] = (xf[:n].copy(), xf[n : 2 * n].copy(), self.t[k], msf, (yf if np.isfinite(yf).all() else None),
+                       self.events[k], msg)
+
+    def fail_at(self, k: int, q, v, msf: ModeStep, msg: str) -> None:
+        xe = self.X[k].copy()
+        xe[: self.n], xe[self.n : 2 * self.n] = q, v
+        self.fail(k, xe, msf, msg)
+
+    # ------------------------------------------------------------------ one round of one mode
+    def round(self, ms: ModeStep, R: list[int]) -> list[int]:
+        """One round of the rows ``R`` (all in mode step ``ms``); returns the rows still running."""
+        sw, X, n = self.sw, self.X, self.n
+        if any(self.calls[k] >= self.budget for k in R):
+            keep = []
+            for k in R:
+                if self.calls[k] >= self.budget:
+                    self.fail(k, X[k], ms, sw.zeno_message(self.events[k]))
                 else:
-                    tau, Y, fin = got
-                    res = [(tv, (Y[i] if f else None)) for i, (tv, f) in enumerate(zip(tau.tolist(), fin.tolist()))]
-            for k, r in zip(ks, res):
-                try:
-                    nxt[k] = gens[k].send(r)
-                except StopIteration as stop:
-                    out[k] = stop.value
-        reqs = nxt
-    return out
+                    keep.append(k)
+            R = keep
+            if not R:
+                return []
+        ys = self.y
+        need = [i for i, k in enumerate(R) if ys[k] is None]
+        if len(need) == len(R):
+            Y = _call(ms.fn, X[R])
+        else:
+            Y = np.empty((len(R), ms.fn.ny))
+            for i, k in enumerate(R):
+                if ys[k] is not None:
+                    Y[i] = ys[k]
+            if need:
+                Y[need] = _call(ms.fn, X[[R[i] for i in need]])
+        running: list[int] = []
+        good = np.isfinite(Y.sum(axis=1)) & (Y[:, ms.i_res] <= RES_TOL)
+        if not good.all():
+            for i in np.flatnonzero(~good).tolist():
+                k = R[i]
+                x = X[k]
+                if self.halvings[k] < MAX_HALVINGS and float(x[-1]) > 0.0:
+                    # the projection did not converge (or the state is not finite): the integration
+                    # error of this interval is too large for the projection's Gauss-Newton
+                    # iterations; retry its first half, the rest after it
+                    h = 0.5 * float(x[-1])
+                    self.rest[k] += float(x[-1]) - h
+                    x[-1] = h
+                    self.halvings[k] += 1
+                    ys[k] = None
+                    running.append(k)
+                else:
+                    self.fail(k, x, ms, sw.failure_message(Y[i], ms) or "non-finite values")
+            gi = np.flatnonzero(good)
+            R = [R[i] for i in gi.tolist()]
+            Y = Y[gi]
+            if not R:
+                return running
+        ne = ms.layout.n_events
+        held, pending = self.held, self.pending
+        # per row: the first triggering boundary and the event crossing first there (at boundary 0:
+        # the deepest in units of its tolerance; else the earliest linear-interpolation fraction;
+        # ties to the lowest column), in Python floats
+        ev: dict[int, tuple[int, int, float]] = {}  # row position -> (boundary, column, score)
+        rels: dict[int, tuple] = {}
+        if ne:
+            E = Y[:, ms.sl_e]
+            T = E < ms.tol_flat
+            tl = ms.tol_list
+            for i in np.flatnonzero(T.any(axis=1)).tolist() if len(R) > 1 else ([0] if T.any() else []):
+                hl = T[i].nonzero()[0].tolist()  # (boundary, column) pairs, boundary-major
+                hk = held[R[i]]
+                if hk:
+                    hc = {ms.hold_col[h] for h in hk if h in ms.hold_col}
+                    if hc:
+                        hl = [p for p in hl if p % ne not in hc]
+                        if not hl:
+                            continue
+                j = hl[0] // ne
+                lo = j * ne
+                ye = E[i]
+                best, col = math.inf, -1
+                for p in hl:
+                    if p >= lo + ne:
+                        break
+                    c = p - lo
+                    if j == 0:
+                        sc = ye.item(c) / tl[c]
+                    else:
+                        g0 = ye.item(p - ne)
+                        sc = g0 / max(g0 - ye.item(p), 1e-300) if g0 > 0 else 0.0
+                    if col < 0 or sc < best:
+                        best, col = sc, c
+                ev[i] = (j, col, best)
+        pend = [(i, X[k], Y[i], pending[k]) for i, k in enumerate(R) if pending[k]]
+        if pend:
+            rels = release_candidates(sw, ms, pend)
+        applies: list[tuple] = []  # (k, col, qe, ve, te, rem, output kept if held, from_release)
+        crossing: list[tuple] = []  # (k, i, j, col)
+        for i, k in enumerate(R):
+            e = ev.get(i)
+            rel = rels.get(i)
+            x = X[k]
+            if e is None and rel is None:
+                if self.rest[k] > 0.0:  # a halved interval done: on to the rest of the step
+                    y = Y[i]
+                    self.t[k] += float(x[-1])
+                    x[: 2 * n] = y[: 2 * n]
+                    x[-1] = self.rest[k]
+                    self.rest[k] = 0.0
+                    ys[k] = None
+                    running.append(k)
+                else:
+                    y = Y[i]
+                    self.out[k] = (y[:n], y[n : 2 * n], self.t[k] + float(x[-1]), ms, y, self.events[k], None)
+                continue
+            if rel is not None and (e is None or rel[0] < e[0] or (rel[0] == e[0] and rel[1] < e[2])):
+                # a held contact's release becomes consistent first
+                got = self._release(k, ms, x, Y[i], rel)
+                if got is not None:
+                    applies.append(got)
+                elif self.out[k] is None:
+                    running.append(k)
+                continue
+            j, col, _ = e
+            if j == 0:  # triggered at the call's start: the event is at its state (no search)
+                applies.append((k, col, x[:n].copy(), x[n : 2 * n].copy(), self.t[k], float(x[-1]) + self.rest[k],
+                                Y[i] if self.rest[k] == 0.0 else None, False))
+                self.rest[k] = 0.0
+            else:
+                crossing.append((k, i, j, col))
+        if crossing:
+            self._locate(ms, Y, crossing, applies)
+        if applies:
+            running.extend(self._apply(ms, applies))
+        return running
+
+    def _locate(self, ms: ModeStep, Y: np.ndarray, crossing: list, applies: list) -> None:
+        """The event crossings of the rows ``crossing`` (k, position in Y, boundary, column) inside
+        their sub-step: one batched compiled search."""
+        X, n, ns, ne = self.X, self.n, ms.substeps, ms.layout.n_events
+        XX = X[[k for k, *_ in crossing]]
+        o = ms.layout.off_events
+        pars = []
+        for r, (k, i, j, col) in enumerate(crossing):
+            if j > 1:
+                XX[r, : 2 * n] = Y[i, ms.layout.bound(j - 1)]
+            span = float(X[k, -1])
+            pars.append((span / ns, j, Y.item(i, o + (j - 1) * ne + col), Y.item(i, o + j * ne + col),
+                         0.1 * ms.tol_list[col], span, ms.event_index[col]))
+        sub = ms.sub_fn()
+        got = sub.crossing_batch(XX, np.array(pars)) if len(crossing) > 1 else None
+        if got is None:
+            res = [find_crossing(sub, XX[r], pars[r]) for r in range(len(crossing))]
+        else:
+            tau, YB, fin = got
+            res = [(tv, (YB[r] if f else None)) for r, (tv, f) in enumerate(zip(tau.tolist(), fin.tolist()))]
+        for (k, _, _, col), (tau, yb) in zip(crossing, res):
+            if yb is None:
+                self.fail(k, X[k], ms, f"numerical failure while locating a {ms.specs[col].kind} event")
+                continue
+            rem = max(0.0, float(X[k, -1]) - tau) + self.rest[k]
+            self.rest[k] = 0.0
+            applies.append((k, col, yb[:n].copy(), yb[n : 2 * n].copy(), self.t[k] + tau, rem, None, False))
+
+    def _release(self, k: int, ms: ModeStep, x: np.ndarray, y: np.ndarray, rel: tuple):
+        """The release of a held contact inside the call ``x -> y`` (:func:`release_candidates`):
+        located by the root search on the free-flight gap acceleration; returns the apply
+        item, or None (then the row goes on from the release instant, or failed)."""
+        n = self.n
+        j, _, key, col, Er, value = rel
+        s0 = x[: 2 * n] if j <= 1 else y[ms.layout.bound(j - 1)]
+        xx = x.copy()
+        xx[: 2 * n] = s0
+        tau, yb = find_crossing(ms.sub_fn(), xx, (float(x[-1]) / ms.substeps, j,
+                                float(Er[j - 1]) if j > 0 else 0.0, float(Er[j]), 0.1 * RELEASE_TOL,
+                                float(x[-1]), -1), value)
+        if yb is None:
+            self.fail(k, x, ms, "numerical failure while locating a release")
+            return None
+        qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
+        te = self.t[k] + tau
+        rem = max(0.0, float(x[-1]) - tau) + self.rest[k]
+        self.rest[k] = 0.0
+        self.calls[k] += 1
+        self.t[k] = te
+        self.pending[k].discard(key)
+        self.held[k].discard(key)
+        c = ms.contact_index_of.get(key[0])
+        if c is not None and yb[ms.sl_f][2 * c + 1] >= 0.0:
+            # compressive again before release became consistent: no longer held (its lift-off
+            # event decides from here)
+            x[:n], x[n : 2 * n], x[-1] = qe, ve, rem
+            self.y[k] = None
+            return None
+        return (k, col, qe, ve, te, rem, None, True)
+
+    # ------------------------------------------------------------------ applying events
+    def _apply(self, ms: ModeStep, items: list) -> list[int]:
+        """Apply the located events ``items`` of rows in mode step ``ms``: per event column,
+        the plain entry of all its rows in one batched call, :meth:`ModeSwitches.apply`
+        for the rest; then the release probes; returns the rows still running."""
+        sw, X, n = self.sw, self.X, self.n
+        results: dict[int, object] = {}
+        by_col: dict[int, list[int]] = {}
+        for p, it in enumerate(items):
+            by_col.setdefault(it[1], []).append(p)
+        for col, ps in by_col.items():
+            plain = sw.plain_target(ms, col)
+            if plain is None:
+                for p in ps:
+                    k, _, qe, ve, te = items[p][:5]
+                    results[p] = _serve(sw.apply(ms, col, qe, ve, te, X[k, 2 * n : -1], self.held[k]))
+                continue
+            target, prev, probe = plain
+            sp = ms.specs[col]
+            Qe = np.array([items[p][2] for p in ps])
+            Ve = np.array([items[p][3] for p in ps])
+            Yn = _call(target.enter_fn(), np.concatenate([Qe, Ve], axis=1))
+            ok = np.isfinite(Yn[:, : 2 * n]).all(axis=1) & (Yn[:, -1] <= RES_TOL)
+            na = len(target.active)
+            if sp.kind == "touch-down" and na:
+                # active set: an impact may not pull on another contact (held-in-contact ones stay)
+                imp = Yn[:, 2 * n : -1].reshape(-1, na, 2)[:, :, 1]
+                tol = 1e-9 * (1.0 + np.abs(imp).max(axis=1))
+                pull = imp < -tol[:, None]
+                me = target.contact_index_of.get(sp.contact)
+                if me is not None:
+                    pull[:, me] = False
+                for r, p in enumerate(ps):
+                    hk = self.held[items[p][0]]
+                    if hk:
+                        for c, kind in hk:
+                            if kind == "lift-off" and c in target.contact_index_of:
+                                pull[r, target.contact_index_of[c]] = False
+                ok &= ~pull.any(axis=1)
+            kind = "lift-off" if sp.kind == "lift-off" else sp.kind
+            for r, p in enumerate(ps):
+                k, _, qe, ve, te = items[p][:5]
+                yn = Yn[r]
+                if ok[r]:
+                    results[p] = (yn[:n], yn[n : 2 * n], target, [new_event(te, sp.contact, sp.feature, kind, prev)],
+                                  probe)
+                else:  # the rest of the plain path (the numeric entry, the impact's active set)
+                    first = (yn[:n], yn[n : 2 * n], yn[2 * n : -1].reshape(-1, 2), float(yn[-1]))
+                    results[p] = _serve(sw.apply(ms, col, qe, ve, te, X[k, 2 * n : -1], self.held[k], first))
+        # release probes: does a released contact move away from its feature?
+        sep: dict[int, bool] = {}
+        probes: dict[tuple, list[int]] = {}
+        for p, it in enumerate(items):
+            res = results[p]
+            if not isinstance(res, str) and res[4] is not None and not it[7]:
+                probes.setdefault((id(res[2]), res[4]), []).append(p)
+        for (_, (c, f)), ps in probes.items():
+            target = results[ps[0]][2]
+            Q = np.array([results[p][0] for p in ps])
+            V = np.array([results[p][1] for p in ps])
+            U = X[[items[p][0] for p in ps], 2 * n : -1]
+            for p, s in zip(ps, sw.separates_batch(target, Q, V, U, c, f).tolist()):
+                sep[p] = s
+        running = []
+        for p, (k, col, qe, ve, te, rem, ykeep, from_release) in enumerate(items):
+            res = results[p]
+            self.t[k] = te
+            if isinstance(res, str):
+                self.fail_at(k, qe, ve, ms, res)
+                continue
+            qn, vn, target, new_evs, _ = res
+            x = X[k]
+            if not from_release:
+                self.calls[k] += 1
+            if not sep.get(p, True):
+                # released, the contact would sink back at once: held, tensile, until release
+                # becomes consistent (the release search, sim.release) or the step ends
+                sp = ms.specs[col]
+                if self.held[k] is None:
+                    self.held[k], self.pending[k] = set(), set()
+                self.held[k].add((sp.contact, sp.kind))
+                self.pending[k].add((sp.contact, sp.kind))
+                x[:n], x[n : 2 * n], x[-1] = qe, ve, rem
+                self.y[k] = ykeep  # (at the call's start: the next call is this call again, its output kept)
+                running.append(k)
+                continue
+            for e in new_evs:
+                if e.kind == "lift-off":
+                    if self.lifted[k] is None:
+                        self.lifted[k] = {}
+                    self.lifted[k][e.contact] = (e.feature, e.time)
+                elif e.kind == "touch-down" and self.lifted[k]:
+                    lf = self.lifted[k].get(e.contact)
+                    if lf is not None and lf[0] == e.feature and e.time - lf[1] <= RETOUCH_TIME:
+                        if self.held[k] is None:
+                            self.held[k], self.pending[k] = set(), set()
+                        self.held[k].add((e.contact, "lift-off"))  # back on it at once: stays in contact
+                        self.pending[k].discard((e.contact, "lift-off"))
+            self.events[k].extend(set_event_state(new_evs, qn, vn))
+            self.ms[k] = target
+            x[:n], x[n : 2 * n], x[-1] = qn, vn, rem
+            self.y[k] = None
+            running.append(k)
+        return running
 
 
-def release_candidate(sw: ModeSwitches, ms: ModeStep, x: np.ndarray, y: np.ndarray, pending: set):
-    """The held contact (of ``pending``) whose release becomes consistent
-    first in the call ``x -> y`` of ``ms``: its free-flight gap
-    acceleration (:mod:`trackleg_gym.sim.release`) at the sub-step
-    boundaries, the first boundary where it exceeds
+def advance_rows(sw: ModeSwitches, X: np.ndarray, mss: list, Ys: list | None = None, ts: list | None = None,
+                 budget: int = MAX_EVENTS_PER_STEP) -> list:
+    """Integrate K rows (``X[k] = [q, v, u, dt]``, mode step ``mss[k]``,
+    start time ``ts[k]``) over their ``dt`` through their contact events.
+
+    Per row, as for one state: the mode's compiled step; if its projection
+    failed (or the state is not finite), the call is retried over half its
+    interval, then the rest (:data:`MAX_HALVINGS`); if an event function
+    triggers, the first triggering sub-step boundary and the event crossing
+    first there (at boundary 0: the deepest in units of its tolerance; else
+    the earliest linear-interpolation fraction; ties to the lowest column)
+    are located by the root search of :mod:`trackleg_gym.sim.roots`, the
+    event is applied (:class:`ModeSwitches`) and the rest of the interval is
+    the next call. A released contact that would sink back at once is held,
+    tensile, and let go where release becomes consistent
+    (:func:`release_candidates`, located by the same root search); a contact
+    back on the feature it left within :data:`RETOUCH_TIME` stays on it. More
+    than ``budget`` events in one step end the row with the Zeno failure.
+    The rows are grouped by mode step once per round and each stage is one
+    batched call per group (module doc), so a row's decisions do not depend
+    on the other rows (to the SIMD lane kernel's ~1e-13 rounding).
+
+    Args:
+        sw: the simulator's event actions.
+        X: (K, nx) ``[q, v, u, dt]`` per row (not modified).
+        mss: the K mode steps at the start.
+        Ys: per row ``ms.fn(x)`` if already evaluated, else None.
+        ts: the K start times (s; default 0).
+        budget: events per step before the Zeno failure.
+
+    Returns:
+        Per row (q, v, t, mode step, y, events, failure): the end state, its
+        time, the end mode's step and its output at the end state (None if
+        that is not finite), the events and None or the failure message (then
+        q, v are the last good state).
+    """
+    K = len(mss)
+    rows = _Rows(sw, X, mss, list(Ys) if Ys is not None else [None] * K, list(ts) if ts is not None else [0.0] * K,
+                 budget)
+    active = list(range(K))
+    while active:
+        groups: dict[int, list[int]] = {}
+        for k in active:
+            groups.setdefault(id(rows.ms[k]), []).append(k)
+        nxt: list[int] = []
+        for R in groups.values():
+            nxt.extend(rows.round(rows.ms[R[0]], R))
+        active = nxt
+    return rows.out
+
+
+def release_candidates(sw: ModeSwitches, ms: ModeStep, rows: list) -> dict:
+    """Per row ``(key, x, y, pending)`` of calls ``x -> y`` of ``ms``: the
+    held contact (of ``pending``) whose release becomes consistent first in
+    the call: its free-flight gap acceleration (:mod:`trackleg_gym.sim.release`)
+    at the sub-step boundaries (one batched call per release function for
+    all rows), the first boundary where it exceeds
     :data:`~trackleg_gym.sim.release.RELEASE_TOL` and the score there (as
     for the event columns: at boundary 0 the depth in units of the
-    tolerance, else the linear-interpolation fraction). Returns (boundary,
-    score, hold key, event column, event values (substeps + 1,),
-    value function of a one-sub-step output) or None."""
+    tolerance, else the linear-interpolation fraction). Returns ``{key:
+    (boundary, score, hold key, event column, event values (substeps + 1,),
+    value function of a one-sub-step output)}`` for the rows that have one."""
     n, ns = ms.n, ms.substeps
-    u = x[2 * n : -1]
-    best = None
-    for key in sorted(pending):
-        col = ms.hold_col.get(key)
-        if col is None:
-            continue
-        _, fnr = sw.release_target(ms, col)
-        if fnr is None:
-            continue
-        X = np.empty((ns + 1, fnr.nx))
-        X[0, : 2 * n] = x[: 2 * n]
-        for j in range(1, ns):
-            X[j, : 2 * n] = y[ms.layout.bound(j)]
-        X[ns, : 2 * n] = y[: 2 * n]
-        X[:, 2 * n :] = u
-        R = -fnr.batch(X)[:, 0]  # (one call for the ns + 1 boundaries)
-        trig = np.flatnonzero(R < -RELEASE_TOL)
-        if trig.size == 0:
-            continue
-        j = int(trig[0])
-        if j == 0:
-            score = float(R[0]) / RELEASE_TOL
-        else:
-            g0, g1 = float(R[j - 1]), float(R[j])
-            score = g0 / max(g0 - g1, 1e-300) if g0 > 0 else 0.0
-        if best is None or (j, score) < (best[0], best[1]):
-            def value(yy, fnr=fnr, u=u):
-                xr = np.concatenate([yy[: 2 * n], u])
-                return -float(fnr(xr)[0])
+    want: dict[int, list] = {}  # id(release function) -> [(row, hold key, column, function)]
+    for r, (_, _, _, pending) in enumerate(rows):
+        for key in sorted(pending):
+            col = ms.hold_col.get(key)
+            if col is None:
+                continue
+            _, fnr = sw.release_target(ms, col)
+            if fnr is not None:
+                want.setdefault(id(fnr), []).append((r, key, col, fnr))
+    found: dict[int, list] = {}
+    for items in want.values():
+        fnr = items[0][3]
+        X = np.empty((len(items), ns + 1, fnr.nx))
+        for m, (r, _, _, _) in enumerate(items):
+            _, x, y, _ = rows[r]
+            X[m, 0, : 2 * n] = x[: 2 * n]
+            for j in range(1, ns):
+                X[m, j, : 2 * n] = y[ms.layout.bound(j)]
+            X[m, ns, : 2 * n] = y[: 2 * n]
+            X[m, :, 2 * n :] = x[2 * n : -1]
+        RR = -fnr.batch(X.reshape(-1, fnr.nx))[:, 0].reshape(len(items), ns + 1)
+        for m, (r, key, col, _) in enumerate(items):
+            R = RR[m]
+            trig = np.flatnonzero(R < -RELEASE_TOL)
+            if trig.size == 0:
+                continue
+            j = int(trig[0])
+            if j == 0:
+                score = float(R[0]) / RELEASE_TOL
+            else:
+                g0, g1 = float(R[j - 1]), float(R[j])
+                score = g0 / max(g0 - g1, 1e-300) if g0 > 0 else 0.0
+            found.setdefault(r, []).append((j, score, key, col, R, fnr))
+    out = {}
+    for r, cands in found.items():
+        best = None
+        for j, score, key, col, R, fnr in sorted(cands, key=lambda c: c[2]):  # (in the order of the keys)
+            if best is None or (j, score) < (best[0], best[1]):
+                u = rows[r][1][2 * n : -1].copy()
 
-            best = (j, score, key, col, R, value)
-    return best
+                def value(yy, fnr=fnr, u=u):
+                    xr = np.concatenate([yy[: 2 * n], u])
+                    return -float(fnr(xr)[0])
+
+                best = (j, score, key, col, R, value)
+        out[rows[r][0]] = best
+    return out

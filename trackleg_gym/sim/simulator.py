@@ -17,9 +17,9 @@ concave corner held by :mod:`trackleg_gym.sim.wedge`).
 Batches: the rows of each mode take one batched compiled call (the SIMD lane
 kernel of :mod:`trackleg_gym.sim.lanes` for 16 rows or more); the rows whose
 call shows an event or a failure go on through the same event loop as a
-single state (one event algorithm for any number of rows), driven in
-lock-step so that its compiled calls and crossing searches are batched per
-function (:func:`~trackleg_gym.sim.advance.advance_batch`).
+single state (one event algorithm for any number of rows,
+:func:`~trackleg_gym.sim.advance.advance_rows`), all of them in one call that
+groups them by mode step and batches its compiled calls per group.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from ..model.robot import Mode, Robot
 from ..terrain import Terrain
 from . import compiled as _compiled
 from . import energy as _energy
-from .advance import advance, advance_batch, advance_steps
+from .advance import advance_rows
 from .events import ContactEvent
 from .modestep import ModeStep
 from .records import BatchStepInfo, SimState, StepInfo
@@ -361,7 +361,7 @@ class Simulator:
                 and not (ms.layout.n_events and (y[ms.sl_e] < ms.tol_flat).any())):
             q, v, mode, t, evs, fail = y[:n], y[n : 2 * n], ms.mode, state.t + self.dt, [], None
         else:  # an event or a failure: the general path
-            q, v, t, ms, y, evs, fail = advance(self._sw, x, ms, float(state.t), y)
+            q, v, t, ms, y, evs, fail = advance_rows(self._sw, x[None], [ms], [y], [float(state.t)])[0]
             mode = ms.mode
         if y is None:  # failed, and the forces at the last good state are not finite either
             cf = {}
@@ -392,8 +392,8 @@ class Simulator:
         Returns:
             (Q2, V2, modes2, infos): new (N, nq) arrays, list of N
             :class:`Mode`, and a :class:`BatchStepInfo`. States with a contact
-            event or a failure go on one by one through the event loop of
-            :meth:`step` (:func:`~trackleg_gym.sim.advance.advance_steps`, the
+            event or a failure go on through the event loop of
+            :meth:`step` (:func:`~trackleg_gym.sim.advance.advance_rows`, the
             same function); a failed state keeps its last good value and has
             ``infos.failure[i]`` set. All states share the start time 0 for
             the event times (add your own clock).
@@ -440,6 +440,9 @@ class Simulator:
         fails: list[str | None] = [None] * N
         modes2 = list(mlist)
         whole = len(groups) == 1  # one mode: its rows are all rows, in order
+        ev_rows: list[int] = []  # rows with an event or a failure, their mode steps and first outputs
+        ev_ms: list[ModeStep] = []
+        ev_y: list[np.ndarray] = []
         for m, ix in groups.items():
             ms = self._ms(m)
             Y = ms.fn.batch(X if whole else X[ix])
@@ -460,28 +463,29 @@ class Simulator:
             if ms.active:
                 F[gi[:, None], ms.contact_index] = Y[good, ms.sl_f].reshape(-1, len(ms.active), 2)
                 inc[gi[:, None], ms.contact_index] = True
-            bi = ix[bad]
-            if bi.size:
-                # the rows with an event or a failure: the event loop (the one event algorithm) of
-                # each, driven in lock-step (its compiled calls batched per function), without
-                # cyclic garbage collection while the event records are built (they are not
-                # cyclic; collections triggered by their allocations scan the whole heap)
-                gc_off = bi.size >= _compiled.LANE_MIN_ROWS and gc.isenabled()
+            bk = np.flatnonzero(bad)
+            if bk.size:
+                ev_rows.extend(ix[bk].tolist())
+                ev_ms.extend([ms] * bk.size)
+                ev_y.extend(Y[bk])
+        if ev_rows:
+            # the rows with an event or a failure: the event loop (the one event algorithm) of all
+            # of them at once, without cyclic garbage collection while the event records are built
+            # (they are not cyclic; collections triggered by their allocations scan the whole heap)
+            gc_off = len(ev_rows) >= _compiled.LANE_MIN_ROWS and gc.isenabled()
+            if gc_off:
+                gc.disable()
+            try:
+                outs = advance_rows(self._sw, X[ev_rows], ev_ms, ev_y)
+                for i, (q, v, _, msi, y, evs[i], fails[i]) in zip(ev_rows, outs):
+                    Q2[i], V2[i] = q, v
+                    modes2[i] = msi.mode
+                    if y is not None and msi.active:
+                        F[i, msi.contact_index] = y[msi.sl_f].reshape(-1, 2)
+                        inc[i, msi.contact_index] = True
+            finally:
                 if gc_off:
-                    gc.disable()
-                try:
-                    sw = self._sw
-                    ks = np.flatnonzero(bad).tolist()
-                    outs = advance_batch([advance_steps(sw, X[i], ms, 0.0, Y[k]) for k, i in zip(ks, bi.tolist())])
-                    for i, (q, v, _, msi, y, evs[i], fails[i]) in zip(bi.tolist(), outs):
-                        Q2[i], V2[i] = q, v
-                        modes2[i] = msi.mode
-                        if y is not None and msi.active:
-                            F[i, msi.contact_index] = y[msi.sl_f].reshape(-1, 2)
-                            inc[i, msi.contact_index] = True
-                finally:
-                    if gc_off:
-                        gc.enable()
+                    gc.enable()
         ratio = viol = None
         if self.friction is not None:
             with np.errstate(divide="ignore", invalid="ignore"):

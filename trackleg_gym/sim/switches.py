@@ -24,7 +24,7 @@ from .records import new_event
 from .wedge import concave_neighbours
 
 __all__ = ["MAX_EVENTS_PER_STEP", "RES_TOL", "ModeSwitches", "check_vector", "enter_mode", "impact", "project_state",
-           "terrain_features"]
+           "separated", "terrain_features"]
 
 RES_TOL = 1e-8
 """Max ``|phi|`` after a projection before it counts as a failure (m, rad)."""
@@ -166,6 +166,14 @@ def check_vector(name: str, x, size: int) -> np.ndarray:
     return a
 
 
+def separated(ms: ModeStep, col: int, Y: np.ndarray) -> np.ndarray:
+    """The release probe's verdict from its one-sub-step outputs ``Y`` (K,
+    ny) of ``ms``: the gap of touch-down column ``col`` did not shrink (or the
+    probe is not finite)."""
+    o, ne = ms.layout.off_events, ms.layout.n_events
+    return ~np.isfinite(Y).all(axis=1) | (Y[:, o + ne + col] >= Y[:, o + col])
+
+
 class ModeSwitches:
     """The actions of contact events for one simulator configuration: which
     mode an event switches to, the mode entry (projection, plastic impact and
@@ -183,6 +191,7 @@ class ModeSwitches:
         self._release_targets: dict[tuple, tuple] = {}  # (mode, wedge, column) -> (target mode, probe)
         self._contacts = list(robot.contacts)
         self._first_modes: dict[tuple, Mode] = {}  # (mode, wedge, event column) -> the mode a plain event switches to
+        self._plain: dict[tuple, tuple] = {}  # (mode, wedge, event column) -> plain_target's (mode, prev, probe)
 
     def ms(self, mode: Mode) -> ModeStep:
         """The compiled step of a (normalized) mode, from the robot's one bounded
@@ -204,11 +213,46 @@ class ModeSwitches:
             return f"constraint projection did not converge in mode {ms.mode}: |phi| = {y[ms.i_res]:.3e}"
         return None
 
+    def plain_target(self, ms: ModeStep, col: int) -> tuple[ModeStep, str | None, tuple[str, str] | None] | None:
+        """Where event ``col`` of ``ms`` goes on the plain path of
+        :meth:`apply` (a lift-off, a feature change, a touch-down that is
+        not into a concave corner): (target mode step of the first try, the
+        contact's previous feature, release probe (contact, feature) or
+        None); None for the other kinds (wedges, the terrain's end), which
+        only :meth:`apply` itself handles. The event loop enters the target
+        for all its rows at once and hands :meth:`apply` (``first=``) only
+        the rows whose entry needs more than the plain path (a projection
+        that did not converge, an impact that pulls on another contact)."""
+        key = (ms.mode, ms.wedge, col)
+        got = self._plain.get(key)
+        if got is None:
+            sp = ms.specs[col]
+            md = ms.mode.as_dict()
+            prev = md.get(sp.contact)
+            if sp.kind in ("terrain-end", "wedge-release", "wedge-slide") or (
+                    sp.kind == "touch-down" and prev is not None and self._is_concave(prev, sp.feature)):
+                got = (None, None, None)
+            else:
+                if sp.kind == "lift-off":
+                    md.pop(sp.contact, None)
+                else:
+                    md[sp.contact] = sp.feature
+                mode = self._first_modes.get(key)
+                if mode is None:
+                    mode = self._first_modes[key] = Mode(tuple((c, md[c]) for c in self._contacts if c in md))
+                got = (mode, prev, (sp.contact, sp.feature) if sp.kind == "lift-off" else None)
+            self._plain[key] = got
+        if got[0] is None:
+            return None
+        return self.ms(got[0]), got[1], got[2]
+
     def apply(self, ms: ModeStep, col: int, q, v, te: float, u: np.ndarray | None = None,
-               held: set | None = None):
+               held: set | None = None, first: tuple | None = None):
         """Apply event ``col`` of ``ms`` at (q, v). Returns (q, v, target
         mode step, events, probe) or a failure message; ``probe`` is None or
         the (contact, feature) just released, to check that it separates.
+        ``first``: the entry ``(q1, v1, impulses, res)`` into the plain
+        path's first target (:meth:`plain_target`), already evaluated.
         ``u``: the step's input (with it, a touch-down whose impact pulls on
         other contacts takes a consistent active set, see
         :meth:`_impact_active_set`). ``held``: the row's held (contact, kind)
@@ -255,7 +299,10 @@ class ModeSwitches:
                 if it == 0:
                     self._first_modes[(ms.mode, ms.wedge, col)] = mode
             target = self.ms(mode)  # (the bounded cache of mode steps decides what stays built)
-            qn, vn, imp_a, res = (yield from _entered(target, q, v))
+            if it == 0 and first is not None:
+                qn, vn, imp_a, res = first
+            else:
+                qn, vn, imp_a, res = (yield from _entered(target, q, v))
             if res > RES_TOL or not (np.isfinite(qn).all() and np.isfinite(vn).all()):
                 try:  # far from the new constraints: the iterative numeric path
                     qn, vn, lam, dyn = enter_mode(self.robot, self.terrain, mode, q, v)
@@ -367,10 +414,21 @@ class ModeSwitches:
         if col is None:
             return True
         y = yield (ms.sub_fn(), _pack(q, v, u, 0.01 * self.dt), None)  # one sub-step of 1 % of dt
-        if not np.isfinite(y).all():
-            return True
-        o, ne = ms.layout.off_events, ms.layout.n_events
-        return bool(y[o + ne + col] >= y[o + col])
+        return bool(separated(ms, col, y[None])[0])
+
+    def separates_batch(self, ms: ModeStep, Q: np.ndarray, V: np.ndarray, U: np.ndarray, contact: str,
+                        feature: str) -> np.ndarray:
+        """:meth:`separates` of K states (rows of Q, V, U) at once (one
+        batched probe call): (K,) bool."""
+        col = ms.touch_col.get((contact, feature))
+        K = Q.shape[0]
+        if col is None:
+            return np.ones(K, bool)
+        X = np.empty((K, ms.fn.nx))
+        n = Q.shape[1]
+        X[:, :n], X[:, n : 2 * n], X[:, 2 * n : -1], X[:, -1] = Q, V, U, 0.01 * self.dt
+        fn = ms.sub_fn()
+        return separated(ms, col, fn.batch(X) if K > 1 else fn(X[0])[None])
 
     def release_target(self, ms: ModeStep, col: int):
         """The mode step that event ``col`` of ``ms`` switches to and the
