@@ -26,6 +26,14 @@ import sys
 import tempfile
 from pathlib import Path
 
+# numpy/scipy's OpenBLAS runs LAPACK calls on small matrices (the 26 x 26
+# matrix exponentials and least squares of TVLQR, the simulator's impact
+# solves) on every core; on a busy 2-core machine a 26 x 26 expm took 9.4 ms
+# instead of 0.16 ms with one thread. Every matrix here is small, so one
+# thread is the default; set OPENBLAS_NUM_THREADS to override. (Set before
+# numpy is first imported, which the subcommand modules do.)
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 __all__ = ["main", "build_parser", "check_output_path", "check_input_path"]
 
 _MODULES = (

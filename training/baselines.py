@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from .linearize import consistent_basis, dare_iterate, discrete_jacobians, in_mode, riccati_gains
@@ -130,26 +131,19 @@ class TVLQR(_Bound):
         self.weights = weights
 
     def _pose_jacobian(self, q) -> np.ndarray:
-        """d(link world poses)/dq by central differences: rows (x, y, angle)
-        per link (wheel links: position only; a wheel's rotation is free)."""
-        robot = self._robot
-        links = self._links
-        h = 1e-6
+        """d(link world poses)/dq: rows (x, y, angle) per link (wheel links:
+        position only; a wheel's rotation is free). Exact (CasADi), the
+        function built at :meth:`bind`."""
+        return np.asarray(self._f_pose_jac(np.asarray(q, float)))
 
-        def pose(qq):
-            P = robot.link_poses(qq)
-            out = []
-            for ln in links:
-                p, a = P[ln]
-                out += [p[0], p[1]] + ([] if ln in self._wheel_links else [a])
-            return np.array(out)
-
-        J = np.zeros((len(pose(q)), robot.nq))
-        for i in range(robot.nq):
-            e = np.zeros(robot.nq)
-            e[i] = h
-            J[:, i] = (pose(q + e) - pose(q - e)) / (2 * h)
-        return J
+    @staticmethod
+    def _pose_jacobian_function(robot, links, wheel_links) -> ca.Function:
+        q, _ = robot.symbols
+        rows = []
+        for ln in links:
+            p, a = robot.link_pose_expr(ln)
+            rows += [p[0], p[1]] + ([] if ln in wheel_links else [a])
+        return ca.Function("pose_jacobian", [q], [ca.jacobian(ca.vertcat(*rows), q)])
 
     def _weights(self, q) -> np.ndarray:
         J = self._pose_jacobian(q)
@@ -172,6 +166,7 @@ class TVLQR(_Bound):
         self._limits = np.asarray(robot.effort_limits, float)
         self._links = [lk.name for lk in robot.spec.links]
         self._wheel_links = {w.link for w in robot.wheels}
+        self._f_pose_jac = self._pose_jacobian_function(robot, self._links, self._wheel_links)
         n = robot.nq
         w = self.weights
         R = np.diag(1.0 / (w.effort * self._limits) ** 2)
