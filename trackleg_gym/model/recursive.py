@@ -37,6 +37,7 @@ at random states (an internal invariant: a mismatch is a bug here and raises).
 from __future__ import annotations
 
 import weakref
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -68,6 +69,180 @@ def _cross(a, b):
     return a[0] * b[1] - a[1] * b[0]
 
 
+@dataclass(frozen=True)
+class _Tree:
+    """The robot's link tree, parents before children.
+
+    Attributes:
+        order: link names, every parent before its children.
+        parent: link -> parent link (None for the base).
+        rotc: link -> index of its rotational coordinate (``theta`` for the base, the joint otherwise).
+        children: link -> child links.
+        sub: link -> the links of its subtree (itself first).
+        jorig: child link -> its joint's origin in the parent's frame (m).
+        trans: indices of the translational coordinates (neither rotational nor wheel contact).
+    """
+
+    order: list[str]
+    parent: dict[str, str | None]
+    rotc: dict[str, int]
+    children: dict[str, list[str]]
+    sub: dict[str, list[str]]
+    jorig: dict[str, tuple]
+    trans: list[int]
+
+
+def _tree(robot: Robot) -> _Tree:
+    spec, links, idx = robot.spec, robot._links, robot._idx
+    parent: dict[str, str | None] = {spec.base: None}
+    rotc: dict[str, int] = {spec.base: idx["theta"]}
+    for j in spec.joints:
+        parent[j.child] = j.parent
+        rotc[j.child] = idx[j.name]
+    order = [spec.base]  # parents before children
+    while len(order) < len(links):
+        for ln in links:
+            if ln not in order and parent.get(ln) in order:
+                order.append(ln)
+    children: dict[str, list[str]] = {ln: [] for ln in order}
+    for ln in order[1:]:
+        children[parent[ln]].append(ln)
+    sub: dict[str, list[str]] = {}
+    for ln in reversed(order):
+        sub[ln] = [ln] + [d for c in children[ln] for d in sub[c]]
+    contact_coords = {idx[f"{p}_{w.name}"] for w in robot.wheels for p in ("phi", "arc")}
+    rot_coords = set(rotc.values())
+    trans = [k for k in range(robot.nq) if k not in rot_coords and k not in contact_coords]
+    return _Tree(order, parent, rotc, children, sub, {j.child: j.origin for j in spec.joints}, trans)
+
+
+def _translational_columns(robot: Robot, tree: _Tree, point: dict[str, ca.SX],
+                           paper_track: bool) -> dict[str, np.ndarray]:
+    """The constant translational Jacobian columns ``D_i`` (2 x len(trans)) of
+    each link's ``point`` (its centre of mass or its frame origin); with
+    ``paper_track``, of the paper-adjusted (eq. 14) centre velocity."""
+    q = robot.symbols[0]
+    trans = tree.trans
+    paper = paper_track and robot.spec.track_model == "paper"
+    track_links = {e.link: e for e in robot.tracks} if paper else {}
+    z = np.zeros(robot.nq)
+    D: dict[str, np.ndarray] = {}
+    for ln in tree.order:
+        Jt = np.asarray(ca.Function("jt", [q], [ca.jacobian(point[ln], q)[:, trans]])(z), float).reshape(2, len(trans))
+        if ln in track_links:
+            Jt[0, trans.index(robot._track_index[track_links[ln].name])] += 1.0
+        D[ln] = Jt
+    return D
+
+
+def _segments(robot: Robot, tree: _Tree) -> tuple[dict[str, ca.SX], dict[str, ca.SX]]:
+    """Segment vectors in the world frame: ``d[ln] = p_ln - p_parent`` (the
+    joint origin turned by the parent's angle), ``r[ln] = c_ln - p_ln`` (the
+    centre of mass turned by the link's angle)."""
+    pose, links = robot._pose, robot._links
+    d: dict[str, ca.SX] = {}
+    r: dict[str, ca.SX] = {}
+    for ln in tree.order:
+        r[ln] = _turn(pose[ln][1], links[ln].com)
+        if tree.parent[ln] is not None:
+            d[ln] = _turn(pose[tree.parent[ln]][1], tree.jorig[ln])
+    return d, r
+
+
+def _velocity_products(robot: Robot, tree: _Tree, d, r):
+    """Angular rates ``Omega``, velocity-product accelerations (``q_dd = 0``)
+    of the frame origins, and each link's ``m (a_com + g e_y)``."""
+    v = robot.symbols[1]
+    links = robot._links
+    Om: dict[str, ca.SX] = {}
+    a_org: dict[str, ca.SX] = {}
+    F: dict[str, ca.SX] = {}
+    for ln in tree.order:
+        par = tree.parent[ln]
+        if par is None:
+            Om[ln] = v[tree.rotc[ln]]
+            a_org[ln] = ca.SX.zeros(2, 1)
+        else:
+            Om[ln] = Om[par] + v[tree.rotc[ln]]
+            a_org[ln] = a_org[par] - Om[par] ** 2 * d[ln]
+        a_com = a_org[ln] - Om[ln] ** 2 * r[ln]
+        F[ln] = links[ln].mass * (a_com + ca.vertcat(0, G))
+    return Om, a_org, F
+
+
+def _composites(robot: Robot, tree: _Tree, d, r, F):
+    """Composite quantities about each frame origin, children first: subtree
+    mass, first moment ``s_b = sum m_i (c_i - p_b)``, ``J_b = sum m_i |c_i -
+    p_b|^2 + I_i``, force sum and moment ``h_b = sum (c_i - p_b) x F_i``
+    (``|d|`` and ``|r|`` are constants: rotations keep lengths)."""
+    links = robot._links
+    msub: dict[str, float] = {}
+    s_l: dict[str, ca.SX] = {}
+    J_l: dict[str, ca.SX] = {}
+    Fs: dict[str, ca.SX] = {}
+    hr: dict[str, ca.SX] = {}
+    for b in reversed(tree.order):
+        lk = links[b]
+        cl = np.asarray(lk.com, float)
+        mb = lk.mass
+        s_b = mb * r[b]
+        J_b = ca.SX(mb * float(cl @ cl) + lk.inertia)
+        F_b = F[b]
+        h_b = _cross(r[b], F[b])
+        for ch in tree.children[b]:
+            dc = d[ch]
+            do = np.asarray(tree.jorig[ch], float)
+            s_b = s_b + s_l[ch] + msub[ch] * dc
+            J_b = J_b + J_l[ch] + 2.0 * (dc[0] * s_l[ch][0] + dc[1] * s_l[ch][1]) + msub[ch] * float(do @ do)
+            F_b = F_b + Fs[ch]
+            h_b = h_b + hr[ch] + _cross(dc, Fs[ch])
+            mb += msub[ch]
+        msub[b], s_l[b], J_l[b], Fs[b], hr[b] = mb, s_b, J_b, F_b, h_b
+    return s_l, J_l, hr
+
+
+def _rotational_rows(robot: Robot, tree: _Tree, D, d, s_l, J_l, hr, M: ca.SX, h: ca.SX) -> None:
+    """The rotational rows of ``M`` and ``h`` (and their translational columns), in place."""
+    pose, com, links = robot._pose, robot._com, robot._links
+    parent, rotc = tree.parent, tree.rotc
+    for b in tree.order:
+        s, J = s_l[b], J_l[b]
+        kb = rotc[b]
+        M[kb, kb] = J
+        a, dd = parent[b], d.get(b)
+        while a is not None:  # ancestors of b; dd = p_b - p_a
+            ka = rotc[a]
+            M[ka, kb] = M[kb, ka] = J + dd[0] * s[0] + dd[1] * s[1]
+            if parent[a] is not None:
+                dd = dd + d[a]
+            a = parent[a]
+        h[kb] = hr[b]
+        # translational-rotational: sum_i m_i D_i[:, t] . S (c_i - p_b), S r = (-r_y, r_x)
+        for ti, t in enumerate(tree.trans):
+            cols = {tuple(D[i][:, ti]) for i in tree.sub[b]}
+            if len(cols) == 1:
+                dx, dy = next(iter(cols))
+                val = -dx * s[1] + dy * s[0]
+            else:
+                pb = pose[b][0]
+                val = sum(links[i].mass * (-D[i][0, ti] * (com[i][1] - pb[1]) + D[i][1, ti] * (com[i][0] - pb[0]))
+                          for i in tree.sub[b])
+            M[t, kb] = M[kb, t] = val
+
+
+def _translational_rows(robot: Robot, tree: _Tree, D, F, M: ca.SX, h: ca.SX) -> None:
+    """The translational rows of ``M`` and ``h`` and the tracks' own inertia (eq. 14), in place."""
+    links, order = robot._links, tree.order
+    for ti, t in enumerate(tree.trans):
+        for tj, t2 in enumerate(tree.trans):
+            M[t, t2] = float(sum(links[i].mass * (D[i][:, ti] @ D[i][:, tj]) for i in order))
+        h[t] = sum((D[i][0, ti] * F[i][0] + D[i][1, ti] * F[i][1] for i in order
+                    if D[i][0, ti] or D[i][1, ti]), ca.SX(0))
+    for e in robot.tracks:  # eq. (14): the track's own inertia
+        k = robot._track_index[e.name]
+        M[k, k] += e.track_inertia
+
+
 def recursive_terms(robot: Robot, check: bool = True) -> tuple[ca.SX, ca.SX]:
     """Mass matrix and bias forces of eq. (1) by the recursive formulation
     (module docstring), as SX in ``robot.symbols``.
@@ -87,133 +262,23 @@ def recursive_terms(robot: Robot, check: bool = True) -> tuple[ca.SX, ca.SX]:
     cached = _CACHE.get(robot)
     if cached is not None:
         return cached
-    q, v = robot.symbols
-    n = robot.nq
-    spec = robot.spec
-    links = robot._links
-    pose, com = robot._pose, robot._com
-    idx = robot._idx
-    parent: dict[str, str | None] = {spec.base: None}
-    rotc: dict[str, int] = {spec.base: idx["theta"]}
-    for j in spec.joints:
-        parent[j.child] = j.parent
-        rotc[j.child] = idx[j.name]
-    order = [spec.base]  # parents before children
-    while len(order) < len(links):
-        for ln in links:
-            if ln not in order and parent.get(ln) in order:
-                order.append(ln)
-    children: dict[str, list[str]] = {ln: [] for ln in order}
-    for ln in order[1:]:
-        children[parent[ln]].append(ln)
-    sub: dict[str, list[str]] = {}
-    for ln in reversed(order):
-        sub[ln] = [ln] + [d for c in children[ln] for d in sub[c]]
-    contact_coords = {idx[f"{p}_{w.name}"] for w in robot.wheels for p in ("phi", "arc")}
-    rot_coords = set(rotc.values())
-    trans = [k for k in range(n) if k not in rot_coords and k not in contact_coords]
-    # constant translational Jacobian columns D_i (2 x len(trans)) of each link's
-    # (paper-adjusted, eq. 14) centre velocity
-    track_links = {e.link: e for e in robot.tracks}
-    z = np.zeros(n)
-    D: dict[str, np.ndarray] = {}
-    for ln in order:
-        Jt = np.asarray(ca.Function("jt", [q], [ca.jacobian(com[ln], q)[:, trans]])(z), float).reshape(2, len(trans))
-        if ln in track_links and spec.track_model == "paper":
-            Jt[0, trans.index(robot._track_index[track_links[ln].name])] += 1.0
-        D[ln] = Jt
-    # segment vectors in the world frame: d[ln] = p_ln - p_parent (the joint origin turned by the
-    # parent's angle), r[ln] = c_ln - p_ln (the centre of mass turned by the link's angle)
-    jorig = {j.child: j.origin for j in spec.joints}
-    d: dict[str, ca.SX] = {}
-    r: dict[str, ca.SX] = {}
-    for ln in order:
-        th = pose[ln][1]
-        r[ln] = _turn(th, links[ln].com)
-        if parent[ln] is not None:
-            d[ln] = _turn(pose[parent[ln]][1], jorig[ln])
-    # velocities and velocity-product accelerations (q_dd = 0) of frame origins and centres
-    Om: dict[str, ca.SX] = {}
-    a_org: dict[str, ca.SX] = {}
-    F: dict[str, ca.SX] = {}
-    for ln in order:
-        par = parent[ln]
-        if par is None:
-            Om[ln] = v[rotc[ln]]
-            a_org[ln] = ca.SX.zeros(2, 1)
-        else:
-            Om[ln] = Om[par] + v[rotc[ln]]
-            a_org[ln] = a_org[par] - Om[par] ** 2 * d[ln]
-        a_com = a_org[ln] - Om[ln] ** 2 * r[ln]
-        F[ln] = links[ln].mass * (a_com + ca.vertcat(0, G))
-    M = ca.SX.zeros(n, n)
-    h = ca.SX.zeros(n, 1)
-    # composite quantities about each frame origin, children first: subtree mass, first moment
-    # s_b = sum m_i (c_i - p_b), J_b = sum m_i |c_i - p_b|^2 + I_i, force sum, moment
-    # h_b = sum (c_i - p_b) x F_i (|d| and |r| are constants: rotations keep lengths)
-    msub: dict[str, float] = {}
-    s_l: dict[str, ca.SX] = {}
-    J_l: dict[str, ca.SX] = {}
-    Fs: dict[str, ca.SX] = {}
-    hr: dict[str, ca.SX] = {}
-    for b in reversed(order):
-        lk = links[b]
-        cl = np.asarray(lk.com, float)
-        mb = lk.mass
-        s_b = mb * r[b]
-        J_b = ca.SX(mb * float(cl @ cl) + lk.inertia)
-        F_b = F[b]
-        h_b = _cross(r[b], F[b])
-        for ch in children[b]:
-            dc = d[ch]
-            do = np.asarray(jorig[ch], float)
-            s_b = s_b + s_l[ch] + msub[ch] * dc
-            J_b = J_b + J_l[ch] + 2.0 * (dc[0] * s_l[ch][0] + dc[1] * s_l[ch][1]) + msub[ch] * float(do @ do)
-            F_b = F_b + Fs[ch]
-            h_b = h_b + hr[ch] + _cross(dc, Fs[ch])
-            mb += msub[ch]
-        msub[b], s_l[b], J_l[b], Fs[b], hr[b] = mb, s_b, J_b, F_b, h_b
-    # rotational rows
-    for b in order:
-        s, J = s_l[b], J_l[b]
-        kb = rotc[b]
-        M[kb, kb] = J
-        a, dd = parent[b], d.get(b)
-        while a is not None:  # ancestors of b; dd = p_b - p_a
-            ka = rotc[a]
-            M[ka, kb] = M[kb, ka] = J + dd[0] * s[0] + dd[1] * s[1]
-            if parent[a] is not None:
-                dd = dd + d[a]
-            a = parent[a]
-        h[kb] = hr[b]
-        # translational-rotational: sum_i m_i D_i[:, t] . S (c_i - p_b), S r = (-r_y, r_x)
-        for ti, t in enumerate(trans):
-            cols = {tuple(D[i][:, ti]) for i in sub[b]}
-            if len(cols) == 1:
-                dx, dy = next(iter(cols))
-                val = -dx * s[1] + dy * s[0]
-            else:
-                pb = pose[b][0]
-                val = sum(links[i].mass * (-D[i][0, ti] * (com[i][1] - pb[1]) + D[i][1, ti] * (com[i][0] - pb[0]))
-                          for i in sub[b])
-            M[t, kb] = M[kb, t] = val
-    # translational rows
-    for ti, t in enumerate(trans):
-        for tj, t2 in enumerate(trans):
-            M[t, t2] = float(sum(links[i].mass * (D[i][:, ti] @ D[i][:, tj]) for i in order))
-        h[t] = sum((D[i][0, ti] * F[i][0] + D[i][1, ti] * F[i][1] for i in order
-                    if D[i][0, ti] or D[i][1, ti]), ca.SX(0))
-    for e in robot.tracks:  # eq. (14): the track's own inertia
-        k = robot._track_index[e.name]
-        M[k, k] += e.track_inertia
+    tree = _tree(robot)
+    D = _translational_columns(robot, tree, robot._com, paper_track=True)
+    d, r = _segments(robot, tree)
+    Om, a_org, F = _velocity_products(robot, tree, d, r)
+    s_l, J_l, hr = _composites(robot, tree, d, r, F)
+    M = ca.SX.zeros(robot.nq, robot.nq)
+    h = ca.SX.zeros(robot.nq, 1)
+    _rotational_rows(robot, tree, D, d, s_l, J_l, hr, M, h)
+    _translational_rows(robot, tree, D, F, M, h)
     if check:
         _check(robot, M, h)
     _CACHE[robot] = (M, h)
     # for constraint_terms: the true (not paper-adjusted) translational Jacobian of each frame origin
-    Dorig = {ln: np.asarray(ca.Function("jo", [q], [ca.jacobian(pose[ln][0], q)[:, trans]])(z), float)
-             .reshape(2, len(trans)) for ln in order}
-    _TREE[robot] = {"parent": parent, "rotc": rotc, "d": d, "Om": Om, "a_org": a_org, "trans": trans,
-                    "Dorig": Dorig}
+    origins = {ln: robot._pose[ln][0] for ln in tree.order}
+    Dorig = _translational_columns(robot, tree, origins, paper_track=False)
+    _TREE[robot] = {"parent": tree.parent, "rotc": tree.rotc, "d": d, "Om": Om, "a_org": a_org,
+                    "trans": tree.trans, "Dorig": Dorig}
     return M, h
 
 
