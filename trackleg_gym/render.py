@@ -755,6 +755,107 @@ def position_series(Q: np.ndarray, names: Sequence[str], robot=None,
     return out
 
 
+def _matplotlib_pyplot():
+    """``matplotlib.pyplot`` on the Agg backend, or an ImportError with an install hint."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+    except ImportError as e:  # pragma: no cover
+        raise ImportError("plot_trajectory needs matplotlib: pip install 'trackleg-gym[render]' "
+                          "(or pip install matplotlib)") from e
+    return plt
+
+
+def _rows_array(name: str, x, rows: tuple[int, ...], T: int) -> np.ndarray:
+    """``x`` as a finite 2-D float array with one of ``rows`` rows (a 1-D ``x`` is one column)."""
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 1:
+        a = a[:, None]
+    if a.ndim != 2 or a.shape[0] not in rows:
+        raise ValueError(f"{name} has shape {np.shape(x)}; need {sorted(set(rows))} rows "
+                         f"(len(t) = {T})")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains non-finite values")
+    return a
+
+
+def _draw_series(ax, t: np.ndarray, a: np.ndarray, names: Sequence[str]) -> None:
+    """Columns of ``a`` against ``t``: lines at the T times, or piecewise
+    constant on the T - 1 intervals."""
+    if a.shape[0] == t.size:
+        for j in range(a.shape[1]):
+            ax.plot(t, a[:, j], label=names[j])
+    else:  # piecewise constant on intervals
+        for j in range(a.shape[1]):
+            ax.step(t, np.append(a[:, j], a[-1, j]), where="post", label=names[j])
+
+
+def _coordinate_panels(t, Q, cn, robot, v, include_contact_coordinates: bool) -> list[tuple[str, Any]]:
+    """The positions, angles and (with ``v``) velocities panels."""
+    keep = [i for i, n in enumerate(cn)
+            if include_contact_coordinates or not n.startswith(("phi_", "arc_"))]
+    lin = [i for i in keep if not _is_angle(cn[i], robot)]
+    ang = [i for i in keep if _is_angle(cn[i], robot)]
+    panels: list[tuple[str, Any]] = []
+    pos = position_series(Q, cn, robot, lin)
+    if pos:
+        panels.append(("positions (m)", lambda ax: [ax.plot(t, y, label=lb) for lb, y in pos]))
+    if ang:
+        panels.append(("angles (rad)", lambda ax: [ax.plot(t, Q[:, i], label=cn[i]) for i in ang]))
+    if v is not None:
+        V = _rows_array("v", v, (t.size,), t.size)
+        panels.append(("velocities (m/s, rad/s)",
+                       lambda ax: [ax.plot(t, V[:, i], label=cn[i]) for i in keep]))
+    return panels
+
+
+def _force_series(forces, force_names, T: int) -> tuple[np.ndarray, list[str]]:
+    """The contact forces as one ``(T or T - 1, k)`` array and its k legend names."""
+    if not isinstance(forces, dict):
+        Fm = _rows_array("forces", forces, (T, T - 1), T)
+        names = list(force_names or [f"f{j}" for j in range(Fm.shape[1])])
+        if len(names) != Fm.shape[1]:
+            raise ValueError(f"{len(names)} force names for {Fm.shape[1]} force series")
+        return Fm, names
+    cols, names = [], []
+    for c, f in forces.items():
+        a = _rows_array(f"forces[{c!r}]", f, (T, T - 1), T)
+        if a.shape[1] == 2:
+            cols += [a[:, :1], a[:, 1:]]
+            names += [f"{c} tangential", f"{c} normal"]
+        else:
+            cols.append(a)
+            names += [f"{c}"] if a.shape[1] == 1 else [f"{c}[{j}]" for j in range(a.shape[1])]
+    if len({c.shape[0] for c in cols}) > 1:
+        raise ValueError("every force series must have the same length")
+    return (np.hstack(cols) if cols else np.zeros((T, 0))), names
+
+
+def _save_panels(plt, panels: list[tuple[str, Any]], title: str | None, path) -> Path:
+    """One subplot per panel (shared time axis), legends beside them, to a PNG."""
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.3 * len(panels) + 0.6), sharex=True,
+                             squeeze=False)
+    try:
+        for ax, (label, draw) in zip(axes[:, 0], panels):
+            draw(ax)
+            ax.set_ylabel(label)
+            ax.grid(True, alpha=0.3)
+            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+        axes[-1, 0].set_xlabel("time (s)")
+        if title:
+            fig.suptitle(title)
+        fig.tight_layout()
+
+        def _save(p):
+            fig.savefig(p, format="png", dpi=100)
+
+        return _atomic_save(path, _save, ".png")
+    finally:
+        plt.close(fig)
+
+
 def plot_trajectory(t, q, u=None, forces=None, path=None, *, v=None, robot=None,
                     coordinate_names: Sequence[str] | None = None,
                     actuator_names: Sequence[str] | None = None,
@@ -791,102 +892,26 @@ def plot_trajectory(t, q, u=None, forces=None, path=None, *, v=None, robot=None,
     """
     if path is None:
         raise ValueError("plot_trajectory needs path= (a .png file name)")
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg", force=False)
-        import matplotlib.pyplot as plt
-    except ImportError as e:  # pragma: no cover
-        raise ImportError("plot_trajectory needs matplotlib: pip install 'trackleg-gym[render]' "
-                          "(or pip install matplotlib)") from e
+    plt = _matplotlib_pyplot()
     t = np.asarray(t, dtype=float).ravel()
     T = t.size
-
-    def arr2(name, x, rows):
-        a = np.asarray(x, dtype=float)
-        if a.ndim == 1:
-            a = a[:, None]
-        if a.ndim != 2 or a.shape[0] not in rows:
-            raise ValueError(f"{name} has shape {np.shape(x)}; need {sorted(set(rows))} rows "
-                             f"(len(t) = {T})")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name} contains non-finite values")
-        return a
-
     if T < 2 or not np.all(np.isfinite(t)):
         raise ValueError(f"t must hold at least 2 finite times, got shape {t.shape}")
-    Q = arr2("q", q, (T,))
+    Q = _rows_array("q", q, (T,), T)
     cn = list(coordinate_names or (robot.coordinates if robot is not None else
                                    [f"q{i}" for i in range(Q.shape[1])]))
     if len(cn) != Q.shape[1]:
         raise ValueError(f"{len(cn)} coordinate names for {Q.shape[1]} coordinates")
-    keep = [i for i, n in enumerate(cn)
-            if include_contact_coordinates or not n.startswith(("phi_", "arc_"))]
-    lin = [i for i in keep if not _is_angle(cn[i], robot)]
-    ang = [i for i in keep if _is_angle(cn[i], robot)]
-    panels: list[tuple[str, Any]] = []
-    pos = position_series(Q, cn, robot, lin)
-    if pos:
-        panels.append(("positions (m)", lambda ax: [ax.plot(t, y, label=lb) for lb, y in pos]))
-    if ang:
-        panels.append(("angles (rad)", lambda ax: [ax.plot(t, Q[:, i], label=cn[i]) for i in ang]))
-    if v is not None:
-        V = arr2("v", v, (T,))
-        panels.append(("velocities (m/s, rad/s)",
-                       lambda ax: [ax.plot(t, V[:, i], label=cn[i]) for i in keep]))
-
-    def series(ax, name, a, names):
-        if a.shape[0] == T:
-            for j in range(a.shape[1]):
-                ax.plot(t, a[:, j], label=names[j])
-        else:  # piecewise constant on intervals
-            for j in range(a.shape[1]):
-                ax.step(t, np.append(a[:, j], a[-1, j]), where="post", label=names[j])
-
+    panels = _coordinate_panels(t, Q, cn, robot, v, include_contact_coordinates)
     if u is not None:
-        U = arr2("u", u, (T, T - 1))
+        U = _rows_array("u", u, (T, T - 1), T)
         an = list(actuator_names or (robot.actuators if robot is not None else
                                      [f"u{j}" for j in range(U.shape[1])]))
         if len(an) != U.shape[1]:
             raise ValueError(f"{len(an)} actuator names for {U.shape[1]} controls")
-        panels.append(("controls (N, N m)", lambda ax: series(ax, "u", U, an)))
+        panels.append(("controls (N, N m)", lambda ax: _draw_series(ax, t, U, an)))
     if forces is not None:
-        if isinstance(forces, dict):
-            cols, names = [], []
-            for c, f in forces.items():
-                a = arr2(f"forces[{c!r}]", f, (T, T - 1))
-                if a.shape[1] == 2:
-                    cols += [a[:, :1], a[:, 1:]]
-                    names += [f"{c} tangential", f"{c} normal"]
-                else:
-                    cols.append(a)
-                    names += [f"{c}"] if a.shape[1] == 1 else [f"{c}[{j}]" for j in range(a.shape[1])]
-            if len({c.shape[0] for c in cols}) > 1:
-                raise ValueError("every force series must have the same length")
-            Fm = np.hstack(cols) if cols else np.zeros((T, 0))
-        else:
-            Fm = arr2("forces", forces, (T, T - 1))
-            names = list(force_names or [f"f{j}" for j in range(Fm.shape[1])])
-            if len(names) != Fm.shape[1]:
-                raise ValueError(f"{len(names)} force names for {Fm.shape[1]} force series")
+        Fm, names = _force_series(forces, force_names, T)
         if Fm.shape[1]:
-            panels.append(("contact forces (N)", lambda ax: series(ax, "forces", Fm, names)))
-    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.3 * len(panels) + 0.6), sharex=True,
-                             squeeze=False)
-    try:
-        for ax, (label, draw) in zip(axes[:, 0], panels):
-            draw(ax)
-            ax.set_ylabel(label)
-            ax.grid(True, alpha=0.3)
-            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
-        axes[-1, 0].set_xlabel("time (s)")
-        if title:
-            fig.suptitle(title)
-        fig.tight_layout()
-
-        def _save(p):
-            fig.savefig(p, format="png", dpi=100)
-
-        return _atomic_save(path, _save, ".png")
-    finally:
-        plt.close(fig)
+            panels.append(("contact forces (N)", lambda ax: _draw_series(ax, t, Fm, names)))
+    return _save_panels(plt, panels, title, path)
