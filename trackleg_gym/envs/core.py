@@ -812,10 +812,9 @@ class Core:
         X = np.array(ql + vl + state.goal[0].tolist() + feat_list + [f[1] for f in fl] + al
                      + [float(state.potential[0]), float(state.hold[0]), 0.0])
         y = self.evaluator.fn(X)
-        yl = y.tolist()
         i = self._i_kind  # the verdict (Evaluator), consecutive outputs
-        kind, hold, success, progress, effort, r_success, r_failure, reward, pot = yl[i : i + len(VERDICT)]
-        failure = self.failure_text(int(kind), yl[self._sl_below]) if kind > 0.5 else None
+        kind, hold, success, progress, effort, r_success, r_failure, reward, pot = y[i : i + len(VERDICT)].tolist()
+        failure = self.failure_text(int(kind), y[self._sl_below].tolist()) if kind > 0.5 else None
         failed = failure is not None
         success = success > 0.5
         hold = int(hold)

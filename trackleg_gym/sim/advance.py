@@ -45,21 +45,44 @@ a full sub-step can exceed what the projection's Gauss-Newton iterations
 remove."""
 
 
+_add, _or = np.add.reduce, np.logical_or.reduce
+
+
 def _call(fn, X: np.ndarray) -> np.ndarray:
     """``fn`` at the rows of X: one batched call (a single row: the plain call)."""
     return fn.batch(X) if X.shape[0] > 1 else fn(X[0])[None]
 
 
-def _serve(gen):
-    """Run an event-action generator of :class:`ModeSwitches` to its end,
-    serving its compiled requests one at a time; returns its result."""
-    try:
-        req = next(gen)
-        while True:
-            fn, x, par = req
-            req = gen.send(fn(x) if par is None else find_crossing(fn, x, par))
-    except StopIteration as stop:
-        return stop.value
+def _serve(gens: list) -> list:
+    """Run event-action generators of :class:`ModeSwitches` to their end in
+    lock-step: per round, their compiled requests grouped by function, each
+    group one batched call (a single request: the plain call). Returns
+    their results in order."""
+    out: list = [None] * len(gens)
+    reqs: dict[int, tuple] = {}
+    for k, gen in enumerate(gens):
+        try:
+            reqs[k] = next(gen)
+        except StopIteration as stop:
+            out[k] = stop.value
+    while reqs:
+        groups: dict[tuple, list[int]] = {}
+        for k, (fn, _, par) in reqs.items():
+            groups.setdefault((id(fn), par is None), []).append(k)
+        nxt: dict[int, tuple] = {}
+        for (_, plain), ks in groups.items():
+            fn = reqs[ks[0]][0]
+            if plain:
+                res = list(_call(fn, np.array([reqs[k][1] for k in ks])))
+            else:
+                res = [find_crossing(fn, reqs[k][1], reqs[k][2]) for k in ks]
+            for k, r in zip(ks, res):
+                try:
+                    nxt[k] = gens[k].send(r)
+                except StopIteration as stop:
+                    out[k] = stop.value
+        reqs = nxt
+    return out
 
 
 class _Rows:
@@ -68,7 +91,7 @@ class _Rows:
     def __init__(self, sw: ModeSwitches, X: np.ndarray, mss: list, Ys: list, ts: list, budget: int):
         K = len(mss)
         self.sw = sw
-        self.X = np.array(X, dtype=float)
+        self.X = X
         self.n = mss[0].n if K else 0
         self.ms = list(mss)
         self.y = list(Ys)
@@ -114,7 +137,9 @@ class _Rows:
         ys = self.y
         need = [i for i, k in enumerate(R) if ys[k] is None]
         if len(need) == len(R):
-            Y = _call(ms.fn, X[R])
+            Y = _call(ms.fn, X[R] if len(R) > 1 else X[R[0] : R[0] + 1])
+        elif len(R) == 1:
+            Y = ys[R[0]][None]
         else:
             Y = np.empty((len(R), ms.fn.ny))
             for i, k in enumerate(R):
@@ -123,9 +148,11 @@ class _Rows:
             if need:
                 Y[need] = _call(ms.fn, X[[R[i] for i in need]])
         running: list[int] = []
-        good = np.isfinite(Y.sum(axis=1)) & (Y[:, ms.i_res] <= RES_TOL)
-        if not good.all():
-            for i in np.flatnonzero(~good).tolist():
+        # a finite sum: every value finite (a sum that overflows counts as not finite: then
+        # failure_message and the halving decide, as for a non-finite value)
+        good = [math.isfinite(sm) and r <= RES_TOL for sm, r in zip(_add(Y, 1).tolist(), Y[:, ms.i_res].tolist())]
+        if not all(good):
+            for i in [i for i, g in enumerate(good) if not g]:
                 k = R[i]
                 x = X[k]
                 if self.halvings[k] < MAX_HALVINGS and float(x[-1]) > 0.0:
@@ -140,8 +167,8 @@ class _Rows:
                     running.append(k)
                 else:
                     self.fail(k, x, ms, sw.failure_message(Y[i], ms) or "non-finite values")
-            gi = np.flatnonzero(good)
-            R = [R[i] for i in gi.tolist()]
+            gi = [i for i, g in enumerate(good) if g]
+            R = [R[i] for i in gi]
             Y = Y[gi]
             if not R:
                 return running
@@ -156,7 +183,9 @@ class _Rows:
             E = Y[:, ms.sl_e]
             T = E < ms.tol_flat
             tl = ms.tol_list
-            for i in np.flatnonzero(T.any(axis=1)).tolist() if len(R) > 1 else ([0] if T.any() else []):
+            for i, hit in enumerate(_or(T, 1).tolist()):
+                if not hit:
+                    continue
                 hl = T[i].nonzero()[0].tolist()  # (boundary, column) pairs, boundary-major
                 hk = held[R[i]]
                 if hk:
@@ -228,7 +257,7 @@ class _Rows:
         """The event crossings of the rows ``crossing`` (k, position in Y, boundary, column) inside
         their sub-step: one batched compiled search."""
         X, n, ns, ne = self.X, self.n, ms.substeps, ms.layout.n_events
-        XX = X[[k for k, *_ in crossing]]
+        XX = X[[k for k, *_ in crossing]] if len(crossing) > 1 else X[crossing[0][0]][None].copy()
         o = ms.layout.off_events
         pars = []
         for r, (k, i, j, col) in enumerate(crossing):
@@ -291,6 +320,7 @@ class _Rows:
         for the rest; then the release probes; returns the rows still running."""
         sw, X, n = self.sw, self.X, self.n
         results: dict[int, object] = {}
+        gens: dict[int, object] = {}
         by_col: dict[int, list[int]] = {}
         for p, it in enumerate(items):
             by_col.setdefault(it[1], []).append(p)
@@ -299,40 +329,41 @@ class _Rows:
             if plain is None:
                 for p in ps:
                     k, _, qe, ve, te = items[p][:5]
-                    results[p] = _serve(sw.apply(ms, col, qe, ve, te, X[k, 2 * n : -1], self.held[k]))
+                    gens[p] = sw.apply(ms, col, qe, ve, te, X[k, 2 * n : -1], self.held[k])
                 continue
             target, prev, probe = plain
             sp = ms.specs[col]
-            Qe = np.array([items[p][2] for p in ps])
-            Ve = np.array([items[p][3] for p in ps])
-            Yn = _call(target.enter_fn(), np.concatenate([Qe, Ve], axis=1))
-            ok = np.isfinite(Yn[:, : 2 * n]).all(axis=1) & (Yn[:, -1] <= RES_TOL)
-            na = len(target.active)
-            if sp.kind == "touch-down" and na:
-                # active set: an impact may not pull on another contact (held-in-contact ones stay)
-                imp = Yn[:, 2 * n : -1].reshape(-1, na, 2)[:, :, 1]
-                tol = 1e-9 * (1.0 + np.abs(imp).max(axis=1))
-                pull = imp < -tol[:, None]
-                me = target.contact_index_of.get(sp.contact)
-                if me is not None:
-                    pull[:, me] = False
-                for r, p in enumerate(ps):
+            QV = np.empty((len(ps), 2 * n))
+            for r, p in enumerate(ps):
+                QV[r, :n] = items[p][2]
+                QV[r, n:] = items[p][3]
+            Yn = _call(target.enter_fn(), QV)
+            # the plain path's test: the compiled entry converged (a finite sum: every value
+            # finite) and, for a touch-down, its impact pulls on no other contact (held-in-contact
+            # ones excepted); any other row takes ModeSwitches.apply from this entry on
+            ok = [math.isfinite(sm) and r <= RES_TOL for sm, r in zip(_add(Yn[:, : 2 * n], 1).tolist(),
+                                                                        Yn[:, -1].tolist())]
+            if sp.kind == "touch-down" and target.active:
+                others = [(a, c) for a, c in enumerate(target.active) if c != sp.contact]
+                for r, (p, imp) in enumerate(zip(ps, Yn[:, 2 * n + 1 : -1 : 2].tolist())):
+                    if not ok[r]:
+                        continue
+                    tol = 1e-9 * (1.0 + max(abs(b) for b in imp))
                     hk = self.held[items[p][0]]
-                    if hk:
-                        for c, kind in hk:
-                            if kind == "lift-off" and c in target.contact_index_of:
-                                pull[r, target.contact_index_of[c]] = False
-                ok &= ~pull.any(axis=1)
-            kind = "lift-off" if sp.kind == "lift-off" else sp.kind
+                    if any(imp[a] < -tol and not (hk and (c, "lift-off") in hk) for a, c in others):
+                        ok[r] = False
             for r, p in enumerate(ps):
                 k, _, qe, ve, te = items[p][:5]
                 yn = Yn[r]
                 if ok[r]:
-                    results[p] = (yn[:n], yn[n : 2 * n], target, [new_event(te, sp.contact, sp.feature, kind, prev)],
-                                  probe)
+                    results[p] = (yn[:n], yn[n : 2 * n], target,
+                                  [new_event(te, sp.contact, sp.feature, sp.kind, prev)], probe)
                 else:  # the rest of the plain path (the numeric entry, the impact's active set)
                     first = (yn[:n], yn[n : 2 * n], yn[2 * n : -1].reshape(-1, 2), float(yn[-1]))
-                    results[p] = _serve(sw.apply(ms, col, qe, ve, te, X[k, 2 * n : -1], self.held[k], first))
+                    gens[p] = sw.apply(ms, col, qe, ve, te, X[k, 2 * n : -1], self.held[k], first)
+        if gens:  # the rows for ModeSwitches.apply itself, in lock-step
+            for p, res in zip(gens, _serve(list(gens.values()))):
+                results[p] = res
         # release probes: does a released contact move away from its feature?
         sep: dict[int, bool] = {}
         probes: dict[tuple, list[int]] = {}
@@ -342,10 +373,12 @@ class _Rows:
                 probes.setdefault((id(res[2]), res[4]), []).append(p)
         for (_, (c, f)), ps in probes.items():
             target = results[ps[0]][2]
-            Q = np.array([results[p][0] for p in ps])
-            V = np.array([results[p][1] for p in ps])
-            U = X[[items[p][0] for p in ps], 2 * n : -1]
-            for p, s in zip(ps, sw.separates_batch(target, Q, V, U, c, f).tolist()):
+            XP = np.empty((len(ps), X.shape[1]))
+            for r, p in enumerate(ps):
+                XP[r, :n] = results[p][0]
+                XP[r, n : 2 * n] = results[p][1]
+                XP[r, 2 * n : -1] = X[items[p][0], 2 * n : -1]
+            for p, s in zip(ps, sw.separates_batch(target, XP, c, f).tolist()):
                 sep[p] = s
         running = []
         for p, (k, col, qe, ve, te, rem, ykeep, from_release) in enumerate(items):
@@ -414,7 +447,8 @@ def advance_rows(sw: ModeSwitches, X: np.ndarray, mss: list, Ys: list | None = N
 
     Args:
         sw: the simulator's event actions.
-        X: (K, nx) ``[q, v, u, dt]`` per row (not modified).
+        X: (K, nx) float64 ``[q, v, u, dt]`` per row (the rows' working
+            copy: modified).
         mss: the K mode steps at the start.
         Ys: per row ``ms.fn(x)`` if already evaluated, else None.
         ts: the K start times (s; default 0).

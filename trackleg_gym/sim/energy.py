@@ -114,10 +114,27 @@ class EnergyCheck:
                         w += ui * b * (float(q1[j]) - float(q0[j]))
         return e1 - e0 - w, self.rtol * (1.0 + abs(e0) + abs(w)), e1
 
-    def excess_batch(self, Q0, Q1, V1, U, E0) -> tuple[np.ndarray, np.ndarray]:
+    def excess_batch(self, Q0, Q1, V1, U, E0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(gain beyond the input's work, allowed gain, E1)`` of N steps (J)."""
         E1 = self.energy_batch(Q1, V1)
         W = np.einsum("ij,ij->i", U, (Q1 - Q0) @ self.B) if self.B.size else np.zeros(len(Q0))
-        return E1 - E0 - W, self.rtol * (1.0 + np.abs(E0) + np.abs(W))
+        return E1 - E0 - W, self.rtol * (1.0 + np.abs(E0) + np.abs(W)), E1
+
+    def energy_start(self, sim, Q: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """The energies of the start states of a batched step: those of the
+        rows equal to the last batched step's end states are taken from it
+        (a vector env steps on from them), the others evaluated."""
+        last = sim.__dict__.get("_energy_last_batch")
+        if last is None or last[0].shape != Q.shape:
+            return self.energy_batch(Q, V)
+        Qc, Vc, Ec = last
+        same = (Q == Qc).all(axis=1) & (V == Vc).all(axis=1)
+        if same.all():
+            return Ec
+        E0 = Ec.copy()
+        new = np.flatnonzero(~same)
+        E0[new] = self.energy_batch(Q[new], V[new])
+        return E0
 
 
 def failure_message(gain: float, e0: float, pieces: int, dt: float) -> str:
@@ -224,11 +241,14 @@ def checked_batch(sim, Q, V, U, modes=None):
     Q = np.asarray(Q, dtype=float)
     V = np.asarray(V, dtype=float)
     U = np.asarray(U, dtype=float).reshape(len(Q), sim.robot.nu)
-    E0 = chk.energy_batch(Q, V)
-    gain, allowed = chk.excess_batch(Q, Q2, V2, U, E0)
-    ok = np.array([f is None for f in info.failure])
-    redo = np.flatnonzero(ok & ~(gain <= allowed))
+    E0 = chk.energy_start(sim, Q, V)
+    gain, allowed, E1 = chk.excess_batch(Q, Q2, V2, U, E0)
+    fails = info.failure
+    redo = np.flatnonzero(~(gain <= allowed))
+    if redo.size and fails.count(None) != len(fails):
+        redo = np.array([i for i in redo.tolist() if fails[i] is None], int)
     if not redo.size:
+        sim._energy_last_batch = (Q2.copy(), V2.copy(), E1)
         return Q2, V2, modes2, info
     from .records import SimState
 
@@ -256,4 +276,5 @@ def checked_batch(sim, Q, V, U, modes=None):
                 info.cone_ratio[i, k] = rr
                 info.cone_violated[i, k] = c in inf1.cone_violated
     sim._energy_last = None
+    sim._energy_last_batch = None
     return Q2, V2, modes2, info

@@ -171,7 +171,7 @@ def separated(ms: ModeStep, col: int, Y: np.ndarray) -> np.ndarray:
     ny) of ``ms``: the gap of touch-down column ``col`` did not shrink (or the
     probe is not finite)."""
     o, ne = ms.layout.off_events, ms.layout.n_events
-    return ~np.isfinite(Y).all(axis=1) | (Y[:, o + ne + col] >= Y[:, o + col])
+    return ~np.logical_and.reduce(np.isfinite(Y), 1) | (Y[:, o + ne + col] >= Y[:, o + col])
 
 
 class ModeSwitches:
@@ -416,17 +416,15 @@ class ModeSwitches:
         y = yield (ms.sub_fn(), _pack(q, v, u, 0.01 * self.dt), None)  # one sub-step of 1 % of dt
         return bool(separated(ms, col, y[None])[0])
 
-    def separates_batch(self, ms: ModeStep, Q: np.ndarray, V: np.ndarray, U: np.ndarray, contact: str,
-                        feature: str) -> np.ndarray:
-        """:meth:`separates` of K states (rows of Q, V, U) at once (one
-        batched probe call): (K,) bool."""
+    def separates_batch(self, ms: ModeStep, X: np.ndarray, contact: str, feature: str) -> np.ndarray:
+        """:meth:`separates` of K states at once (one batched probe call):
+        ``X`` (K, nx) holds ``[q, v, u]`` per row (its last column is
+        overwritten with the probe's interval); returns (K,) bool."""
         col = ms.touch_col.get((contact, feature))
-        K = Q.shape[0]
+        K = X.shape[0]
         if col is None:
             return np.ones(K, bool)
-        X = np.empty((K, ms.fn.nx))
-        n = Q.shape[1]
-        X[:, :n], X[:, n : 2 * n], X[:, 2 * n : -1], X[:, -1] = Q, V, U, 0.01 * self.dt
+        X[:, -1] = 0.01 * self.dt
         fn = ms.sub_fn()
         return separated(ms, col, fn.batch(X) if K > 1 else fn(X[0])[None])
 
