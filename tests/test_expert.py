@@ -156,7 +156,16 @@ def test_posture_guard_on_constructed_plans():
     pinned = good.q.copy()
     pinned[:, r.index("rear_ellipse_joint")] = 1.25
     why = implausible_posture(r, SimpleNamespace(q=pinned), {"rear_ellipse_joint": (-1.25, 1.25)})
-    assert why == ["rear_ellipse_joint at its upper bound 1.25 at every node"]
+    assert why == ["rear_ellipse_joint against the task's upper bound 1.25 at 11 of 11 nodes",
+                   "rear_ellipse_joint at its upper bound 1.25 at every node"]
+    # a task bound (narrower than the robot's, there to exclude a branch)
+    # touched at one node is enough; inside the band it is not
+    touch = good.q.copy()
+    touch[5, r.index("front_ellipse_joint")] = -1.25
+    why = implausible_posture(r, SimpleNamespace(q=touch), {"front_ellipse_joint": (-1.25, 1.25)})
+    assert why == ["front_ellipse_joint against the task's lower bound -1.25 at 1 of 11 nodes"]
+    touch[5, r.index("front_ellipse_joint")] = -1.2
+    assert implausible_posture(r, SimpleNamespace(q=touch), {"front_ellipse_joint": (-1.25, 1.25)}) == []
     with pytest.raises(ValueError, match="shape"):
         implausible_posture(r, SimpleNamespace(q=np.zeros((3, 2))))
 

@@ -17,7 +17,15 @@ the bound one on every node):
   ``ground_gap`` of the terrain, at the final node or at half the nodes or
   more (not for robots whose base is itself a wheel or an ellipse);
 * *joint at its limit*: a coordinate with finite bounds (the robot's, or the
-  task's ``bounds``) within ``limit_tol`` of the same bound at every node.
+  task's ``bounds``) within ``limit_tol`` of the same bound at every node;
+* *against a task bound*: a coordinate within ``limit_tol`` of one of the
+  task's own ``bounds`` (a range narrower than the robot's, put there to
+  exclude a branch of solutions) at any node. The tracked bicycle's expert
+  bounds its ellipse joints to +-1.25 rad so that no plan stands on the
+  ellipse tips; a plan warm-started from its neighbours' ran along both
+  bounds with the base 2.08 m up instead of 1.73 m (similar cost: 84.6 vs
+  81.9), and TVLQR lost it (4 of 10 validation episodes) where the cold
+  plan of the same goal was tracked (effort 84 instead of 2670).
 """
 
 from __future__ import annotations
@@ -100,6 +108,13 @@ def implausible_posture(robot, result, bounds: dict | None = None, *, tip_angle:
     for c, (a, b) in (bounds or {}).items():
         i = robot.index(c)
         if a < b:
+            for bnd, side, own in ((a, "lower", lo[i]), (b, "upper", hi[i])):
+                # a task bound tighter than the robot's, touched anywhere
+                tighter = math.isfinite(bnd) and (bnd > own if side == "lower" else bnd < own)
+                near = np.abs(Q[:, i] - bnd) <= limit_tol * max(1.0, abs(bnd))
+                if tighter and near.any():
+                    out.append(f"{c} against the task's {side} bound {bnd:g} at {int(near.sum())} of "
+                               f"{Q.shape[0]} nodes")
             lo[i], hi[i] = max(lo[i], a), min(hi[i], b)
     for i, c in enumerate(robot.coordinates):
         for bnd, side in ((lo[i], "lower"), (hi[i], "upper")):
