@@ -477,12 +477,17 @@ class Simulator:
                 gc.disable()
             try:
                 outs = advance_rows(self._sw, X[ev_rows], ev_ms, ev_y)
-                for i, (q, v, _, msi, y, evs[i], fails[i]) in zip(ev_rows, outs):
-                    Q2[i], V2[i] = q, v
+                Q2[ev_rows] = [o[0] for o in outs]
+                V2[ev_rows] = [o[1] for o in outs]
+                ends: dict[int, tuple] = {}  # per end mode step: its rows with forces
+                for i, (_, _, _, msi, y, evs[i], fails[i]) in zip(ev_rows, outs):
                     modes2[i] = msi.mode
                     if y is not None and msi.active:
-                        F[i, msi.contact_index] = y[msi.sl_f].reshape(-1, 2)
-                        inc[i, msi.contact_index] = True
+                        ends.setdefault(id(msi), (msi, []))[1].append((i, y))
+                for msi, part in ends.values():
+                    ii = np.array([i for i, _ in part])[:, None]
+                    F[ii, msi.contact_index] = np.array([y[msi.sl_f] for _, y in part]).reshape(len(part), -1, 2)
+                    inc[ii, msi.contact_index] = True
             finally:
                 if gc_off:
                     gc.enable()
