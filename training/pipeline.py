@@ -24,6 +24,7 @@ run time, only the network.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import json
@@ -140,6 +141,122 @@ def _brief(r) -> dict[str, Any]:
             "effort_mean": r.effort_mean, "seed": r.seed}
 
 
+@contextlib.contextmanager
+def _timed(summary: dict[str, Any], name: str, log):
+    """Time the block into ``summary["steps"][name]`` (s) and log it (not on an error)."""
+    t0 = time.perf_counter()
+    yield
+    dt = time.perf_counter() - t0
+    summary["steps"][name] = round(dt, 1)
+    log(f"[{name}] {dt:.1f} s")
+
+
+class _Validation:
+    """The learning curve: validation episodes (seeds from :data:`VALIDATION_SEED`)
+    after BC and each DAgger round, on plans shared by every call, and the
+    training wall time without them.
+
+    Attributes:
+        curve: one point per call.
+        n_demo_samples: the demos' sample count (a point's ``labels`` are the samples beyond them).
+    """
+
+    def __init__(self, env_id: str, episodes: int, log):
+        self.env_id, self.episodes, self.log = env_id, episodes, log
+        self.plans: dict = {}
+        self.curve: list[dict[str, Any]] = []
+        self.n_demo_samples = 0
+        self._t_train = time.perf_counter()
+        self._t_eval = 0.0
+
+    def train_seconds(self) -> float:
+        """Wall seconds since training began, validation left out."""
+        return round(time.perf_counter() - self._t_train - self._t_eval, 1)
+
+    def __call__(self, policy, record) -> None:
+        from .evaluate import evaluate
+
+        if not self.episodes:
+            return
+        t1 = time.perf_counter()
+        r = evaluate(self.env_id, policy, episodes=self.episodes, seed=VALIDATION_SEED, plans=self.plans)
+        self._t_eval += time.perf_counter() - t1
+        point = {"round": record.get("round"), "labels": int(record.get("samples", 0)) - self.n_demo_samples,
+                 "train_seconds": self.train_seconds(),
+                 "val_success": r.success_rate, "val_tracking_rms": r.tracking_rms_mean,
+                 "val_final_error": r.final_error_mean}
+        record.update({k: point[k] for k in ("val_success", "val_tracking_rms")})
+        self.curve.append(point)
+        self.log(f"  validation after round {point['round']}: success {100 * r.success_rate:.0f}% "
+                 f"({self.episodes} episodes), tracking RMS {r.tracking_rms_mean:.4f} m")
+
+
+def _plan_one(env_id: str, seed: int, out: Path, log) -> dict[str, Any]:
+    """Step 1: one plan from the env's start for the demo seed, drawn to ``plan.png``."""
+    import gymnasium as gym
+
+    import trackleg_gym  # noqa: F401
+
+    from .experts import Expert
+
+    env = gym.make(env_id)
+    env.reset(seed=10_000 * seed)
+    st = env.unwrapped.state
+    ex = Expert(env_id, robot=env.unwrapped.robot)
+    res, _ = ex.plan(st["goal"], st["q"], st["v"], st["mode"])
+    log(res.summary())
+    try:
+        from trackleg_gym.render import plot_trajectory
+
+        plot_trajectory(res.t, res.q, res.u, path=out / "plan.png", robot=res.robot,
+                        title=f"{env_id}: plan for seed {10_000 * seed}")
+    except ImportError as e:  # the render extra is optional
+        log(f"(plan plot skipped: {e})")
+    return {"status": res.status, "objective": res.objective, "solve_time": res.solve_time,
+            "iterations": res.iterations}
+
+
+def _behaviour_cloning(ds, out: Path, cfg: PipelineConfig, seed: int, progress: bool):
+    """Step 3: BC on the demos, saved to ``bc.pt``: (policy, its BCConfig, summary entry)."""
+    from .bc import BCConfig, train_bc_on_demos
+
+    bc_cfg = BCConfig(steps=cfg.bc_steps, hidden=tuple(cfg.hidden), seed=seed)
+    bc, hist = train_bc_on_demos(ds, bc_cfg, progress=progress)
+    bc.save(out / "bc.pt")
+    return bc, bc_cfg, {"train_loss": [hist.train_loss[0], hist.train_loss[-1]], "val_loss": hist.val_loss[-1]}
+
+
+def _dagger(ds, bc, bc_cfg, cfg: PipelineConfig, seed: int, workers: int, progress: bool, validate,
+            out: Path):
+    """Step 4: DAgger rounds from the BC policy, saved to ``dagger.pt``: (policy, the rounds' records)."""
+    from .dagger import DaggerConfig, train_dagger
+
+    dcfg = DaggerConfig(iterations=cfg.dagger_iterations, rollouts=cfg.dagger_rollouts, workers=workers,
+                        bc=bc_cfg, relabel=cfg.relabel, relabel_every=cfg.relabel_every,
+                        noise=cfg.noise, learner_first=cfg.learner_first, final_steps=cfg.final_steps,
+                        fresh_rounds=cfg.fresh_rounds, rollout_seed=50_000 + 10_000 * seed)
+    policy, dh = train_dagger(ds, dcfg, policy=bc.clone(), progress=progress, callback=validate)
+    policy.save(out / "dagger.pt")
+    return policy, list(dh.rounds)
+
+
+def _held_out(env_id: str, policy, cfg: PipelineConfig, out: Path, progress: bool, log) -> dict[str, Any]:
+    """Step 5: the policy and the baselines on the same held-out plans
+    (``eval_<name>.json``; the policy's plot and GIF): name -> brief report."""
+    from .evaluate import HELD_OUT_SEED, evaluate, write_json
+
+    plans: dict = {}
+    results = {}
+    for name, ctrl in (("policy", policy),) + tuple((b, b) for b in cfg.baselines):
+        extra = dict(plot=out / "policy.png", gif=out / "policy.gif") if name == "policy" else {}
+        r = evaluate(env_id, ctrl, episodes=cfg.eval_episodes, seed=HELD_OUT_SEED, progress=progress,
+                     plans=plans, **extra)
+        write_json(r, out / f"eval_{name}.json")
+        results[name] = _brief(r)
+        log(r.summary())
+    return results
+
+
 def run(out: str | Path, env_id: str = "TrackLeg/TrackedEllipse-v0", config: PipelineConfig | None = None,
         seed: int = 0, workers: int = 2, progress: bool = True, log=print,
         command: str | None = None) -> dict[str, Any]:
@@ -159,11 +276,7 @@ def run(out: str | Path, env_id: str = "TrackLeg/TrackedEllipse-v0", config: Pip
     Returns:
         The summary dict (also written to ``out/summary.json``).
     """
-    from .bc import BCConfig, train_bc_on_demos
-    from .dagger import DaggerConfig, train_dagger
     from .demos import generate, load_demos
-    from .evaluate import HELD_OUT_SEED, evaluate, write_json
-    from .experts import Expert
 
     cfg = config if config is not None else config_for(env_id)
     if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 4:
@@ -177,104 +290,27 @@ def run(out: str | Path, env_id: str = "TrackLeg/TrackedEllipse-v0", config: Pip
         "commit": _git_commit(), "cpu_count": os.cpu_count(),
     }
     t_all = time.perf_counter()
-
-    def step(name, t0):
-        dt = time.perf_counter() - t0
-        summary["steps"][name] = round(dt, 1)
-        log(f"[{name}] {dt:.1f} s")
-
-    import gymnasium as gym
-
-    import trackleg_gym  # noqa: F401
-
-    # 1. one plan, drawn
-    t0 = time.perf_counter()
-    env = gym.make(env_id)
-    env.reset(seed=10_000 * seed)
-    st = env.unwrapped.state
-    ex = Expert(env_id, robot=env.unwrapped.robot)
-    res, _ = ex.plan(st["goal"], st["q"], st["v"], st["mode"])
-    log(res.summary())
-    try:
-        from trackleg_gym.render import plot_trajectory
-
-        plot_trajectory(res.t, res.q, res.u, path=out / "plan.png", robot=res.robot,
-                        title=f"{env_id}: plan for seed {10_000 * seed}")
-    except ImportError as e:  # the render extra is optional
-        log(f"(plan plot skipped: {e})")
-    summary["plan"] = {"status": res.status, "objective": res.objective, "solve_time": res.solve_time,
-                       "iterations": res.iterations}
-    step("plan", t0)
-
-    # 2. demos
-    t0 = time.perf_counter()
-    rep = generate(env_id, cfg.demos, out / "demos", seed=10_000 * seed, workers=workers, progress=progress)
-    summary["demos"] = {"written": rep.written, "skipped": rep.skipped, "failed": len(rep.failed)}
-    step("demos", t0)
-
-    # plans of the validation and evaluation seeds, shared by every controller
-    val_plans: dict = {}
-    eval_plans: dict = {}
-    t_train = time.perf_counter()
-    t_eval_in_training = [0.0]
-    curve: list[dict[str, Any]] = []
-
-    def validate(policy, record) -> None:
-        if not cfg.val_episodes:
-            return
-        t1 = time.perf_counter()
-        r = evaluate(env_id, policy, episodes=cfg.val_episodes, seed=VALIDATION_SEED, plans=val_plans)
-        dt = time.perf_counter() - t1
-        t_eval_in_training[0] += dt
-        point = {"round": record.get("round"), "labels": int(record.get("samples", 0)) - n_demo_samples,
-                 "train_seconds": round(time.perf_counter() - t_train - t_eval_in_training[0], 1),
-                 "val_success": r.success_rate, "val_tracking_rms": r.tracking_rms_mean,
-                 "val_final_error": r.final_error_mean}
-        record.update({k: point[k] for k in ("val_success", "val_tracking_rms")})
-        curve.append(point)
-        log(f"  validation after round {point['round']}: success {100 * r.success_rate:.0f}% "
-            f"({cfg.val_episodes} episodes), tracking RMS {r.tracking_rms_mean:.4f} m")
-
-    # 3. BC
-    t0 = time.perf_counter()
-    ds = load_demos(out / "demos")
-    X, _ = ds.arrays()
-    n_demo_samples = int(len(X))
-    bc_cfg = BCConfig(steps=cfg.bc_steps, hidden=tuple(cfg.hidden), seed=seed)
-    bc, hist = train_bc_on_demos(ds, bc_cfg, progress=progress)
-    bc.save(out / "bc.pt")
-    summary["bc"] = {"train_loss": [hist.train_loss[0], hist.train_loss[-1]], "val_loss": hist.val_loss[-1]}
-    step("bc", t0)
-    validate(bc, {"round": 0, "samples": n_demo_samples})
-
-    # 4. DAgger
+    with _timed(summary, "plan", log):
+        summary["plan"] = _plan_one(env_id, seed, out, log)
+    with _timed(summary, "demos", log):
+        rep = generate(env_id, cfg.demos, out / "demos", seed=10_000 * seed, workers=workers, progress=progress)
+        summary["demos"] = {"written": rep.written, "skipped": rep.skipped, "failed": len(rep.failed)}
+    validate = _Validation(env_id, cfg.val_episodes, log)
+    with _timed(summary, "bc", log):
+        ds = load_demos(out / "demos")
+        X, _ = ds.arrays()
+        validate.n_demo_samples = int(len(X))
+        bc, bc_cfg, summary["bc"] = _behaviour_cloning(ds, out, cfg, seed, progress)
+    validate(bc, {"round": 0, "samples": validate.n_demo_samples})
     policy = bc
     if cfg.dagger_iterations > 0:
-        t0 = time.perf_counter()
-        dcfg = DaggerConfig(iterations=cfg.dagger_iterations, rollouts=cfg.dagger_rollouts, workers=workers,
-                            bc=bc_cfg, relabel=cfg.relabel, relabel_every=cfg.relabel_every,
-                            noise=cfg.noise, learner_first=cfg.learner_first, final_steps=cfg.final_steps,
-                            fresh_rounds=cfg.fresh_rounds, rollout_seed=50_000 + 10_000 * seed)
-        policy, dh = train_dagger(ds, dcfg, policy=bc.clone(), progress=progress, callback=validate)
-        policy.save(out / "dagger.pt")
-        summary["dagger"] = list(dh.rounds)
-        step("dagger", t0)
-    summary["train_seconds"] = round(time.perf_counter() - t_train - t_eval_in_training[0], 1)
-    summary["curve"] = curve
-
-    # 5. held-out evaluation on the same plans, plots, GIF
-    t0 = time.perf_counter()
-    results = {}
-    for name, ctrl in (("policy", policy),) + tuple((b, b) for b in cfg.baselines):
-        extra = dict(plot=out / "policy.png", gif=out / "policy.gif") if name == "policy" else {}
-        r = evaluate(env_id, ctrl, episodes=cfg.eval_episodes, seed=HELD_OUT_SEED, progress=progress,
-                     plans=eval_plans, **extra)
-        write_json(r, out / f"eval_{name}.json")
-        results[name] = _brief(r)
-        log(r.summary())
-    summary["evaluation"] = results
-    step("evaluate", t0)
-    if curve:
+        with _timed(summary, "dagger", log):
+            policy, summary["dagger"] = _dagger(ds, bc, bc_cfg, cfg, seed, workers, progress, validate, out)
+    summary["train_seconds"] = validate.train_seconds()
+    summary["curve"] = validate.curve
+    with _timed(summary, "evaluate", log):
+        summary["evaluation"] = _held_out(env_id, policy, cfg, out, progress, log)
+    if validate.curve:
         try:
             plot_learning_curves(summary, out / "learning_curves.png")
             summary["files"] = {"learning_curves": "learning_curves.png"}
