@@ -330,6 +330,145 @@ def _report_callback(log_every: int, echo):
     return _Report()
 
 
+def _bc_of(env_id: str, config: RLConfig, bc_policy, tensorboard: str | None) -> Policy | None:
+    """The BC policy (loaded from a path), checked against the settings."""
+    from .policy import load_policy
+
+    bc = load_policy(bc_policy) if isinstance(bc_policy, (str,)) or hasattr(bc_policy, "__fspath__") else bc_policy
+    if config.init in ("bc", "residual") and bc is None:
+        raise ValueError(f"init={config.init!r} needs a BC policy (--bc FILE)")
+    if bc is not None and bc.env_id and bc.env_id != env_id:
+        raise ValueError(f"the BC policy is of {bc.env_id}, not {env_id}")
+    if tensorboard is not None:
+        import importlib.util
+
+        if importlib.util.find_spec("tensorboard") is None:
+            raise ValueError(f"tensorboard={tensorboard!r} needs the tensorboard package: "
+                             "pip install 'trackleg-gym[training]'")
+    return bc
+
+
+def _resumed(resume, algo_cls, config: RLConfig, env_id: str):
+    """The SB3 model of an earlier ``trackleg train`` run on ``env_id``, or None."""
+    if resume is None:
+        return None
+    rp = Path(resume)
+    if not rp.is_file():
+        raise ValueError(f"resume={str(rp)!r} is not a file (need an SB3 zip written by trackleg train)")
+    try:
+        loaded = algo_cls.load(rp, device="cpu")
+    except Exception as e:  # noqa: BLE001 - SB3 raises many kinds for a foreign file
+        raise ValueError(f"resume={str(rp)!r} is not a {config.algo.upper()} model: {e}") from e
+    meta = getattr(loaded, "trackleg", None)
+    if not isinstance(meta, dict) or meta.get("env_id") != env_id:
+        raise ValueError(f"resume={str(rp)!r} was not trained on {env_id} by trackleg train "
+                         f"(its record: {meta!r:.200})")
+    if meta.get("init") == "residual":
+        raise ValueError(f"resume={str(rp)!r}: resuming a residual run is not supported")
+    return loaded
+
+
+def _demo_dataset(demos, env_id: str, config: RLConfig, resuming: bool):
+    """The demos as a Dataset of ``env_id``, or None (the plain env)."""
+    from .dataset import Dataset, load_demos
+
+    if demos is not None:
+        ds = demos if isinstance(demos, Dataset) else load_demos(demos)
+        if ds.meta.env_id != env_id:
+            raise ValueError(f"demos are of {ds.meta.env_id}, not {env_id}")
+        return ds
+    if config.init != "none" and not resuming:
+        raise ValueError(f"init={config.init!r} needs demos (the references to track); "
+                         "without demos use init 'none'")
+    return None
+
+
+def _training_vecenv(env_id: str, ds, config: RLConfig, env_kwargs: dict | None):
+    """The SB3 VecEnv to train on: (venv, its env keyword arguments) — the
+    tracking env over the demos' plans, or the plain env."""
+    if ds is not None:
+        eps = list(ds.episodes())
+        if not eps:
+            raise ValueError(f"{ds.root}: no successful episodes")
+        refs = [{"t": e.plan_t[_keep(e.plan_t)] - e.plan_t[0], "q": e.plan_q[_keep(e.plan_t)],
+                 "v": e.plan_v[_keep(e.plan_t)], "u": e.plan_u[_keep(e.plan_t)], "mode": str(e.plan_mode[0])}
+                for e in eps]
+        kw = dict(ds.meta.env_kwargs)
+        return make_tracking_vecenv(env_id, config.num_envs, refs, kw, seed=config.seed), kw
+    from trackleg_gym.envs.sb3 import make_sb3
+
+    kw = dict(env_kwargs or {})
+    venv = make_sb3(env_id, config.num_envs, monitor=False, **kw)
+    venv.seed(config.seed)
+    return venv, kw
+
+
+def _normalization_and_net(loaded, bc: Policy | None, ds, config: RLConfig, venv):
+    """Observation mean and std, hidden widths and activation: the resumed
+    run's, the BC policy's, the demos' statistics, or a random-action rollout's."""
+    if loaded is not None:
+        mean, std = np.asarray(loaded.trackleg["obs_mean"]), np.asarray(loaded.trackleg["obs_std"])
+        return mean, std, tuple(loaded.trackleg["hidden"]), loaded.trackleg["activation"]
+    if bc is not None:
+        return bc.obs_mean.numpy(), bc.obs_std.numpy(), bc.config.hidden, bc.config.activation
+    if ds is not None:
+        X, _ = ds.arrays()
+        return X.mean(0), np.maximum(X.std(0), 1e-3), config.hidden, "tanh"
+    mean, std = _random_obs_stats(venv, 32, config.seed)
+    venv.seed(config.seed)
+    return mean, std, config.hidden, "tanh"
+
+
+def _initial_log_std(config: RLConfig, bc: Policy | None, tracking: bool) -> float:
+    if config.log_std_init is not None:
+        return config.log_std_init
+    if config.init == "bc":
+        return float(np.log(0.5 * float(bc.act_std.mean())))
+    return -2.0 if tracking else 0.0
+
+
+def _new_model(config: RLConfig, venv, hidden, act: str, log_std: float, bc: Policy | None, ds, mean, std,
+               tensorboard: str | None):
+    """A fresh PPO or SAC model, initialized as ``config.init`` says (module doc)."""
+    from stable_baselines3 import PPO, SAC
+
+    act_fn = _ACT[act]
+    if config.algo == "ppo":
+        model = PPO("MlpPolicy", venv, learning_rate=config.learning_rate, n_steps=config.n_steps,
+                    batch_size=config.batch_size, seed=config.seed, verbose=0, tensorboard_log=tensorboard,
+                    device="cpu", target_kl=config.target_kl,
+                    policy_kwargs=dict(net_arch=dict(pi=list(hidden), vf=list(hidden)), activation_fn=act_fn,
+                                       log_std_init=log_std))
+        if config.init == "bc":
+            _copy_bc_into_ppo(model, bc)
+        elif config.init == "residual":
+            with torch.no_grad():
+                model.policy.action_net.weight.zero_()
+                model.policy.action_net.bias.zero_()
+        return model
+    model = SAC("MlpPolicy", venv, learning_rate=config.learning_rate, batch_size=config.batch_size,
+                seed=config.seed, verbose=0, learning_starts=min(1000, config.timesteps // 4),
+                tensorboard_log=tensorboard, device="cpu",
+                policy_kwargs=dict(net_arch=list(hidden), activation_fn=act_fn))
+    if config.init == "bc":
+        _pretrain_sac_actor(model, bc, ds, mean, std, config.pretrain_steps)
+    elif config.init == "residual":
+        with torch.no_grad():
+            model.policy.actor.mu.weight.zero_()
+            model.policy.actor.mu.bias.zero_()
+    return model
+
+
+def _run_info(model, cb) -> dict[str, Any]:
+    """The run's figures: steps, episodes, and success, return and length of the last episodes."""
+    last = cb.successes[-50:]
+    buf = list(model.ep_info_buffer or [])
+    return {"timesteps": int(model.num_timesteps), "episodes": cb.episodes,
+            "success_rate_last": float(np.mean(last)) if last else float("nan"),
+            "return_mean_last": float(np.mean([e["r"] for e in buf])) if buf else float("nan"),
+            "length_mean_last": float(np.mean([e["l"] for e in buf])) if buf else float("nan")}
+
+
 def train_rl(env_id: str, demos=None, config: RLConfig = RLConfig(), bc_policy=None,
              progress: bool = False, *, save_sb3=None, resume=None, tensorboard: str | None = None,
              log_every: int | None = None, echo=print, env_kwargs: dict | None = None) -> tuple[Policy, dict[str, Any]]:
@@ -368,114 +507,24 @@ def train_rl(env_id: str, demos=None, config: RLConfig = RLConfig(), bc_policy=N
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.vec_env import VecMonitor
 
-    from .dataset import Dataset, load_demos
-    from .policy import load_policy
-
     algo_cls = PPO if config.algo == "ppo" else SAC
     torch.set_num_threads(1)
-    bc = load_policy(bc_policy) if isinstance(bc_policy, (str,)) or hasattr(bc_policy, "__fspath__") else bc_policy
-    if config.init in ("bc", "residual") and bc is None:
-        raise ValueError(f"init={config.init!r} needs a BC policy (--bc FILE)")
-    if bc is not None and bc.env_id and bc.env_id != env_id:
-        raise ValueError(f"the BC policy is of {bc.env_id}, not {env_id}")
-    if tensorboard is not None:
-        import importlib.util
-
-        if importlib.util.find_spec("tensorboard") is None:
-            raise ValueError(f"tensorboard={tensorboard!r} needs the tensorboard package: "
-                             "pip install 'trackleg-gym[training]'")
-    loaded = None
-    if resume is not None:
-        rp = Path(resume)
-        if not rp.is_file():
-            raise ValueError(f"resume={str(rp)!r} is not a file (need an SB3 zip written by trackleg train)")
-        try:
-            loaded = algo_cls.load(rp, device="cpu")
-        except Exception as e:  # noqa: BLE001 - SB3 raises many kinds for a foreign file
-            raise ValueError(f"resume={str(rp)!r} is not a {config.algo.upper()} model: {e}") from e
-        meta = getattr(loaded, "trackleg", None)
-        if not isinstance(meta, dict) or meta.get("env_id") != env_id:
-            raise ValueError(f"resume={str(rp)!r} was not trained on {env_id} by trackleg train "
-                             f"(its record: {meta!r:.200})")
-        if meta.get("init") == "residual":
-            raise ValueError(f"resume={str(rp)!r}: resuming a residual run is not supported")
-
-    ds = None
-    if demos is not None:
-        ds = demos if isinstance(demos, Dataset) else load_demos(demos)
-        if ds.meta.env_id != env_id:
-            raise ValueError(f"demos are of {ds.meta.env_id}, not {env_id}")
-    elif config.init != "none" and loaded is None:
-        raise ValueError(f"init={config.init!r} needs demos (the references to track); "
-                         "without demos use init 'none'")
-
-    if ds is not None:
-        eps = list(ds.episodes())
-        if not eps:
-            raise ValueError(f"{ds.root}: no successful episodes")
-        refs = [{"t": e.plan_t[_keep(e.plan_t)] - e.plan_t[0], "q": e.plan_q[_keep(e.plan_t)],
-                 "v": e.plan_v[_keep(e.plan_t)], "u": e.plan_u[_keep(e.plan_t)], "mode": str(e.plan_mode[0])}
-                for e in eps]
-        kw = dict(ds.meta.env_kwargs)
-        venv = make_tracking_vecenv(env_id, config.num_envs, refs, kw, seed=config.seed)
-    else:
-        from trackleg_gym.envs.sb3 import make_sb3
-
-        kw = dict(env_kwargs or {})
-        venv = make_sb3(env_id, config.num_envs, monitor=False, **kw)
-        venv.seed(config.seed)
-    if loaded is not None:
-        mean, std = np.asarray(loaded.trackleg["obs_mean"]), np.asarray(loaded.trackleg["obs_std"])
-        hidden, act = tuple(loaded.trackleg["hidden"]), loaded.trackleg["activation"]
-    elif bc is not None:
-        mean, std = bc.obs_mean.numpy(), bc.obs_std.numpy()
-        hidden, act = bc.config.hidden, bc.config.activation
-    elif ds is not None:
-        X, _ = ds.arrays()
-        mean, std = X.mean(0), np.maximum(X.std(0), 1e-3)
-        hidden, act = config.hidden, "tanh"
-    else:
-        mean, std = _random_obs_stats(venv, 32, config.seed)
-        venv.seed(config.seed)
-        hidden, act = config.hidden, "tanh"
+    bc = _bc_of(env_id, config, bc_policy, tensorboard)
+    loaded = _resumed(resume, algo_cls, config, env_id)
+    ds = _demo_dataset(demos, env_id, config, loaded is not None)
+    venv, kw = _training_vecenv(env_id, ds, config, env_kwargs)
+    mean, std, hidden, act = _normalization_and_net(loaded, bc, ds, config, venv)
     if config.init == "residual":
         venv = ResidualActions(venv, bc, config.residual_scale)
     venv = VecMonitor(FixedNormalize(venv, mean, std))
-    act_fn = _ACT[act]
-    if config.log_std_init is not None:
-        log_std = config.log_std_init
-    elif config.init == "bc":
-        log_std = float(np.log(0.5 * float(bc.act_std.mean())))
-    else:
-        log_std = -2.0 if ds is not None else 0.0
     if loaded is not None:
         model = loaded
         model.set_env(venv)
         if tensorboard is not None:
             model.tensorboard_log = tensorboard
-    elif config.algo == "ppo":
-        model = PPO("MlpPolicy", venv, learning_rate=config.learning_rate, n_steps=config.n_steps,
-                    batch_size=config.batch_size, seed=config.seed, verbose=0, tensorboard_log=tensorboard,
-                    device="cpu", target_kl=config.target_kl,
-                    policy_kwargs=dict(net_arch=dict(pi=list(hidden), vf=list(hidden)), activation_fn=act_fn,
-                                       log_std_init=log_std))
-        if config.init == "bc":
-            _copy_bc_into_ppo(model, bc)
-        elif config.init == "residual":
-            with torch.no_grad():
-                model.policy.action_net.weight.zero_()
-                model.policy.action_net.bias.zero_()
     else:
-        model = SAC("MlpPolicy", venv, learning_rate=config.learning_rate, batch_size=config.batch_size,
-                    seed=config.seed, verbose=0, learning_starts=min(1000, config.timesteps // 4),
-                    tensorboard_log=tensorboard, device="cpu",
-                    policy_kwargs=dict(net_arch=list(hidden), activation_fn=act_fn))
-        if config.init == "bc":
-            _pretrain_sac_actor(model, bc, ds, mean, std, config.pretrain_steps)
-        elif config.init == "residual":
-            with torch.no_grad():
-                model.policy.actor.mu.weight.zero_()
-                model.policy.actor.mu.bias.zero_()
+        model = _new_model(config, venv, hidden, act, _initial_log_std(config, bc, ds is not None), bc, ds,
+                           mean, std, tensorboard)
     if config.algo == "ppo" and config.anchor > 0:
         from .anchor import attach_anchor
 
@@ -494,21 +543,16 @@ def train_rl(env_id: str, demos=None, config: RLConfig = RLConfig(), bc_policy=N
     if save_sb3 is not None:
         Path(save_sb3).parent.mkdir(parents=True, exist_ok=True)
         model.save(save_sb3)
-    base = bc if config.init == "residual" else None
     meta = {"training": [{"algo": config.algo, "init": init, "timesteps": int(model.num_timesteps),
                           "num_envs": config.num_envs, "tracking": ds is not None,
                           "dataset": str(ds.root) if ds is not None else None,
                           "sb3": str(save_sb3) if save_sb3 is not None else None}]}
     if bc is not None:
         meta["training"] = list(bc.metadata.get("training", [])) + meta["training"]
-    pol = export_sb3_policy(model, config.algo, mean, std, env_id, kw, act, base=base,
+    pol = export_sb3_policy(model, config.algo, mean, std, env_id, kw, act,
+                            base=bc if config.init == "residual" else None,
                             residual_scale=config.residual_scale, metadata=meta)
-    last = cb.successes[-50:]
-    buf = list(model.ep_info_buffer or [])
-    info = {"timesteps": int(model.num_timesteps), "episodes": cb.episodes,
-            "success_rate_last": float(np.mean(last)) if last else float("nan"),
-            "return_mean_last": float(np.mean([e["r"] for e in buf])) if buf else float("nan"),
-            "length_mean_last": float(np.mean([e["l"] for e in buf])) if buf else float("nan")}
+    info = _run_info(model, cb)
     venv.close()
     return pol, info
 
