@@ -44,9 +44,10 @@ import time
 import numpy as np
 
 import trackleg_gym  # noqa: F401  (registers the envs)
+from training.experts import GOAL_TASKS
 
-ENVS = ("WheelRamp", "RollingEllipse", "TrackedEllipse", "TrackedDoublePendulum", "TrackedBicycle",
-        "WheeledBicycle", "ArticulatedUGV")
+ENVS = tuple(e.split("/")[-1].rsplit("-v", 1)[0] for e in GOAL_TASKS)
+"""Env names (``TrackLeg/<name>-v0``) of every robot record with an expert, in the registry's order."""
 
 
 def _load() -> str:
@@ -151,7 +152,7 @@ def success(env_id: str, episodes: int, seed: int, noise: float) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--envs", default=",".join(ENVS), help="comma-separated env names (default: all 7)")
+    ap.add_argument("--envs", default=",".join(ENVS), help=f"comma-separated env names (default: all {len(ENVS)})")
     ap.add_argument("--seed", type=int, default=100_000, help="first held-out seed (default %(default)s)")
     ap.add_argument("--episodes", type=int, default=100, help="success episodes per noise level")
     ap.add_argument("--noise", default="0,0.02", help="comma-separated action-noise levels")

@@ -23,12 +23,18 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-ORDER = ["TrackedEllipse", "RollingEllipse", "WheelRamp", "TrackedDoublePendulum", "TrackedBicycle",
-         "WheeledBicycle", "ArticulatedUGV"]
+from trackleg_gym.envs import ENV_IDS
 
 
 def _short(env_id: str) -> str:
     return env_id.split("/")[-1].rsplit("-v", 1)[0]
+
+
+def _rank(env_id: str) -> tuple[int, str]:
+    """Sort key of a row: the registry's order of the envs (the catalog's
+    records), then envs it does not know by id."""
+    order = [_short(e) for e in ENV_IDS]
+    return (order.index(_short(env_id)) if _short(env_id) in order else len(order), env_id)
 
 
 def load(paths) -> list[dict]:
@@ -68,7 +74,7 @@ def table(runs: list[dict]) -> str:
     lines = ["| env | learned policy: mean (worst) | spread | runs x held-out episodes | open loop | TVLQR "
              "| expert | policy final error (m) | training time / run | date | command |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    envs = sorted(by_env, key=lambda e: (ORDER.index(_short(e)) if _short(e) in ORDER else 99, e))
+    envs = sorted(by_env, key=_rank)
     for env in envs:
         rs = sorted(by_env[env], key=lambda r: r.get("seed", 0))
         succ = [r["evaluation"]["policy"]["success_rate"] for r in rs]
@@ -91,8 +97,7 @@ def table(runs: list[dict]) -> str:
     if rl:
         lines += ["", "| env | RL baseline | env steps | held-out success | training time | date | command |",
                   "|---|---|---|---|---|---|---|"]
-        for r in sorted(rl, key=lambda r: (ORDER.index(_short(r["env_id"])) if _short(r["env_id"]) in ORDER
-                                           else 99, r.get("algo", ""))):
+        for r in sorted(rl, key=lambda r: (_rank(r["env_id"])[0], r.get("algo", ""))):
             lines.append(f"| {_short(r['env_id'])} | {r.get('algo', '?')} | {r.get('timesteps', '?')} "
                          f"| {_pct(r.get('success_rate'))} | {r.get('train_seconds', 0) / 60:.1f} min "
                          f"| {r.get('date', '?')[:10]} | `{r.get('command', '?')}` |")

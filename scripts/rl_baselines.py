@@ -23,8 +23,10 @@ import sys
 import time
 from pathlib import Path
 
-ENVS = ["TrackedEllipse", "RollingEllipse", "WheelRamp", "TrackedDoublePendulum", "TrackedBicycle",
-        "WheeledBicycle", "ArticulatedUGV"]
+from trackleg_gym.envs import ENV_IDS
+
+ENVS = [e.split("/")[-1].rsplit("-v", 1)[0] for e in ENV_IDS]
+"""Env names (``TrackLeg/<name>-v0``) of every robot record with an env, in the registry's order."""
 HELD_OUT_SEED = 100_000
 
 
@@ -59,7 +61,7 @@ def evaluate_plain(env_id: str, policy, episodes: int, seed: int = HELD_OUT_SEED
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="PPO and SAC from scratch on the plain goal envs")
     ap.add_argument("--out", required=True, help="output directory (one folder per env and algorithm)")
-    ap.add_argument("--envs", default=",".join(ENVS), help="comma-separated env names (default: all 7)")
+    ap.add_argument("--envs", default=",".join(ENVS), help=f"comma-separated env names (default: all {len(ENVS)})")
     ap.add_argument("--algos", default="ppo,sac", help="comma-separated: ppo, sac")
     ap.add_argument("--timesteps", type=int, default=50_000, help="env steps per run (default %(default)s)")
     ap.add_argument("--num-envs", type=int, default=16, help="batched envs (default %(default)s)")

@@ -12,7 +12,7 @@ Shown here:
 * removing the record removes every one of them again;
 * the generated tables equal the records (time limit, Table I rows);
 * bad records are refused with a named error;
-* no module of the package but the catalog's records lists robot or env
+* no module of the package, script or benchmark but the catalog's records lists robot or env
   names (the scan is checked on a snippet that does).
 """
 
@@ -183,9 +183,14 @@ def test_bad_records_are_refused(toy):
 
 # ------------------------------------------------------------------ the one source
 PACKAGES = ("trackleg_gym", "planners", "training", "trackleg_cli")
+SCRIPTS = ("scripts", "benchmarks")  # read the registry too (tests pick their robots: not scanned)
 RECORDS = ROOT / "trackleg_gym" / "robots" / "catalog.py"
-# a controller written for three particular robots (its branches are their code, not a table of robots)
-ALLOWED = {("trackleg_gym/envs/controllers.py", "SUPPORTED")}
+ALLOWED = {
+    # a controller written for three particular robots (its branches are their code, not a table of robots)
+    ("trackleg_gym/envs/controllers.py", "SUPPORTED"),
+    # the robots an outside MuJoCo peer (../shared/peers/mujoco) models: a fact about the peer
+    ("benchmarks/bench_envs.py", "PEER_IDS"),
+}
 
 
 def _names() -> set[str]:
@@ -229,10 +234,10 @@ def test_the_scan_finds_a_list_of_robots():
                                                        (4, ["TrackedEllipse", "WheelRamp"])]
 
 
-def test_no_module_but_the_records_lists_robots():
+def test_no_module_script_or_benchmark_but_the_records_lists_robots():
     names = _names()
     bad = []
-    for pkg in PACKAGES:
+    for pkg in PACKAGES + SCRIPTS:
         for f in sorted((ROOT / pkg).rglob("*.py")):
             if f == RECORDS:
                 continue
