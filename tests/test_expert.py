@@ -107,6 +107,40 @@ def test_expert_controller_reaches_the_goal_with_few_iterations():
     assert "re-plans" in noisy.summary()
 
 
+def test_a_replan_keeps_only_what_is_left_of_its_first_phases_minimum_duration(monkeypatch):
+    """A phase's minimum duration counts from the phase's start: a re-plan
+    made 0.15 s into the wheeled bicycle's middle mode keeps 0.05 s of its
+    0.2 s, one made later 1 ms (the receding-horizon expert re-imposed the
+    whole 0.2 s at every step and held the rear wheel in the ramp's corner);
+    the later phases keep theirs. The controller measures the time in the
+    env's mode from the step the mode changed."""
+    from training.mpc import ExpertController
+
+    ex, st = _start("TrackLeg/WheeledBicycle-v0", 100_000)
+    mode = "rear@seg0,front@seg1"
+    q, v = st["q"], st["v"]
+    goal = st["goal"]
+    mins = lambda task: [round(p.min_duration, 6) for p in task.phases]  # noqa: E731
+    assert mins(ex.task(goal, q, v, mode, horizon=4.0)) == [0.2, 0.2]
+    assert mins(ex.task(goal, q, v, mode, horizon=4.0, in_mode=0.15)) == [0.05, 0.2]
+    assert mins(ex.task(goal, q, v, mode, horizon=4.0, in_mode=3.0)) == [0.001, 0.2]
+    seen = []
+
+    def task(*a, **kw):
+        seen.append((a[3], kw["in_mode"]))
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(ex, "task", task)
+    c = ExpertController(ex)
+    ref = SimpleNamespace(success=True, t=np.array([0.0, 10.0]))
+    c.start(ref, goal)
+    for t, m in ((0.0, "a"), (0.1, "a"), (0.2, "b"), (0.35, "b")):
+        c._note_mode(m, t)  # what act() does first
+        with pytest.raises(ValueError, match="stop here"):
+            c._task(q, v, m, t, t)
+    assert seen == [("a", 0.0), ("a", pytest.approx(0.1)), ("b", 0.0), ("b", pytest.approx(0.15))]
+
+
 def test_failed_replan_falls_back_and_is_counted(ellipse_plan):
     """A re-plan that fails (here: an iteration limit of 1 from a perturbed
     state, no retries) falls back to the last good plan's control at that

@@ -650,8 +650,18 @@ class Expert:
         d = self.spec.distance(np.asarray(goal, float), np.asarray(q0, float), self.robot)
         return float(self.spec.horizon(d) * self.settings.horizon_scale)
 
-    def task(self, goal, q0, v0, mode=None, horizon: float | None = None, nodes: int | None = None):
-        """The planner task from (q0, v0) in ``mode`` to ``goal`` (env goal vector)."""
+    def task(self, goal, q0, v0, mode=None, horizon: float | None = None, nodes: int | None = None,
+             in_mode: float = 0.0):
+        """The planner task from (q0, v0) in ``mode`` to ``goal`` (env goal vector).
+
+        ``in_mode``: how long (s) the robot has been in ``mode`` already. A
+        phase's minimum duration counts from the phase's start, so the first
+        phase of a re-plan made ``in_mode`` seconds into the mode keeps only
+        what is left of it (at least 1 ms). A receding-horizon expert that
+        re-imposed the whole 0.2 s at every step put the switch off at every
+        step: the wheeled bicycle's rear wheel sat in the ramp's corner,
+        touching the ramp, for 1.6 s.
+        """
         from planners import Task
 
         robot = self.robot
@@ -659,6 +669,10 @@ class Expert:
         T = float(horizon if horizon is not None else self.horizon(goal, q0))
         n = int(nodes or self.nodes)
         phases, cons, clear, bounds, final, objective = self.spec.build(robot, mode, np.asarray(goal, float), T, n)
+        if in_mode > 0 and phases and phases[0].duration is None:
+            p0 = phases[0]
+            phases = (dataclasses.replace(p0, min_duration=max(p0.min_duration - float(in_mode), 1e-3)),) + \
+                tuple(phases[1:])
         cons = _admit_start(robot, cons, q0)
         keep = self._keep
         sets0 = dependent_sets(robot, mode, q0, keep.get(str(mode)))

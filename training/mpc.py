@@ -146,6 +146,7 @@ class ExpertController:
         self._last = None      # last good re-plan
         self._last_tref = 0.0
         self._tref = None
+        self._mode, self._mode_since = None, 0.0
 
     def start(self, reference, goal) -> None:
         """Begin an episode on ``reference`` (a successful planner Result from
@@ -161,6 +162,7 @@ class ExpertController:
         self._tref = None
         self._t_end = float(reference.t[-1])
         self.records = []
+        self._mode, self._mode_since = None, 0.0  # the env's mode, and since when (episode time)
 
     def act(self, q, v, mode, t: float, dt: float) -> np.ndarray:
         """The control (physical units, N or N m) at state (q, v) in ``mode``
@@ -169,6 +171,7 @@ class ExpertController:
             raise RuntimeError("ExpertController.act before start()")
         t0 = time.perf_counter()
         ex, s, ref = self.expert, self.settings, self.reference
+        self._note_mode(mode, t)
         tau = float(t) if self._tref is None else self._tref + float(dt)
         clock = ex.reference_clock(ref, mode, tau)
         iters, attempts, status, worst, warm_kind = 0, 0, "mode not in the reference", "", "none"
@@ -223,6 +226,13 @@ class ExpertController:
                                          time.perf_counter() - t0, warm_kind, attempts, worst))
         return np.asarray(u, float)
 
+    def _note_mode(self, mode, t: float) -> None:
+        """Keep the env's mode and the episode time it was entered (a goal
+        re-plan's first phase keeps what is left of its minimum duration,
+        :meth:`~training.experts.Expert.task`)."""
+        if str(mode) != self._mode:
+            self._mode, self._mode_since = str(mode), float(t)
+
     def _task(self, q, v, mode, tau: float, t: float | None = None):
         """(re-plan task, a function giving its primal warm start from the
         reference, or None). ``tau``: the reference clock; ``t``: the episode
@@ -238,7 +248,7 @@ class ExpertController:
             task, window = ex.window(q, v, mode, tau, ref, H, s.nodes, multiphase=True, keep=ex._keep)
             return task, lambda: window
         H = max(self._t_end - t, s.min_horizon)
-        task = ex.task(self.goal, q, v, mode, horizon=H, nodes=self._nodes(H))
+        task = ex.task(self.goal, q, v, mode, horizon=H, nodes=self._nodes(H), in_mode=t - self._mode_since)
 
         def window():
             if tau >= t_end - 1e-6:
