@@ -40,7 +40,8 @@ LAYERS: tuple[Layer, ...] = (
     Layer("model", ("trackleg_gym.model",), ("terrain",),
           "specs, the symbolic multibody model and contacts, URDF"),
     Layer("robots", ("trackleg_gym.robots", "trackleg_gym.render", "trackleg_gym.cli_model"), ("model",),
-          "the catalog (builders and shipped URDF files), drawing, the robots/render-robot/demo commands"),
+          "the robot registry (one RobotEntry per robot: builder, URDF, env, planner and expert tasks), "
+          "the catalog, drawing, the robots/render-robot/demo commands"),
     Layer("sim", ("trackleg_gym.sim",), ("robots",),
           "the analytic simulator"),
     Layer("envs", ("trackleg_gym.envs", "trackleg_gym"), ("sim",),
