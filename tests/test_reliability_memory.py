@@ -59,9 +59,12 @@ def test_unreferenced_library_is_unloaded_and_loads_again(tmp_path, monkeypatch)
     lib = weakref.ref(f._lib)
     name = f.path.name
     assert f._lib._name.startswith("/proc/self/fd/") and _mapped(name)
-    del f
-    gc.collect()
-    assert lib() is None and not _mapped(name)  # unloaded, and its memory file closed
+    gc.disable()  # by reference counting: a long run's cyclic collections are rare
+    try:
+        del f
+        assert lib() is None and not _mapped(name)  # unloaded, and its memory file closed
+    finally:
+        gc.enable()
     g = compiled.compile_function(f"test-memory-{os.getpid()}", build, 3, 6, backend="c")
     np.testing.assert_array_equal(g.batch(X), Y)  # OpenMP after an unload: the runtime stayed
 
@@ -79,6 +82,23 @@ def test_mode_step_caches_stay_bounded_and_release_what_they_drop(monkeypatch, s
     r = robots.load("wheel_ramp", wheel_mass=1.0 + 1 / 8192)
     s = Simulator(r, dt=0.01)
     steps, dyns, libs, outputs = [], [], [], []
+    gc.collect()
+    gc.disable()  # what an eviction drops goes by reference counting: a long run's full collections are rare
+    try:
+        _visit(s, steps, dyns, libs, outputs)
+    finally:
+        gc.enable()
+    for k in range(len(MODES)):  # every mode, dropped or not, gets a step that computes the same
+        back = s.mode_step(MODES[k])
+        np.testing.assert_array_equal(back.fn(np.zeros(back.layout.nx)), outputs[k])
+
+
+def _visit(s, steps, dyns, libs, outputs):
+    """Visit every mode (its step, mode entry and release probes), then check with
+    no cyclic collection: at most the bound alive, every step alive is a cached one,
+    and a dropped one's Dynamics and libraries are gone with it."""
+    r = s.robot
+    size = modestep.MODE_STEP_CACHE_SIZE
     for name in MODES:
         ms = s.mode_step(name)
         ms.enter_fn()
@@ -92,7 +112,6 @@ def test_mode_step_caches_stay_bounded_and_release_what_they_drop(monkeypatch, s
         del ms
     assert s._sw._release_targets
     s._ms_last = s._sw._ms_last = (None, None)  # (the last one used, held for speed)
-    gc.collect()
     assert len(modestep._STEP_CACHE[r]) <= size  # the one cache (the simulator's switches use it)
     dead = [k for k, w in enumerate(steps) if w() is None]
     assert len(dead) >= len(MODES) - size
@@ -101,8 +120,6 @@ def test_mode_step_caches_stay_bounded_and_release_what_they_drop(monkeypatch, s
     assert gone
     for k in gone:
         assert dyns[k]() is None and libs[k]() is None
-    for k in sorted(range(len(MODES)), key=lambda k: k in dead):  # the live ones first: a rebuild evicts
-        back = s.mode_step(MODES[k])
-        if k not in dead:
-            assert back is steps[k]()
-        np.testing.assert_array_equal(back.fn(np.zeros(back.layout.nx)), outputs[k])
+    for k in range(len(MODES)):
+        if k not in dead:  # alive only because the cache holds it
+            assert s.mode_step(MODES[k]) is steps[k]()

@@ -192,6 +192,23 @@ def _default_threads() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
 
+def _function(lib: ctypes.CDLL, name: str, restype, *argtypes):
+    """The function ``name`` of ``lib`` (None if it has none), holding ``lib``.
+
+    Not ``lib.name``: a function pointer ctypes makes from a library refers to
+    itself (and ``lib.name`` is also cached on ``lib``), a reference cycle that
+    keeps the library loaded, and an evicted mode step with it, until the cyclic
+    garbage collector runs; in a long run that is rarely. This one is freed, and
+    frees the library, by reference counting."""
+    try:
+        address = _ctypes.dlsym(lib._handle, name)
+    except OSError:
+        return None
+    f = ctypes.CFUNCTYPE(restype, *argtypes)(address)
+    f.library = lib  # the library stays loaded while its function can be called
+    return f
+
+
 class CompiledFunction:
     """``y = f(x)`` on flat float64 vectors, single (:meth:`__call__`) or
     batched over rows (:meth:`batch`).
@@ -220,23 +237,18 @@ class CompiledFunction:
         self._maps: dict[int, ca.Function] = {}
         self.threads = _default_threads()
         if lib is not None:
-            self._eval = lib.tl_eval
-            self._eval.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
-            self._eval.restype = ctypes.c_int
-            self._batch = lib.tl_batch
-            self._batch.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
-            self._batch.restype = ctypes.c_int
+            vp, ci = ctypes.c_void_p, ctypes.c_int
+            self._eval = _function(lib, "tl_eval", ci, vp, vp)
+            self._batch = _function(lib, "tl_batch", ci, ctypes.c_longlong, vp, vp, ci)
+            if self._eval is None or self._batch is None:
+                raise AttributeError(f"{path}: tl_eval or tl_batch missing from the library")
             self._y = np.zeros(ny)
             self._xp = self._x.ctypes.data
             self._yp = self._y.ctypes.data
             self.fast_eval = functools.partial(self._eval, self._xp, self._yp)
-            self._root = getattr(lib, "tl_root", None)  # (libraries built before it have none)
+            self._root = _function(lib, "tl_root", ci, vp, vp, vp, vp)  # (libraries built before it have none)
             if self._root is not None:
-                self._root.argtypes = [ctypes.c_void_p] * 4
-                self._root.restype = ctypes.c_int
-                self._root_batch = lib.tl_root_batch
-                self._root_batch.argtypes = [ctypes.c_longlong] + [ctypes.c_void_p] * 4 + [ctypes.c_int]
-                self._root_batch.restype = ctypes.c_int
+                self._root_batch = _function(lib, "tl_root_batch", ci, ctypes.c_longlong, vp, vp, vp, vp, ci)
                 self._rx = np.zeros(nx)
                 self._rpar = np.zeros(7)
                 self._rout = np.zeros(2)
@@ -555,7 +567,10 @@ def _load(path: Path, nx: int, ny: int, lane_builder=None, lib=None) -> Compiled
     if lib is None:
         lib = _dlopen(path.read_bytes(), path)
     dims = (ctypes.c_longlong * 2)()
-    lib.tl_dims(dims)
+    tl_dims = _function(lib, "tl_dims", ctypes.c_int, ctypes.c_void_p)
+    if tl_dims is None:
+        raise RuntimeError(f"{path}: no tl_dims in the library")
+    tl_dims(dims)
     # (the step functions have dense outputs; a sparse one would be written compressed)
     if (dims[0], dims[1]) != (nx, ny):
         raise RuntimeError(f"{path}: dimensions {tuple(dims)} != expected {(nx, ny)}")
@@ -628,9 +643,10 @@ def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny:
     so = d / f"tl_{lkey}_lanes.so"
 
     def load(lib):
-        f = lib.tl_lanes
-        f.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
-        f.restype = ctypes.c_int
+        f = _function(lib, "tl_lanes", ctypes.c_int, ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p,
+                      ctypes.c_int)
+        if f is None:
+            raise AttributeError(f"{so}: no tl_lanes in the library")
         return f
 
     with _LOCK, _file_lock(d, so.stem):

@@ -72,9 +72,14 @@ class ModeStep:
         self.active = list(self.events.active)
         self.substeps = substeps
         box: dict[str, Any] = {}
+        # the build closures take the pieces, not the ModeStep: a compiled function
+        # keeps its closure (the lane builder), and one holding the ModeStep would
+        # be a reference cycle: an evicted step, its Dynamics and libraries would
+        # wait for the cyclic garbage collector (rare in a long run) to be freed
+        dyn, events = self.dyn, self.events
 
         def build():
-            fun, lay = build_step_function(self.dyn, substeps, self.events)
+            fun, lay = build_step_function(dyn, substeps, events)
             box["lay"] = lay
             return fun
 
@@ -141,8 +146,9 @@ class ModeStep:
         probes inside one sub-step."""
         if self._sub is None:
             lay1 = dataclasses.replace(self.layout, substeps=1)
+            dyn, events = self.dyn, self.events
             self._sub = _compiled.compile_function(
-                self._key + "|sub1", lambda: build_step_function(self.dyn, 1, self.events)[0],
+                self._key + "|sub1", lambda: build_step_function(dyn, 1, events)[0],
                 lay1.nx, lay1.ny, self._backend)
         return self._sub
 
@@ -161,17 +167,18 @@ class ModeStep:
         """Compiled ``[q; v; u] -> contact forces`` (2 per active contact):
         one KKT stage at the state, without the step's integration."""
         if self._forces is None:
-            r = self.dyn.robot
-            n, nu, nc = r.nq, r.nu, self.dyn.nc
+            dyn, events = self.dyn, self.events
+            r = dyn.robot
+            n, nu, nc = r.nq, r.nu, dyn.nc
 
             def build():
                 import casadi as ca
 
                 x = ca.SX.sym("x", 2 * n + nu)
-                stage = stage_function(self.dyn)
+                stage = stage_function(dyn)
                 q_s = ca.SX.sym("q", n)
                 lam_s = ca.SX.sym("lam", nc)
-                f_fun = ca.Function("tl_forces", [q_s, lam_s], [self.events.forces(q_s, lam_s)])
+                f_fun = ca.Function("tl_forces", [q_s, lam_s], [events.forces(q_s, lam_s)])
                 _, lam = stage(x[:n], x[n : 2 * n], x[2 * n :])
                 return ca.Function("tl_force_eval", [x], [ca.densify(f_fun(x[:n], lam))])
 
@@ -193,7 +200,8 @@ class ModeStep:
             r = self.dyn.robot
             fn = self._release[col] = _compiled.compile_function(
                 self._key + f"|release:{col}|" + _release.source_hash(),
-                lambda: _release.build_release_function(self.events, col), 2 * r.nq + r.nu, 1, self._backend)
+                lambda events=self.events: _release.build_release_function(events, col), 2 * r.nq + r.nu, 1,
+                self._backend)
         return fn
 
     def enter_fn(self) -> _compiled.CompiledFunction:
@@ -201,7 +209,7 @@ class ModeStep:
         if self._enter is None:
             n = self.dyn.robot.nq
             self._enter = _compiled.compile_function(
-                self._key + "|enter", lambda: build_enter_function(self.dyn, self.events),
+                self._key + "|enter", lambda dyn=self.dyn, events=self.events: build_enter_function(dyn, events),
                 2 * n, 2 * n + self.events.n_forces + 1, self._backend)
         return self._enter
 
