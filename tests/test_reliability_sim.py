@@ -35,7 +35,11 @@ def test_mode_step_caches_stay_bounded_over_a_run(monkeypatch):
     import weakref
 
     monkeypatch.setattr(modestep, "_STEP_CACHE", weakref.WeakKeyDictionary())
-    env = gym.make("TrackLeg/ArticulatedUGV-v0")
+    # and a robot of its own (envs share a cached robot per robot_kwargs): the
+    # mode steps the real cache holds for the shared robot, made by earlier
+    # tests, are alive by design and would be counted below (16 of them in a
+    # full run)
+    env = gym.make("TrackLeg/ArticulatedUGV-v0", robot_kwargs={"axle_limit": 9.5})
     env.reset(seed=0)
     env.action_space.seed(0)
     seen = set()
