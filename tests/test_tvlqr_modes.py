@@ -139,3 +139,25 @@ def test_tvlqr_takes_the_wheeled_bicycle_over_both_ramp_switches():
         assert str(m) in modes
     assert mismatched >= 1
     assert worst < 0.05, worst
+
+
+def test_linearization_functions_go_with_their_dynamics():
+    """training.linearize caches its CasADi functions per Dynamics object,
+    weakly: a dropped Dynamics is freed with them (it kept every mode ever
+    linearized alive)."""
+    import gc
+    import weakref
+
+    from trackleg_gym.model.robot import Dynamics
+    from training import linearize
+
+    robot = robots.load("wheeled_bicycle")
+    q, _ = robot.default_state()
+    dyn = Dynamics(robot, robot.mode("rear@seg0,front@seg0"), robot.terrain)
+    E = linearize.consistent_basis(dyn, q, np.zeros(robot.nq))
+    assert E.shape[0] == 2 * robot.nq
+    assert dyn in linearize._CACHE
+    ref = weakref.ref(dyn)
+    del dyn
+    gc.collect()
+    assert ref() is None

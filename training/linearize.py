@@ -19,6 +19,7 @@ that holds each action for one period.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 
 import casadi as ca
@@ -28,17 +29,19 @@ import scipy.linalg
 __all__ = ["continuous_jacobians", "discrete_jacobians", "riccati_gains", "dare_iterate",
            "consistent_basis", "in_mode"]
 
-_CACHE: dict[tuple[int, str], tuple[object, ca.Function]] = {}
+# per Dynamics object, held weakly: a mode's functions go with its Dynamics
+# (which the robot's own cache bounds, model.robot.DYNAMICS_KEPT)
+_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _per_dynamics(dyn, name: str, build) -> ca.Function:
-    """``build(dyn)`` once per Dynamics object (keyed by identity, checked)."""
-    key = (id(dyn), name)
-    hit = _CACHE.get(key)
-    if hit is not None and hit[0] is dyn:
-        return hit[1]
-    f = build(dyn)
-    _CACHE[key] = (dyn, f)
+    """``build(dyn)`` once per Dynamics object and name."""
+    fs = _CACHE.get(dyn)
+    if fs is None:
+        fs = _CACHE[dyn] = {}
+    f = fs.get(name)
+    if f is None:
+        f = fs[name] = build(dyn)
     return f
 
 
