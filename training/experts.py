@@ -383,18 +383,20 @@ class GoalTask:
             the tracked bicycle 0.7 m behind its plan).
     """
 
+    # every field from the robot's ExpertEntry (:func:`_goal_task`), which
+    # alone declares the defaults
     robot: str
     build: Callable
     distance: Callable
     horizon: Callable
     nodes: int
-    node_spacing: float = 0.1
-    min_replan_horizon: float = 1.0
-    track_horizon: float = 3.0
-    track_nodes: int = 31
-    track_min_horizon: float = 2.0
-    guess: Callable | None = None
-    mpc_nodes: int | None = None
+    node_spacing: float
+    min_replan_horizon: float
+    track_horizon: float
+    track_nodes: int
+    track_min_horizon: float
+    guess: Callable | None
+    mpc_nodes: int | None
 
 
 def _base_x(robot, q) -> float:
@@ -561,11 +563,10 @@ def _horizon_rule(rule) -> Callable[[float], float]:
 def _goal_task(entry: RobotEntry) -> GoalTask:
     x = entry.expert
     ref = functools.partial(resolve, module=__name__)
-    return GoalTask(entry.name, ref(x.build), ref(x.distance), _horizon_rule(x.horizon), x.nodes,
-                    node_spacing=x.node_spacing, min_replan_horizon=x.min_replan_horizon,
-                    track_horizon=x.track_horizon, track_nodes=x.track_nodes,
-                    track_min_horizon=x.track_min_horizon, guess=None if x.guess is None else ref(x.guess),
-                    mpc_nodes=x.mpc_nodes)
+    numbers = {f.name: getattr(x, f.name) for f in dataclasses.fields(x)
+               if f.name not in ("build", "distance", "horizon", "guess")}
+    return GoalTask(entry.name, ref(x.build), ref(x.distance), _horizon_rule(x.horizon),
+                    guess=None if x.guess is None else ref(x.guess), **numbers)
 
 
 GOAL_TASKS: Mapping[str, GoalTask] = RegistryView(lambda e: env_id(e) if e.expert is not None else None,
