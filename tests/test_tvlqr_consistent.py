@@ -77,27 +77,13 @@ def test_linearized_flow_keeps_consistent_perturbations_consistent():
 
 
 def test_tvlqr_tracks_a_rolling_ellipse_plan_at_least_as_well_as_open_loop():
-    import gymnasium as gym
+    from tracking_plans import planned_tracking
 
-    import trackleg_gym  # noqa: F401
-    from training.baselines import TVLQR, OpenLoop, PlanSamples
-    from training.evaluate import DEFAULT_LOOKAHEAD, plan_observations, reference_from_result, tracking_env_kwargs
-    from training.experts import Expert
+    from training.baselines import TVLQR, OpenLoop
 
-    env_id = "TrackLeg/RollingEllipse-v0"
-    kw = tracking_env_kwargs(DEFAULT_LOOKAHEAD)
-    kw["tracking"] = True
-    env, tenv = gym.make(env_id), gym.make(env_id, **kw)
-    core = tenv.unwrapped.core
-    ex = Expert(env_id, robot=env.unwrapped.robot)
     seed = 5000
-    env.reset(seed=seed)
-    st = env.unwrapped.state
-    res, _ = ex.plan(st["goal"], st["q"], st["v"], st["mode"])
-    assert res.success, res.status
-    ref = reference_from_result(res)
-    conv = plan_observations(core, res, ref, core.dt, 20)
-    plan = PlanSamples(core.dt, conv["ref_q"], conv["ref_v"], conv["ref_u"], tuple(conv["modes"]))
+    p = planned_tracking("TrackLeg/RollingEllipse-v0", seed)
+    tenv, st, ref, plan = p.tenv, p.start, p.reference, p.plan
     worst = {}
     for ctrl in (OpenLoop(), TVLQR()):
         obs, _ = tenv.reset(seed=seed, options={"reference": ref, "state": (st["q"], st["v"], st["mode"])})

@@ -96,29 +96,13 @@ def test_tvlqr_takes_the_wheeled_bicycle_over_both_ramp_switches():
     env reaching each switch within a control step of the plan. Fails on the
     raw coordinate error (all four actuators saturated at the first switch,
     the robot thrown off)."""
-    import gymnasium as gym
+    from tracking_plans import planned_tracking
 
-    import trackleg_gym  # noqa: F401
-    from training.baselines import TVLQR, PlanSamples
-    from training.evaluate import DEFAULT_LOOKAHEAD, plan_observations, reference_from_result, tracking_env_kwargs
-    from training.experts import Expert
+    from training.baselines import TVLQR
 
-    env_id = "TrackLeg/WheeledBicycle-v0"
-    kw = tracking_env_kwargs(DEFAULT_LOOKAHEAD)
-    kw["tracking"] = True
-    env, tenv = gym.make(env_id), gym.make(env_id, **kw)
-    core = tenv.unwrapped.core
-    ex = Expert(env_id, robot=env.unwrapped.robot)
-    seed = 100001
-    env.reset(seed=seed)
-    st = env.unwrapped.state
-    res, _ = ex.plan(st["goal"], st["q"], st["v"], st["mode"])
-    assert res.success, res.status
+    p = planned_tracking("TrackLeg/WheeledBicycle-v0", 100001)
+    tenv, core, res, plan = p.tenv, p.core, p.result, p.plan
     assert len(res.modes) == 3
-    ref = reference_from_result(res)
-    conv = plan_observations(core, res, ref, core.dt, 20)
-    plan = PlanSamples(core.dt, conv["ref_q"], conv["ref_v"], conv["ref_u"], tuple(conv["modes"]))
-    tenv.reset(seed=seed, options={"reference": ref, "state": (st["q"], st["v"], st["mode"])})
     ctrl = TVLQR().bind(tenv, plan)
     modes, mismatched, worst, k = [], 0, 0.0, 0
     while True:

@@ -194,6 +194,20 @@ def _message(e: BaseException) -> str:
     return text
 
 
+def _caused_by_interrupt(e: BaseException) -> bool:
+    """Whether a Ctrl-C is in the exception's chain: an interrupt that lands
+    inside a C extension's conversion (CasADi's ``DM.__array__``) surfaces as
+    ``SystemError: ... returned a result with an exception set`` caused by
+    the KeyboardInterrupt; that run was interrupted, not failed."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return True
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -208,6 +222,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"trackleg {name}: error: interrupted", file=sys.stderr)
         return 130
     except Exception as e:  # every error is one line; TRACKLEG_TRACEBACK=1 for the traceback
+        if _caused_by_interrupt(e):
+            print(f"trackleg {name}: error: interrupted", file=sys.stderr)
+            return 130
         if os.environ.get("TRACKLEG_TRACEBACK"):
             raise
         print(f"trackleg {name}: error: {_message(e)}", file=sys.stderr)

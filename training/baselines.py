@@ -51,6 +51,13 @@ class PlanSamples:
         return int(self.u.shape[0])
 
     @classmethod
+    def from_observations(cls, dt: float, conv: dict) -> PlanSamples:
+        """From :func:`training.demos.plan_observations` (``ref_q``, ``ref_v``,
+        ``ref_u``, ``modes``)."""
+        return cls(float(dt), np.asarray(conv["ref_q"]), np.asarray(conv["ref_v"]), np.asarray(conv["ref_u"]),
+                   tuple(conv["modes"]))
+
+    @classmethod
     def from_episode(cls, ep, dt: float) -> PlanSamples:
         """From a dataset :class:`~training.dataset.Episode` (modes from its plan)."""
         tp = np.asarray(ep.plan_t, float)

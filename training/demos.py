@@ -328,9 +328,7 @@ def env_transitions(tenv, reference, q0, v0, mode: str, seed: int, conv: Mapping
     if controller is not None:
         from .baselines import PlanSamples
 
-        controller.bind(tenv, PlanSamples(float(tenv.unwrapped.core.dt), np.asarray(conv["ref_q"]),
-                                          np.asarray(conv["ref_v"]), np.asarray(conv["ref_u"]),
-                                          tuple(conv["modes"])))
+        controller.bind(tenv, PlanSamples.from_observations(tenv.unwrapped.core.dt, conv))
     O, R, TE, TR, I, A = [obs], [], [], [], [info], []
     for k in range(len(actions)):
         a = actions[k] if controller is None else np.asarray(controller.act(obs), np.float32)

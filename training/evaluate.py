@@ -335,7 +335,7 @@ def _tracked_episode(tenv, ctrl, is_expert: bool, res, seed: int, start, goal, h
     q0, v0, mode = start
     ref = reference_from_result(res)
     conv = plan_observations(core, res, ref, dt, hold)
-    plan = PlanSamples(dt, conv["ref_q"], conv["ref_v"], conv["ref_u"], tuple(conv["modes"]))
+    plan = PlanSamples.from_observations(dt, conv)
     obs, info = tenv.reset(seed=seed, options={"reference": ref, "state": (q0, v0, mode)})
     if hasattr(ctrl, "reset"):
         ctrl.reset()
