@@ -652,8 +652,16 @@ class Expert:
         return float(self.spec.horizon(d) * self.settings.horizon_scale)
 
     def task(self, goal, q0, v0, mode=None, horizon: float | None = None, nodes: int | None = None,
-             in_mode: float = 0.0):
+             in_mode: float = 0.0, keep_structure: bool = True):
         """The planner task from (q0, v0) in ``mode`` to ``goal`` (env goal vector).
+
+        ``keep_structure``: reuse the dependent-coordinate sets (which start
+        coordinates and velocities the constraints determine) of this
+        expert's earlier tasks where they are still well posed, so that
+        successive re-plans keep one NLP structure; False: choose them from
+        ``q0`` alone (a plan that does not depend on what came before, and
+        whose structure is the shipped library's). Either way the sets used
+        are kept for the re-plans that follow.
 
         ``in_mode``: how long (s) the robot has been in ``mode`` already. A
         phase's minimum duration counts from the phase's start, so the first
@@ -675,8 +683,10 @@ class Expert:
             phases = (dataclasses.replace(p0, min_duration=max(p0.min_duration - float(in_mode), 1e-3)),) + \
                 tuple(phases[1:])
         cons = _admit_start(robot, cons, q0)
+        # read the earlier sets only with keep_structure; always store the
+        # ones used, so that re-plans after a plan keep the plan's structure
         keep = self._keep
-        sets0 = dependent_sets(robot, mode, q0, keep.get(str(mode)))
+        sets0 = dependent_sets(robot, mode, q0, keep.get(str(mode)) if keep_structure else None)
         keep[str(mode)] = sets0
         initial, iv, vals = pinned_start(robot, mode, q0, v0, sets0)
         from planners import Constraint
@@ -689,7 +699,7 @@ class Expert:
         fdyn = robot.dynamics(phases[-1].mode)
         qf = fdyn.init_contact_coordinates(np.asarray(q0, float))
         kq = ("equilibrium", str(robot.mode(phases[-1].mode)))
-        dep = keep.get(kq)
+        dep = keep.get(kq) if keep_structure else None
         if dep is None or not _well_posed(fdyn.A(qf), dep):
             dep = frozenset(_dependent(fdyn.A(qf), _contact_columns(robot)))
             keep[kq] = dep
@@ -721,8 +731,11 @@ class Expert:
         return best
 
     def plan(self, goal, q0, v0, mode=None, horizon: float | None = None, progress=None):
-        """Plan from (q0, v0) to ``goal``: warm-started from the nearest solved
-        neighbour, then from the default guess if that fails. A plan in an
+        """Plan from (q0, v0) to ``goal``: warm-started from the nearest plan
+        of the env's shipped library (:mod:`training.library`) where there is
+        one, else (or if that fails) from the nearest plan this expert solved,
+        then from the default guess. With a library, the plan depends only on
+        the goal, the start and the library, not on this expert's history. A plan in an
         implausible posture (:mod:`training.posture`) counts as failed.
         ``progress``: called with each IPOPT iteration's
         ``{"iteration", "objective", "infeasibility"}`` (see :func:`planners.solve`).
@@ -732,17 +745,21 @@ class Expert:
             ``{warm_start, status, iterations, solve_time, success}``.
         """
         goal = np.asarray(goal, float)
-        task = self.task(goal, q0, v0, mode, horizon)
+        task = self.task(goal, q0, v0, mode, horizon, keep_structure=False)
         attempts = []
         tries = []
-        warm = self._nearest(goal, task.modes()) if self.settings.warm_start else None
-        if warm is not None:
-            tries.append(("neighbour", warm))
-        elif self.settings.warm_start and self.settings.library:
-            lib = self.library()
+        if self.settings.warm_start:
+            # the library first: a plan that depends only on (goal, start) and
+            # the library, not on what this expert planned before (the tracked
+            # bicycle's plans have two branches of similar cost, and a chain of
+            # neighbour warm starts stays on the branch its first plan took)
+            lib = self.library() if self.settings.library else None
             near = lib.nearest(goal, q0, task.modes(), task) if lib is not None else None
             if near is not None:
                 tries.append(("library", near))
+            warm = self._nearest(goal, task.modes())
+            if warm is not None:
+                tries.append(("neighbour", warm))
         tries.append(("default", None))
         res = None
         for name, w in tries:
