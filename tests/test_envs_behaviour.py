@@ -128,6 +128,23 @@ def test_start_projection_agrees_with_the_simulator(name):
         np.testing.assert_allclose(q1[0], Qp[i], atol=1e-12)
 
 
+@pytest.mark.parametrize("env_id", ["TrackLeg/WheeledBicycle-v0", "TrackLeg/ArticulatedUGV-v0", TB])
+def test_one_env_reset_equals_the_batched_reset_and_draws_once(env_id):
+    """The one-env start (Python floats and the one compiled projection, the
+    wheels' contact coordinates inside it) equals the batched start of the
+    same generator bitwise, and both draw the same numbers once (the
+    generators end in the same state)."""
+    core = gym.make(env_id).unwrapped.core
+    for seed in range(3):
+        g1, g2 = np.random.default_rng(seed), np.random.default_rng(seed)
+        one = core._initial_plain([g1], True)
+        two = core._initial_plain([g2, np.random.default_rng(seed + 7)], False)
+        np.testing.assert_array_equal(one.q[0], two.q[0])
+        np.testing.assert_array_equal(one.v[0], two.v[0])
+        np.testing.assert_array_equal(one.goal[0], two.goal[0])
+        assert g1.random() == g2.random()  # the same number of draws
+
+
 # ----------------------------------------------------------------------------- batched
 def _compare_vector_scalar(env_id, N, T, mode, seed=10):
     venv = gym.make_vec(env_id, num_envs=N, autoreset_mode=mode)

@@ -343,16 +343,46 @@ class Evaluator:
         return self.fn(X[0])[None] if N == 1 else self.fn.batch(X)
 
 
+def _contact_coordinates(robot, dyn, mode):
+    """The coordinates ``q`` (``robot.symbols``) with each wheel's contact coordinates (phi, arc) set from the
+    wheel pose, symbolically: the rule of ``Dynamics.init_contact_coordinates``
+    (on a segment: phi from the segment's normal, arc the wheel centre's
+    position along it; at a vertex: phi towards the vertex); free wheels keep
+    theirs."""
+    q = robot.symbols[0]
+    md = mode.as_dict()
+    out = [q[i] for i in range(robot.nq)]
+    for w in robot.wheels:
+        f = md.get(w.name)
+        if f is None:
+            continue
+        p, th = robot.link_pose_expr(w.link)
+        feat = dyn.terrain.features[f]
+        iphi = robot.index(f"phi_{w.name}")
+        if feat.kind == "segment":
+            seg = feat.segment
+            nvec, tvec, p0 = (np.asarray(a, float) for a in (seg.normal_vec, seg.tangent_vec, seg.start))
+            out[iphi] = math.atan2(-nvec[1], -nvec[0]) - th
+            out[robot.index(f"arc_{w.name}")] = tvec[0] * (p[0] - p0[0]) + tvec[1] * (p[1] - p0[1])
+        else:
+            p0 = np.asarray(feat.point, float)
+            out[iphi] = ca.atan2(p0[1] - p[1], p0[0] - p[0]) - th
+    return ca.vertcat(*out)
+
+
 # ----------------------------------------------------------------------------- projection
 class Projector:
     """Projection of near-consistent states onto one contact mode's constraints, batched.
 
-    Sets the wheel contact coordinates from the wheel poses (as
-    ``Dynamics.init_contact_coordinates``), then minimum-norm Gauss-Newton on
-    the closed-form position constraints ``phi(q) = 0``, then the M-weighted
-    projection of ``v`` onto ``A(q) v = 0`` (the plastic-impact velocity, as
-    :func:`trackleg_gym.sim.project_state`), with one compiled call per
-    iteration for all states.
+    One compiled call per state: the wheel contact coordinates set from the
+    wheel poses (the rule of ``Dynamics.init_contact_coordinates``: the point
+    of the wheel nearest its feature), then :attr:`GN_ITERATIONS`
+    minimum-norm Gauss-Newton steps on the closed-form position constraints
+    ``phi(q) = 0``, then the M-weighted projection of ``v`` onto
+    ``A(q) v = 0`` (the plastic-impact velocity, as
+    :func:`trackleg_gym.sim.project_state`). States that have not converged
+    after it go on iterating in numpy (one compiled call per iteration for
+    all of them).
 
     Raises:
         ValueError: when Gauss-Newton does not converge.
@@ -380,7 +410,10 @@ class Projector:
 
             q, v = robot.symbols
             x = ca.SX.sym("x", 2 * n)
-            qk, vi = x[:n], x[n:]
+            q0, vi = x[:n], x[n:]
+            wc = ca.Function("tl_env_wc", [q], [_contact_coordinates(robot, dyn, mode)])
+            qw = wc(q0)
+            qk = qw
             res = ca.SX(0)
             if m:
                 phi_f = ca.Function("tl_env_phi", [q], [dyn.expr["phi"], dyn.expr["phi_q"]])
@@ -393,29 +426,12 @@ class Projector:
                 kk = ca.Function("tl_env_kk", [q, v], [reduced_kkt_solve(
                     dyn, ca.mtimes(dyn.expr["M"], v), ca.SX.zeros(nc, 1))[0]])
                 vk = kk(qk, vi)
-            return ca.Function("tl_env_proj", [x], [ca.densify(ca.vertcat(qk, vk, res))])
+            return ca.Function("tl_env_proj", [x], [ca.densify(ca.vertcat(qk, vk, res, qw))])
 
         self.f_phi = _compile(_key(robot, "phi", str(mode)), build_phi, n, m + m * n) if m else None
         self.f_am = _compile(_key(robot, "am", str(mode)), build_am, n, nc * n + n * n)
-        self.f_proj = _compile(_key(robot, "proj", str(mode), self.GN_ITERATIONS), build_proj, 2 * n, 2 * n + 1)
-        # wheel contact coordinates (phi_W, arc_W) per wheel in touch
-        self._wheels = []
-        md = mode.as_dict()
-        names = [lk.name for lk in robot.spec.links]
-        for w in robot.wheels:
-            f = md.get(w.name)
-            if f is None:
-                continue
-            feat = dyn.terrain.features[f]
-            iphi, iarc = robot.index(f"phi_{w.name}"), robot.index(f"arc_{w.name}")
-            li = names.index(w.link)
-            if feat.kind == "segment":
-                seg = feat.segment
-                self._wheels.append(("segment", li, iphi, iarc, np.asarray(seg.normal_vec, float),
-                                     np.asarray(seg.tangent_vec, float), np.asarray(seg.start, float)))
-            else:
-                self._wheels.append(("vertex", li, iphi, iarc, None, None, np.asarray(feat.point, float)))
-        self._kin = Kinematics(robot) if self._wheels else None
+        self.f_proj = _compile(_key(robot, "proj.wc", str(mode), dyn.terrain.points, self.GN_ITERATIONS),
+                               build_proj, 2 * n, 3 * n + 1)
 
     GN_ITERATIONS = 5
     """Gauss-Newton steps of the compiled one-call projection; states whose
@@ -424,10 +440,7 @@ class Projector:
     def one(self, x: list, tol: float = 1e-12):
         """Project one state ``x = q + v`` (a list of 2 nq floats) in the one
         compiled call: ((1, nq), (1, nq)) arrays, or None when the state
-        needs the general path of :meth:`__call__` (wheel contact
-        coordinates to set, or not converged)."""
-        if self._wheels:
-            return None
+        needs the iterative path of :meth:`__call__` (not converged)."""
         n = self.n
         y = self.f_proj(np.array(x, float))
         if not (math.isfinite(y.sum()) and y[2 * n] < tol):
@@ -440,12 +453,11 @@ class Projector:
 
     def __call__(self, Q, V, tol: float = 1e-12, max_iter: int = 30):
         """Project states ``Q``, ``V`` (N, nq); returns new (N, nq) arrays."""
-        Q = np.array(np.atleast_2d(Q), float)
+        Q = np.atleast_2d(Q)
         V = np.atleast_2d(V)
         n = self.n
-        if self._wheels:
-            self._wheel_coordinates(Q, V)
-        # one compiled call: GN_ITERATIONS Gauss-Newton steps and the velocity projection
+        # one compiled call: the contact coordinates, GN_ITERATIONS Gauss-Newton steps and the
+        # velocity projection
         X = np.concatenate([Q, V], axis=1)
         Y = self._call(self.f_proj, X)
         if math.isfinite(Y.sum()) and Y[:, 2 * n].max() < tol:  # the common case, cheaply
@@ -453,20 +465,9 @@ class Projector:
         ok = (Y[:, 2 * n] < tol) & np.isfinite(Y).all(axis=1)
         Q2, V2 = Y[:, :n].copy(), Y[:, n : 2 * n].copy()
         bad = np.flatnonzero(~ok)  # far from the constraints, or rank-deficient: iterate
-        Q2[bad], V2[bad] = self._iterate(Q[bad], V[bad], tol, max_iter)
+        # from the start state with its contact coordinates set (output 2 n + 1 on)
+        Q2[bad], V2[bad] = self._iterate(Y[bad, 2 * n + 1 :].copy(), np.array(V[bad], float), tol, max_iter)
         return Q2, V2
-
-    def _wheel_coordinates(self, Q, V) -> None:
-        """Set the wheel contact coordinates of ``Q`` in place from the wheel poses."""
-        if self._wheels:
-            k = self._kin(Q, V)
-            for kind, li, iphi, iarc, nvec, tvec, p0 in self._wheels:
-                cx, cy, th = k.px[:, li], k.py[:, li], k.ang[:, li]
-                if kind == "segment":
-                    Q[:, iphi] = np.arctan2(-nvec[1], -nvec[0]) - th
-                    Q[:, iarc] = tvec[0] * (cx - p0[0]) + tvec[1] * (cy - p0[1])
-                else:
-                    Q[:, iphi] = np.arctan2(p0[1] - cy, p0[0] - cx) - th
 
     def _iterate(self, Q, V, tol: float, max_iter: int):
         """Gauss-Newton until ``max |phi| < tol``, then the velocity

@@ -199,6 +199,7 @@ class Core:
             raise RuntimeError("evaluator layout changed: step_one reads the verdict as one slice")
         self._projector = None  # the default mode's start-state projection (_initial_plain)
         self._default_lists = (self._default_state[0].tolist(), self._default_state[1].tolist())
+        self._body_list = self.body_index.tolist()
         # the goal draw needs the start's achieved goal (else _initial_plain skips computing it)
         self._goal_needs_ach = type(task).sample_goal is not Task.sample_goal or any(task.goal_relative)
         self._no_ach = np.zeros((1, self.ng))
@@ -429,12 +430,15 @@ class Core:
         mode = self.default_mode
         nb, ng = self.body_index.size, self.ng
         noise = self.start_noise
-        one = None
-        if N == 1 and noise > 0 and self._body_all:  # one env: the same arithmetic in Python floats
+        one = r = None
+        if N == 1 and noise > 0:  # one env: the same draws and arithmetic in Python floats
             r = rngs[0].random(2 * nb + ng).tolist()
             q0, v0 = self._default_lists
-            x = [q0[j] + noise * (-1.0 + 2.0 * r[j]) for j in range(nb)]
-            x += [v0[j] + noise * (-1.0 + 2.0 * r[nb + j]) for j in range(nb)]
+            x = list(q0) + list(v0)
+            n = self.nq
+            for k, j in enumerate(self._body_list):
+                x[j] = q0[j] + noise * (-1.0 + 2.0 * r[k])
+                x[n + j] = v0[j] + noise * (-1.0 + 2.0 * r[nb + k])
             if self._projector is None:
                 self._projector = _shared("proj", self.robot, mode)
             one = self._projector.one(x)
@@ -447,7 +451,10 @@ class Core:
             Q = np.repeat(self._default_state[0][None], N, axis=0)
             V = np.repeat(self._default_state[1][None], N, axis=0)
             n = 2 * nb + ng
-            R = rngs[0].random(n)[None] if N == 1 else np.array([g.random(n) for g in rngs])
+            if r is not None:  # one env whose one-call projection did not converge: the same draws
+                R = np.array([r])
+            else:
+                R = rngs[0].random(n)[None] if N == 1 else np.array([g.random(n) for g in rngs])
             D = noise * (-1.0 + 2.0 * R[:, : 2 * nb])
             U = R[:, 2 * nb :]
             if self._body_all:
@@ -470,7 +477,7 @@ class Core:
         goal = self.task.sample_goal(self, U, ach)
         zu = np.zeros((N, self.nu))
         modes = [mode] * N
-        forces = self.sim.contact_forces_batch(Q, V, zu, modes)
+        forces = self.sim.contact_forces_batch(Q, V, zu, mode)
         feat = self.mode_row(mode)[0][None]
         state = EnvState(
             q=Q, v=V, modes=modes, t=np.zeros(N), steps=np.zeros(N, int), goal=goal,

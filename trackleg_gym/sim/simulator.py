@@ -258,13 +258,18 @@ class Simulator:
         X[:, n : 2 * n] = V
         X[:, 2 * n :] = np.asarray(U, dtype=float).reshape(N, nu)
         F = np.zeros((N, self._nc, 2))
-        for m, ix in self._groups(modes, N).items():
+        groups = self._groups(modes, N)
+        whole = len(groups) == 1  # one mode: its rows are all rows, in order
+        for m, ix in groups.items():
             ms = self._ms(m)
             if not ms.active:
                 continue
             fn = ms.forces_fn()
-            Y = fn.batch(X[ix]) if ix.size > 1 else fn(X[ix[0]])[None]
-            F[ix[:, None], ms.contact_index] = Y.reshape(ix.size, len(ms.active), 2)
+            Y = fn.batch(X if whole else X[ix]) if ix.size > 1 else fn(X[ix[0]])[None]
+            if whole:
+                F[:, ms.contact_index] = Y.reshape(N, len(ms.active), 2)
+            else:
+                F[ix[:, None], ms.contact_index] = Y.reshape(ix.size, len(ms.active), 2)
         return F
 
     def _groups(self, modes, N: int) -> dict[Mode, np.ndarray]:
