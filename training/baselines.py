@@ -174,6 +174,8 @@ class TVLQR(_Bound):
         self._links = [lk.name for lk in robot.spec.links]
         self._wheel_links = {w.link for w in robot.wheels}
         self._f_pose_jac = self._pose_jacobian_function(robot, self._links, self._wheel_links)
+        self._phis = [i for i, c in enumerate(robot.coordinates) if c.startswith("phi_")]
+        self._free_cols: dict[str, list[int]] = {}
         n = robot.nq
         w = self.weights
         R = np.diag(1.0 / (w.effort * self._limits) ** 2)
@@ -204,6 +206,16 @@ class TVLQR(_Bound):
         self._n = n
         return self
 
+    def _free_contact_columns(self, mode) -> list[int]:
+        """The contact coordinates (``phi_W``, ``arc_W``) of the wheels not in
+        contact in ``mode``."""
+        key = str(mode)
+        if key not in self._free_cols:
+            touching = set(self._robot.mode(mode).as_dict())
+            self._free_cols[key] = [i for i, c in enumerate(self._robot.coordinates)
+                                    if c.startswith(("phi_", "arc_")) and c.split("_", 1)[1] not in touching]
+        return self._free_cols[key]
+
     def act(self, obs) -> np.ndarray:
         self._need()
         st = self._env.unwrapped.state
@@ -220,7 +232,16 @@ class TVLQR(_Bound):
             # compare in the plan mode's contact coordinates, not the arc
             # length of another segment
             q, v = in_mode(self._robot.dynamics(p.modes[kr]), q, v, like=p.q[kr])
-        e = np.concatenate([q - p.q[kr], v - p.v[kr]])
+        dq = q - p.q[kr]
+        # a wheel's contact angle is an angle: the simulator sets it at a
+        # touch-down within pi of the geometry, the plan carries it on from
+        # its own start (the UGV's FW1 met the step 4 turns, 25.1 rad, off
+        # the plan's value, and the gain on that "error" saturated every axle)
+        dq[self._phis] = (dq[self._phis] + np.pi) % (2 * np.pi) - np.pi
+        # a wheel in the air has contact coordinates that mean nothing (held
+        # constant, each side at its own value: 1000 m apart on the UGV's FW2)
+        dq[self._free_contact_columns(p.modes[kr])] = 0.0
+        e = np.concatenate([dq, v - p.v[kr]])
         u = uref - K @ e
         return np.clip(u / self._limits, -1.0, 1.0).astype(np.float32)
 
