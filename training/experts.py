@@ -39,7 +39,7 @@ from trackleg_gym.robots.registry import RegistryView, RobotEntry, env_id, resol
 
 __all__ = ["Expert", "ExpertSettings", "GOAL_TASKS", "expert_for", "pinned_start",
            "result_tail", "result_window", "mean_controls", "holding_control", "SpeedsOf", "AccelerationsOf",
-           "ProjectedOn"]
+           "ProjectedOn", "NormalForceOf", "EffortAndSpeed"]
 
 
 # ------------------------------------------------------------ expression helpers
@@ -324,14 +324,16 @@ def _admit_start(robot, constraints, q0):
     """Path bands (``where="all"``) on a link angle or position that the start
     lies outside, widened to admit it (the plan cannot be back inside at
     t = 0; e.g. the tracked bicycle's base tilted past its band by a push).
-    Only the bounds change, not the NLP structure."""
+    Only the bounds change, not the NLP structure. A band of later phases
+    only (``phases`` without 0) is kept: the plan has until then to enter it
+    (the UGV's FW1 past the step's edge once on the step)."""
     from planners.tasks import LinkAngle, LinkPosition
 
     out = []
     poses = None
     for c in constraints:
         if c.where == "all" and isinstance(c.expr, (LinkAngle, LinkPosition)) and np.size(c.lower) == 1 \
-                and np.size(c.upper) == 1:
+                and np.size(c.upper) == 1 and (c.phases is None or 0 in c.phases):
             if poses is None:
                 poses = robot.link_poses(np.asarray(q0, float))
             if isinstance(c.expr, LinkAngle):
@@ -501,18 +503,80 @@ def _ugv_guess(robot, horizon: float, split: tuple[float, float]) -> tuple:
             (horizon, ugv_climb_pose(robot, -360.0)))
 
 
+@dataclass(frozen=True)
+class NormalForceOf:
+    """The normal force (N) of ``contact`` on its terrain segment: the
+    contact force (the mode's multipliers, eq. 1) along the segment's normal,
+    positive when the ground pushes."""
+
+    contact: str
+
+    def __call__(self, node):
+        rows = [cr for cr in node.dyn.contact_rows if cr.contact == self.contact]
+        if not rows:
+            raise ValueError(f"NormalForceOf: {self.contact!r} is not in contact in mode {node.dyn.mode}")
+        cr = rows[0]
+        feat = node.dyn.terrain.features[cr.feature]
+        if feat.kind != "segment":
+            raise ValueError(f"NormalForceOf: {self.contact!r} touches {cr.feature!r}, not a segment")
+        f = ca.vertcat(node.lam[cr.force_rows[0]], node.lam[cr.force_rows[1]])
+        return ca.dot(f, ca.DM(feat.segment.normal_vec))
+
+
+@dataclass(frozen=True)
+class EffortAndSpeed:
+    """Objective integrand ``sum_i (u_i / limit_i)^2 + speed_weight * sum_j
+    v_j^2`` over the coordinates ``indices`` (the body's, not the wheels'
+    spin or contact coordinates)."""
+
+    limits: tuple[float, ...]
+    indices: tuple[int, ...]
+    speed_weight: float
+
+    def __call__(self, node):
+        u = node.u / ca.DM(self.limits)
+        v = ca.vertcat(*[node.v[i] for i in self.indices])
+        return ca.sumsqr(u) + self.speed_weight * ca.sumsqr(v)
+
+
+#: the UGV plan's nodes per phase, in proportion (FW1 onto the step; FW2
+#: swung over; FW2 down, 0.2 s at rest)
+_UGV_NODE_WEIGHTS = (34, 30, 7)
+#: N: least normal force of every contact of the plan's mode, at every node
+_UGV_MIN_NORMAL = 1.0
+#: m: FW1 on the step stays this far past its edge, or more
+_UGV_EDGE_MARGIN = 0.05
+#: weight of the body speeds in the UGV's objective, per (m/s)^2 or (rad/s)^2
+_UGV_SPEED_WEIGHT = 0.1
+
+
 def _build_articulated_ugv(robot, mode, goal, horizon, nodes):
     """Table I's two phases (FW1 onto the step; FW2 swung over, BW1 below)
     and a third with FW2 on the upper level too (the env's success), ending
-    with FW2's axle at or past the goal x, at rest."""
+    with FW2's axle at or past the goal x, at rest.
+
+    Beyond Table I (which is a feasibility problem), for a plan that the
+    simulator and a tracking controller can follow:
+
+    * every contact of a phase's mode pushes on the ground by at least
+      ``_UGV_MIN_NORMAL`` at every node: the paper's contacts are bilateral,
+      the simulator's lift off;
+    * FW1 stays at least ``_UGV_EDGE_MARGIN`` past the step's edge while on
+      the step (a plan that put it on the edge, or rolled it back there,
+      left it on the corner or rolling back off in the simulator);
+    * the objective is the effort relative to the limits plus the body
+      speeds (:class:`EffortAndSpeed`): the effort alone, over the 6 s
+      horizon, was lowest for a 4 s swing of the thigh back over the base
+      with the base pitched up 1 rad, which no controller followed.
+    """
     from planners import Clearance, Constraint, Phase
     from planners.tasks import LinkPosition
 
     m = str(robot.mode(mode))
     start = _UGV_SCHEDULE.index(m) if m in _UGV_SCHEDULE else 0
     sched = _UGV_SCHEDULE[start:]
-    w = (26, 25, 20)[start:]
-    n = [max(4, int(round(nodes * wi / sum((26, 25, 20))))) for wi in w]
+    w = _UGV_NODE_WEIGHTS[start:]
+    n = [max(4, int(round(nodes * wi / sum(_UGV_NODE_WEIGHTS)))) for wi in w]
     dur = (0.4, 0.4, 0.2)[start:]
     phases = tuple(Phase(md, ni, None, 0.2, d * horizon) for md, ni, d in zip(sched, n, dur))
     edge = "v2"  # the step's convex edge; its wedge covers the face and the top
@@ -529,9 +593,19 @@ def _build_articulated_ugv(robot, mode, goal, horizon, nodes):
     # length ahead of FW1, and FW1 must be past the edge: goals nearer the edge
     # than that are out of reach, and the env's success is the contact
     # condition (the goal shapes its reward), so FW2 ends at the goal or past it
-    cons = (Constraint("FW2 at or past the goal x", LinkPosition("FW2_wheel", 0), float(goal[0]), np.inf,
-                       "end"),)
-    return phases, cons, tuple(clear), {}, {}, "effort"
+    cons = [Constraint("FW2 at or past the goal x", LinkPosition("FW2_wheel", 0), float(goal[0]), np.inf,
+                       "end")]
+    on_step = tuple(k for k, md in enumerate(sched) if "FW1@seg2" in md)
+    x_edge = float(robot.parameters["step_x"]) + _UGV_EDGE_MARGIN
+    cons.append(Constraint("FW1 on the step past its edge", LinkPosition("FW1_wheel", 0), x_edge, np.inf,
+                           "all", on_step))
+    for k, md in enumerate(sched):
+        for c in robot.mode(md).as_dict():
+            cons.append(Constraint(f"{c} pushes on the ground", NormalForceOf(c), _UGV_MIN_NORMAL, np.inf,
+                                   "all", (k,)))
+    body = tuple(robot.index(c) for c in ("x", "y", "theta", "hip", "knee"))
+    objective = EffortAndSpeed(tuple(float(x) for x in robot.effort_limits), body, _UGV_SPEED_WEIGHT)
+    return phases, tuple(cons), tuple(clear), {}, {}, objective
 
 
 def _ugv_guess_of(robot, mode, horizon):
