@@ -233,7 +233,7 @@ class ModeStep:
 def _cache_size() -> int:
     env = os.environ.get("TRACKLEG_MODE_STEPS")
     if not env:
-        return 64
+        return 48
     try:
         n = int(env)
     except ValueError:
@@ -245,10 +245,12 @@ def _cache_size() -> int:
 
 MODE_STEP_CACHE_SIZE = _cache_size()
 """Most compiled mode steps kept per robot (``$TRACKLEG_MODE_STEPS``, default
-64), least recently used dropped first: a long run visits ever more contact
+48), least recently used dropped first: a long run visits ever more contact
 modes (the articulated UGV: 35 after 10,000 random-action steps), and each
 holds its compiled functions and symbolic event set. A dropped one is made
-again from the compile cache when its mode comes back."""
+again from the compile cache when its mode comes back. 48, not 64: a 1e6-step
+random-action soak of the UGV grows 7.5 MB after warm-up at 48 (247 mode
+steps built, about 27 ms each) and 10.8 MB at 64 (``benchmarks/soak.py``)."""
 
 
 class LRU(OrderedDict):
