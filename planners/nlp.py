@@ -5,6 +5,15 @@ constraints, objective; not the goal values, which are bounds) is built once
 and cached in-process with its IPOPT instance, so re-solving with another
 goal reuses it (``Result.cache_hit``, ``setup_time`` ~ 0). IPOPT uses
 CasADi's exact Hessian of the SX graph.
+
+``solve(..., solver=...)``: IPOPT with MUMPS (``"ipopt"``, the default and
+the reference) or CasADi's ``sqpmethod`` (exact Hessian, regularized to be
+convex, warm-started from the same primal and dual point) with a sparse QP
+solver: ``"sqp-osqp"`` (ADMM, polished) or ``"sqp-qrqp"`` (active set).
+``benchmarks/bench_expert.py`` compares them on the expert's re-plans.
+Structure-exploiting solvers (``fatrop``, ``hpipm``) need the NLP in stage
+order with explicit dynamics per stage; the transcription's implicit
+collocation rows and per-phase free durations are not in that form.
 """
 
 from __future__ import annotations
@@ -25,7 +34,7 @@ from .result import Result
 from .tasks import Task
 from .transcription import CONSTRAINT_LEVELS, TRANSCRIPTIONS, Transcription, resolve_elimination
 
-__all__ = ["SUCCESS_TOL", "cache_info", "clear_cache", "initial_guess", "solve"]
+__all__ = ["SOLVERS", "SUCCESS_TOL", "cache_info", "clear_cache", "initial_guess", "solve"]
 
 DEFAULT_REGULARIZATION = 1e-6
 # proximal weight of feasibility tasks (objective "zero"): their Hessian is ~0
@@ -37,6 +46,8 @@ DEFAULT_REGULARIZATION = 1e-6
 DEFAULT_PROXIMAL = 0.1
 SUCCESS_TOL = 1e-6  # a solution must satisfy every constraint and bound to this (unscaled)
 _OK = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+SOLVERS = ("ipopt", "sqp-osqp", "sqp-qrqp")
+"""NLP solvers of :func:`solve` (``solver=``); ``"ipopt"`` is the reference."""
 _MAX_CACHE = 32
 
 
@@ -151,16 +162,38 @@ def _ipopt_options(tol: float, max_iter: int, verbose: bool, warm: bool, jit: bo
             "ipopt.warm_start_mult_bound_push": 1e-9,
             "ipopt.mu_init": 1e-6,
         })
-    if jit:
-        o.update({"jit": True, "compiler": "shell",
-                  "jit_options": {"flags": ["-O1"], "verbose": False}})
+    o.update(_jit_options(jit))
     for k, v in (extra or {}).items():
         o[k if "." in k or k in ("jit", "compiler", "jit_options", "print_time") else f"ipopt.{k}"] = v
     return o
 
 
-def _solver(e: _Entry, opts: dict) -> tuple[Any, float, bool]:
-    key = repr(sorted(opts.items()))
+def _jit_options(jit: bool) -> dict:
+    return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}} if jit else {}
+
+
+def _sqp_options(solver: str, tol: float, max_iter: int, verbose: bool, jit: bool) -> dict:
+    """``sqpmethod`` options: exact Hessian made convex by regularization,
+    IPOPT's tolerance on the primal and dual residuals, the QP solver
+    warm-started (OSQP) or exact (qrqp)."""
+    qp = solver.split("-", 1)[1]
+    if qp == "osqp":
+        qo: dict[str, Any] = {"osqp": {"verbose": False, "eps_abs": min(tol, 1e-9), "eps_rel": min(tol, 1e-9),
+                                       "polish": True, "max_iter": 4000},
+                              "warm_start_primal": True, "warm_start_dual": True}
+    else:
+        qo = {"print_iter": False, "print_header": False, "print_info": False}
+    qo["error_on_fail"] = False
+    o = {"qpsol": qp, "qpsol_options": qo, "max_iter": int(max_iter), "tol_pr": tol, "tol_du": tol,
+         "hessian_approximation": "exact", "convexify_strategy": "regularize", "convexify_margin": 1e-7,
+         "print_header": bool(verbose), "print_iteration": bool(verbose), "print_status": bool(verbose),
+         "print_time": bool(verbose), "error_on_fail": False}
+    o.update(_jit_options(jit))
+    return o
+
+
+def _solver(e: _Entry, opts: dict, plugin: str = "ipopt") -> tuple[Any, float, bool]:
+    key = repr((plugin, sorted(opts.items())))
     if key in e.solvers:
         return e.solvers[key][0], 0.0, True
     t0 = time.perf_counter()
@@ -170,7 +203,7 @@ def _solver(e: _Entry, opts: dict) -> tuple[Any, float, bool]:
     # turned back into KeyboardInterrupt (a demo run would go on to the end)
     with _interruptible():
         nlp = {"x": e.tr.x, "p": e.tr.p, "f": ca.cse(e.tr.f), "g": ca.cse(e.tr.g)}
-        s = ca.nlpsol("planner", "ipopt", nlp, opts)
+        s = ca.nlpsol("planner", plugin, nlp, opts)
     dt = time.perf_counter() - t0
     e.solvers[key] = (s, dt)
     return s, dt, False
@@ -452,7 +485,7 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
           ipopt_options: dict | None = None, top_violations: int = 10,
           regularization: float | None = None, rate_regularization: float | None = None,
           proximal: float | None = None, eliminate_contacts: bool | str | None = None,
-          progress=None) -> Result:
+          progress=None, solver: str = "ipopt") -> Result:
     """Plan a trajectory for ``task`` by direct collocation and IPOPT.
 
     Args:
@@ -503,6 +536,9 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
             ``{"iteration", "objective", "infeasibility"}`` (the objective IPOPT
             sees; the largest constraint violation of the iterate), for progress
             lines of long plans (it costs one constraint read per iteration).
+        solver: one of :data:`SOLVERS` (see the module doc): ``"ipopt"``
+            (MUMPS; the default), ``"sqp-osqp"`` or ``"sqp-qrqp"``
+            (``sqpmethod``; ``ipopt_options`` and ``progress`` are IPOPT's only).
 
     Returns:
         A frozen :class:`Result`; ``success`` False when IPOPT fails or any
@@ -514,6 +550,10 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
         TypeError: ``task`` is not a Task.
     """
     _check_arguments(task, transcription, constraint_level, tol, warm_start)
+    if solver not in SOLVERS:
+        raise ValueError(f"solver {solver!r} is not one of {SOLVERS}")
+    if solver != "ipopt" and (ipopt_options or progress is not None):
+        raise ValueError(f"solver {solver!r}: ipopt_options and progress are IPOPT's (solver='ipopt')")
     task = task.with_nodes(nodes)
     e, hit = _entry(task, transcription, constraint_level, eliminate_contacts)
     tr = e.tr
@@ -524,16 +564,19 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
 
     warm_dual = warm_start is not None and warm_start._raw.get("key") == (task.structure_key(), transcription,
                                                                             constraint_level, tr.elimination)
-    opts = _ipopt_options(tol, max_iter, verbose, warm_dual, jit, ipopt_options)
-    if progress is not None:
-        _attach_progress(e, opts, progress, lbg, ubg)
-    solver, t_solver, shit = _solver(e, opts)
+    if solver == "ipopt":
+        opts = _ipopt_options(tol, max_iter, verbose, warm_dual, jit, ipopt_options)
+        if progress is not None:
+            _attach_progress(e, opts, progress, lbg, ubg)
+    else:
+        opts = _sqp_options(solver, tol, max_iter, verbose, jit)
+    nlp_solver, t_solver, shit = _solver(e, opts, "ipopt" if solver == "ipopt" else "sqpmethod")
     setup = (0.0 if hit else e.build_time) + t_solver
 
     args, x0 = _start_point(task, tr, warm_start, warm_dual, lbx, ubx, lbg, ubg)
     p = tr.parameters(task, regularization, rate_regularization, proximal, x0)
     args["p"] = p
-    sol, st, t_solve = _run_ipopt(solver, args, e if progress is not None else None)
+    sol, st, t_solve = _run_ipopt(nlp_solver, args, e if progress is not None else None)
     x_nlp = np.asarray(sol["x"]).ravel()
     g, f = e.g_fun(x_nlp, p)
     x = x_nlp * tr.S

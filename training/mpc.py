@@ -12,6 +12,14 @@ mean over the control period). What it re-plans (``MPCSettings.kind``):
   shrinking-horizon plan. From a state on the reference it is the
   reference's own remainder (up to the coarser mesh), so it neither lags
   nor puts the stop off.
+  From ``min_horizon`` before the arrival (``MPCSettings.hold``), in the
+  reference's last mode, it re-plans a *hold* instead: a window of the
+  reference (:meth:`~training.experts.Expert.window`) that ends on the
+  reference's final state at rest. The goal task's end (the goal, at rest,
+  in equilibrium) leaves the posture free, and a receding end at rest let
+  the posture drift along the robot's equilibria towards less holding
+  effort, never at rest (the wheeled bicycle's hips turned at 0.8 rad/s
+  for the last second of its episodes, at the goal x).
 * ``"track"``: a short window of the reference
   (:meth:`~training.experts.Expert.window`: minimum effort, ending on the
   reference; a window over a mode switch has one phase per mode), shrinking
@@ -55,8 +63,10 @@ class MPCSettings:
         kind: ``"goal"`` or ``"track"`` (see the module doc).
         min_horizon: ``"goal"``: the shortest re-plan horizon (s); the
             horizon shrinks to it at the reference's end and stays there (a
-            receding end at rest). Short: a minimum-effort plan whose end
-            recedes puts the last approach off.
+            receding end at rest; with ``hold``, on the reference's final
+            state). The double pendulum comes to rest with its rods balanced
+            only on a long, fine one (tuning seeds 90000-90005: 3/6 at 0.3 s
+            and 16 nodes, 0/6 at 1 s and 16, 6/6 at 1 s and 31).
         extend: ``"goal"``: a failed re-plan is tried again with the arrival
             postponed by this much (s); later re-plans keep the new arrival.
             0 = never.
@@ -67,23 +77,38 @@ class MPCSettings:
             its phases; ``"track"``: a one-phase window); None = the goal
             task's ``mpc_nodes`` or 31 (``"goal"``), the goal task's
             ``track_nodes`` (``"track"``).
-        max_iter: IPOPT iteration limit of a re-plan.
+        max_iter: IPOPT iteration limit of a re-plan warm-started from the
+            previous solution and its multipliers.
+        primal_max_iter: IPOPT iteration limit of a re-plan from a primal
+            guess only (a new NLP structure: the first re-plan after a mode
+            switch or of a hold, a retry from the reference). IPOPT starts
+            such a re-plan from its default barrier parameter and needs more
+            iterations; at 30 the wheeled bicycle's first re-plan after its
+            first switch failed, and the retry's postponed arrival left the
+            robot 0.65 s behind its reference to the end.
         warm: ``"shift"`` (the previous solution shifted by one period, primal
             and multipliers; the default), ``"previous"`` (the previous
             solution and multipliers unshifted, the present DAgger labels'
             warm start) or ``"reference"`` (the reference window, primal only).
         retry: re-plan a failed warm-started window once from the reference window.
+        hold: ``"goal"``: from ``min_horizon`` before the arrival, in the
+            reference's last mode, hold the reference's final state (see
+            the module doc) instead of re-planning to the goal.
+        hold_nodes: nodes of a hold window (over at least ``min_horizon``).
         ipopt_options: extra IPOPT options of the re-plans, ``((name, value), ...)``.
     """
 
     kind: str = "goal"
-    min_horizon: float = 0.3
+    min_horizon: float = 1.0
     extend: float = 0.5
     horizon: float | None = None
     nodes: int | None = None
     max_iter: int = 30
+    primal_max_iter: int = 100
     warm: str = "shift"
     retry: bool = True
+    hold: bool = True
+    hold_nodes: int = 31
     ipopt_options: tuple = ()
 
     def __post_init__(self):
@@ -93,10 +118,12 @@ class MPCSettings:
             raise ValueError(f"nodes={self.nodes} must be >= 5 or None")
         if self.warm not in ("shift", "previous", "reference"):
             raise ValueError(f"warm={self.warm!r}: one of 'shift', 'previous', 'reference'")
-        if self.max_iter < 1:
-            raise ValueError(f"max_iter={self.max_iter} must be >= 1")
+        if self.max_iter < 1 or self.primal_max_iter < 1:
+            raise ValueError(f"max_iter={self.max_iter}, primal_max_iter={self.primal_max_iter} must be >= 1")
         if self.horizon is not None and not self.horizon > 0:
             raise ValueError(f"horizon={self.horizon} must be > 0 (s) or None")
+        if self.hold_nodes < 5:
+            raise ValueError(f"hold_nodes={self.hold_nodes} must be >= 5")
 
 
 @dataclass(frozen=True)
@@ -206,7 +233,8 @@ class ExpertController:
                         kind = "default guess"
                 if not attempts:
                     warm_kind = kind
-                r = ex._guarded(task, ex._solve(task, w, max_iter=s.max_iter,
+                limit = s.max_iter if kind in ("shift", "previous") else s.primal_max_iter
+                r = ex._guarded(task, ex._solve(task, w, max_iter=limit,
                                                 ipopt_options=dict(s.ipopt_options) or None))
                 attempts += 1
                 iters += max(int(r.iterations), 0)
@@ -248,6 +276,9 @@ class ExpertController:
             task, window = ex.window(q, v, mode, tau, ref, H, s.nodes, multiphase=True, keep=ex._keep)
             return task, lambda: window
         H = max(self._t_end - t, s.min_horizon)
+        if s.hold and t >= self._t_end - s.min_horizon - 1e-9 and self._in_last_phase(mode):
+            task, window = ex.window(q, v, mode, tau, ref, H, s.hold_nodes, multiphase=False, keep=ex._keep)
+            return task, lambda: window
         task = ex.task(self.goal, q, v, mode, horizon=H, nodes=self._nodes(H), in_mode=t - self._mode_since)
 
         def window():
@@ -259,6 +290,10 @@ class ExpertController:
                 return None
             return tail if tuple(tail.modes) == tuple(task.modes()) else None
         return task, window
+
+    def _in_last_phase(self, mode) -> bool:
+        r = self.expert.robot
+        return str(r.mode(mode)) == str(r.mode(self.reference.modes[-1]))
 
     def _nodes(self, H: float) -> int:
         """Nodes of a goal re-plan: ``MPCSettings.nodes``, else the goal

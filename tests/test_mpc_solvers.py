@@ -1,0 +1,93 @@
+"""The expert's re-plan NLP under the planner's alternative solvers
+(planners.nlp SOLVERS) and the receding-horizon expert's hold of the
+reference's final state (training.mpc, MPCSettings.hold)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import trackleg_gym  # noqa: F401
+from training.experts import Expert
+from training.mpc import ExpertController, MPCSettings
+
+ENV = "TrackLeg/WheelRamp-v0"
+
+
+@pytest.fixture(scope="module")
+def window():
+    """A small robot's first re-plan after one control period: its task, the
+    previous re-plan shifted by that period (primal and multipliers, the
+    controller's warm start), the expert and the reference."""
+    from planners.warmstart import shifted
+
+    env = gym.make(ENV)
+    env.reset(seed=10_001)
+    st = env.unwrapped.state
+    ex = Expert(ENV, robot=env.unwrapped.robot)
+    ref, _ = ex.plan(st["goal"], st["q"], st["v"], st["mode"])
+    assert ref.success, ref.summary()
+    dt = 0.05
+    ctrl = ExpertController(ex, MPCSettings())
+    ctrl.start(ref, st["goal"])
+    ctrl.act(st["q"], st["v"], st["mode"], 0.0, dt)
+    s = ref.interpolate(np.array([dt]))
+    v = s.v[0] * 1.05  # off the reference: the re-plan has work to do
+    task, _ = ctrl._task(s.q[0], v, st["mode"], dt)
+    warm = shifted(ctrl._last, task, dt)
+    assert warm is not None and warm._raw["key"][0] == task.structure_key()
+    return ex, task, warm, ref, st
+
+
+@pytest.mark.parametrize("solver", ["sqp-osqp", "sqp-qrqp"])
+def test_sqp_gives_ipopts_solution_on_a_replan_window(window, solver):
+    """sqpmethod (exact Hessian, OSQP or qrqp) from the controller's warm start
+    converges to the solution IPOPT (the reference) finds on the same
+    window, to solver tolerance."""
+    ex, task, warm, _, _ = window
+    ref = ex._solve(task, warm, max_iter=100)
+    alt = ex._solve(task, warm, max_iter=100, solver=solver)
+    assert ref.success and alt.success, (ref.status, alt.status)
+    assert np.max(np.abs(alt.q - ref.q)) < 1e-6
+    assert np.max(np.abs(alt.u - ref.u) / ex.robot.effort_limits) < 1e-5
+    assert abs(alt.objective - ref.objective) <= 1e-7 * max(1.0, abs(ref.objective))
+
+
+def test_bad_solver_names_raise(window):
+    ex, task, warm, _, _ = window
+    with pytest.raises(ValueError, match="solver 'fatrop' is not one of"):
+        ex._solve(task, warm, solver="fatrop")
+    with pytest.raises(ValueError, match="IPOPT's"):
+        ex._solve(task, warm, solver="sqp-osqp", ipopt_options={"mu_strategy": "monotone"})
+
+
+def test_the_last_replans_hold_the_references_final_state(window):
+    """From ``min_horizon`` before the arrival, in the reference's last mode,
+    the controller re-plans a window that ends on the reference's final
+    state (its pinned coordinates and zero velocities), not the goal task
+    (whose free end posture drifted); with ``hold=False`` it is the goal
+    task to the end; before that time it is the goal task either way."""
+    ex, _, _, ref, st = window
+    T = float(ref.t[-1])
+    late = T - 0.1
+    s = ref.interpolate(np.array([late]))
+    ctrl = ExpertController(ex, MPCSettings())
+    ctrl.start(ref, st["goal"])
+    task, warm = ctrl._task(s.q[0], s.v[0], st["mode"], late, late)
+    assert task.name.endswith("-track") and task.phases[0].nodes == MPCSettings().hold_nodes
+    assert task.final, "the hold pins the end"
+    for c, val in task.final.items():
+        assert val == pytest.approx(ref.q[-1][ex.robot.index(c)], abs=1e-9)
+    end_v = [c for c in task.constraints if c.name.startswith("end on the reference")]
+    assert end_v and np.allclose(end_v[0].lower, 0.0, atol=1e-9)
+    assert warm() is not None
+    r = ex._solve(task, warm(), max_iter=100)
+    assert r.success and np.allclose(r.v[-1], 0.0, atol=1e-6)
+    early, _ = ctrl._task(st["q"], st["v"], st["mode"], 0.0, 0.0)
+    assert early.name.endswith("-goal")
+    free = ExpertController(ex, MPCSettings(hold=False))
+    free.start(ref, st["goal"])
+    assert free._task(s.q[0], s.v[0], st["mode"], late, late)[0].name.endswith("-goal")
+    with pytest.raises(ValueError, match="hold_nodes"):
+        MPCSettings(hold_nodes=3)
