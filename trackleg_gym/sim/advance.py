@@ -150,8 +150,12 @@ class _Rows:
         running: list[int] = []
         # a finite sum: every value finite (a sum that overflows counts as not finite: then
         # failure_message and the halving decide, as for a non-finite value)
-        good = [math.isfinite(sm) and r <= RES_TOL for sm, r in zip(_add(Y, 1).tolist(), Y[:, ms.i_res].tolist())]
-        if not all(good):
+        rs, resl = _add(Y, 1), Y[:, ms.i_res].tolist()
+        if math.isfinite(rs.sum()) and max(resl) <= RES_TOL:  # the common case: every row good
+            good = None  # (a finite sum of the row sums: every row sum finite)
+        else:
+            good = [math.isfinite(sm) and r <= RES_TOL for sm, r in zip(rs.tolist(), resl)]
+        if good is not None and not all(good):
             for i in [i for i, g in enumerate(good) if not g]:
                 k = R[i]
                 x = X[k]
@@ -183,9 +187,7 @@ class _Rows:
             E = Y[:, ms.sl_e]
             T = E < ms.tol_flat
             tl = ms.tol_list
-            for i, hit in enumerate(_or(T, 1).tolist()):
-                if not hit:
-                    continue
+            for i in _or(T, 1).nonzero()[0].tolist():
                 hl = T[i].nonzero()[0].tolist()  # (boundary, column) pairs, boundary-major
                 hk = held[R[i]]
                 if hk:
@@ -215,6 +217,7 @@ class _Rows:
             rels = release_candidates(sw, ms, pend)
         applies: list[tuple] = []  # (k, col, qe, ve, te, rem, output kept if held, from_release)
         crossing: list[tuple] = []  # (k, i, j, col)
+        releasing: list[tuple] = []  # (k, i, release candidate)
         for i, k in enumerate(R):
             e = ev.get(i)
             rel = rels.get(i)
@@ -233,12 +236,7 @@ class _Rows:
                     self.out[k] = (y[:n], y[n : 2 * n], self.t[k] + float(x[-1]), ms, y, self.events[k], None)
                 continue
             if rel is not None and (e is None or rel[0] < e[0] or (rel[0] == e[0] and rel[1] < e[2])):
-                # a held contact's release becomes consistent first
-                got = self._release(k, ms, x, Y[i], rel)
-                if got is not None:
-                    applies.append(got)
-                elif self.out[k] is None:
-                    running.append(k)
+                releasing.append((k, i, rel))  # a held contact's release becomes consistent first
                 continue
             j, col, _ = e
             if j == 0:  # triggered at the call's start: the event is at its state (no search)
@@ -247,6 +245,8 @@ class _Rows:
                 self.rest[k] = 0.0
             else:
                 crossing.append((k, i, j, col))
+        if releasing:
+            self._release(ms, Y, releasing, applies, running)
         if crossing:
             self._locate(ms, Y, crossing, applies)
         if applies:
@@ -281,37 +281,54 @@ class _Rows:
             self.rest[k] = 0.0
             applies.append((k, col, yb[:n].copy(), yb[n : 2 * n].copy(), self.t[k] + tau, rem, None, False))
 
-    def _release(self, k: int, ms: ModeStep, x: np.ndarray, y: np.ndarray, rel: tuple):
-        """The release of a held contact inside the call ``x -> y`` (:func:`release_candidates`):
-        located by the root search on the free-flight gap acceleration; returns the apply
-        item, or None (then the row goes on from the release instant, or failed)."""
-        n = self.n
-        j, _, key, col, Er, value = rel
-        s0 = x[: 2 * n] if j <= 1 else y[ms.layout.bound(j - 1)]
-        xx = x.copy()
-        xx[: 2 * n] = s0
-        tau, yb = find_crossing(ms.sub_fn(), xx, (float(x[-1]) / ms.substeps, j,
-                                float(Er[j - 1]) if j > 0 else 0.0, float(Er[j]), 0.1 * RELEASE_TOL,
-                                float(x[-1]), -1), value)
-        if yb is None:
-            self.fail(k, x, ms, "numerical failure while locating a release")
-            return None
-        qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
-        te = self.t[k] + tau
-        rem = max(0.0, float(x[-1]) - tau) + self.rest[k]
-        self.rest[k] = 0.0
-        self.calls[k] += 1
-        self.t[k] = te
-        self.pending[k].discard(key)
-        self.held[k].discard(key)
-        c = ms.contact_index_of.get(key[0])
-        if c is not None and yb[ms.sl_f][2 * c + 1] >= 0.0:
-            # compressive again before release became consistent: no longer held (its lift-off
-            # event decides from here)
-            x[:n], x[n : 2 * n], x[-1] = qe, ve, rem
-            self.y[k] = None
-            return None
-        return (k, col, qe, ve, te, rem, None, True)
+    def _release(self, ms: ModeStep, Y: np.ndarray, releasing: list, applies: list, running: list) -> None:
+        """The releases of held contacts inside their calls (rows ``releasing``: (k, position in Y,
+        candidate of :func:`release_candidates`)): located by the compiled root search on the
+        free-flight gap acceleration (one batched call per release-search function); each row
+        is appended to ``applies`` (its release applied), or goes on from the release instant
+        (``running``), or failed."""
+        X, n, ns = self.X, self.n, ms.substeps
+        groups: dict[int, list] = {}
+        for it in releasing:
+            groups.setdefault(id(it[2][5]), []).append(it)
+        for part in groups.values():
+            fn = part[0][2][5]
+            XX = X[[k for k, _, _ in part]]
+            pars = []
+            for r, (k, i, (j, _, _, _, Er, _)) in enumerate(part):
+                if j > 1:
+                    XX[r, : 2 * n] = Y[i, ms.layout.bound(j - 1)]
+                span = float(X[k, -1])
+                pars.append((span / ns, j, float(Er[j - 1]) if j > 0 else 0.0, float(Er[j]), 0.1 * RELEASE_TOL,
+                             span, fn.ny - 1))
+            got = fn.crossing_batch(XX, np.array(pars)) if len(part) > 1 else None
+            if got is None:
+                res = [find_crossing(fn, XX[r], pars[r]) for r in range(len(part))]
+            else:
+                tau, YB, fin = got
+                res = [(tv, (YB[r] if f else None)) for r, (tv, f) in enumerate(zip(tau.tolist(), fin.tolist()))]
+            for (k, _, (_, _, key, col, _, _)), (tau, yb) in zip(part, res):
+                x = X[k]
+                if yb is None:
+                    self.fail(k, x, ms, "numerical failure while locating a release")
+                    continue
+                qe, ve = yb[:n].copy(), yb[n : 2 * n].copy()
+                te = self.t[k] + tau
+                rem = max(0.0, float(x[-1]) - tau) + self.rest[k]
+                self.rest[k] = 0.0
+                self.calls[k] += 1
+                self.t[k] = te
+                self.pending[k].discard(key)
+                self.held[k].discard(key)
+                c = ms.contact_index_of.get(key[0])
+                if c is not None and yb[ms.sl_f][2 * c + 1] >= 0.0:
+                    # compressive again before release became consistent: no longer held (its
+                    # lift-off event decides from here)
+                    x[:n], x[n : 2 * n], x[-1] = qe, ve, rem
+                    self.y[k] = None
+                    running.append(k)
+                    continue
+                applies.append((k, col, qe, ve, te, rem, None, True))
 
     # ------------------------------------------------------------------ applying events
     def _apply(self, ms: ModeStep, items: list) -> list[int]:
@@ -485,7 +502,8 @@ def release_candidates(sw: ModeSwitches, ms: ModeStep, rows: list) -> dict:
     for the event columns: at boundary 0 the depth in units of the
     tolerance, else the linear-interpolation fraction). Returns ``{key:
     (boundary, score, hold key, event column, event values (substeps + 1,),
-    value function of a one-sub-step output)}`` for the rows that have one."""
+    release-search function (``ModeSwitches.release_search``: the value at
+    its last output))}`` for the rows that have one."""
     n, ns = ms.n, ms.substeps
     want: dict[int, list] = {}  # id(release function) -> [(row, hold key, column, function)]
     for r, (_, _, _, pending) in enumerate(rows):
@@ -500,11 +518,11 @@ def release_candidates(sw: ModeSwitches, ms: ModeStep, rows: list) -> dict:
     for items in want.values():
         fnr = items[0][3]
         X = np.empty((len(items), ns + 1, fnr.nx))
+        ob = ms.layout.off_bounds  # the inner boundaries' [q; v], consecutive in y
         for m, (r, _, _, _) in enumerate(items):
             _, x, y, _ = rows[r]
             X[m, 0, : 2 * n] = x[: 2 * n]
-            for j in range(1, ns):
-                X[m, j, : 2 * n] = y[ms.layout.bound(j)]
+            X[m, 1:ns, : 2 * n] = y[ob : ob + (ns - 1) * 2 * n].reshape(ns - 1, 2 * n)
             X[m, ns, : 2 * n] = y[: 2 * n]
             X[m, :, 2 * n :] = x[2 * n : -1]
         RR = -fnr.batch(X.reshape(-1, fnr.nx))[:, 0].reshape(len(items), ns + 1)
@@ -523,14 +541,8 @@ def release_candidates(sw: ModeSwitches, ms: ModeStep, rows: list) -> dict:
     out = {}
     for r, cands in found.items():
         best = None
-        for j, score, key, col, R, fnr in sorted(cands, key=lambda c: c[2]):  # (in the order of the keys)
+        for j, score, key, col, R, _ in sorted(cands, key=lambda c: c[2]):  # (in the order of the keys)
             if best is None or (j, score) < (best[0], best[1]):
-                u = rows[r][1][2 * n : -1].copy()
-
-                def value(yy, fnr=fnr, u=u):
-                    xr = np.concatenate([yy[: 2 * n], u])
-                    return -float(fnr(xr)[0])
-
-                best = (j, score, key, col, R, value)
+                best = (j, score, key, col, R, sw.release_search(ms, col))
         out[rows[r][0]] = best
     return out

@@ -112,6 +112,7 @@ class ModeStep:
         self._enter = None
         self._forces = None
         self._release: dict[int, _compiled.CompiledFunction] = {}
+        self._release_search: dict[tuple, _compiled.CompiledFunction] = {}
         self._sub = None if substeps > 1 else self.fn
         self._key = key
         self._backend = backend
@@ -202,6 +203,43 @@ class ModeStep:
                 self._key + f"|release:{col}|" + _release.source_hash(),
                 lambda events=self.events: _release.build_release_function(events, col), 2 * r.nq + r.nu, 1,
                 self._backend)
+        return fn
+
+    def release_search_fn(self, target: ModeStep, contact: str, feature: str) -> _compiled.CompiledFunction | None:
+        """The one-sub-step function of this mode (:meth:`sub_fn`, same
+        output layout) with one more output at its end: the release event
+        value ``-g''`` of ``contact`` on ``feature`` in mode step ``target``
+        (:meth:`release_fn` of ``target``) at the sub-step's end state and
+        the input's ``u``. The release of a held contact is searched on it
+        by the compiled crossing search, as a touch-down on its gap; None if
+        ``target`` has no such touch-down event."""
+        tcol = target.touch_col.get((contact, feature))
+        if tcol is None:
+            return None
+        key = (target.mode, target.wedge, tcol)
+        fn = self._release_search.get(key)
+        if fn is None:
+            import casadi as ca
+
+            lay1 = dataclasses.replace(self.layout, substeps=1)
+            n2 = 2 * self.n
+            # the target's events are made again on a cache miss, not held: this mode step must
+            # not keep an evicted target's Dynamics alive (the build closure stays with the function)
+            dyn, events, tmode, twedge, terrain = self.dyn, self.events, target.mode, target.wedge, target.dyn.terrain
+
+            def build():
+                sub = build_step_function(dyn, 1, events)[0]
+                tdyn = dyn.robot.dynamics(tmode, terrain)
+                tevents = _events.build_event_set(WedgeDynamics(tdyn, *twedge) if twedge else tdyn)
+                rel = _release.build_release_function(tevents, tcol)
+                x = ca.MX.sym("x", lay1.nx)
+                y = sub(x)
+                g = rel(ca.vertcat(y[:n2], x[n2:-1]))
+                return ca.Function("tl_sub_release", [x], [ca.vertcat(y, -g)])
+
+            fn = self._release_search[key] = _compiled.compile_function(
+                self._key + "|sub1|release-search:" + target._key + f"|{tcol}|" + _release.source_hash(),
+                build, lay1.nx, lay1.ny + 1, self._backend)
         return fn
 
     def enter_fn(self) -> _compiled.CompiledFunction:

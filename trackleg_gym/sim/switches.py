@@ -88,36 +88,10 @@ def terrain_features(terrain: Terrain) -> dict:
     return f
 
 
-def _init_contact_coordinates(robot: Robot, terrain: Terrain, mode: Mode, q) -> np.ndarray:
-    """``Dynamics.init_contact_coordinates`` with the terrain's features cached:
-    each wheel in contact gets the contact angle of its feature and, on a
-    segment, the arc length of its foot point."""
-    q = np.array(q, float)
-    md = mode.as_dict()
-    if not any(w.name in md for w in robot.wheels):
-        return q
-    poses = robot.link_poses(q)
-    feats = terrain_features(terrain)
-    for w in robot.wheels:
-        f = md.get(w.name)
-        if f is None:
-            continue
-        c, th = poses[w.link]
-        feat, seg = feats[f]
-        if seg is not None:
-            start, t_, n_ = seg
-            q[robot.index(f"phi_{w.name}")] = math.atan2(-n_[1], -n_[0]) - th
-            q[robot.index(f"arc_{w.name}")] = float(t_ @ (c - start))
-        else:
-            d = np.asarray(feat.point) - c
-            q[robot.index(f"phi_{w.name}")] = math.atan2(d[1], d[0]) - th
-    return q
-
-
 def enter_mode(robot: Robot, terrain: Terrain, mode: Mode, q, v) -> tuple[np.ndarray, np.ndarray, np.ndarray, Dynamics]:
     """Contact coordinates, position projection and plastic impact into ``mode``."""
     dyn = robot.dynamics(mode, terrain)
-    q1 = _wrap_like(robot, _init_contact_coordinates(robot, terrain, mode, q), np.asarray(q, float))
+    q1 = _wrap_like(robot, dyn.init_contact_coordinates(q), np.asarray(q, float))
     q1, _ = dyn.project(q1, np.zeros(robot.nq))
     v1, lam = impact(dyn, q1, np.asarray(v, float))
     return q1, v1, lam, dyn
@@ -171,7 +145,10 @@ def separated(ms: ModeStep, col: int, Y: np.ndarray) -> np.ndarray:
     ny) of ``ms``: the gap of touch-down column ``col`` did not shrink (or the
     probe is not finite)."""
     o, ne = ms.layout.off_events, ms.layout.n_events
-    return ~np.logical_and.reduce(np.isfinite(Y), 1) | (Y[:, o + ne + col] >= Y[:, o + col])
+    sep = Y[:, o + ne + col] >= Y[:, o + col]
+    if math.isfinite(Y.sum()):  # every value finite (the common case: one sum)
+        return sep
+    return ~np.logical_and.reduce(np.isfinite(Y), 1) | sep
 
 
 class ModeSwitches:
@@ -451,6 +428,14 @@ class ModeSwitches:
             self._release_targets[key] = got
         target = self.ms(got[0])
         return target, target.release_fn(*got[1])
+
+    def release_search(self, ms: ModeStep, col: int):
+        """The one-sub-step function of ``ms`` with the release value of
+        event ``col``'s probe appended (``ModeStep.release_search_fn``; None
+        if the probe has no gap): the function the release of a held
+        contact is located on."""
+        target, _ = self.release_target(ms, col)
+        return ms.release_search_fn(target, *self._release_targets[(ms.mode, ms.wedge, col)][1])
 
     def zeno_message(self, evs: list) -> str:
         msg = f"more than {MAX_EVENTS_PER_STEP} contact events in one step (Zeno)"
