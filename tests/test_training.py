@@ -400,7 +400,7 @@ def test_ugv_goal_task_ends_with_both_front_wheels_on_the_upper_level():
     assert modes[0] == str(env.unwrapped.robot.mode(st["mode"]))
     last = env.unwrapped.robot.mode(modes[-1])
     assert str(last) == "BW1@seg0,FW1@seg2,FW2@seg2", last
-    assert len(modes) == 3 and task.horizon == pytest.approx(6.0)
+    assert len(modes) == 4 and task.horizon == pytest.approx(6.0)
 
 
 def test_tvlqr_label_is_the_reference_control_on_the_reference(dataset):

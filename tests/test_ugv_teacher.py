@@ -3,8 +3,9 @@
 A plan is followed only if what happens between its nodes is what the
 simulator does too: no wheel in the air passes into the step, the wheels in
 contact stay on the ground (the simulator's contacts are unilateral: they lift
-off where the paper's bilateral ones pull), and FW1 stays on the step, not on
-its edge. The shipped plan library (the warm starts of every cold plan) is
+off where the paper's bilateral ones pull), FW1 stays on the step, not on
+its edge, and FW2 lifts only after FW1 has stood on the step with all three
+wheels down for a while. The shipped plan library (the warm starts of every cold plan) is
 checked plan by plan; one held-out-style start is planned and tracked by TVLQR
 in the env to the env's success.
 """
@@ -23,6 +24,7 @@ ENV = "TrackLeg/ArticulatedUGV-v0"
 MIN_NORMAL = 1.0  # N: the expert's least normal force of a contact in its mode
 EDGE_MARGIN = 0.05  # m: FW1 on the step this far past its edge, or more
 MAX_DEPTH = 5e-3  # m: between nodes, no body deeper into the terrain, no contact wheel off it
+LOAD_TRANSFER = 0.3  # s: FW1 on the step and FW2 on the ground before FW2 lifts
 
 
 def _depth_in_step(p, step_x: float, step_h: float) -> float:
@@ -91,7 +93,7 @@ def _check_plan(robot, res) -> None:
 def test_shipped_ugv_plans_are_followable():
     """Every plan of the shipped UGV library (a 71-node trapezoid plan's
     interpolant cut 4.9 cm into the step between nodes before; its contacts
-    kept FW1 on the edge)."""
+    kept FW1 on the edge, and lifted FW2 the instant FW1 touched)."""
     from training.library import PlanLibrary, _from_arrays
 
     robot = robots.load("articulated_ugv")
@@ -99,8 +101,11 @@ def test_shipped_ugv_plans_are_followable():
     assert len(lib) >= 8
     for _, _, modes, d in lib.entries:
         res = _from_arrays(d, robot)
-        assert list(modes) == ["BW1@seg0,FW2@seg0", "BW1@seg0,FW1@seg2", "BW1@seg0,FW1@seg2,FW2@seg2"]
+        assert list(modes) == ["BW1@seg0,FW2@seg0", "BW1@seg0,FW1@seg2,FW2@seg0", "BW1@seg0,FW1@seg2",
+                               "BW1@seg0,FW1@seg2,FW2@seg2"]
         _check_plan(robot, res)
+        a, b = res.phase_times[1]
+        assert b - a >= LOAD_TRANSFER - 1e-6  # all three wheels down before FW2 lifts
 
 
 @pytest.mark.slow

@@ -488,19 +488,24 @@ def _build_wheeled_bicycle(robot, mode, goal, horizon, nodes):
     return phases, cons, tuple(clear), {}, {}, "effort"
 
 
-_UGV_SCHEDULE = ("BW1@seg0,FW2@seg0", "BW1@seg0,FW1@seg2", "BW1@seg0,FW1@seg2,FW2@seg2")
+#: FW1 onto the step; FW2's load onto FW1 with all three wheels down; FW2
+#: swung over; FW2 down on the step too (the env's success), at rest
+_UGV_SCHEDULE = ("BW1@seg0,FW2@seg0", "BW1@seg0,FW1@seg2,FW2@seg0", "BW1@seg0,FW1@seg2",
+                 "BW1@seg0,FW1@seg2,FW2@seg2")
 
 
-def _ugv_guess(robot, horizon: float, split: tuple[float, float]) -> tuple:
-    """Key frames of the three-phase step climb: the Table I frames
+def _ugv_guess(robot, horizon: float, split: tuple[float, float, float]) -> tuple:
+    """Key frames of the four-phase step climb: the Table I frames
     (:func:`planners.tasks.ugv_climb_pose`: the shank back down at the first
-    switch, swung clockwise over the top at the second) and at the end the
-    shank level, FW2 on the upper level one shank length ahead of FW1."""
+    switch and through the load transfer, swung clockwise over the top after)
+    and from the last switch the shank level, FW2 on the upper level one
+    shank length ahead of FW1."""
     from planners.tasks import ugv_climb_pose
 
-    t1, t2 = split
-    return ((0.0, {}), (t1, ugv_climb_pose(robot, -150.0)), (t2, ugv_climb_pose(robot, -330.0)),
-            (horizon, ugv_climb_pose(robot, -360.0)))
+    t1, t2, t3 = split
+    down = ugv_climb_pose(robot, -150.0)
+    level = ugv_climb_pose(robot, -360.0)
+    return ((0.0, {}), (t1, down), (t2, down), (t3, level), (horizon, level))
 
 
 @dataclass(frozen=True)
@@ -539,9 +544,13 @@ class EffortAndSpeed:
         return ca.sumsqr(u) + self.speed_weight * ca.sumsqr(v)
 
 
-#: the UGV plan's nodes per phase, in proportion (FW1 onto the step; FW2
-#: swung over; FW2 down, 0.2 s at rest)
-_UGV_NODE_WEIGHTS = (34, 30, 7)
+#: the UGV plan's nodes per phase (of :data:`_UGV_SCHEDULE`), in proportion
+_UGV_NODE_WEIGHTS = (30, 8, 27, 6)
+#: the phases' shares of the horizon in the initial guess
+_UGV_GUESS_SHARES = (0.37, 0.08, 0.5, 0.05)
+#: s: the phases' shortest durations (the load transfer long enough for a
+#: tracking controller to settle FW1 on the step before FW2 lifts)
+_UGV_MIN_DURATIONS = (0.2, 0.3, 0.2, 0.2)
 #: N: least normal force of every contact of the plan's mode, at every node
 _UGV_MIN_NORMAL = 1.0
 #: m: FW1 on the step stays this far past its edge, or more
@@ -552,8 +561,9 @@ _UGV_SPEED_WEIGHT = 0.1
 
 def _build_articulated_ugv(robot, mode, goal, horizon, nodes):
     """Table I's two phases (FW1 onto the step; FW2 swung over, BW1 below)
-    and a third with FW2 on the upper level too (the env's success), ending
-    with FW2's axle at or past the goal x, at rest.
+    with a load transfer between them (all three wheels down) and a last
+    phase with FW2 on the upper level too (the env's success), ending with
+    FW2's axle at or past the goal x, at rest (:data:`_UGV_SCHEDULE`).
 
     Beyond Table I (which is a feasibility problem), for a plan that the
     simulator and a tracking controller can follow:
@@ -561,6 +571,10 @@ def _build_articulated_ugv(robot, mode, goal, horizon, nodes):
     * every contact of a phase's mode pushes on the ground by at least
       ``_UGV_MIN_NORMAL`` at every node: the paper's contacts are bilateral,
       the simulator's lift off;
+    * between FW1's touch-down on the step and FW2's lift-off the robot
+      stands on all three wheels for at least 0.3 s: with Table I's direct
+      switch, a FW1 that met the step a step late (a small error) had FW2
+      lifted under it, and the robot fell;
     * FW1 stays at least ``_UGV_EDGE_MARGIN`` past the step's edge while on
       the step (a plan that put it on the edge, or rolled it back there,
       left it on the corner or rolling back off in the simulator);
@@ -577,18 +591,16 @@ def _build_articulated_ugv(robot, mode, goal, horizon, nodes):
     sched = _UGV_SCHEDULE[start:]
     w = _UGV_NODE_WEIGHTS[start:]
     n = [max(4, int(round(nodes * wi / sum(_UGV_NODE_WEIGHTS)))) for wi in w]
-    dur = (0.4, 0.4, 0.2)[start:]
-    phases = tuple(Phase(md, ni, None, 0.2, d * horizon) for md, ni, d in zip(sched, n, dur))
+    phases = tuple(Phase(md, ni, None, lo, d * horizon) for md, ni, lo, d in
+                   zip(sched, n, _UGV_MIN_DURATIONS[start:], _UGV_GUESS_SHARES[start:]))
     edge = "v2"  # the step's convex edge; its wedge covers the face and the top
     clear = [Clearance("BW1", ("seg0", edge)), Clearance("base", ("seg0", edge)),
              Clearance("thigh", (edge,)), Clearance("shank", (edge,))]
     for k, md in enumerate(sched):
-        if md == _UGV_SCHEDULE[0]:
-            clear += [Clearance("FW2", (edge,), phases=(k,)), Clearance("FW1", ("seg0", edge), phases=(k,))]
-        elif md == _UGV_SCHEDULE[1]:
-            clear += [Clearance("FW2", ("seg0", edge), phases=(k,)), Clearance("FW1", (edge,), phases=(k,))]
-        else:
-            clear += [Clearance("FW1", (edge,), phases=(k,)), Clearance("FW2", (edge,), phases=(k,))]
+        touching = robot.mode(md).as_dict()
+        # a front wheel on the ground or the step clears the edge; in the air
+        # the lower ground's line too
+        clear += [Clearance(wh, (edge,) if wh in touching else ("seg0", edge), phases=(k,)) for wh in ("FW1", "FW2")]
     # with FW1 and FW2 on the upper level the shank is level, FW2 one shank
     # length ahead of FW1, and FW1 must be past the edge: goals nearer the edge
     # than that are out of reach, and the env's success is the contact
@@ -612,7 +624,8 @@ def _ugv_guess_of(robot, mode, horizon):
     m = str(robot.mode(mode))
     if m != _UGV_SCHEDULE[0]:
         return ()
-    return _ugv_guess(robot, horizon, (0.4 * horizon, 0.8 * horizon))
+    c = np.cumsum(_UGV_GUESS_SHARES) * horizon
+    return _ugv_guess(robot, horizon, (float(c[0]), float(c[1]), float(c[2])))
 
 
 def _x_distance(goal, q0, robot) -> float:
