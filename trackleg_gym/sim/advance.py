@@ -45,7 +45,7 @@ a full sub-step can exceed what the projection's Gauss-Newton iterations
 remove."""
 
 
-_add, _or = np.add.reduce, np.logical_or.reduce
+_add = np.add.reduce
 
 
 def _call(fn, X: np.ndarray) -> np.ndarray:
@@ -150,11 +150,11 @@ class _Rows:
         running: list[int] = []
         # a finite sum: every value finite (a sum that overflows counts as not finite: then
         # failure_message and the halving decide, as for a non-finite value)
-        rs, resl = _add(Y, 1), Y[:, ms.i_res].tolist()
-        if math.isfinite(rs.sum()) and max(resl) <= RES_TOL:  # the common case: every row good
+        rsl, resl = _add(Y, 1).tolist(), Y[:, ms.i_res].tolist()
+        if math.isfinite(sum(rsl)) and max(resl) <= RES_TOL:  # the common case: every row good
             good = None  # (a finite sum of the row sums: every row sum finite)
         else:
-            good = [math.isfinite(sm) and r <= RES_TOL for sm, r in zip(rs.tolist(), resl)]
+            good = [math.isfinite(sm) and r <= RES_TOL for sm, r in zip(rsl, resl)]
         if good is not None and not all(good):
             for i in [i for i, g in enumerate(good) if not g]:
                 k = R[i]
@@ -185,10 +185,16 @@ class _Rows:
         rels: dict[int, tuple] = {}
         if ne:
             E = Y[:, ms.sl_e]
-            T = E < ms.tol_flat
+            ri, pi = (E < ms.tol_flat).nonzero()  # the triggering (row, boundary-major column) pairs
             tl = ms.tol_list
-            for i in _or(T, 1).nonzero()[0].tolist():
-                hl = T[i].nonzero()[0].tolist()  # (boundary, column) pairs, boundary-major
+            by_row: dict[int, list[int]] = {}
+            for i, p in zip(ri.tolist(), pi.tolist()):
+                hr = by_row.get(i)
+                if hr is None:
+                    by_row[i] = [p]
+                else:
+                    hr.append(p)
+            for i, hl in by_row.items():  # hl: (boundary, column) pairs, boundary-major
                 hk = held[R[i]]
                 if hk:
                     hc = {ms.hold_col[h] for h in hk if h in ms.hold_col}

@@ -12,6 +12,7 @@ helpers :func:`impact` and :func:`project_state` are public.
 from __future__ import annotations
 
 import math
+import weakref
 from itertools import combinations
 
 import numpy as np
@@ -169,6 +170,9 @@ class ModeSwitches:
         self._contacts = list(robot.contacts)
         self._first_modes: dict[tuple, Mode] = {}  # (mode, wedge, event column) -> the mode a plain event switches to
         self._plain: dict[tuple, tuple] = {}  # (mode, wedge, event column) -> plain_target's (mode, prev, probe)
+        # mode -> its step, held weakly (by identity; only the robot's one cache keeps steps alive):
+        # the event targets' steps without the cache lookup, which hashes the mode and terrain
+        self._targets: dict[int, tuple] = {}
 
     def ms(self, mode: Mode) -> ModeStep:
         """The compiled step of a (normalized) mode, from the robot's one bounded
@@ -180,6 +184,21 @@ class ModeSwitches:
             return last[1]
         ms = mode_step(self.robot, self.terrain, mode, self.substeps, self.backend)
         self._ms_last = (mode, ms)
+        return ms
+
+    def target(self, mode: Mode) -> ModeStep:
+        """:meth:`ms` of an event's target mode: the step held weakly since its last
+        lookup, while it is alive (the cache's bound decides that: a dropped step is looked
+        up, and made, again)."""
+        hit = self._targets.get(id(mode))
+        if hit is not None and hit[0] is mode:
+            ms = hit[1]()
+            if ms is not None:
+                return ms
+        ms = self.ms(mode)
+        if len(self._targets) >= 4096:
+            self._targets.clear()
+        self._targets[id(mode)] = (mode, weakref.ref(ms))  # (the mode kept alive: its id stays unique)
         return ms
 
     def failure_message(self, y: np.ndarray, ms: ModeStep) -> str | None:
@@ -221,7 +240,7 @@ class ModeSwitches:
             self._plain[key] = got
         if got[0] is None:
             return None
-        return self.ms(got[0]), got[1], got[2]
+        return self.target(got[0]), got[1], got[2]
 
     def apply(self, ms: ModeStep, col: int, q, v, te: float, u: np.ndarray | None = None,
                held: set | None = None, first: tuple | None = None):
@@ -426,7 +445,7 @@ class ModeSwitches:
                 md.pop(sp.contact, None)
                 got = Mode(tuple((c, md[c]) for c in self.robot.contacts if c in md)), (sp.contact, sp.feature)
             self._release_targets[key] = got
-        target = self.ms(got[0])
+        target = self.target(got[0])
         return target, target.release_fn(*got[1])
 
     def release_search(self, ms: ModeStep, col: int):
