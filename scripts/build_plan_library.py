@@ -1,6 +1,6 @@
 """Build the shipped plan library of an env (training/data/plans/<Name>-v0.npz).
 
-    .venv/bin/python scripts/build_plan_library.py TrackLeg/ArticulatedUGV-v0 --seeds 0-7
+    .venv/bin/python scripts/build_plan_library.py TrackLeg/ArticulatedUGV-v0 --seeds 0-15
 
 Plans the expert's cold plan from the env's start to its goal for each
 training seed (never an evaluation seed: those start at 100000, the

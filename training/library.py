@@ -1,8 +1,8 @@
 """A library of solved plans: nearest-neighbour warm starts for cold plans.
 
-A cold plan of a hard task (the ArticulatedUGV's step climb: three contact
+A cold plan of a hard task (the ArticulatedUGV's step climb: four contact
 phases, a leg swung over the step) from the default key-frame guess takes
-hundreds of IPOPT iterations. A solved plan from a nearby start to a nearby
+many times the IPOPT iterations of one warm-started from a solved plan nearby. A solved plan from a nearby start to a nearby
 goal, interpolated onto the new task's nodes, starts IPOPT close to the new
 solution. :class:`PlanLibrary` keeps such plans per env:
 
