@@ -2,9 +2,9 @@
 
 A cold plan of a hard task (the ArticulatedUGV's step climb: four contact
 phases, a leg swung over the step) from the default key-frame guess takes
-many times the IPOPT iterations of one warm-started from a solved plan nearby. A solved plan from a nearby start to a nearby
-goal, interpolated onto the new task's nodes, starts IPOPT close to the new
-solution. :class:`PlanLibrary` keeps such plans per env:
+many times the IPOPT iterations of one warm-started from a solved plan
+nearby. A solved plan from a nearby start to a nearby goal, interpolated
+onto the new task's nodes, starts IPOPT close to the new solution. :class:`PlanLibrary` keeps such plans per env:
 
 * shipped: ``training/data/plans/<Name>-v0.npz``, made by
   ``scripts/build_plan_library.py`` from training seeds (never the
