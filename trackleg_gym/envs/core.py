@@ -816,9 +816,11 @@ class Core:
         if not math.isfinite(sum(ql) + sum(vl)):  # non-finite state: the general path reports it
             return self._slow_one(state, al, nclip, self._post_one(state, s, s2, info))
         fl = [cf.get(c, _NO_FORCE) for c in self.contacts]
-        X = np.array(ql + vl + state.goal[0].tolist() + feat_list + [f[1] for f in fl] + al
-                     + [float(state.potential[0]), float(state.hold[0]), 0.0])
-        y = self.evaluator.fn(X)
+        fn = self.evaluator.fn  # its input buffer written in place, one call, its output copied once
+        fn.x_buffer[:] = (ql + vl + state.goal[0].tolist() + feat_list + [f[1] for f in fl] + al
+                          + [float(state.potential[0]), float(state.hold[0]), 0.0])
+        fn.fast_eval()
+        y = fn.y_buffer.copy()
         i = self._i_kind  # the verdict (Evaluator), consecutive outputs
         kind, hold, success, progress, effort, r_success, r_failure, reward, pot = y[i : i + len(VERDICT)].tolist()
         failure = self.failure_text(int(kind), y[self._sl_below].tolist()) if kind > 0.5 else None

@@ -355,15 +355,16 @@ class Simulator:
                         viol = tuple(c for c, rr in ratio.items() if rr > self.friction)
                     return (_tuple_new(SimState, (state.t + self.dt, y[:n], y[n : 2 * n], ms.mode)),
                             _tuple_new(StepInfo, (cf, [], None, ratio, viol)))
-                x = xb.copy()  # an event or a failure (or an output beyond the bound): decided below
-        if y is None:  # the plain path (any other input; checks and raises as before)
+                x = xb.copy()  # an event or a failure (or an output beyond the bound): the event loop
+        checked = y is not None
+        if not checked:  # the plain path (any other input; checks and raises as before)
             u = self._control(u)
             ms = self._ms(state.mode)
             x = self._pack(state.q, state.v, u, self.dt)
             y = ms.fn(x)
         n = ms.n
-        if (math.isfinite(y.sum()) and y[ms.i_res] <= RES_TOL
-                and not (ms.layout.n_events and (y[ms.sl_e] < ms.tol_flat).any())):
+        if not checked and (math.isfinite(y.sum()) and y[ms.i_res] <= RES_TOL
+                            and not (ms.layout.n_events and (y[ms.sl_e] < ms.tol_flat).any())):
             q, v, mode, t, evs, fail = y[:n], y[n : 2 * n], ms.mode, state.t + self.dt, [], None
         else:  # an event or a failure: the general path
             q, v, t, ms, y, evs, fail = advance_rows(self._sw, x[None], [ms], [y], [float(state.t)])[0]
