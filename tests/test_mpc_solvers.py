@@ -40,14 +40,16 @@ def window():
     return ex, task, warm, ref, st
 
 
-@pytest.mark.parametrize("solver", ["sqp-osqp", "sqp-qrqp"])
-def test_sqp_gives_ipopts_solution_on_a_replan_window(window, solver):
-    """sqpmethod (exact Hessian, OSQP or qrqp) from the controller's warm start
-    converges to the solution IPOPT (the reference) finds on the same
-    window, to solver tolerance."""
+@pytest.mark.parametrize("solver", ["sqp-osqp", "sqp-qrqp", "ipopt-monotone"])
+def test_fast_replans_give_ipopts_solution_on_a_replan_window(window, solver):
+    """sqpmethod (exact Hessian, OSQP or qrqp) and IPOPT with the monotone
+    barrier (the controller's warm re-plans) from the controller's warm start
+    converge to the solution IPOPT with its default options (the reference)
+    finds on the same window, to solver tolerance."""
     ex, task, warm, _, _ = window
     ref = ex._solve(task, warm, max_iter=100)
-    alt = ex._solve(task, warm, max_iter=100, solver=solver)
+    kw = {"ipopt_options": {"mu_strategy": "monotone"}} if solver == "ipopt-monotone" else {"solver": solver}
+    alt = ex._solve(task, warm, max_iter=100, **kw)
     assert ref.success and alt.success, (ref.status, alt.status)
     assert np.max(np.abs(alt.q - ref.q)) < 1e-6
     assert np.max(np.abs(alt.u - ref.u) / ex.robot.effort_limits) < 1e-5
@@ -91,3 +93,5 @@ def test_the_last_replans_hold_the_references_final_state(window):
     assert free._task(s.q[0], s.v[0], st["mode"], late, late)[0].name.endswith("-goal")
     with pytest.raises(ValueError, match="hold_nodes"):
         MPCSettings(hold_nodes=3)
+    with pytest.raises(ValueError, match="warm_mu_strategy"):
+        MPCSettings(warm_mu_strategy="probing")

@@ -95,6 +95,12 @@ class MPCSettings:
             reference's last mode, hold the reference's final state (see
             the module doc) instead of re-planning to the goal.
         hold_nodes: nodes of a hold window (over at least ``min_horizon``).
+        warm_mu_strategy: IPOPT's barrier strategy of a re-plan warm-started
+            from a solution and its multipliers (IPOPT's warm-start point and
+            mu = 1e-6): ``"monotone"`` (one factorization per iteration) or
+            ``"adaptive"`` (the planner's default: a probing step per
+            iteration costs extra solves; the same iterations, ~2x the time
+            on the wheeled bicycle's windows, ``benchmarks/bench_expert.py``).
         ipopt_options: extra IPOPT options of the re-plans, ``((name, value), ...)``.
     """
 
@@ -109,6 +115,7 @@ class MPCSettings:
     retry: bool = True
     hold: bool = True
     hold_nodes: int = 31
+    warm_mu_strategy: str = "monotone"
     ipopt_options: tuple = ()
 
     def __post_init__(self):
@@ -122,6 +129,8 @@ class MPCSettings:
             raise ValueError(f"max_iter={self.max_iter}, primal_max_iter={self.primal_max_iter} must be >= 1")
         if self.horizon is not None and not self.horizon > 0:
             raise ValueError(f"horizon={self.horizon} must be > 0 (s) or None")
+        if self.warm_mu_strategy not in ("monotone", "adaptive"):
+            raise ValueError(f"warm_mu_strategy={self.warm_mu_strategy!r}: one of 'monotone', 'adaptive'")
         if self.hold_nodes < 5:
             raise ValueError(f"hold_nodes={self.hold_nodes} must be >= 5")
 
@@ -174,6 +183,7 @@ class ExpertController:
         self._last_tref = 0.0
         self._tref = None
         self._mode, self._mode_since = None, 0.0
+        self._hold_sets = {}
 
     def start(self, reference, goal) -> None:
         """Begin an episode on ``reference`` (a successful planner Result from
@@ -182,6 +192,7 @@ class ExpertController:
             raise ValueError("ExpertController.start: need a successful reference plan")
         self.reference = reference
         self.goal = np.asarray(goal, float)
+        self._hold_sets = {}  # pinned index sets of the hold windows (per episode: its final pose)
         # the reference is the first "last good plan": the first re-plan starts
         # from its solution and multipliers where the structures agree, and a
         # failure before any good re-plan falls back to it
@@ -233,9 +244,11 @@ class ExpertController:
                         kind = "default guess"
                 if not attempts:
                     warm_kind = kind
-                limit = s.max_iter if kind in ("shift", "previous") else s.primal_max_iter
-                r = ex._guarded(task, ex._solve(task, w, max_iter=limit,
-                                                ipopt_options=dict(s.ipopt_options) or None))
+                dual = kind in ("shift", "previous")
+                opts = {"mu_strategy": s.warm_mu_strategy} if dual else {}
+                opts.update(dict(s.ipopt_options))
+                r = ex._guarded(task, ex._solve(task, w, max_iter=s.max_iter if dual else s.primal_max_iter,
+                                                ipopt_options=opts or None))
                 attempts += 1
                 iters += max(int(r.iterations), 0)
                 status = r.status
@@ -277,7 +290,8 @@ class ExpertController:
             return task, lambda: window
         H = max(self._t_end - t, s.min_horizon)
         if s.hold and t >= self._t_end - s.min_horizon - 1e-9 and self._in_last_phase(mode):
-            task, window = ex.window(q, v, mode, tau, ref, H, s.hold_nodes, multiphase=False, keep=ex._keep)
+            task, window = ex.window(q, v, mode, tau, ref, H, s.hold_nodes, multiphase=False,
+                                     keep=self._hold_keep(mode))
             return task, lambda: window
         task = ex.task(self.goal, q, v, mode, horizon=H, nodes=self._nodes(H), in_mode=t - self._mode_since)
 
@@ -290,6 +304,31 @@ class ExpertController:
                 return None
             return tail if tuple(tail.modes) == tuple(task.modes()) else None
         return task, window
+
+    def _hold_keep(self, mode) -> dict:
+        """The pinned index sets of a hold window (``Expert.window``'s
+        ``keep``): the start's as the goal re-plans', the end's with the
+        wheel axles among the dependent coordinates, so that the end pins
+        the body's pose (a pinned axle angle puts the base wherever the
+        wheel's rolling takes it: 5 cm off the reference's final x on the
+        wheeled bicycle)."""
+        from .experts import _contact_columns, _dependent
+
+        ex, m = self.expert, str(self.expert.robot.mode(mode))
+        keep = self._hold_sets
+        if ("end", m) not in keep:
+            r = ex.robot
+            wheel_links = {w.link for w in r.wheels}
+            axles = [r.index(j.name) for j in r.spec.joints if j.child in wheel_links and j.name in r.coordinates]
+            prefer = _contact_columns(r) + axles
+            dyn = r.dynamics(mode)
+            qf = np.asarray(self.reference.q[-1], float)
+            _, Jphi = dyn.functions["phi"](qf)
+            Jphi = np.asarray(Jphi).reshape(-1, r.nq)
+            keep[("end", m)] = (frozenset(_dependent(Jphi, prefer)), frozenset(_dependent(dyn.A(qf), prefer)))
+        if m in ex._keep:
+            keep[m] = ex._keep[m]
+        return keep
 
     def _in_last_phase(self, mode) -> bool:
         r = self.expert.robot
