@@ -21,7 +21,8 @@ ROOT = Path(__file__).resolve().parents[1]
 ENVS = ["TrackLeg/TrackedEllipse-v0", "TrackLeg/RollingEllipse-v0", "TrackLeg/WheelRamp-v0",
         "TrackLeg/TrackedDoublePendulum-v0",
         pytest.param("TrackLeg/TrackedBicycle-v0", marks=pytest.mark.slow),
-        pytest.param("TrackLeg/WheeledBicycle-v0", marks=pytest.mark.slow)]
+        pytest.param("TrackLeg/WheeledBicycle-v0", marks=pytest.mark.slow),
+        pytest.param("TrackLeg/ArticulatedUGV-v0", marks=pytest.mark.slow)]
 
 
 @pytest.mark.parametrize("env_id", ENVS)
@@ -53,6 +54,31 @@ def test_pipeline_end_to_end_on_a_tiny_budget(env_id, tmp_path):
     row = [ln for ln in r.stdout.splitlines() if ln.startswith(f"| {env_id.split('/')[1][:-3]} |")]
     assert len(row) == 1
     assert f"{100 * ev['tvlqr']['success_rate']:.0f} %" in row[0]
+
+
+def test_ugv_defaults_fit_fresh_rounds_the_others_keep_the_shared_defaults():
+    from training.pipeline import PIPELINES, PipelineConfig
+
+    for env_id, cfg in PIPELINES.items():
+        if env_id == "TrackLeg/ArticulatedUGV-v0":
+            assert cfg == PipelineConfig(fresh_rounds=True)
+        else:
+            assert cfg == PipelineConfig(), env_id
+
+
+@pytest.mark.parametrize("flag, expected", [([], True), (["--no-fresh-rounds"], False),
+                                            (["--fresh-rounds"], True)])
+def test_pipeline_cli_fresh_rounds_flag_overrides_the_env_default(flag, expected, monkeypatch):
+    import training.pipeline
+    from trackleg_cli import build_parser
+
+    seen = {}
+    monkeypatch.setattr(training.pipeline, "run", lambda out, env_id, config, **kw: seen.update(cfg=config))
+    args = build_parser().parse_args(["pipeline", "TrackLeg/ArticulatedUGV-v0", "--out", "/tmp/x"] + flag)
+    assert args.func(args) == 0
+    assert seen["cfg"].fresh_rounds is expected
+    # unset options keep the env's default
+    assert seen["cfg"].demos == 100 and seen["cfg"].dagger_iterations == 3
 
 
 def _fake(env_id, seed, succ, tv=1.0):

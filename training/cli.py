@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 
@@ -411,9 +412,9 @@ def _register_pipeline(subparsers) -> None:
     pl.add_argument("--dagger-rollouts", type=int, default=None, help="rollouts per DAgger round")
     pl.add_argument("--relabel", default=None, choices=("tvlqr", "track", "goal"), help="the expert's label")
     pl.add_argument("--noise", type=float, default=None, help="action-noise std of the rollouts")
-    pl.add_argument("--fresh-rounds", action="store_true", default=None,
+    pl.add_argument("--fresh-rounds", action=argparse.BooleanOptionalAction, default=None,
                     help="fit a new network (and normalization) every DAgger round (labels wider than "
-                         "the demos' actions)")
+                         "the demos' actions), or not (--no-fresh-rounds)")
     pl.add_argument("--final-steps", type=int, default=None, help="steps of the final fit on the aggregate")
     pl.add_argument("--eval-episodes", type=int, default=None, help="held-out evaluation episodes")
     pl.add_argument("--val-episodes", type=int, default=None,

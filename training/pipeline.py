@@ -107,6 +107,16 @@ class PipelineConfig:
 PIPELINES: dict[str, PipelineConfig] = {env_id: PipelineConfig() for env_id in GOAL_TASKS}
 """Per-env defaults of ``trackleg pipeline ENV_ID``."""
 
+# The UGV: every DAgger round fits a new network (and normalization) to the
+# aggregate. Its demos' actions are small (std 0.05-0.09, normalized) and the
+# TVLQR labels of the rounds' falling rollouts wide (the aggregate's std
+# 0.20-0.23, seed 2): fitted on in the demos' units, the rounds' policies got
+# worse round on round (validation 80 -> 40 -> 10 %, seed 1), the later rounds
+# labelled states of falling policies, and the final fit ended at 92, 90, 84 %
+# on 50 validation episodes (seeds 90000-90049; training seeds 0, 1, 2); with
+# fresh rounds 100, 98, 100 %.
+PIPELINES["TrackLeg/ArticulatedUGV-v0"] = PipelineConfig(fresh_rounds=True)
+
 
 def config_for(env_id: str, **overrides) -> PipelineConfig:
     """The env's default :class:`PipelineConfig`, with ``overrides`` (None values ignored).
