@@ -107,6 +107,24 @@ def test_expert_controller_reaches_the_goal_with_few_iterations():
     assert "re-plans" in noisy.summary()
 
 
+def test_the_rolling_ellipse_expert_arrives_at_its_robots_min_horizon():
+    """The shortest goal re-plan horizon is the robot's (``ExpertEntry.mpc_min_horizon``):
+    the rolling ellipse's 0.3 s reaches the goal on a training seed; a 1 s
+    one (the double pendulum's, which its rods need to come to rest) makes
+    the minimum-effort window's end recede and the ellipse ends short of it."""
+    from training.evaluate import evaluate
+    from training.experts import GOAL_TASKS
+
+    assert GOAL_TASKS[ENV].mpc_min_horizon == 0.3
+    assert GOAL_TASKS["TrackLeg/TrackedDoublePendulum-v0"].mpc_min_horizon == 1.0
+    own = evaluate(ENV, "expert", episodes=1, seed=10_001)
+    assert own.success_rate == 1.0 and own.final_error_mean < 0.01
+    long = evaluate(ENV, "expert", episodes=1, seed=10_001, mpc=MPCSettings(min_horizon=1.0))
+    assert long.success_rate == 0.0 and long.final_error_mean > 2 * own.final_error_mean
+    with pytest.raises(ValueError, match="min_horizon"):
+        MPCSettings(min_horizon=0.0)
+
+
 def test_a_replan_keeps_only_what_is_left_of_its_first_phases_minimum_duration(monkeypatch):
     """A phase's minimum duration counts from the phase's start: a re-plan
     made 0.15 s into the wheeled bicycle's middle mode keeps 0.05 s of its

@@ -383,6 +383,8 @@ class GoalTask:
             (at 31 nodes the UGV's first re-plans did not converge in 30
             iterations, and 0.29 s apart the re-plans' first controls drove
             the tracked bicycle 0.7 m behind its plan).
+        mpc_min_horizon: the receding-horizon expert's shortest goal re-plan
+            horizon, s (:attr:`training.mpc.MPCSettings.min_horizon`).
     """
 
     # every field from the robot's ExpertEntry (:func:`_goal_task`), which
@@ -399,6 +401,7 @@ class GoalTask:
     track_min_horizon: float
     guess: Callable | None
     mpc_nodes: int | None
+    mpc_min_horizon: float
 
 
 def _base_x(robot, q) -> float:

@@ -64,9 +64,14 @@ class MPCSettings:
         min_horizon: ``"goal"``: the shortest re-plan horizon (s); the
             horizon shrinks to it at the reference's end and stays there (a
             receding end at rest; with ``hold``, on the reference's final
-            state). The double pendulum comes to rest with its rods balanced
-            only on a long, fine one (tuning seeds 90000-90005: 3/6 at 0.3 s
-            and 16 nodes, 0/6 at 1 s and 16, 6/6 at 1 s and 31).
+            state). None = the goal task's ``mpc_min_horizon`` (the robot's
+            ``ExpertEntry``; 0.3 s unless it says otherwise). A long one
+            costs arrival: a minimum-effort window whose end recedes defers
+            the last approach (the rolling ellipse at 1 s: 0 of 3 tuning
+            seeds 90000-90002, 8 cm short; at 0.3 s 3 of 3). The double
+            pendulum comes to rest with its rods balanced only on a long,
+            fine one (tuning seeds 90000-90005: 3/6 at 0.3 s and 16 nodes,
+            0/6 at 1 s and 16, 6/6 at 1 s and 31): its entry says 1 s.
         extend: ``"goal"``: a failed re-plan is tried again with the arrival
             postponed by this much (s); later re-plans keep the new arrival.
             0 = never.
@@ -105,7 +110,7 @@ class MPCSettings:
     """
 
     kind: str = "goal"
-    min_horizon: float = 1.0
+    min_horizon: float | None = None
     extend: float = 0.5
     horizon: float | None = None
     nodes: int | None = None
@@ -133,6 +138,8 @@ class MPCSettings:
             raise ValueError(f"warm_mu_strategy={self.warm_mu_strategy!r}: one of 'monotone', 'adaptive'")
         if self.hold_nodes < 5:
             raise ValueError(f"hold_nodes={self.hold_nodes} must be >= 5")
+        if self.min_horizon is not None and not self.min_horizon > 0:
+            raise ValueError(f"min_horizon={self.min_horizon} must be > 0 (s) or None")
 
 
 @dataclass(frozen=True)
@@ -288,8 +295,9 @@ class ExpertController:
                                                             max(t_end - tau, ex.spec.track_min_horizon))
             task, window = ex.window(q, v, mode, tau, ref, H, s.nodes, multiphase=True, keep=ex._keep)
             return task, lambda: window
-        H = max(self._t_end - t, s.min_horizon)
-        if s.hold and t >= self._t_end - s.min_horizon - 1e-9 and self._in_last_phase(mode):
+        lo = s.min_horizon if s.min_horizon is not None else ex.spec.mpc_min_horizon
+        H = max(self._t_end - t, lo)
+        if s.hold and t >= self._t_end - lo - 1e-9 and self._in_last_phase(mode):
             task, window = ex.window(q, v, mode, tau, ref, H, s.hold_nodes, multiphase=False,
                                      keep=self._hold_keep(mode))
             return task, lambda: window

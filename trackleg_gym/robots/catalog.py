@@ -399,7 +399,10 @@ for _entry in (
         # mpc_nodes 51: balancing the rods at 31 nodes (0.15 s apart) the expert
         # left them swaying past the episode's end in 3 of 4 rollouts (seeds
         # 10000-10003), at 51 in 1 of 4
-        expert=ExpertEntry("_build_double_pendulum", "_x_distance", (5.0, 2.0, 3.0), 51, mpc_nodes=51),
+        # mpc_min_horizon 1 s: the rods come to rest balanced only on a long
+        # re-plan (training.mpc.MPCSettings.min_horizon)
+        expert=ExpertEntry("_build_double_pendulum", "_x_distance", (5.0, 2.0, 3.0), 51, mpc_nodes=51,
+                           mpc_min_horizon=1.0),
     ),
     RobotEntry(
         "tracked_bicycle", tracked_bicycle, "tracked_bicycle.urdf",

@@ -105,6 +105,8 @@ class ExpertEntry:
         guess: reference to ``guess(robot, start_mode, horizon)``, or None.
         mpc_nodes: node count of the receding-horizon expert's goal re-plans
             (None: 31).
+        mpc_min_horizon: shortest goal re-plan horizon of the receding-horizon
+            expert, s (``training.mpc.MPCSettings.min_horizon``).
     """
 
     build: str
@@ -118,6 +120,7 @@ class ExpertEntry:
     track_min_horizon: float = 2.0
     guess: str | None = None
     mpc_nodes: int | None = None
+    mpc_min_horizon: float = 0.3
 
 
 @dataclass(frozen=True)
