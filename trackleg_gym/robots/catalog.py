@@ -387,7 +387,9 @@ for _entry in (
             "Drive to the goal x, 2-10 m, and stop there. Coordinates ``[beta, y, theta, s]``, centre "
             "``x = beta - s``.")),
         planner=PlannerEntry("_tracked_ellipse", _REACH, table1=1),
-        expert=ExpertEntry("_build_x_goal", "_x_distance", (5.0, 7.0, 2.5), 61),
+        # mpc_min_horizon 1 s: under action noise 0.02 the expert at 0.3 s reached
+        # 5 of 10 tuning seeds (90000-90009), at 1 s 10 of 10
+        expert=ExpertEntry("_build_x_goal", "_x_distance", (5.0, 7.0, 2.5), 61, mpc_min_horizon=1.0),
     ),
     RobotEntry(
         "tracked_double_pendulum", tracked_double_pendulum, "tracked_double_pendulum.urdf",
