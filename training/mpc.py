@@ -49,6 +49,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from trackleg_gym.sim.wedge import concave_neighbours
+
 from .experts import Expert, mean_controls
 from .experts import result_tail as _result_tail
 
@@ -75,6 +77,12 @@ class MPCSettings:
         extend: ``"goal"``: a failed re-plan is tried again with the arrival
             postponed by this much (s); later re-plans keep the new arrival.
             0 = never.
+        max_extension: ``"goal"``: the arrival is postponed at most this
+            long past the reference's end (s), all extensions together. The
+            evaluation's episode ends ``reference_hold`` (1 s) after the
+            reference and success must hold 0.2 s at rest; unbounded, the
+            wheeled bicycle's failures at its first switch postponed it by
+            1-3 s (tuning seeds 90001, 90007), past the episode's end.
         horizon: ``"track"``: window length (s); None = the goal task's
             ``track_horizon`` (shrinking to end at the reference's end, at
             least ``track_min_horizon``). Not used by ``"goal"``.
@@ -107,6 +115,9 @@ class MPCSettings:
             iteration costs extra solves; the same iterations, ~2x the time
             on the wheeled bicycle's windows, ``benchmarks/bench_expert.py``).
         ipopt_options: extra IPOPT options of the re-plans, ``((name, value), ...)``.
+        wedge_gap: a wheel wedged in a concave corner (touching the feature
+            its next reference phase rolls on within this distance, m) is
+            re-planned in that next mode (see ``ExpertController._past_wedge``).
     """
 
     kind: str = "goal"
@@ -122,6 +133,8 @@ class MPCSettings:
     hold_nodes: int = 31
     warm_mu_strategy: str = "monotone"
     ipopt_options: tuple = ()
+    max_extension: float = 0.5
+    wedge_gap: float = 1e-5
 
     def __post_init__(self):
         if self.kind not in ("goal", "track"):
@@ -138,6 +151,10 @@ class MPCSettings:
             raise ValueError(f"warm_mu_strategy={self.warm_mu_strategy!r}: one of 'monotone', 'adaptive'")
         if self.hold_nodes < 5:
             raise ValueError(f"hold_nodes={self.hold_nodes} must be >= 5")
+        if not (np.isfinite(self.wedge_gap) and self.wedge_gap >= 0):
+            raise ValueError(f"wedge_gap={self.wedge_gap} must be finite and >= 0 (m)")
+        if not (np.isfinite(self.max_extension) and self.max_extension >= 0):
+            raise ValueError(f"max_extension={self.max_extension} must be finite and >= 0 (s)")
         if self.min_horizon is not None and not self.min_horizon > 0:
             raise ValueError(f"min_horizon={self.min_horizon} must be > 0 (s) or None")
 
@@ -216,6 +233,7 @@ class ExpertController:
             raise RuntimeError("ExpertController.act before start()")
         t0 = time.perf_counter()
         ex, s, ref = self.expert, self.settings, self.reference
+        mode, q = self._past_wedge(q, mode)
         self._note_mode(mode, t)
         tau = float(t) if self._tref is None else self._tref + float(dt)
         clock = ex.reference_clock(ref, mode, tau)
@@ -232,10 +250,16 @@ class ExpertController:
             if not s.retry:
                 plan = plan[:1]
             task = None
+            tried = set()  # (arrival, warm start kind) of this step's attempts
             for extend, how in plan:
                 if extend and task is not None:
-                    self._t_end = max(self._t_end, float(t) + float(task.horizon) + s.extend)
-                    task = None
+                    # postponed at most max_extension past the reference's
+                    # end (the episode ends reference_hold after it)
+                    end = min(max(self._t_end, float(t) + float(task.horizon) + s.extend),
+                              float(ref.t[-1]) + s.max_extension)
+                    if end > self._t_end + 1e-9:
+                        self._t_end = end
+                        task = None
                 if task is None:
                     try:
                         task, window = self._task(q, v, mode, tau, float(t))
@@ -249,6 +273,9 @@ class ExpertController:
                     w, kind = window(), "reference"
                     if w is None:
                         kind = "default guess"
+                if (self._t_end, kind) in tried:
+                    continue  # the same NLP from the same start: it would fail again
+                tried.add((self._t_end, kind))
                 if not attempts:
                     warm_kind = kind
                 dual = kind in ("shift", "previous")
@@ -274,6 +301,45 @@ class ExpertController:
                                          time.perf_counter() - t0, warm_kind, attempts, worst))
         return np.asarray(u, float)
 
+    def _past_wedge(self, q, mode):
+        """(mode, q) to re-plan from: the reference's next mode (q with its
+        contact coordinates) where the state is in a mode of the reference
+        whose next phase moves a wheel onto the concave neighbour of its
+        feature and the wheel touches that feature already (within
+        ``MPCSettings.wedge_gap``): the simulator's wedge
+        (:mod:`trackleg_gym.sim.wedge`), the wheel held in the corner by its
+        no-slip contact on the first feature until that one's normal force
+        turns tensile. A re-plan in the wedge's mode plans the switch "now",
+        at rest, and a gentle start on the next feature, whose first control
+        did not unload the first one: the wheeled bicycle's front wheel sat
+        in the ramp's corner 0.5-1.8 s (tuning seeds 90001, 90007). Planned
+        in the next mode, the control pushes the wheel up the ramp.
+        Otherwise (mode, q) unchanged."""
+        r = self.expert.robot
+        m = r.mode(mode)
+        modes = [r.mode(md) for md in self.reference.modes]
+        for k in range(len(modes) - 1):
+            if str(modes[k]) != str(m):
+                continue
+            a, b = m.as_dict(), modes[k + 1].as_dict()
+            if set(a) != set(b):
+                continue
+            moved = [c for c in a if a[c] != b[c]]
+            wheels = {w.name: w for w in r.wheels}
+            if not moved or any(c not in wheels or not concave_neighbours(r.terrain, a[c], b[c]) for c in moved):
+                continue
+            poses = r.link_poses(np.asarray(q, float))
+            for c in moved:
+                seg = r.terrain.features[b[c]].segment
+                centre = np.asarray(poses[wheels[c].link][0], float)
+                gap = float(np.dot(seg.normal_vec, centre - np.asarray(seg.start, float))) - wheels[c].radius
+                if abs(gap) > self.settings.wedge_gap:
+                    break
+            else:
+                nxt = modes[k + 1]
+                return nxt, r.dynamics(nxt).init_contact_coordinates(q)
+        return mode, q
+
     def _note_mode(self, mode, t: float) -> None:
         """Keep the env's mode and the episode time it was entered (a goal
         re-plan's first phase keeps what is left of its minimum duration,
@@ -298,8 +364,13 @@ class ExpertController:
         lo = s.min_horizon if s.min_horizon is not None else ex.spec.mpc_min_horizon
         H = max(self._t_end - t, lo)
         if s.hold and t >= self._t_end - lo - 1e-9 and self._in_last_phase(mode):
-            task, window = ex.window(q, v, mode, tau, ref, H, s.hold_nodes, multiphase=False,
-                                     keep=self._hold_keep(mode))
+            # the window ends on the reference's final state even where the
+            # reference clock lags the episode (a robot that reached a switch
+            # late: a window from tau would end on the reference's state
+            # tau + H, before its end, and pull the arrived robot back to it)
+            a = float(ref.phase_times[-1][0])
+            task, window = ex.window(q, v, mode, max(tau, t_end - H, a), ref, H, s.hold_nodes,
+                                     multiphase=False, keep=self._hold_keep(mode))
             return task, lambda: window
         task = ex.task(self.goal, q, v, mode, horizon=H, nodes=self._nodes(H), in_mode=t - self._mode_since)
 
@@ -383,6 +454,23 @@ class ExpertController:
         from planners.warmstart import shifted
 
         ex = self.expert
-        w = shifted(last, task, max(self._elapsed(tau, t), 0.0), ex.settings.transcription,
+        w = shifted(last, task, self._shift(last, task, tau, t), ex.settings.transcription,
                     ex.settings.constraint_level)
         return (w, "shift") if w is not None else (None, "reference")
+
+    def _shift(self, last, task, tau: float, t: float | None) -> float:
+        """How far to shift the last good re-plan: the time since it, but
+        no further than its first phase's end less the new first phase's
+        minimum duration. A robot that reaches a mode switch later than its
+        plan said (the wheeled bicycle's wheel creeps the last millimetres
+        to the ramp at rest) is still in the first phase when the plan's
+        switch time has passed; shifted past it, the first phase would
+        vanish (``planners.warmstart.shifted`` gives None) and every
+        re-plan until the switch started from the reference window, primal
+        only (40-200 IPOPT iterations, 3-30 s each; the failures postponed
+        the arrival). Shifted to the switch, the plan says "switch now"."""
+        dt = max(self._elapsed(tau, t), 0.0)
+        if len(task.phases) > 1 and len(last.phase_times) == len(task.phases):
+            a, b = (float(x) for x in last.phase_times[0])
+            dt = min(dt, max(b - a - float(task.phases[0].min_duration), 0.0))
+        return dt
