@@ -47,7 +47,11 @@ def test_pipeline_end_to_end_on_a_tiny_budget(env_id, tmp_path):
     # one validation point for BC, one per round, one for the final fit
     assert [c["round"] for c in on_disk["curve"]] == [0, 1, "final"]
     assert (out / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert (out / "dagger.pt").is_file()
+    assert (out / "dagger.pt").is_file() and (out / "policy.pt").is_file()
+    # the evaluated policy is the best-validated one (ties: the later)
+    best = max(on_disk["curve"], key=lambda c: (c["val_success"], -c["val_tracking_rms"]))
+    assert on_disk["selected"]["val_success"] == best["val_success"]
+    assert on_disk["selected"]["val_tracking_rms"] == best["val_tracking_rms"]
     # the table script reads it back
     r = subprocess.run([sys.executable, str(ROOT / "scripts" / "learning_table.py"), str(out)],
                        capture_output=True, text=True, check=True)
@@ -79,6 +83,55 @@ def test_pipeline_cli_fresh_rounds_flag_overrides_the_env_default(flag, expected
     assert seen["cfg"].fresh_rounds is expected
     # unset options keep the env's default
     assert seen["cfg"].demos == 100 and seen["cfg"].dagger_iterations == 3
+
+
+def test_validation_keeps_the_best_validated_policy_not_the_last(monkeypatch):
+    """The UGV seed-1 case: round 3 at 100 % validation, the final fit after
+    it at 60 %: the pipeline evaluates round 3's policy; a tie in success
+    goes to the lower tracking RMS, then to the later round."""
+    from types import SimpleNamespace
+
+    import training.evaluate
+    from training.pipeline import _Validation
+
+    results = iter([(0.0, 0.17), (1.0, 0.0048), (0.9, 0.03), (1.0, 0.0044), (0.6, 0.0685)])
+
+    def fake(env_id, policy, **kw):
+        s, rms = next(results)
+        return SimpleNamespace(success_rate=s, tracking_rms_mean=rms, final_error_mean=rms)
+
+    monkeypatch.setattr(training.evaluate, "evaluate", fake)
+
+    class P:
+        def __init__(self, name):
+            self.name = name
+
+        def clone(self):
+            return P(self.name + "'")
+
+    v = _Validation("TrackLeg/ArticulatedUGV-v0", 10, log=lambda *a: None)
+    for r in (0, 1, 2, 3, "final"):
+        v(P(f"p{r}"), {"round": r, "samples": 0})
+    policy, point = v.best
+    assert policy.name == "p3'" and point["round"] == 3 and point["val_success"] == 1.0
+    # a tie in success and RMS: the later round
+    results = iter([(1.0, 0.01), (1.0, 0.01)])
+    v = _Validation("TrackLeg/ArticulatedUGV-v0", 10, log=lambda *a: None)
+    v(P("a"), {"round": 1})
+    v(P("b"), {"round": 2})
+    assert v.best[1]["round"] == 2
+
+
+@pytest.mark.parametrize("flag, expected", [([], True), (["--no-select-best"], False)])
+def test_pipeline_cli_select_best_flag(flag, expected, monkeypatch):
+    import training.pipeline
+    from trackleg_cli import build_parser
+
+    seen = {}
+    monkeypatch.setattr(training.pipeline, "run", lambda out, env_id, config, **kw: seen.update(cfg=config))
+    args = build_parser().parse_args(["pipeline", "TrackLeg/WheelRamp-v0", "--out", "/tmp/x"] + flag)
+    assert args.func(args) == 0
+    assert seen["cfg"].select_best is expected
 
 
 def _fake(env_id, seed, succ, tv=1.0):

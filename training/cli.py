@@ -161,7 +161,7 @@ def _pipeline(args) -> int:
     cfg = config_for(args.env_id, demos=args.episodes, bc_steps=args.bc_steps, hidden=hidden,
                      dagger_iterations=args.dagger_iterations, dagger_rollouts=args.dagger_rollouts,
                      relabel=args.relabel, noise=args.noise, final_steps=args.final_steps,
-                     fresh_rounds=args.fresh_rounds,
+                     fresh_rounds=args.fresh_rounds, select_best=args.select_best,
                      eval_episodes=args.eval_episodes, val_episodes=args.val_episodes,
                      baselines=None if args.baselines is None else
                      tuple(b for b in args.baselines.split(",") if b and b != "none"))
@@ -416,6 +416,9 @@ def _register_pipeline(subparsers) -> None:
                     help="fit a new network (and normalization) every DAgger round (labels wider than "
                          "the demos' actions), or not (--no-fresh-rounds)")
     pl.add_argument("--final-steps", type=int, default=None, help="steps of the final fit on the aggregate")
+    pl.add_argument("--select-best", action=argparse.BooleanOptionalAction, default=None,
+                    help="evaluate (and save as policy.pt) the round's policy with the best validation "
+                         "(default), or the final fit (--no-select-best)")
     pl.add_argument("--eval-episodes", type=int, default=None, help="held-out evaluation episodes")
     pl.add_argument("--val-episodes", type=int, default=None,
                     help="validation episodes after each round (learning curves)")

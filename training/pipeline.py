@@ -17,6 +17,10 @@ The training seed also seeds the networks' initialization and shuffling, so
 three runs with ``--seed 0/1/2`` are three independent trainings evaluated on
 the same held-out episodes.
 
+The policy evaluated held out is the one of BC, the DAgger rounds and the
+final fit that did best on the validation episodes (``select_best``), saved
+as ``policy.pt`` (``bc.pt`` and ``dagger.pt`` are the BC and the final fit).
+
 The learned policy acts from the tracking observation alone (the robot's state,
 the reference ahead and the time left): no planner or feedback law runs at
 run time, only the network.
@@ -63,6 +67,13 @@ class PipelineConfig:
             expert, then the expert acts with probability ``0.5 ** (i - 1)``).
         eval_episodes: held-out episodes of the final evaluation.
         val_episodes: validation episodes after each round (learning curves; 0 = none).
+        select_best: the policy evaluated held out (and saved as ``policy.pt``)
+            is the one of BC, the DAgger rounds and the final fit with the best
+            validation (success rate, then tracking RMS; the later on a tie),
+            instead of the final fit. The final fit is one draw of a network
+            fit: on the UGV (training seed 1) round 3 validated at 100 %
+            (RMS 4.4 mm) and the final fit after it at 60 % (69 mm), 61 % held
+            out. Needs ``val_episodes`` > 0 (else the final policy).
         baselines: controllers evaluated beside the policy on the same plans.
     """
 
@@ -79,6 +90,7 @@ class PipelineConfig:
     learner_first: bool = True
     eval_episodes: int = 100
     val_episodes: int = 10
+    select_best: bool = True
     baselines: tuple[str, ...] = ("open-loop", "tvlqr")
 
     def __post_init__(self):
@@ -176,6 +188,7 @@ class _Validation:
         self.plans: dict = {}
         self.curve: list[dict[str, Any]] = []
         self.n_demo_samples = 0
+        self.best = None  # (policy clone, its curve point) of the best validation so far
         self._t_train = time.perf_counter()
         self._t_eval = 0.0
 
@@ -197,6 +210,9 @@ class _Validation:
                  "val_final_error": r.final_error_mean}
         record.update({k: point[k] for k in ("val_success", "val_tracking_rms")})
         self.curve.append(point)
+        key = (r.success_rate, -r.tracking_rms_mean)
+        if self.best is None or key >= (self.best[1]["val_success"], -self.best[1]["val_tracking_rms"]):
+            self.best = (policy.clone(), point)
         self.log(f"  validation after round {point['round']}: success {100 * r.success_rate:.0f}% "
                  f"({self.episodes} episodes), tracking RMS {r.tracking_rms_mean:.4f} m")
 
@@ -316,6 +332,15 @@ def run(out: str | Path, env_id: str = "TrackLeg/TrackedEllipse-v0", config: Pip
     if cfg.dagger_iterations > 0:
         with _timed(summary, "dagger", log):
             policy, summary["dagger"] = _dagger(ds, bc, bc_cfg, cfg, seed, workers, progress, validate, out)
+    if cfg.select_best and validate.best is not None:
+        policy, point = validate.best
+        summary["selected"] = {"round": point["round"], "val_success": point["val_success"],
+                               "val_tracking_rms": point["val_tracking_rms"]}
+        log(f"[select] the policy of round {point['round']} (validation success "
+            f"{100 * point['val_success']:.0f}%, tracking RMS {point['val_tracking_rms']:.4f} m)")
+    else:
+        summary["selected"] = {"round": "last"}  # the final fit (or BC without DAgger rounds)
+    policy.save(out / "policy.pt")
     summary["train_seconds"] = validate.train_seconds()
     summary["curve"] = validate.curve
     with _timed(summary, "evaluate", log):
