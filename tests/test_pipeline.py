@@ -70,19 +70,24 @@ def test_ugv_defaults_fit_fresh_rounds_the_others_keep_the_shared_defaults():
             assert cfg == PipelineConfig(), env_id
 
 
-@pytest.mark.parametrize("flag, expected", [([], True), (["--no-fresh-rounds"], False),
-                                            (["--fresh-rounds"], True)])
-def test_pipeline_cli_fresh_rounds_flag_overrides_the_env_default(flag, expected, monkeypatch):
+@pytest.mark.parametrize("env_id, flag, field, expected", [
+    ("TrackLeg/ArticulatedUGV-v0", [], "fresh_rounds", True),
+    ("TrackLeg/ArticulatedUGV-v0", ["--no-fresh-rounds"], "fresh_rounds", False),
+    ("TrackLeg/ArticulatedUGV-v0", ["--fresh-rounds"], "fresh_rounds", True),
+    ("TrackLeg/WheelRamp-v0", [], "select_best", True),
+    ("TrackLeg/WheelRamp-v0", ["--no-select-best"], "select_best", False)])
+def test_pipeline_cli_boolean_flags_override_the_env_default(env_id, flag, field, expected, monkeypatch):
     import training.pipeline
     from trackleg_cli import build_parser
 
     seen = {}
     monkeypatch.setattr(training.pipeline, "run", lambda out, env_id, config, **kw: seen.update(cfg=config))
-    args = build_parser().parse_args(["pipeline", "TrackLeg/ArticulatedUGV-v0", "--out", "/tmp/x"] + flag)
+    args = build_parser().parse_args(["pipeline", env_id, "--out", "/tmp/x"] + flag)
     assert args.func(args) == 0
-    assert seen["cfg"].fresh_rounds is expected
+    assert getattr(seen["cfg"], field) is expected
     # unset options keep the env's default
     assert seen["cfg"].demos == 100 and seen["cfg"].dagger_iterations == 3
+
 
 
 def test_validation_keeps_the_best_validated_policy_not_the_last(monkeypatch):
@@ -120,18 +125,6 @@ def test_validation_keeps_the_best_validated_policy_not_the_last(monkeypatch):
     v(P("a"), {"round": 1})
     v(P("b"), {"round": 2})
     assert v.best[1]["round"] == 2
-
-
-@pytest.mark.parametrize("flag, expected", [([], True), (["--no-select-best"], False)])
-def test_pipeline_cli_select_best_flag(flag, expected, monkeypatch):
-    import training.pipeline
-    from trackleg_cli import build_parser
-
-    seen = {}
-    monkeypatch.setattr(training.pipeline, "run", lambda out, env_id, config, **kw: seen.update(cfg=config))
-    args = build_parser().parse_args(["pipeline", "TrackLeg/WheelRamp-v0", "--out", "/tmp/x"] + flag)
-    assert args.func(args) == 0
-    assert seen["cfg"].select_best is expected
 
 
 def _fake(env_id, seed, succ, tv=1.0):
