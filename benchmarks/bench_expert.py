@@ -274,7 +274,8 @@ def success(env_id: str, episodes: int, seed: int, noise: float) -> dict:
 
     rep = evaluate(env_id, "expert", episodes=episodes, seed=seed, noise=noise)
     return {"noise": noise, "episodes": episodes, "seed": seed, "success_rate": rep.success_rate,
-            "plan_failures": rep.plan_failures, "expert": rep.expert, "cold_plan": rep.cold_plan,
+            "arrived_rate": rep.arrived_rate, "plan_failures": rep.plan_failures, "expert": rep.expert,
+            "cold_plan": rep.cold_plan,
             "seconds": rep.seconds}
 
 
@@ -346,8 +347,9 @@ def main(argv=None) -> int:
                 s = success(env_id, a.episodes, a.seed, nz)
                 row["success"].append(s)
                 e = s["expert"]
-                print(f"{env_id} expert noise {nz:g} ({_load()}): success {100 * s['success_rate']:.1f}% of "
-                      f"{a.episodes - s['plan_failures']} planned ({s['plan_failures']} plan failures; seeds "
+                print(f"{env_id} expert noise {nz:g} ({_load()}): success {100 * s['success_rate']:.1f}% "
+                      f"(arrived {100 * s['arrived_rate']:.0f}%) of {a.episodes - s['plan_failures']} planned "
+                      f"({s['plan_failures']} plan failures; seeds "
                       f"{a.seed}..{a.seed + a.episodes - 1}); re-plan median {e['ms_median']:.1f} ms p95 "
                       f"{e['ms_p95']:.1f} ms; fallbacks {e['fallbacks']} of {e['replans']}; {s['seconds']:.0f} s",
                       flush=True)

@@ -94,7 +94,7 @@ def test_expert_controller_reaches_the_goal_with_few_iterations():
     from training.evaluate import evaluate
 
     rep = evaluate("TrackLeg/WheelRamp-v0", "expert", episodes=1, seed=10_000)
-    assert rep.success_rate == 1.0
+    assert rep.success_rate == 1.0 and rep.arrived_rate == 1.0
     e = rep.expert
     ep = rep.per_episode[0]
     assert e["replans"] == ep.steps == len(ep.replan_ms) > 10
@@ -105,6 +105,23 @@ def test_expert_controller_reaches_the_goal_with_few_iterations():
     assert noisy.noise == 0.05
     assert noisy.per_episode[0].effort != ep.effort  # the noise was executed
     assert "re-plans" in noisy.summary()
+
+
+def test_arrived_counts_episodes_within_tolerance_that_did_not_come_to_rest():
+    """``arrived_rate``: the goal error within the task's tolerance and no
+    failure, at rest or not (success implies arrival); an unplanned episode
+    is not counted."""
+    from training.evaluate import EpisodeStats, _report
+
+    def ep(seed, success, arrived, planned=True, failure=None):
+        return EpisodeStats(seed, planned, "Solve_Succeeded", success, failure, 0.01, 0.0, 0.0, 10, (1.0,),
+                            arrived=arrived)
+
+    stats = [ep(0, True, True), ep(1, False, True), ep(2, False, False, failure="fall"),
+             ep(3, False, False, planned=False)]
+    rep = _report("TrackLeg/WheelRamp-v0", "policy", 4, 0, stats, 1.0, {}, 0.0)
+    assert rep.success_rate == pytest.approx(1 / 3) and rep.arrived_rate == pytest.approx(2 / 3)
+    assert "arrived (within tolerance) 66.7%" in rep.summary()
 
 
 def test_the_rolling_ellipse_expert_arrives_at_its_robots_min_horizon():

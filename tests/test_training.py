@@ -565,3 +565,26 @@ def test_tracked_bicycle_plan_keeps_the_ellipses_off_their_tips():
     base = robot.spec.base
     y = [robot.link_poses(q)[base][0][1] for q in res.q]
     assert max(y) - y[0] < 0.75
+
+
+def test_dagger_rounds_do_not_depend_on_which_rollout_finishes_first(bc_policy, dataset, monkeypatch):
+    """A pool yields rollouts as they finish; the round aggregates them in
+    the jobs' order, so two runs of one command fit the same network (in
+    completion order the UGV's seed-0 pipeline validated its rounds at
+    90/80/100 % in one run and 100/100/80 % in the next)."""
+    from training import executors
+    from training.dagger import DaggerConfig, in_job_order, train_dagger
+
+    pol, _ = bc_policy
+    cfg = DaggerConfig(iterations=1, rollouts=3, relabel="tvlqr", relabel_every=1, fresh_rounds=True,
+                       bc=BCConfig(hidden=(16, 16), steps=100), retrain_steps=100, final_steps=0, workers=1)
+    a, _ = train_dagger(dataset, cfg, policy=pol.clone())
+    run = executors.WorkerPool.run
+    monkeypatch.setattr(executors.WorkerPool, "run", lambda self, fn, items: reversed(list(run(self, fn, items))))
+    b, _ = train_dagger(dataset, cfg, policy=pol.clone())
+    X, _ = dataset.arrays()
+    np.testing.assert_array_equal(a.act(X[:50]), b.act(X[:50]))
+    jobs = [("a",), ("b",)]
+    assert in_job_order(jobs, [(jobs[1], 2), (jobs[0], 1)]) == [1, 2]
+    with pytest.raises(RuntimeError, match="1 results for 2 jobs"):
+        in_job_order(jobs, [(jobs[0], 1)])

@@ -369,6 +369,21 @@ def train_dagger(demos, config: DaggerConfig = DaggerConfig(), policy: Policy | 
     return policy, DaggerHistory(tuple(rounds))
 
 
+def in_job_order(jobs, done) -> list:
+    """The results of ``done`` = [(job, result), ...] (as a pool finished
+    them) in the order of ``jobs``. The aggregate, and with it the fit's
+    minibatches, must not depend on which worker finished first: in
+    completion order two runs of one ``trackleg pipeline`` command gave
+    different rounds (UGV seed 0, validation 90/80/100 % against 100/100/80 %)."""
+    pos = {id(j): k for k, j in enumerate(jobs)}
+    if len(done) != len(jobs) or sorted(pos.get(id(j), -1) for j, _ in done) != list(range(len(jobs))):
+        raise RuntimeError(f"{len(done)} results for {len(jobs)} jobs: a result without its job")
+    out = [None] * len(jobs)
+    for j, r in done:
+        out[pos[id(j)]] = r
+    return out
+
+
 def _training_set(aggO, aggL, weight: float):
     """The demos (``aggO[0]``) and the relabelled samples (the rest): the
     on-policy samples are few beside the demos, so they are repeated to make
@@ -403,18 +418,19 @@ def _round(it, config, ds, eps, policy, pool, rng, seed, steps, aggO, aggL, roun
         jobs.append((ds.meta.env_id, dict(ds.meta.env_kwargs), config.expert, payload, eps[int(j)],
                      seed, beta, config.noise, config.mode, config.relabel_every, config.relabel, config.tvlqr))
         seed += 1
-    outs = []
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(jobs), desc=f"dagger round {it}", unit="rollout")
-    for _, out in pool.run(collect_rollout, jobs):
-        outs.append(out)
+    done = []
+    for job, out in pool.run(collect_rollout, jobs):
+        done.append((job, out))
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
+    outs = in_job_order(jobs, done)
     newO = np.concatenate([o["obs"] for o in outs])
     newL = np.concatenate([o["labels"] for o in outs])
     aggO.append(newO)

@@ -74,6 +74,7 @@ class EpisodeStats:
     replan_ms: tuple[float, ...] = ()
     replan_iterations: tuple[int, ...] = ()
     failures: tuple[str, ...] = ()
+    arrived: bool = False
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,13 @@ class EvalReport:
         env_id, controller: what was evaluated.
         episodes, seed: the seeds ``seed .. seed + episodes - 1``.
         success_rate: successes / planned episodes.
+        arrived_rate: planned episodes that ended with the goal error within
+            the task's tolerance and no failure (fall, forbidden contact),
+            at rest or not. Under action noise it tells a controller that
+            reached the goal from one that did not: the rest condition of
+            success (every link below ``rest_rate``) can be out of reach when
+            one control period's noise alone moves a light link faster
+            (the wheeled bicycle's axles, the double pendulum's rods).
         plan_failures: episodes whose plan failed (no reference to track).
         final_error_mean, final_error_median: m.
         tracking_rms_mean: m.
@@ -114,6 +122,7 @@ class EvalReport:
     noise: float = 0.0
     cold_plan: dict = field(default_factory=dict)
     expert: dict = field(default_factory=dict)
+    arrived_rate: float = 0.0
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -124,6 +133,7 @@ class EvalReport:
         s = (f"{self.env_id} {self.controller}: success {100 * self.success_rate:.1f}% over "
              f"{self.episodes - self.plan_failures} planned episodes ({self.plan_failures} plan failures)"
              f"{f', action noise {self.noise:g}' if self.noise else ''}; "
+             f"arrived (within tolerance) {100 * self.arrived_rate:.1f}%; "
              f"final error mean {self.final_error_mean:.3f} (median {self.final_error_median:.3f}); "
              f"tracking RMS {self.tracking_rms_mean:.3f} m; effort {self.effort_mean:.3g}")
         c = self.cold_plan
@@ -352,8 +362,9 @@ def _tracked_episode(tenv, ctrl, is_expert: bool, res, seed: int, start, goal, h
     err = float(np.linalg.norm(np.asarray(info["goal"]) - _achieved(core, Q[-1], V[-1])))
     effort = float(np.sum(U ** 2) * dt)
     extra = _replan_stats(ctrl.records) if is_expert else {}
+    arrived = bool(success or (failure is None and err <= core.task.tolerance))
     episode = EpisodeStats(seed, True, res.status, success, failure, err, rms, effort, len(U),
-                           tuple(float(g) for g in goal), *plan_cost, **extra)
+                           tuple(float(g) for g in goal), *plan_cost, **extra, arrived=arrived)
     trace = {"seed": seed, "t": np.arange(len(Q)) * dt, "Q": Q, "P": P, "R": R, "U": U,
              "ref_q": plan.q, "goal": np.asarray(info["goal"]), "success": success}
     return episode, trace
@@ -451,6 +462,7 @@ def _report(env_id, name, episodes, seed, stats, seconds, files, noise) -> EvalR
         effort_mean=float(np.mean([e.effort for e in planned])) if planned else float("nan"),
         seconds=float(seconds), per_episode=tuple(stats), files=files, noise=float(noise),
         cold_plan=cold, expert=expert,
+        arrived_rate=float(np.mean([e.arrived for e in planned])) if planned else 0.0,
     )
 
 
