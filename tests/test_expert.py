@@ -108,9 +108,10 @@ def test_expert_controller_reaches_the_goal_with_few_iterations():
 
 
 def test_arrived_counts_episodes_within_tolerance_that_did_not_come_to_rest():
-    """``arrived_rate``: the goal error within the task's tolerance and no
-    failure, at rest or not (success implies arrival); an unplanned episode
-    is not counted."""
+    """``arrived_rate``: the task's goal condition at the end and no failure,
+    at rest or not (success implies arrival); an unplanned episode is not
+    counted. ``Core.at_goal`` is the goal condition without rest: the double
+    pendulum's needs the rods upright besides the position."""
     from training.evaluate import EpisodeStats, _report
 
     def ep(seed, success, arrived, planned=True, failure=None):
@@ -122,6 +123,18 @@ def test_arrived_counts_episodes_within_tolerance_that_did_not_come_to_rest():
     rep = _report("TrackLeg/WheelRamp-v0", "policy", 4, 0, stats, 1.0, {}, 0.0)
     assert rep.success_rate == pytest.approx(1 / 3) and rep.arrived_rate == pytest.approx(2 / 3)
     assert "arrived (within tolerance) 66.7%" in rep.summary()
+    import gymnasium as gym
+
+    env = gym.make("TrackLeg/TrackedDoublePendulum-v0")
+    env.reset(seed=0)
+    core, st = env.unwrapped.core, env.unwrapped.state
+    q, v = st["q"], st["v"] + 1.0  # moving: not at rest, which at_goal does not ask
+    goal = core.current(q, v).ach[0]
+    assert core.at_goal(q, v, goal, [st["mode"]])[0]
+    assert not core.at_goal(q, v, goal + 0.1, [st["mode"]])[0]  # tolerance 5 cm
+    tilted = q.copy()
+    tilted[env.unwrapped.robot.index("pivot1")] += 0.2  # a rod 11 deg off upright (5 accepted)
+    assert not core.at_goal(tilted, v, core.current(tilted, v).ach[0], [st["mode"]])[0]
 
 
 def test_the_rolling_ellipse_expert_arrives_at_its_robots_min_horizon():

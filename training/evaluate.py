@@ -85,9 +85,10 @@ class EvalReport:
         env_id, controller: what was evaluated.
         episodes, seed: the seeds ``seed .. seed + episodes - 1``.
         success_rate: successes / planned episodes.
-        arrived_rate: planned episodes that ended with the goal error within
-            the task's tolerance and no failure (fall, forbidden contact),
-            at rest or not. Under action noise it tells a controller that
+        arrived_rate: planned episodes that ended in the task's goal
+            condition (the goal within tolerance, and where the task says so
+            rods upright or the base level: ``Core.at_goal``) and without a
+            failure (fall, forbidden contact), at rest or not. Under action noise it tells a controller that
             reached the goal from one that did not: the rest condition of
             success (every link below ``rest_rate``) can be out of reach when
             one control period's noise alone moves a light link faster
@@ -362,7 +363,8 @@ def _tracked_episode(tenv, ctrl, is_expert: bool, res, seed: int, start, goal, h
     err = float(np.linalg.norm(np.asarray(info["goal"]) - _achieved(core, Q[-1], V[-1])))
     effort = float(np.sum(U ** 2) * dt)
     extra = _replan_stats(ctrl.records) if is_expert else {}
-    arrived = bool(success or (failure is None and err <= core.task.tolerance))
+    x = tenv.unwrapped.state
+    arrived = bool(success or (failure is None and core.at_goal(x["q"], x["v"], x["goal"], [x["mode"]])[0]))
     episode = EpisodeStats(seed, True, res.status, success, failure, err, rms, effort, len(U),
                            tuple(float(g) for g in goal), *plan_cost, **extra, arrived=arrived)
     trace = {"seed": seed, "t": np.arange(len(Q)) * dt, "Q": Q, "P": P, "R": R, "U": U,

@@ -300,6 +300,16 @@ class Core:
         s = self._esl
         return Current(Y[:, s["ach"]], Y[:, s["base"]], Y[:, s["ang"]])
 
+    def at_goal(self, q, v, goal, modes) -> np.ndarray:
+        """The task's goal condition (success without its rest and hold
+        requirements: position tolerance, and e.g. rods upright or base
+        level) of states (N rows) in ``modes``, from the compiled evaluator: (N,) bool."""
+        q, v = np.atleast_2d(q), np.atleast_2d(v)
+        N = q.shape[0]
+        Y = self.evaluator(q, v, np.atleast_2d(goal), self.features(list(modes)), np.zeros((N, self.nc)),
+                           np.zeros((N, self.nu)))
+        return Y[:, self._esl["at_goal"]][:, 0] > 0.5
+
     # ------------------------------------------------------------------ actions
     def check_actions(self, action, n: int | None) -> tuple[np.ndarray, np.ndarray]:
         """Validate and clip actions. Returns (clipped actions (N, nu), number
