@@ -122,7 +122,7 @@ def test_arrived_counts_episodes_within_tolerance_that_did_not_come_to_rest():
              ep(3, False, False, planned=False)]
     rep = _report("TrackLeg/WheelRamp-v0", "policy", 4, 0, stats, 1.0, {}, 0.0)
     assert rep.success_rate == pytest.approx(1 / 3) and rep.arrived_rate == pytest.approx(2 / 3)
-    assert "arrived (within tolerance) 66.7%" in rep.summary()
+    assert "arrived (goal condition, at rest or not) 66.7%" in rep.summary()
     import gymnasium as gym
 
     env = gym.make("TrackLeg/TrackedDoublePendulum-v0")

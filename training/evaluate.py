@@ -134,7 +134,7 @@ class EvalReport:
         s = (f"{self.env_id} {self.controller}: success {100 * self.success_rate:.1f}% over "
              f"{self.episodes - self.plan_failures} planned episodes ({self.plan_failures} plan failures)"
              f"{f', action noise {self.noise:g}' if self.noise else ''}; "
-             f"arrived (within tolerance) {100 * self.arrived_rate:.1f}%; "
+             f"arrived (goal condition, at rest or not) {100 * self.arrived_rate:.1f}%; "
              f"final error mean {self.final_error_mean:.3f} (median {self.final_error_median:.3f}); "
              f"tracking RMS {self.tracking_rms_mean:.3f} m; effort {self.effort_mean:.3g}")
         c = self.cold_plan
