@@ -110,6 +110,10 @@ def test_compile_function_rebuilds_damaged_scalar_and_lane_libraries(tmp_path, m
     key = f"test-reliability-{os.getpid()}"
     X = np.random.default_rng(1).normal(size=(compiled.LANE_MIN_ROWS + 5, 3))
     monkeypatch.setattr(compiled, "_OPENED", {})
+    # a fresh process's memory files: a long test session keeps more libraries loaded than
+    # the memory-file cap (_MAX_MEMFDS); past it a library loads by path, and the loader
+    # hands back the first load's mapping for the rebuilt file at the same path
+    monkeypatch.setattr(compiled, "_MEMFDS", set())
     f = compiled.compile_function(key, lambda: _square_plus(3), 3, 6, backend="c")
     y1, Y1 = f(X[0]), f.batch(X)
     libs = _libraries(tmp_path)
@@ -118,6 +122,7 @@ def test_compile_function_rebuilds_damaged_scalar_and_lane_libraries(tmp_path, m
     for i, p in enumerate(libs):
         _scribble(p, 10 + i)
     monkeypatch.setattr(compiled, "_OPENED", {})  # a fresh process's view
+    monkeypatch.setattr(compiled, "_MEMFDS", set())
     monkeypatch.setattr(compiled, "_WARNED", set())
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")

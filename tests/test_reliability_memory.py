@@ -50,6 +50,9 @@ def test_dynamics_cache_keeps_a_bounded_number_and_frees_the_rest(monkeypatch):
 def test_unreferenced_library_is_unloaded_and_loads_again(tmp_path, monkeypatch):
     monkeypatch.setenv("TRACKLEG_CACHE_DIR", str(tmp_path))
     monkeypatch.setenv("TRACKLEG_THREADS", "2")
+    # a fresh process's memory files: a long test session keeps more libraries
+    # loaded than the memory-file cap (_MAX_MEMFDS), and past it libraries load by path
+    monkeypatch.setattr(compiled, "_MEMFDS", set())
     x = ca.SX.sym("x", 3)
     build = lambda: ca.Function("f", [x], [ca.vertcat(x * x + 1, ca.sin(x))])  # noqa: E731
     X = np.random.default_rng(0).normal(size=(compiled.PARALLEL_MIN_ROWS + 3, 3))  # OpenMP threads run
