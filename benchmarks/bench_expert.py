@@ -26,7 +26,8 @@ tuned on):
    by CasADi's JIT (``ipopt-jit``; its compile time is printed apart, and it
    is skipped for NLPs above ``--jit-max-nx`` variables), IPOPT with the
    monotone barrier from mu = 1e-6 on primal-dual warm starts
-   (``ipopt-monotone``), IPOPT with SPRAL
+   (``ipopt-monotone``), that with MUMPS's scaling off (``ipopt-noscale``),
+   IPOPT with SPRAL
    (``ipopt-spral``), and ``sqpmethod`` with OSQP or qrqp (``sqp-osqp``,
    ``sqp-qrqp``; :data:`planners.nlp.SOLVERS`). Printed per solver: median
    and 95th percentile solve ms, the ratio of the medians (reference / it),
@@ -134,7 +135,7 @@ def replans(env_id: str, episodes: int, seed: int, peer_every: int) -> dict:
             "present_failures": peer_fail}
 
 
-SOLVER_NAMES = ("ipopt", "ipopt-monotone", "ipopt-jit", "ipopt-spral", "sqp-osqp", "sqp-qrqp")
+SOLVER_NAMES = ("ipopt", "ipopt-monotone", "ipopt-noscale", "ipopt-jit", "ipopt-spral", "sqp-osqp", "sqp-qrqp")
 """Part 2's solvers; the first is the reference."""
 
 
@@ -143,11 +144,15 @@ def _solver_kwargs(name: str, kw: dict, dual: bool) -> dict:
     ``kw``; ``dual``: its warm start has the window's structure (primal and
     multipliers). ``ipopt`` is the present configuration (adaptive barrier);
     ``ipopt-monotone`` the monotone barrier from mu = 1e-6 where the warm
-    start is primal-dual (else the same as ``ipopt``)."""
+    start is primal-dual (else the same as ``ipopt``); ``ipopt-noscale`` that
+    and MUMPS without scaling (``mumps_scaling`` 0, ``mumps_permuting_scaling``
+    0: on a two-iteration warm re-plan the scaling is a quarter of the solve)."""
     out = {k: v for k, v in kw.items() if k != "ipopt_options"}
     opts = {k: v for k, v in (kw.get("ipopt_options") or {}).items() if k != "mu_strategy"}
-    if name == "ipopt-monotone" and dual:
+    if name in ("ipopt-monotone", "ipopt-noscale") and dual:
         opts["mu_strategy"] = "monotone"
+    if name == "ipopt-noscale":  # and MUMPS without its scaling and its scaling permutation
+        opts.update(mumps_scaling=0, mumps_permuting_scaling=0)
     elif name == "ipopt-jit":
         out["jit"] = True
     elif name == "ipopt-spral":

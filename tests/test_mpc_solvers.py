@@ -40,20 +40,54 @@ def window():
     return ex, task, warm, ref, st
 
 
-@pytest.mark.parametrize("solver", ["sqp-osqp", "sqp-qrqp", "ipopt-monotone"])
+NOSCALE = {"mu_strategy": "monotone", "mumps_scaling": 0, "mumps_permuting_scaling": 0}
+
+
+@pytest.mark.parametrize("solver", ["sqp-osqp", "sqp-qrqp", "ipopt-monotone", "ipopt-noscale"])
 def test_fast_replans_give_ipopts_solution_on_a_replan_window(window, solver):
     """sqpmethod (exact Hessian, OSQP or qrqp) and IPOPT with the monotone
-    barrier (the controller's warm re-plans) from the controller's warm start
+    barrier, with and without MUMPS's scaling (the controller's warm re-plans:
+    ``MPCSettings.warm_mumps_scaling`` off) from the controller's warm start
     converge to the solution IPOPT with its default options (the reference)
     finds on the same window, to solver tolerance."""
     ex, task, warm, _, _ = window
     ref = ex._solve(task, warm, max_iter=100)
-    kw = {"ipopt_options": {"mu_strategy": "monotone"}} if solver == "ipopt-monotone" else {"solver": solver}
+    kw = {"ipopt-monotone": {"ipopt_options": {"mu_strategy": "monotone"}},
+          "ipopt-noscale": {"ipopt_options": NOSCALE}}.get(solver, {"solver": solver})
     alt = ex._solve(task, warm, max_iter=100, **kw)
     assert ref.success and alt.success, (ref.status, alt.status)
     assert np.max(np.abs(alt.q - ref.q)) < 1e-6
     assert np.max(np.abs(alt.u - ref.u) / ex.robot.effort_limits) < 1e-5
     assert abs(alt.objective - ref.objective) <= 1e-7 * max(1.0, abs(ref.objective))
+
+
+def test_warm_replans_run_mumps_without_scaling_unless_asked(window, monkeypatch):
+    """The controller's primal-dual warm re-plans pass the monotone barrier and
+    MUMPS's scaling off to the solver; ``warm_mumps_scaling=True`` leaves the
+    scaling to IPOPT's default."""
+    ex, _, _, ref, st = window
+    seen = []
+    solve = ex._solve
+
+    def spy(task, warm, max_iter=None, ipopt_options=None, **kw):
+        seen.append(dict(ipopt_options or {}))
+        return solve(task, warm, max_iter=max_iter, ipopt_options=ipopt_options, **kw)
+
+    monkeypatch.setattr(ex, "_solve", spy)
+    for scaling in (False, True):
+        seen.clear()
+        ctrl = ExpertController(ex, MPCSettings(warm_mumps_scaling=scaling))
+        ctrl.start(ref, st["goal"])
+        for k in range(3):
+            s = ref.interpolate(np.array([0.05 * k]))
+            ctrl.act(s.q[0], s.v[0], st["mode"], 0.05 * k, 0.05)
+        warm = [o for o, r in zip(seen, ctrl.records) if r.warm == "shift"]
+        assert warm, [r.warm for r in ctrl.records]
+        for o in warm:
+            assert o["mu_strategy"] == "monotone"
+            assert ("mumps_scaling" in o) is (not scaling)
+            if not scaling:
+                assert o["mumps_scaling"] == 0 and o["mumps_permuting_scaling"] == 0
 
 
 def test_bad_solver_names_raise(window):
