@@ -13,6 +13,13 @@ table is typed by hand.
 
 An RL-baseline summary (``"kind": "rl"`` with ``algo``, ``env_id``,
 ``timesteps``, ``success_rate``) is listed in a second table.
+
+    python scripts/learning_table.py RUNS_DIR ... --reports EVAL.json ...
+
+adds a third table from evaluation reports (``trackleg evaluate ENV_ID
+CONTROLLER --json EVAL.json``, e.g. the expert on the pipelines' held-out
+seeds): controller, success, arrived, episodes and seeds, re-plan time, and
+the command that reproduces the report.
 """
 
 from __future__ import annotations
@@ -61,6 +68,44 @@ def load(paths) -> list[dict]:
     return runs
 
 
+def load_reports(paths) -> list[dict]:
+    """Evaluation reports (``trackleg evaluate ... --json``).
+
+    Raises:
+        ValueError: a file that is not an evaluation report (names the file).
+    """
+    out = []
+    for p in paths:
+        p = Path(p)
+        try:
+            d = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ValueError(f"{p}: not a readable JSON evaluation report ({e})") from None
+        need = ("env_id", "controller", "episodes", "seed", "success_rate", "plan_failures")
+        if not isinstance(d, dict) or any(k not in d for k in need):
+            raise ValueError(f"{p}: not an evaluation report (needs {', '.join(need)})")
+        out.append(d)
+    return out
+
+
+def reports_table(reports: list[dict]) -> str:
+    """Markdown rows of evaluation reports, with the command of each."""
+    lines = ["| env | controller | held-out success | arrived | episodes (seeds) | re-plan ms median / p95 "
+             "| command |", "|---|---|---|---|---|---|---|"]
+    for r in sorted(reports, key=lambda r: (_rank(r["env_id"]), r["controller"], r.get("noise", 0.0))):
+        n, s0 = int(r["episodes"]), int(r["seed"])
+        noise = float(r.get("noise", 0.0) or 0.0)
+        ctrl = r["controller"] + (f", noise {noise:g}" if noise else "")
+        e = r.get("expert") or {}
+        ms = f"{e['ms_median']:.0f} / {e['ms_p95']:.0f}" if e.get("ms_median") is not None else "—"
+        cmd = (f"trackleg evaluate {r['env_id']} {r['controller']} --episodes {n} --seed {s0}"
+               + (f" --noise {noise:g}" if noise else ""))
+        planned = n - int(r["plan_failures"])
+        lines.append(f"| {_short(r['env_id'])} | {ctrl} | {_pct(r['success_rate'])} "
+                     f"| {_pct(r.get('arrived_rate'))} | {planned} ({s0}-{s0 + n - 1}) | {ms} | `{cmd}` |")
+    return "\n".join(lines) + "\n"
+
+
 def _pct(x) -> str:
     return "—" if x is None else f"{100 * x:.0f} %"
 
@@ -107,10 +152,13 @@ def table(runs: list[dict]) -> str:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     ap.add_argument("paths", nargs="+", help="summary.json files or directories holding them")
+    ap.add_argument("--reports", nargs="+", default=(), metavar="EVAL_JSON",
+                    help="evaluation reports (trackleg evaluate --json) for a third table")
     ap.add_argument("--out", default=None, help="write the table here (default: print it)")
     args = ap.parse_args(argv)
     try:
         runs = load(args.paths)
+        reports = load_reports(args.reports)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -118,6 +166,8 @@ def main(argv=None) -> int:
         print(f"error: no summary.json under {', '.join(args.paths)}", file=sys.stderr)
         return 2
     text = table(runs)
+    if reports:
+        text += "\n" + reports_table(reports)
     if args.out:
         tmp = Path(args.out).with_suffix(".tmp")
         tmp.write_text(text)

@@ -172,3 +172,25 @@ def test_learning_table_lists_rl_baselines(tmp_path):
     row = next(ln for ln in r.stdout.splitlines() if ln.startswith("| TrackedEllipse | SAC |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[2] == "50000" and cells[3] == "0 %" and cells[4] == "2.0 min"
+
+
+def test_learning_table_lists_evaluation_reports_with_their_commands(tmp_path):
+    """``--reports``: evaluation reports (the expert on the held-out seeds) in
+    a third table, each with the command that reproduces it; a file that is not
+    a report is named in one error line."""
+    d = tmp_path / "s0"
+    d.mkdir()
+    (d / "summary.json").write_text(json.dumps(_fake("TrackLeg/WheelRamp-v0", 0, 0.97)))
+    rep = {"env_id": "TrackLeg/WheelRamp-v0", "controller": "expert", "episodes": 100, "seed": 100000,
+           "success_rate": 0.99, "arrived_rate": 1.0, "plan_failures": 0, "noise": 0.02,
+           "expert": {"ms_median": 10.8, "ms_p95": 18.7}}
+    (tmp_path / "expert.json").write_text(json.dumps(rep))
+    script = [sys.executable, str(ROOT / "scripts" / "learning_table.py"), str(d), "--reports"]
+    r = subprocess.run(script + [str(tmp_path / "expert.json")], capture_output=True, text=True, check=True)
+    row = next(ln for ln in r.stdout.splitlines() if ln.startswith("| WheelRamp | expert"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1:6] == ["expert, noise 0.02", "99 %", "100 %", "100 (100000-100099)", "11 / 19"]
+    assert cells[6] == "`trackleg evaluate TrackLeg/WheelRamp-v0 expert --episodes 100 --seed 100000 --noise 0.02`"
+    (tmp_path / "bad.json").write_text(json.dumps({"env_id": "x"}))
+    r = subprocess.run(script + [str(tmp_path / "bad.json")], capture_output=True, text=True)
+    assert r.returncode == 2 and "bad.json: not an evaluation report" in r.stderr
