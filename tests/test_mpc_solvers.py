@@ -64,7 +64,13 @@ def test_fast_replans_give_ipopts_solution_on_a_replan_window(window, solver):
 def test_warm_replans_run_mumps_without_scaling_unless_asked(window, monkeypatch):
     """The controller's primal-dual warm re-plans pass the monotone barrier and
     MUMPS's scaling off to the solver; ``warm_mumps_scaling=True`` leaves the
-    scaling to IPOPT's default."""
+    scaling to IPOPT's default. None is the robot's: off (WheelRamp), on for
+    the UGV, whose warm re-plans failed without it."""
+    from training.experts import GOAL_TASKS
+
+    assert MPCSettings().warm_mumps_scaling is None
+    assert not GOAL_TASKS[ENV].mpc_mumps_scaling
+    assert GOAL_TASKS["TrackLeg/ArticulatedUGV-v0"].mpc_mumps_scaling
     ex, _, _, ref, st = window
     seen = []
     solve = ex._solve
@@ -74,7 +80,7 @@ def test_warm_replans_run_mumps_without_scaling_unless_asked(window, monkeypatch
         return solve(task, warm, max_iter=max_iter, ipopt_options=ipopt_options, **kw)
 
     monkeypatch.setattr(ex, "_solve", spy)
-    for scaling in (False, True):
+    for scaling in (None, False, True):
         seen.clear()
         ctrl = ExpertController(ex, MPCSettings(warm_mumps_scaling=scaling))
         ctrl.start(ref, st["goal"])
@@ -85,7 +91,7 @@ def test_warm_replans_run_mumps_without_scaling_unless_asked(window, monkeypatch
         assert warm, [r.warm for r in ctrl.records]
         for o in warm:
             assert o["mu_strategy"] == "monotone"
-            assert ("mumps_scaling" in o) is (not scaling)
+            assert ("mumps_scaling" in o) is (scaling is not True)
             if not scaling:
                 assert o["mumps_scaling"] == 0 and o["mumps_permuting_scaling"] == 0
 

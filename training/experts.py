@@ -385,6 +385,8 @@ class GoalTask:
             the tracked bicycle 0.7 m behind its plan).
         mpc_min_horizon: the receding-horizon expert's shortest goal re-plan
             horizon, s (:attr:`training.mpc.MPCSettings.min_horizon`).
+        mpc_mumps_scaling: MUMPS scales the KKT matrix of its warm re-plans
+            (:attr:`training.mpc.MPCSettings.warm_mumps_scaling`).
     """
 
     # every field from the robot's ExpertEntry (:func:`_goal_task`), which
@@ -402,6 +404,7 @@ class GoalTask:
     guess: Callable | None
     mpc_nodes: int | None
     mpc_min_horizon: float
+    mpc_mumps_scaling: bool
 
 
 def _base_x(robot, q) -> float:

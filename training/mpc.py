@@ -115,12 +115,15 @@ class MPCSettings:
             iteration costs extra solves; the same iterations, ~2x the time
             on the wheeled bicycle's windows, ``benchmarks/bench_expert.py``).
         warm_mumps_scaling: whether MUMPS scales (and permutes for scaling)
-            the KKT matrix of a primal-dual warm re-plan. Off by default: on
-            the two-to-four-iteration warm re-plans the scaling is 10-25 % of
-            the solve, and without it the same windows give the same solutions
+            the KKT matrix of a primal-dual warm re-plan; None = the robot's
+            (``ExpertEntry.mpc_mumps_scaling``: off, the UGV's on). On the
+            two-to-four-iteration warm re-plans the scaling is 10-25 % of the
+            solve; without it the recorded windows give the same solutions
             (objectives within 3e-9) 1.14-1.35x faster on five of six robots
-            (WheelRamp 0.87x; ``bench_expert.py --solvers ipopt-monotone,ipopt-noscale``).
-            Cold and primal-only re-plans keep IPOPT's defaults.
+            (WheelRamp 0.87x; ``bench_expert.py --solvers
+            ipopt-monotone,ipopt-noscale``), but the UGV's re-plans failed
+            44 of 355 times and 1 of 3 held-out episodes fell. Cold and
+            primal-only re-plans keep IPOPT's defaults.
         ipopt_options: extra IPOPT options of the re-plans, ``((name, value), ...)``.
         wedge_gap: a wheel wedged in a concave corner (touching the feature
             its next reference phase rolls on within this distance, m) is
@@ -139,7 +142,7 @@ class MPCSettings:
     hold: bool = True
     hold_nodes: int = 31
     warm_mu_strategy: str = "monotone"
-    warm_mumps_scaling: bool = False
+    warm_mumps_scaling: bool | None = None
     ipopt_options: tuple = ()
     max_extension: float = 0.5
     wedge_gap: float = 1e-5
@@ -288,7 +291,8 @@ class ExpertController:
                     warm_kind = kind
                 dual = kind in ("shift", "previous")
                 opts = {"mu_strategy": s.warm_mu_strategy} if dual else {}
-                if dual and not s.warm_mumps_scaling:
+                scaling = s.warm_mumps_scaling if s.warm_mumps_scaling is not None else ex.spec.mpc_mumps_scaling
+                if dual and not scaling:
                     opts.update(mumps_scaling=0, mumps_permuting_scaling=0)
                 opts.update(dict(s.ipopt_options))
                 r = ex._guarded(task, ex._solve(task, w, max_iter=s.max_iter if dual else s.primal_max_iter,

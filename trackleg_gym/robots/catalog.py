@@ -442,8 +442,11 @@ for _entry in (
         planner=PlannerEntry("_articulated_ugv", ("ahead", "horizon", "nodes", "mu"), table1=5),
         # the env's goal is FW2's axle 0.5-1 m past the step edge: the climb, not
         # the distance, sets the time (Table I: 4 s for its two phases, + 2 s)
+        # mpc_mumps_scaling: without MUMPS's scaling the UGV's warm re-plans
+        # failed 44 of 355 times (infeasible, iteration limit) and 1 of 3
+        # held-out episodes fell (seeds 100000-100002); with it 0 of 388, 3/3
         expert=ExpertEntry("_build_articulated_ugv", "_x_distance", 6.0, 71, 0.2, 2.0, guess="_ugv_guess_of",
-                           mpc_nodes=71),
+                           mpc_nodes=71, mpc_mumps_scaling=True),
     ),
 ):
     register_robot(_entry)

@@ -107,6 +107,9 @@ class ExpertEntry:
             (None: 31).
         mpc_min_horizon: shortest goal re-plan horizon of the receding-horizon
             expert, s (``training.mpc.MPCSettings.min_horizon``).
+        mpc_mumps_scaling: whether MUMPS scales the KKT matrix of the
+            receding-horizon expert's warm re-plans
+            (``training.mpc.MPCSettings.warm_mumps_scaling``).
     """
 
     build: str
@@ -121,6 +124,7 @@ class ExpertEntry:
     guess: str | None = None
     mpc_nodes: int | None = None
     mpc_min_horizon: float = 0.3
+    mpc_mumps_scaling: bool = False
 
 
 @dataclass(frozen=True)
