@@ -92,14 +92,16 @@ def reports_table(reports: list[dict]) -> str:
     """Markdown rows of evaluation reports, with the command of each."""
     lines = ["| env | controller | held-out success | arrived | episodes (seeds) | re-plan ms median / p95 "
              "| command |", "|---|---|---|---|---|---|---|"]
-    for r in sorted(reports, key=lambda r: (_rank(r["env_id"]), r["controller"], r.get("noise", 0.0))):
+    for r in sorted(reports, key=lambda r: (_rank(r["env_id"]), r["controller"], r.get("noise", 0.0),
+                                            r.get("noise_during", "episode"))):
         n, s0 = int(r["episodes"]), int(r["seed"])
         noise = float(r.get("noise", 0.0) or 0.0)
-        ctrl = r["controller"] + (f", noise {noise:g}" if noise else "")
+        motion = noise and r.get("noise_during", "episode") == "motion"
+        ctrl = r["controller"] + (f", noise {noise:g}" if noise else "") + (" during the motion" if motion else "")
         e = r.get("expert") or {}
         ms = f"{e['ms_median']:.0f} / {e['ms_p95']:.0f}" if e.get("ms_median") is not None else "—"
         cmd = (f"trackleg evaluate {r['env_id']} {r['controller']} --episodes {n} --seed {s0}"
-               + (f" --noise {noise:g}" if noise else ""))
+               + (f" --noise {noise:g}" if noise else "") + (" --noise-during motion" if motion else ""))
         planned = n - int(r["plan_failures"])
         lines.append(f"| {_short(r['env_id'])} | {ctrl} | {_pct(r['success_rate'])} "
                      f"| {_pct(r.get('arrived_rate'))} | {planned} ({s0}-{s0 + n - 1}) | {ms} | `{cmd}` |")

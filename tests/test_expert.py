@@ -326,3 +326,37 @@ def test_plan_library_round_trip(tmp_path, ellipse_plan):
     assert len(only) == 1 and only.nearest(st["goal"], st["q"], ("other@mode",)) is None
     with pytest.raises(ValueError, match="solved"):
         lib.add(st["goal"], st["q"], dataclasses.replace(ref, success=False))
+
+
+def test_noise_during_the_motion_stops_at_the_reference_end():
+    """``noise_during="motion"``: the noise is added to the first ``noisy_steps``
+    actions only (the reference's steps), every action after is the
+    controller's own; with None every action is noisy. Bad values are refused
+    by name."""
+    from types import SimpleNamespace
+
+    from training.evaluate import _run_episode, evaluate
+
+    class Env:  # a stand-in: 12 steps, state and limits as the tracking env has them
+        def __init__(self):
+            self.k = 0
+            core = SimpleNamespace(robot=SimpleNamespace(effort_limits=np.array([2.0, 4.0])), dt=0.05)
+            self.unwrapped = SimpleNamespace(core=core, state={"q": np.zeros(2), "v": np.zeros(2)})
+
+        def step(self, a):
+            self.k += 1
+            return None, 0.0, self.k >= 12, False, {"is_success": False}
+
+    class Zero:
+        def act(self, obs):
+            return np.zeros(2)
+
+    _, _, U, *_ = _run_episode(Env(), Zero(), False, None, np.zeros(2), np.zeros(2), 0.1,
+                               np.random.default_rng(0), 5)
+    assert U.shape == (12, 2)
+    assert np.all(U[:5] != 0.0) and np.all(U[5:] == 0.0)
+    _, _, U, *_ = _run_episode(Env(), Zero(), False, None, np.zeros(2), np.zeros(2), 0.1,
+                               np.random.default_rng(0), None)
+    assert np.all(U != 0.0)
+    with pytest.raises(ValueError, match="noise_during='always'.*episode, motion"):
+        evaluate(ENV, "expert", episodes=1, noise=0.02, noise_during="always")

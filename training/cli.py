@@ -144,7 +144,7 @@ def _evaluate(args) -> int:
     rep = evaluate(args.env_id, args.controller, episodes=args.episodes, seed=args.seed, workers=args.workers,
                    env_kwargs=kw,
                    expert=_expert(args), plot=args.plot, gif=args.gif, progress=not args.no_progress,
-                   noise=args.noise, mpc=mpc)
+                   noise=args.noise, mpc=mpc, noise_during=args.noise_during)
     print(rep.summary())
     for k, v in rep.files.items():
         print(f"  {k}: {v}")
@@ -381,6 +381,10 @@ def _register_evaluate(subparsers) -> None:
                    help="s the episode goes on after the reference (default: the policy's, else 1)")
     e.add_argument("--noise", type=float, default=0.0,
                    help="std of Gaussian noise on every executed action, normalized units (default %(default)s)")
+    e.add_argument("--noise-during", default="episode", choices=("episode", "motion"),
+                   help="add the noise to every action (episode) or only while the reference runs, not in "
+                        "the hold after its end (motion: the at-rest part of success judged without "
+                        "noise; default %(default)s)")
     e.add_argument("--mpc-kind", default="goal", choices=("goal", "track"),
                    help="expert: re-plan to the goal over the rest of the horizon, or a window of the "
                         "reference (default %(default)s)")

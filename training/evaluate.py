@@ -25,7 +25,11 @@ violated constraint (phase, node); the report aggregates them (``expert``:
 median and 95th percentile of the re-plan time, failures, fallbacks).
 
 ``noise``: Gaussian noise of this std (normalized action units, the DAgger
-setting) added to every executed action, drawn from the episode's seed.
+setting) added to every executed action, drawn from the episode's seed;
+``noise_during="motion"`` adds it only while the reference runs, not in the
+``reference_hold`` after its end (the noise then tests how the controller
+copes with perturbed motion, and the at-rest part of success is judged
+without noise; ``"episode"``, the default, adds it to every action).
 """
 
 from __future__ import annotations
@@ -101,6 +105,8 @@ class EvalReport:
         per_episode: the :class:`EpisodeStats`.
         files: plot and GIF paths written.
         noise: action-noise std (normalized units).
+        noise_during: ``"episode"`` (every action) or ``"motion"`` (while
+            the reference runs; see the module doc).
         cold_plan: the cold plans: iterations and seconds (median, max).
         expert: the re-plans of ``controller="expert"`` (empty otherwise):
             count, failures, fallbacks, iterations (median, p95), wall ms
@@ -124,16 +130,22 @@ class EvalReport:
     cold_plan: dict = field(default_factory=dict)
     expert: dict = field(default_factory=dict)
     arrived_rate: float = 0.0
+    noise_during: str = "episode"
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["per_episode"] = [dataclasses.asdict(e) for e in self.per_episode]
         return d
 
+    def _noise_text(self) -> str:
+        if not self.noise:
+            return ""
+        return f", action noise {self.noise:g}" + (" during the motion" if self.noise_during == "motion" else "")
+
     def summary(self) -> str:
         s = (f"{self.env_id} {self.controller}: success {100 * self.success_rate:.1f}% over "
              f"{self.episodes - self.plan_failures} planned episodes ({self.plan_failures} plan failures)"
-             f"{f', action noise {self.noise:g}' if self.noise else ''}; "
+             f"{self._noise_text()}; "
              f"arrived (goal condition, at rest or not) {100 * self.arrived_rate:.1f}%; "
              f"final error mean {self.final_error_mean:.3f} (median {self.final_error_median:.3f}); "
              f"tracking RMS {self.tracking_rms_mean:.3f} m; effort {self.effort_mean:.3g}")
@@ -202,6 +214,7 @@ def evaluate(
     plans: dict | None = None,
     noise: float = 0.0,
     mpc: MPCSettings = MPCSettings(),
+    noise_during: str = "episode",
 ) -> EvalReport:
     """Run held-out episodes (see the module doc).
 
@@ -227,6 +240,8 @@ def evaluate(
             (and figures) can differ slightly from a one-process run.
         noise: action-noise std (normalized units; see the module doc).
         mpc: settings of ``controller="expert"``.
+        noise_during: ``"episode"`` (every action, the default) or
+            ``"motion"`` (while the reference runs; see the module doc).
 
     Raises:
         ValueError: bad arguments (unknown controller, a policy of another env, ...).
@@ -234,12 +249,13 @@ def evaluate(
 
     import trackleg_gym  # noqa: F401
 
-    _check_evaluate_args(episodes, workers, noise, mpc)
+    _check_evaluate_args(episodes, workers, noise, mpc, noise_during)
     if int(workers) > 1 and int(episodes) > 1:
         if plans is not None:
             raise ValueError("evaluate: a plans cache needs workers=1")
         return _evaluate_parallel(env_id, controller, int(episodes), int(seed), expert, env_kwargs, plot, gif,
-                                  plot_episodes, progress, min(int(workers), int(episodes)), noise, mpc)
+                                  plot_episodes, progress, min(int(workers), int(episodes)), noise, mpc,
+                                  noise_during)
     ctrl, name, pol = resolve_controller(controller)
     if pol is not None and pol.env_id and pol.env_id != env_id:
         raise ValueError(f"the policy was trained on {pol.env_id!r}, not {env_id!r}")
@@ -272,7 +288,7 @@ def evaluate(
                 bar.update(1)
             continue
         episode, trace = _tracked_episode(tenv, ctrl, name == EXPERT, res, s, (q0, v0, mode), goal, hold,
-                                          noise, (p_it, tp))
+                                          noise, (p_it, tp), noise_during)
         stats.append(episode)
         if len(traces) < max(plot_episodes, 1 if gif else 0):
             traces.append(trace)
@@ -285,7 +301,8 @@ def evaluate(
         files["plot"] = str(_plot(traces[:plot_episodes], Path(plot), env_id, name, robot))
     if gif and traces:
         files["gif"] = str(_gif(traces[0], Path(gif), core, dt))
-    return _report(env_id, name, int(episodes), int(seed), stats, time.perf_counter() - t0, files, noise)
+    return _report(env_id, name, int(episodes), int(seed), stats, time.perf_counter() - t0, files, noise,
+                   noise_during)
 
 
 def _eval_envs(env_id: str, pol, env_kwargs):
@@ -326,7 +343,10 @@ def _failed_plan(seed: int, res, goal, p_it: int, tp: float) -> EpisodeStats:
                         tuple(float(g) for g in goal), p_it, tp, failures=(why,))
 
 
-def _check_evaluate_args(episodes, workers, noise, mpc) -> None:
+NOISE_DURING = ("episode", "motion")
+
+
+def _check_evaluate_args(episodes, workers, noise, mpc, noise_during="episode") -> None:
     if int(episodes) < 1:
         raise ValueError(f"episodes={episodes} must be >= 1")
     if int(workers) < 1:
@@ -335,10 +355,13 @@ def _check_evaluate_args(episodes, workers, noise, mpc) -> None:
         raise ValueError(f"noise={noise!r} must be finite and >= 0 (normalized action units)")
     if not isinstance(mpc, MPCSettings):
         raise TypeError(f"mpc must be an MPCSettings, not {type(mpc).__name__}")
+    if noise_during not in NOISE_DURING:
+        raise ValueError(f"noise_during={noise_during!r} is not accepted: one of {', '.join(NOISE_DURING)}")
 
 
 def _tracked_episode(tenv, ctrl, is_expert: bool, res, seed: int, start, goal, hold: int, noise: float,
-                     plan_cost: tuple[int, float]) -> tuple[EpisodeStats, dict[str, Any]]:
+                     plan_cost: tuple[int, float], noise_during: str = "episode"
+                     ) -> tuple[EpisodeStats, dict[str, Any]]:
     """One episode of ``ctrl`` tracking the plan ``res`` from ``start`` = (q0,
     v0, mode): its :class:`EpisodeStats` and its trace for the figures."""
     core = tenv.unwrapped.core
@@ -355,7 +378,8 @@ def _tracked_episode(tenv, ctrl, is_expert: bool, res, seed: int, start, goal, h
     if is_expert:
         ctrl.start(res, goal)
     Q, V, U, success, failure, info = _run_episode(tenv, ctrl, is_expert, obs, q0, v0, noise,
-                                                   np.random.default_rng(seed))
+                                                   np.random.default_rng(seed),
+                                                   plan.steps if noise_during == "motion" else None)
     P = _base_pos(core, Q, V)
     R = _base_pos(core, plan.q[np.minimum(np.arange(len(Q)), plan.steps)],
                   plan.v[np.minimum(np.arange(len(Q)), plan.steps)])
@@ -372,11 +396,12 @@ def _tracked_episode(tenv, ctrl, is_expert: bool, res, seed: int, start, goal, h
     return episode, trace
 
 
-def _run_episode(tenv, ctrl, is_expert: bool, obs, q0, v0, noise: float, rng):
+def _run_episode(tenv, ctrl, is_expert: bool, obs, q0, v0, noise: float, rng, noisy_steps: int | None = None):
     """One tracking episode from its reset observation ``obs`` to its end:
     ``(Q, V, U, success, failure, last info)``, U in physical units. The
     expert acts on the state, the others on the observation; ``noise`` (std,
-    normalized units) is added to every action."""
+    normalized units) is added to every action, or to the first
+    ``noisy_steps`` ones only."""
     robot = tenv.unwrapped.core.robot
     dt = tenv.unwrapped.core.dt
     Q, V, U = [q0.copy()], [v0.copy()], []
@@ -387,7 +412,7 @@ def _run_episode(tenv, ctrl, is_expert: bool, obs, q0, v0, noise: float, rng):
             a = np.clip(u / robot.effort_limits, -1.0, 1.0)
         else:
             a = ctrl.act(obs)
-        if noise > 0:
+        if noise > 0 and (noisy_steps is None or len(U) < noisy_steps):
             a = np.clip(np.asarray(a, float) + rng.normal(0.0, noise, np.shape(a)), -1.0, 1.0)
         a = np.asarray(a, np.float32)
         obs, _, term, trunc, info = tenv.step(a)
@@ -430,7 +455,7 @@ def _plan_progress(bar, i: int):
     return sink
 
 
-def _report(env_id, name, episodes, seed, stats, seconds, files, noise) -> EvalReport:
+def _report(env_id, name, episodes, seed, stats, seconds, files, noise, noise_during="episode") -> EvalReport:
     planned = [e for e in stats if e.planned]
     fe = np.array([e.final_error for e in planned]) if planned else np.array([np.nan])
     it = np.array([e.plan_iterations for e in stats if e.plan_iterations >= 0], float)
@@ -465,20 +490,21 @@ def _report(env_id, name, episodes, seed, stats, seconds, files, noise) -> EvalR
         seconds=float(seconds), per_episode=tuple(stats), files=files, noise=float(noise),
         cold_plan=cold, expert=expert,
         arrived_rate=float(np.mean([e.arrived for e in planned])) if planned else 0.0,
+        noise_during=str(noise_during),
     )
 
 
 def _evaluate_block(args) -> EvalReport:
-    env_id, controller, episodes, seed, expert, env_kwargs, noise, mpc = args
+    env_id, controller, episodes, seed, expert, env_kwargs, noise, mpc, noise_during = args
     import torch
 
     torch.set_num_threads(1)
     return evaluate(env_id, controller, episodes=episodes, seed=seed, expert=expert, env_kwargs=env_kwargs,
-                    noise=noise, mpc=mpc)
+                    noise=noise, mpc=mpc, noise_during=noise_during)
 
 
 def _evaluate_parallel(env_id, controller, episodes, seed, expert, env_kwargs, plot, gif, plot_episodes,
-                       progress, workers, noise=0.0, mpc=MPCSettings()) -> EvalReport:
+                       progress, workers, noise=0.0, mpc=MPCSettings(), noise_during="episode") -> EvalReport:
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
@@ -492,14 +518,16 @@ def _evaluate_parallel(env_id, controller, episodes, seed, expert, env_kwargs, p
     starts = [seed + sum(sizes[:i]) for i in range(workers)]
     with ProcessPoolExecutor(workers - 1, mp_context=mp.get_context("spawn"),
                              initializer=die_with_parent) as ex:
-        futs = [ex.submit(_evaluate_block, (env_id, controller, n, s, expert, env_kwargs, noise, mpc))
+        futs = [ex.submit(_evaluate_block, (env_id, controller, n, s, expert, env_kwargs, noise, mpc,
+                                            noise_during))
                 for n, s in zip(sizes[1:], starts[1:])]
         first = evaluate(env_id, controller, episodes=sizes[0], seed=starts[0], expert=expert,
                          env_kwargs=env_kwargs, plot=plot, gif=gif, plot_episodes=plot_episodes,
-                         progress=progress, noise=noise, mpc=mpc)
+                         progress=progress, noise=noise, mpc=mpc, noise_during=noise_during)
         reps = [first] + [f.result() for f in futs]
     stats = [e for r in reps for e in r.per_episode]
-    return _report(env_id, first.controller, episodes, seed, stats, time.perf_counter() - t0, first.files, noise)
+    return _report(env_id, first.controller, episodes, seed, stats, time.perf_counter() - t0, first.files, noise,
+                   noise_during)
 
 
 def _plot(traces, path: Path, env_id: str, name: str, robot) -> Path:
