@@ -23,3 +23,16 @@ def test_a_missing_dagger_init_file_is_refused():
                                       "--out", "/tmp/x.pt", "--init", "/nonexistent/bc.pt"])
     with pytest.raises(CommandError, match="/nonexistent/bc.pt"):
         check_arguments(args)
+
+
+def test_the_command_line_is_built_without_torch():
+    """``trackleg`` builds every subcommand's parser without importing torch
+    or stable-baselines3 (1.5-2 s of start-up on this machine): they load when a
+    command trains, evaluates a policy or reads one."""
+    import subprocess
+    import sys
+
+    code = ("import sys, trackleg_cli; trackleg_cli.build_parser(); "
+            "print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

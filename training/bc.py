@@ -13,12 +13,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
-from .policy import MLPConfig, Policy, fit_normalization
+if TYPE_CHECKING:  # torch is imported where it is used: the CLI reads BCConfig's defaults without it
+    import torch
+
+    from .policy import Policy
 
 __all__ = ["BCConfig", "BCHistory", "train_bc", "train_bc_on_demos", "bc_loss"]
 
@@ -91,6 +93,8 @@ class BCHistory:
 
 def bc_loss(policy: Policy, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
     """MSE between the network output and the standardized target actions."""
+    import torch
+
     y = policy.net(policy.normalize_obs(obs))
     target = (act - policy.act_mean) / policy.act_std
     return torch.mean((y - target) ** 2)
@@ -110,6 +114,8 @@ def _check_arrays(obs, actions) -> tuple[np.ndarray, np.ndarray]:
 
 def _policy_to_train(policy: Policy | None, obs, actions, tr_idx, config: BCConfig, env_id: str, env_kwargs,
                      metadata) -> Policy:
+    from .policy import MLPConfig, Policy, fit_normalization
+
     """``policy`` checked against the data's sizes (its normalization kept), or
     a new network normalized to the training rows ``tr_idx`` of ``obs``, ``actions``."""
     if policy is None:
@@ -153,6 +159,8 @@ def train_bc(
     Returns:
         (policy, history).
     """
+    import torch
+
     obs, actions = _check_arrays(obs, actions)
     if config.threads > 0:
         torch.set_num_threads(config.threads)

@@ -211,7 +211,10 @@ def register_policy_loader() -> None:
     """Let the env renderer (``trackleg render ENV --policy FILE``) read policy files."""
     from trackleg_gym.envs.cli import set_policy_loader
 
-    from .policy import load_policy
+    def load_policy(*args, **kwargs):  # torch (under .policy) only when a policy is read
+        from .policy import load_policy
+
+        return load_policy(*args, **kwargs)
 
     set_policy_loader(load_policy)
 

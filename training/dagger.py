@@ -40,7 +40,7 @@ import dataclasses
 import logging
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -48,7 +48,9 @@ from .baselines import TVLQR, PlanSamples, TVLQRWeights
 from .bc import BCConfig, train_bc
 from .dataset import Dataset, load_demos
 from .experts import Expert, ExpertSettings, holding_control, mean_controls
-from .policy import Policy
+
+if TYPE_CHECKING:  # torch (under .policy) is imported where it is used: the CLI reads the defaults without it
+    from .policy import Policy
 
 __all__ = ["DaggerConfig", "DaggerHistory", "train_dagger", "collect_rollout", "tvlqr_label", "RELABELS"]
 
@@ -257,6 +259,8 @@ def collect_rollout(args) -> dict[str, Any]:
     weights = rest[1] if len(rest) > 1 else TVLQRWeights()
     env, expert = _rollout_state(env_id, env_kwargs, expert_settings)
     import torch
+
+    from .policy import Policy
 
     torch.set_num_threads(1)
     policy = Policy.from_payload(payload) if payload is not None else None
