@@ -360,3 +360,26 @@ def test_noise_during_the_motion_stops_at_the_reference_end():
     assert np.all(U != 0.0)
     with pytest.raises(ValueError, match="noise_during='always'.*episode, motion"):
         evaluate(ENV, "expert", episodes=1, noise=0.02, noise_during="always")
+
+
+def test_noise_during_the_motion_covers_the_reference_steps(monkeypatch):
+    """In an evaluation, "motion" makes the reference's own steps noisy (its
+    duration over dt), not the hold after it."""
+    import training.evaluate as ev
+
+    seen = []
+    run = ev._run_episode
+
+    def spy(*args):
+        seen.append(args[-1])
+        return run(*args)
+
+    monkeypatch.setattr(ev, "_run_episode", spy)
+    plans: dict = {}
+    ev.evaluate("TrackLeg/WheelRamp-v0", "open-loop", episodes=1, seed=10_000, noise=0.05, noise_during="motion",
+                plans=plans)
+    res = plans[10_000]
+    dt = 0.05
+    assert seen == [int(round((res.t[-1] - res.t[0]) / dt))]
+    ev.evaluate("TrackLeg/WheelRamp-v0", "open-loop", episodes=1, seed=10_000, noise=0.05, plans=plans)
+    assert seen[-1] is None

@@ -379,7 +379,7 @@ def _tracked_episode(tenv, ctrl, is_expert: bool, res, seed: int, start, goal, h
         ctrl.start(res, goal)
     Q, V, U, success, failure, info = _run_episode(tenv, ctrl, is_expert, obs, q0, v0, noise,
                                                    np.random.default_rng(seed),
-                                                   plan.steps if noise_during == "motion" else None)
+                                                   plan.steps - hold if noise_during == "motion" else None)
     P = _base_pos(core, Q, V)
     R = _base_pos(core, plan.q[np.minimum(np.arange(len(Q)), plan.steps)],
                   plan.v[np.minimum(np.arange(len(Q)), plan.steps)])
