@@ -383,3 +383,26 @@ def test_noise_during_the_motion_covers_the_reference_steps(monkeypatch):
     assert seen == [int(round((res.t[-1] - res.t[0]) / dt))]
     ev.evaluate("TrackLeg/WheelRamp-v0", "open-loop", episodes=1, seed=10_000, noise=0.05, plans=plans)
     assert seen[-1] is None
+
+
+def test_a_hold_window_with_a_speed_weight_damps_the_motion(ellipse_plan):
+    """``Expert.window(speed_weight=w)``: the objective adds w times the
+    squared rates (the hold of ``MPCSettings.hold_speed_weight``); from a
+    state pushed off the reference the weighted window moves slower over its
+    first half than the effort-only one, both ending on the reference."""
+    from training.experts import EffortAndSpeed
+
+    ex, st, ref = ellipse_plan
+    t_end = float(ref.t[-1])
+    s = ref.interpolate([t_end - 1.0])
+    q, v = np.array(s.q[0]), np.array(s.v[0]) + 0.3 * np.sign(np.array(s.v[0]) + 1e-9)
+    tasks = [ex.window(q, v, ref.modes[-1], t_end - 1.0, ref, 1.0, 21, multiphase=False, speed_weight=w)
+             for w in (0.0, 3.0)]
+    assert tasks[0][0].objective == "effort"
+    assert isinstance(tasks[1][0].objective, EffortAndSpeed) and tasks[1][0].objective.speed_weight == 3.0
+    res = [ex._solve(task, warm) for task, warm in tasks]
+    assert all(r.success for r in res), [r.status for r in res]
+    half = [np.mean(np.sum(np.asarray(r.v)[: len(r.t) // 2] ** 2, axis=1)) for r in res]
+    assert half[1] < half[0]
+    with pytest.raises(ValueError, match="hold_speed_weight"):
+        MPCSettings(hold_speed_weight=-1.0)

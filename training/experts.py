@@ -938,7 +938,8 @@ class Expert:
         return float(max(t, a)) if last else float(min(max(t, a), b - 1e-6))
 
     def window(self, q, v, mode, t_ref: float, reference, horizon: float | None = None,
-               nodes: int | None = None, multiphase: bool = True, keep: dict | None = None):
+               nodes: int | None = None, multiphase: bool = True, keep: dict | None = None,
+               speed_weight: float = 0.0):
         """The tracking task of a window of ``reference`` from ``t_ref`` and
         its primal warm start (see :meth:`track`).
 
@@ -947,7 +948,9 @@ class Expert:
         as in the plans); its last phase lasts at least ``_MIN_LAST`` s (the
         window is lengthened to that). ``keep``: a dict per mode of the
         pinned index sets (:func:`dependent_sets`), read and updated (one
-        NLP structure for successive windows).
+        NLP structure for successive windows). ``speed_weight``: the
+        objective is the effort plus this weight times the squared rates of
+        every coordinate (:class:`EffortAndSpeed`; 0: the effort alone).
 
         Returns:
             (task, warm-start Result of the window).
@@ -1010,7 +1013,9 @@ class Expert:
                 Constraint("end on the reference (velocity)", SpeedsOf(fv), fvals, fvals, "end"))
         task = Task(name=f"{spec.robot}-track", robot=robot, phases=phases, horizon=H,
                     initial=initial, final=final, start_at_rest=False, end_at_rest=False, bounds=bounds,
-                    constraints=cons, clearances=clear, objective="effort",
+                    constraints=cons, clearances=clear,
+                    objective=EffortAndSpeed(tuple(float(x) for x in robot.effort_limits), tuple(range(robot.nq)),
+                                             float(speed_weight)) if speed_weight > 0 else "effort",
                     params={"t": t_ref, "t_end": t_end})
         return task, warm
 

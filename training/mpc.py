@@ -108,6 +108,17 @@ class MPCSettings:
             reference's last mode, hold the reference's final state (see
             the module doc) instead of re-planning to the goal.
         hold_nodes: nodes of a hold window (over at least ``min_horizon``).
+        hold_speed_weight: the hold window's objective is the effort plus
+            this weight times the squared rates of every coordinate
+            (``Expert.window``'s ``speed_weight``); 0 (default): the effort
+            alone. A
+            minimum-effort hold whose pinned end recedes with the window lets
+            a disturbed robot swing on towards an end it never reaches: the
+            double pendulum, noise during its motion only, rocked at
+            ±1 rad/s through the whole noise-free hold (10 % of tuning seeds
+            90000-90019 came to rest). Measured there at 3.0: 25 % under that
+            noise, but 50 % noise-free (100 % at 0), so no robot uses it; an
+            experiment's knob, not a fix.
         warm_mu_strategy: IPOPT's barrier strategy of a re-plan warm-started
             from a solution and its multipliers (IPOPT's warm-start point and
             mu = 1e-6): ``"monotone"`` (one factorization per iteration) or
@@ -141,6 +152,7 @@ class MPCSettings:
     retry: bool = True
     hold: bool = True
     hold_nodes: int = 31
+    hold_speed_weight: float = 0.0
     warm_mu_strategy: str = "monotone"
     warm_mumps_scaling: bool | None = None
     ipopt_options: tuple = ()
@@ -162,6 +174,8 @@ class MPCSettings:
             raise ValueError(f"warm_mu_strategy={self.warm_mu_strategy!r}: one of 'monotone', 'adaptive'")
         if self.hold_nodes < 5:
             raise ValueError(f"hold_nodes={self.hold_nodes} must be >= 5")
+        if not (np.isfinite(self.hold_speed_weight) and self.hold_speed_weight >= 0):
+            raise ValueError(f"hold_speed_weight={self.hold_speed_weight} must be finite and >= 0")
         if not (np.isfinite(self.wedge_gap) and self.wedge_gap >= 0):
             raise ValueError(f"wedge_gap={self.wedge_gap} must be finite and >= 0 (m)")
         if not (np.isfinite(self.max_extension) and self.max_extension >= 0):
@@ -384,7 +398,8 @@ class ExpertController:
             # tau + H, before its end, and pull the arrived robot back to it)
             a = float(ref.phase_times[-1][0])
             task, window = ex.window(q, v, mode, max(tau, t_end - H, a), ref, H, s.hold_nodes,
-                                     multiphase=False, keep=self._hold_keep(mode))
+                                     multiphase=False, keep=self._hold_keep(mode),
+                                     speed_weight=s.hold_speed_weight)
             return task, lambda: window
         task = ex.task(self.goal, q, v, mode, horizon=H, nodes=self._nodes(H), in_mode=t - self._mode_since)
 
