@@ -26,13 +26,16 @@ def test_a_missing_dagger_init_file_is_refused():
 
 
 def test_the_command_line_is_built_without_torch():
-    """``trackleg`` builds every subcommand's parser without importing torch
-    or stable-baselines3 (1.5-2 s of start-up on this machine): they load when a
+    """``trackleg`` builds every subcommand's parser, and an evaluation
+    resolves the expert or a baseline, without importing torch or
+    stable-baselines3 (1.5-2 s of start-up on this machine): they load when a
     command trains, evaluates a policy or reads one."""
     import subprocess
     import sys
 
     code = ("import sys, trackleg_cli; trackleg_cli.build_parser(); "
+            "from training.evaluate import resolve_controller; resolve_controller('expert'); "
+            "resolve_controller('tvlqr'); "
             "print(sorted(m for m in ('torch', 'stable_baselines3') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

@@ -92,11 +92,14 @@ class EvalReport:
         arrived_rate: planned episodes that ended in the task's goal
             condition (the goal within tolerance, and where the task says so
             rods upright or the base level: ``Core.at_goal``) and without a
-            failure (fall, forbidden contact), at rest or not. Under action noise it tells a controller that
-            reached the goal from one that did not: the rest condition of
-            success (every link below ``rest_rate``) can be out of reach when
-            one control period's noise alone moves a light link faster
-            (the wheeled bicycle's axles, the double pendulum's rods).
+            failure (fall, forbidden contact), at rest or not. Under action
+            noise it tells a controller that reached the goal from one that
+            did not: the rest condition of success (every link below
+            ``rest_rate``) can be out of reach while the noise goes on (the
+            wheeled bicycle's axles: 10 % success with noise throughout,
+            10/10 with ``noise_during="motion"``), or the controller may not
+            settle a disturbed robot in time (the double pendulum: 10 %
+            either way).
         plan_failures: episodes whose plan failed (no reference to track).
         final_error_mean, final_error_median: m.
         tracking_rms_mean: m.
@@ -168,7 +171,7 @@ def resolve_controller(controller):
 
     Returns (controller, name, policy-or-None); for "expert" the controller
     is None (:func:`evaluate` makes the :class:`~training.mpc.ExpertController`)."""
-    from .policy import Policy, load_policy
+    import sys
 
     if isinstance(controller, str):
         if controller == EXPERT:
@@ -179,9 +182,12 @@ def resolve_controller(controller):
         if not p.is_file():
             raise ValueError(f"controller {controller!r}: not a policy file, nor one of "
                              f"{sorted(BASELINES) + [EXPERT]}")
+        from .policy import load_policy  # (torch: only for a policy)
+
         pol = load_policy(p)
         return pol, p.name, pol
-    if isinstance(controller, Policy):
+    policy_module = sys.modules.get(f"{__package__}.policy")  # a Policy object: its module is loaded
+    if policy_module is not None and isinstance(controller, policy_module.Policy):
         return controller, "policy", controller
     if hasattr(controller, "act"):
         return controller, type(controller).__name__, None
