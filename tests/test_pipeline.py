@@ -191,6 +191,12 @@ def test_learning_table_lists_evaluation_reports_with_their_commands(tmp_path):
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[1:6] == ["expert, noise 0.02", "99 %", "100 %", "100 (100000-100099)", "11 / 19"]
     assert cells[6] == "`trackleg evaluate TrackLeg/WheelRamp-v0 expert --episodes 100 --seed 100000 --noise 0.02`"
+    (tmp_path / "motion.json").write_text(json.dumps({**rep, "noise_during": "motion"}))
+    r = subprocess.run(script + [str(tmp_path / "motion.json")], capture_output=True, text=True, check=True)
+    row = next(ln for ln in r.stdout.splitlines() if ln.startswith("| WheelRamp | expert"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == "expert, noise 0.02 during the motion"
+    assert cells[6].endswith("--noise 0.02 --noise-during motion`")
     (tmp_path / "bad.json").write_text(json.dumps({"env_id": "x"}))
     r = subprocess.run(script + [str(tmp_path / "bad.json")], capture_output=True, text=True)
     assert r.returncode == 2 and "bad.json: not an evaluation report" in r.stderr
