@@ -112,8 +112,24 @@ def _pct(x) -> str:
     return "—" if x is None else f"{100 * x:.0f} %"
 
 
-def table(runs: list[dict]) -> str:
-    """The markdown tables (learned policies, then RL baselines)."""
+def _expert_cell(env: str, rs: list[dict], reports) -> str | None:
+    """The expert column from a noise-free expert report on the runs' own
+    held-out seeds (the report's first seed is theirs), with its episode
+    count where it covers fewer episodes than the runs; None if there is none."""
+    seeds = {r["evaluation"]["policy"].get("seed") for r in rs}
+    eps = max(int(r["evaluation"]["policy"]["episodes"]) for r in rs)
+    for rep in reports:
+        if (rep["env_id"] == env and rep["controller"] == "expert" and not rep.get("noise")
+                and int(rep["seed"]) in seeds):
+            n = int(rep["episodes"])
+            return _pct(rep["success_rate"]) + (f" ({n} of {eps})" if n < eps else "")
+    return None
+
+
+def table(runs: list[dict], reports=()) -> str:
+    """The markdown tables (learned policies, then RL baselines). ``reports``:
+    evaluation reports; a noise-free expert report on a row's held-out seeds
+    fills that row's expert column where its runs did not evaluate the expert."""
     by_env: dict[str, list[dict]] = defaultdict(list)
     rl: list[dict] = []
     for r in runs:
@@ -139,7 +155,9 @@ def table(runs: list[dict]) -> str:
         lines.append(
             f"| {_short(env)} | {_pct(sum(succ) / len(succ))} ({_pct(min(succ))}) "
             f"| {100 * (max(succ) - min(succ)):.0f} pts | {len(rs)} x {'/'.join(map(str, sorted(eps)))} "
-            f"| {_pct(base('open-loop'))} | {_pct(base('tvlqr'))} | {_pct(base('expert'))} | {fe:.3f} "
+            f"| {_pct(base('open-loop'))} | {_pct(base('tvlqr'))} "
+            f"| {_pct(base('expert')) if base('expert') is not None else (_expert_cell(env, rs, reports) or '—')} "
+            f"| {fe:.3f} "
             f"| {sum(ts) / len(ts) / 60:.1f} min | {', '.join(dates)} | `{cmd}` |")
     if rl:
         lines += ["", "| env | RL baseline | env steps | held-out success | training time | date | command |",
@@ -167,7 +185,7 @@ def main(argv=None) -> int:
     if not runs:
         print(f"error: no summary.json under {', '.join(args.paths)}", file=sys.stderr)
         return 2
-    text = table(runs)
+    text = table(runs, reports)
     if reports:
         text += "\n" + reports_table(reports)
     if args.out:

@@ -130,7 +130,8 @@ def test_validation_keeps_the_best_validated_policy_not_the_last(monkeypatch):
 def _fake(env_id, seed, succ, tv=1.0):
     return {"env_id": env_id, "seed": seed, "command": f"trackleg pipeline {env_id} --seed {seed}",
             "date": "2026-12-16 10:00 UTC", "train_seconds": 600.0,
-            "evaluation": {"policy": {"success_rate": succ, "episodes": 100, "final_error_mean": 0.01},
+            "evaluation": {"policy": {"success_rate": succ, "episodes": 100, "final_error_mean": 0.01,
+                                      "seed": 100000},
                            "open-loop": {"success_rate": 0.5}, "tvlqr": {"success_rate": tv}}}
 
 
@@ -191,6 +192,11 @@ def test_learning_table_lists_evaluation_reports_with_their_commands(tmp_path):
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert cells[1:6] == ["expert, noise 0.02", "99 %", "100 %", "100 (100000-100099)", "11 / 19"]
     assert cells[6] == "`trackleg evaluate TrackLeg/WheelRamp-v0 expert --episodes 100 --seed 100000 --noise 0.02`"
+    # the noise-free expert report on the runs' held-out seeds fills their row's expert column
+    (tmp_path / "free.json").write_text(json.dumps({**rep, "noise": 0.0, "episodes": 20}))
+    r = subprocess.run(script + [str(tmp_path / "free.json")], capture_output=True, text=True, check=True)
+    row = next(ln for ln in r.stdout.splitlines() if ln.startswith("| WheelRamp | 97 %"))
+    assert [c.strip() for c in row.strip("|").split("|")][6] == "99 % (20 of 100)"
     (tmp_path / "motion.json").write_text(json.dumps({**rep, "noise_during": "motion"}))
     r = subprocess.run(script + [str(tmp_path / "motion.json")], capture_output=True, text=True, check=True)
     row = next(ln for ln in r.stdout.splitlines() if ln.startswith("| WheelRamp | expert"))
