@@ -111,9 +111,9 @@ class MPCSettings:
         hold_speed_weight: the hold window's objective is the effort plus
             this weight times the squared rates of every coordinate
             (``Expert.window``'s ``speed_weight``); 0 (default): the effort
-            alone. A
-            minimum-effort hold whose pinned end recedes with the window lets
-            a disturbed robot swing on towards an end it never reaches: the
+            alone. A minimum-effort hold whose pinned end recedes with the
+            window lets a disturbed robot swing on towards an end it never
+            reaches: the
             double pendulum, noise during its motion only, rocked at
             ±1 rad/s through the whole noise-free hold (10 % of tuning seeds
             90000-90019 came to rest). Measured there at 3.0: 25 % under that
