@@ -406,3 +406,36 @@ def test_a_hold_window_with_a_speed_weight_damps_the_motion(ellipse_plan):
     assert half[1] < half[0]
     with pytest.raises(ValueError, match="hold_speed_weight"):
         MPCSettings(hold_speed_weight=-1.0)
+
+
+def test_the_dual_mode_hold_acts_with_the_references_lqr(monkeypatch):
+    """``hold_controller="lqr"``: from the hold on (``min_horizon`` before
+    the arrival, in the last mode) the reference's TVLQR acts and nothing is
+    re-planned; before it every step re-plans. The evaluation binds it; a
+    controller started without a bind re-plans its hold."""
+    import training.baselines as bl
+    from training.evaluate import evaluate
+
+    calls = []
+    act_state = bl.TVLQR.act_state
+
+    def spy(self, q, v, mode, k):
+        calls.append(k)
+        return act_state(self, q, v, mode, k)
+
+    monkeypatch.setattr(bl.TVLQR, "act_state", spy)
+    rep = evaluate(ENV, "expert", episodes=1, seed=10_000, mpc=MPCSettings(hold_controller="lqr"))
+    ep = rep.per_episode[0]
+    assert ep.success and calls and ep.replans + len(calls) == ep.steps
+    assert calls == list(range(calls[0], calls[0] + len(calls)))  # the last steps, one each
+    ctrl = ExpertController(Expert(ENV), MPCSettings(hold_controller="lqr"))
+    ctrl.start(*_reference(ctrl.expert))
+    assert ctrl._lqr is None  # no bind before start: the hold re-plans
+    with pytest.raises(ValueError, match="hold_controller='pid'.*'replan', 'lqr'"):
+        MPCSettings(hold_controller="pid")
+
+
+def _reference(ex):
+    _, st = _start(ENV, 10_000)
+    res, _ = ex.plan(st["goal"], st["q"], st["v"], st["mode"])
+    return res, st["goal"]

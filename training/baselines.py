@@ -219,7 +219,13 @@ class TVLQR(_Bound):
     def act(self, obs) -> np.ndarray:
         self._need()
         st = self._env.unwrapped.state
-        k = self._step()
+        return self.act_state(st["q"], st["v"], st["mode"], self._step())
+
+    def act_state(self, q, v, mode, k: int) -> np.ndarray:
+        """The normalized action at state (q, v) in ``mode`` at plan step
+        ``k`` (past the plan's end: its final state's gain, the DARE's)."""
+        self._need()
+        st = {"q": q, "v": v, "mode": mode}
         p = self._plan
         if k < p.steps:
             K, kr, uref = self._K[k], k, p.u[k]

@@ -385,6 +385,7 @@ class GoalTask:
             the tracked bicycle 0.7 m behind its plan).
         mpc_min_horizon: the receding-horizon expert's shortest goal re-plan
             horizon, s (:attr:`training.mpc.MPCSettings.min_horizon`).
+        mpc_hold_controller: what acts in its hold (:attr:`training.mpc.MPCSettings.hold_controller`).
         mpc_mumps_scaling: MUMPS scales the KKT matrix of its warm re-plans
             (:attr:`training.mpc.MPCSettings.warm_mumps_scaling`).
     """
@@ -405,6 +406,7 @@ class GoalTask:
     mpc_nodes: int | None
     mpc_min_horizon: float
     mpc_mumps_scaling: bool
+    mpc_hold_controller: str
 
 
 def _base_x(robot, q) -> float:

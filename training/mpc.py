@@ -119,6 +119,17 @@ class MPCSettings:
             90000-90019 came to rest). Measured there at 3.0: 25 % under that
             noise, but 50 % noise-free (100 % at 0), so no robot uses it; an
             experiment's knob, not a fix.
+        hold_controller: what acts in the hold (from ``min_horizon`` before
+            the arrival, in the reference's last mode, with ``hold``):
+            ``"replan"`` (the hold window above) or ``"lqr"``: the
+            time-varying LQR of the reference (:class:`training.baselines.TVLQR`,
+            the discrete linearization of the simulator's step; past the
+            reference's end its final state's DARE gain), a dual-mode
+            controller: re-plans through the motion, a linear feedback near
+            the end. Needs :meth:`ExpertController.bind` (the evaluation
+            binds it; without, the hold re-plans). None: the robot's
+            (``ExpertEntry.mpc_hold_controller``: the double pendulum's
+            ``"lqr"``, the others' ``"replan"``).
         warm_mu_strategy: IPOPT's barrier strategy of a re-plan warm-started
             from a solution and its multipliers (IPOPT's warm-start point and
             mu = 1e-6): ``"monotone"`` (one factorization per iteration) or
@@ -153,6 +164,7 @@ class MPCSettings:
     hold: bool = True
     hold_nodes: int = 31
     hold_speed_weight: float = 0.0
+    hold_controller: str | None = None
     warm_mu_strategy: str = "monotone"
     warm_mumps_scaling: bool | None = None
     ipopt_options: tuple = ()
@@ -174,6 +186,8 @@ class MPCSettings:
             raise ValueError(f"warm_mu_strategy={self.warm_mu_strategy!r}: one of 'monotone', 'adaptive'")
         if self.hold_nodes < 5:
             raise ValueError(f"hold_nodes={self.hold_nodes} must be >= 5")
+        if self.hold_controller not in (None, "replan", "lqr"):
+            raise ValueError(f"hold_controller={self.hold_controller!r} is not accepted: one of 'replan', 'lqr'")
         if not (np.isfinite(self.hold_speed_weight) and self.hold_speed_weight >= 0):
             raise ValueError(f"hold_speed_weight={self.hold_speed_weight} must be finite and >= 0")
         if not (np.isfinite(self.wedge_gap) and self.wedge_gap >= 0):
@@ -233,6 +247,32 @@ class ExpertController:
         self._tref = None
         self._mode, self._mode_since = None, 0.0
         self._hold_sets = {}
+        self._lqr = None          # the hold's LQR of this episode (hold_controller "lqr")
+        self._lqr_bound = None    # bound for the next start()
+
+    def bind(self, env, plan) -> ExpertController:
+        """Before :meth:`start`: the tracking env and the reference's plan
+        samples (:class:`training.baselines.PlanSamples`), for the LQR of
+        ``hold_controller="lqr"`` (its gains are computed here; nothing is
+        done for ``"replan"``). An episode started without a bind before it
+        holds by re-planning."""
+        if self.hold_controller() == "lqr":
+            from .baselines import TVLQR
+
+            self._lqr_bound = TVLQR().bind(env, plan)
+        return self
+
+    def hold_controller(self) -> str:
+        """``settings.hold_controller``, else the robot's."""
+        s = self.settings
+        return s.hold_controller if s.hold_controller is not None else self.expert.spec.mpc_hold_controller
+
+    def _in_hold(self, mode, t: float) -> bool:
+        """Whether (mode, t) is in the hold: from ``min_horizon`` before the
+        arrival on, in the reference's last mode."""
+        s, ex = self.settings, self.expert
+        lo = s.min_horizon if s.min_horizon is not None else ex.spec.mpc_min_horizon
+        return float(t) >= self._t_end - lo - 1e-9 and self._in_last_phase(mode)
 
     def start(self, reference, goal) -> None:
         """Begin an episode on ``reference`` (a successful planner Result from
@@ -250,6 +290,7 @@ class ExpertController:
         self._t_end = float(reference.t[-1])
         self.records = []
         self._mode, self._mode_since = None, 0.0  # the env's mode, and since when (episode time)
+        self._lqr, self._lqr_bound = self._lqr_bound, None
 
     def act(self, q, v, mode, t: float, dt: float) -> np.ndarray:
         """The control (physical units, N or N m) at state (q, v) in ``mode``
@@ -260,6 +301,10 @@ class ExpertController:
         ex, s, ref = self.expert, self.settings, self.reference
         mode, q = self._past_wedge(q, mode)
         self._note_mode(mode, t)
+        if self._lqr is not None and s.kind == "goal" and s.hold and self._in_hold(mode, t):
+            # dual mode: near the end the reference's LQR acts, no re-plan
+            a = self._lqr.act_state(q, v, mode, int(round(float(t) / float(dt))))
+            return np.asarray(a, float) * np.asarray(ex.robot.effort_limits, float)
         tau = float(t) if self._tref is None else self._tref + float(dt)
         clock = ex.reference_clock(ref, mode, tau)
         iters, attempts, status, worst, warm_kind = 0, 0, "mode not in the reference", "", "none"

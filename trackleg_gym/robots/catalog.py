@@ -403,8 +403,12 @@ for _entry in (
         # 10000-10003), at 51 in 1 of 4
         # mpc_min_horizon 1 s: the rods come to rest balanced only on a long
         # re-plan (training.mpc.MPCSettings.min_horizon)
+        # mpc_hold_controller "lqr": disturbed (action noise 0.02 during the
+        # motion only), the re-planned hold rocked the rods at +-1 rad/s to the
+        # episode's end (10 % of tuning seeds 90000-90019 at rest); with the
+        # reference's LQR in the hold 20/20, also with the noise throughout
         expert=ExpertEntry("_build_double_pendulum", "_x_distance", (5.0, 2.0, 3.0), 51, mpc_nodes=51,
-                           mpc_min_horizon=1.0),
+                           mpc_min_horizon=1.0, mpc_hold_controller="lqr"),
     ),
     RobotEntry(
         "tracked_bicycle", tracked_bicycle, "tracked_bicycle.urdf",

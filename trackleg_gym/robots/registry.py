@@ -107,6 +107,8 @@ class ExpertEntry:
             (None: 31).
         mpc_min_horizon: shortest goal re-plan horizon of the receding-horizon
             expert, s (``training.mpc.MPCSettings.min_horizon``).
+        mpc_hold_controller: what acts in the receding-horizon expert's hold,
+            ``"replan"`` or ``"lqr"`` (``training.mpc.MPCSettings.hold_controller``).
         mpc_mumps_scaling: whether MUMPS scales the KKT matrix of the
             receding-horizon expert's warm re-plans
             (``training.mpc.MPCSettings.warm_mumps_scaling``).
@@ -125,6 +127,7 @@ class ExpertEntry:
     mpc_nodes: int | None = None
     mpc_min_horizon: float = 0.3
     mpc_mumps_scaling: bool = False
+    mpc_hold_controller: str = "replan"
 
 
 @dataclass(frozen=True)
