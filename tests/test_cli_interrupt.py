@@ -50,3 +50,26 @@ def test_interrupts_exit_130_errors_exit_2(monkeypatch, capsys, exc, rc, text):
     assert trackleg_cli.main(["demos"]) == rc
     err = capsys.readouterr().err
     assert err.startswith("trackleg demos: error: ") and text in err
+
+
+def test_an_interrupt_that_casadi_turns_into_an_error_is_an_interrupt():
+    """A Ctrl-C inside ``interruptible()`` that the wrapped call reports as its
+    own error (CasADi raises a RuntimeError, or a failed status) comes out as
+    KeyboardInterrupt, not as the error a fallback would take for a solver
+    failure; an error without an interrupt stays that error."""
+    import os
+    import signal
+    import time
+
+    from trackleg_gym.errors import interruptible
+
+    with pytest.raises(KeyboardInterrupt):
+        with interruptible():
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(1.0)
+            except KeyboardInterrupt:
+                raise RuntimeError("Error in Function::call: interrupted") from None
+    with pytest.raises(RuntimeError, match="solver"):
+        with interruptible():
+            raise RuntimeError("solver failed")

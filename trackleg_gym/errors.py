@@ -40,6 +40,15 @@ def interruptible():
     signal.signal(signal.SIGINT, handler)
     try:
         yield
+    except KeyboardInterrupt:
+        raise
+    except BaseException as e:
+        # CasADi turned the interrupt into its own error (a RuntimeError, a
+        # failed status's exception): that is the interrupt, not a failure a
+        # fallback may take (a demo run went on to its end and exited 0)
+        if hit:
+            raise KeyboardInterrupt("interrupted during a CasADi call") from e
+        raise
     finally:
         signal.signal(signal.SIGINT, prev)
     if hit:
