@@ -116,3 +116,32 @@ def test_the_hold_from_a_lagging_clock_ends_on_the_references_final_state(ramp):
         assert val == pytest.approx(ref.q[-1][ex.robot.index(c)], abs=1e-9)
     r = ex._solve(task, warm(), max_iter=100)
     assert r.success and np.allclose(r.v[-1], 0.0, atol=1e-6)
+
+
+def test_the_first_replan_in_a_new_mode_starts_from_the_last_plans_next_phase():
+    """The UGV's FW1 touches the step: the first re-plan in the new mode is
+    warm-started from the last good plan's phase of that mode (the robot's
+    own timing), not from the reference's window at the reference clock
+    (which lags the robot where it reached the switch late: on held-out seed
+    100003, 0.19 s behind, every re-plan from that window ended
+    Infeasible_Problem_Detected and the robot fell). It converges."""
+    env, ex, ref, st = _planned("TrackLeg/ArticulatedUGV-v0", 90_003)
+    first, second = (str(m) for m in ref.modes[:2])
+    t_sw = float(ref.phase_times[0][1])
+    ctrl = ExpertController(ex, MPCSettings())
+    ctrl.start(ref, st["goal"])
+    dt = env.unwrapped.core.dt
+    t0 = round((t_sw - 0.1) / dt) * dt
+    s0 = ref.interpolate(np.array([t0]))
+    ctrl.act(s0.q[0], s0.v[0], first, t0, dt)
+    assert ctrl.records[-1].success, ctrl.records[-1]
+    assert tuple(str(m) for m in ctrl._last.modes[:2]) == (first, second)
+    # a step later than the last plan's switch, in the next mode
+    t1 = float(ctrl._last.phase_times[0][1]) + t0 + dt
+    s1 = ctrl._last.interpolate(np.array([t1 - t0]))
+    q1, v1 = project_state(ex.robot, s1.q[0], s1.v[0], second)
+    ctrl.act(q1, v1, second, t1, dt)
+    rec = ctrl.records[-1]
+    assert rec.warm == "previous next phase", rec
+    assert rec.success, rec
+    assert str(ctrl._last.modes[0]) == second

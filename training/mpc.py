@@ -517,11 +517,26 @@ class ExpertController:
             # another structure of the same modes (e.g. the pinned start's
             # coordinates changed): the previous solution's remainder,
             # interpolated (primal)
-            if tuple(last.modes) == tuple(task.modes()) and s.warm == "shift":
+            if s.warm != "shift":
+                return None, "reference"
+            modes, elapsed = tuple(task.modes()), max(self._elapsed(tau, t), 0.0)
+            if tuple(last.modes) == modes:
                 try:
-                    return _result_tail(last, max(self._elapsed(tau, t), 0.0)), "previous remainder"
+                    return _result_tail(last, elapsed), "previous remainder"
                 except ValueError:
                     return None, "reference"
+            # the robot has entered a later mode of the last plan (early or
+            # late): that plan from the phase of this mode on. The reference
+            # window instead was as far off as its clock lags (the UGV's FW1
+            # touching the step 0.19 s behind the reference: re-plans from
+            # its window ended Infeasible, the robot fell)
+            for k in range(1, len(last.modes)):
+                if tuple(last.modes[k:]) == modes:
+                    a, b = (float(x) for x in last.phase_times[k])
+                    try:
+                        return _result_tail(last, min(max(elapsed, a + 1e-6), b - 1e-6)), "previous next phase"
+                    except ValueError:
+                        break
             return None, "reference"
         if s.warm == "previous":
             return last, "previous"
@@ -530,7 +545,19 @@ class ExpertController:
         ex = self.expert
         w = shifted(last, task, self._shift(last, task, tau, t), ex.settings.transcription,
                     ex.settings.constraint_level)
-        return (w, "shift") if w is not None else (None, "reference")
+        if w is not None:
+            return w, "shift"
+        # no shift (the first phase would vanish: a robot late to a switch
+        # the last plan made): that plan's first phase from as far as it goes
+        # on, primal, rather than the reference's window (as far off as the
+        # reference clock lags)
+        if s.warm == "shift" and tuple(last.modes) == tuple(task.modes()) and len(last.phase_times) > 1:
+            b = float(last.phase_times[0][1])
+            try:
+                return _result_tail(last, min(max(self._elapsed(tau, t), 0.0), b - 1e-6)), "previous remainder"
+            except ValueError:
+                pass
+        return None, "reference"
 
     def _shift(self, last, task, tau: float, t: float | None) -> float:
         """How far to shift the last good re-plan: the time since it, but
