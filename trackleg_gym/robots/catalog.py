@@ -449,8 +449,13 @@ for _entry in (
         # mpc_mumps_scaling: without MUMPS's scaling the UGV's warm re-plans
         # failed 44 of 355 times (infeasible, iteration limit) and 1 of 3
         # held-out episodes fell (seeds 100000-100002); with it 0 of 388, 3/3
+        # mpc_nodes 31 (was 71, the plan's): once the first re-plan in a new
+        # mode started from the last plan's phase of that mode (80518a3), 31
+        # nodes gave 15/15 tuning episodes (seeds 90000-90014), 30 of 2050
+        # re-plans failed, 163-181 ms median; 71 nodes 369-506 ms (before
+        # 80518a3, 31 nodes failed 34 of 420 re-plans)
         expert=ExpertEntry("_build_articulated_ugv", "_x_distance", 6.0, 71, 0.2, 2.0, guess="_ugv_guess_of",
-                           mpc_nodes=71, mpc_mumps_scaling=True),
+                           mpc_nodes=31, mpc_mumps_scaling=True),
     ),
 ):
     register_robot(_entry)
