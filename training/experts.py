@@ -386,6 +386,8 @@ class GoalTask:
         mpc_min_horizon: the receding-horizon expert's shortest goal re-plan
             horizon, s (:attr:`training.mpc.MPCSettings.min_horizon`).
         mpc_hold_controller: what acts in its hold (:attr:`training.mpc.MPCSettings.hold_controller`).
+        mpc_warm_mu_strategy: IPOPT's barrier strategy of its warm re-plans
+            (:attr:`training.mpc.MPCSettings.warm_mu_strategy`).
         mpc_mumps_scaling: MUMPS scales the KKT matrix of its warm re-plans
             (:attr:`training.mpc.MPCSettings.warm_mumps_scaling`).
     """
@@ -407,6 +409,7 @@ class GoalTask:
     mpc_min_horizon: float
     mpc_mumps_scaling: bool
     mpc_hold_controller: str
+    mpc_warm_mu_strategy: str
 
 
 def _base_x(robot, q) -> float:

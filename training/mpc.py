@@ -136,6 +136,9 @@ class MPCSettings:
             ``"adaptive"`` (the planner's default: a probing step per
             iteration costs extra solves; the same iterations, ~2x the time
             on the wheeled bicycle's windows, ``benchmarks/bench_expert.py``).
+            None = the robot's (``ExpertEntry.mpc_warm_mu_strategy``:
+            monotone; the UGV's adaptive: 2.6x faster on its windows, 60.6
+            against 160.2 ms median, the same objectives within 4e-9).
         warm_mumps_scaling: whether MUMPS scales (and permutes for scaling)
             the KKT matrix of a primal-dual warm re-plan; None = the robot's
             (``ExpertEntry.mpc_mumps_scaling``: off, the UGV's on). On the
@@ -165,7 +168,7 @@ class MPCSettings:
     hold_nodes: int = 31
     hold_speed_weight: float = 0.0
     hold_controller: str | None = None
-    warm_mu_strategy: str = "monotone"
+    warm_mu_strategy: str | None = None
     warm_mumps_scaling: bool | None = None
     ipopt_options: tuple = ()
     max_extension: float = 0.5
@@ -182,7 +185,7 @@ class MPCSettings:
             raise ValueError(f"max_iter={self.max_iter}, primal_max_iter={self.primal_max_iter} must be >= 1")
         if self.horizon is not None and not self.horizon > 0:
             raise ValueError(f"horizon={self.horizon} must be > 0 (s) or None")
-        if self.warm_mu_strategy not in ("monotone", "adaptive"):
+        if self.warm_mu_strategy not in (None, "monotone", "adaptive"):
             raise ValueError(f"warm_mu_strategy={self.warm_mu_strategy!r}: one of 'monotone', 'adaptive'")
         if self.hold_nodes < 5:
             raise ValueError(f"hold_nodes={self.hold_nodes} must be >= 5")
@@ -349,7 +352,8 @@ class ExpertController:
                 if not attempts:
                     warm_kind = kind
                 dual = kind in ("shift", "previous")
-                opts = {"mu_strategy": s.warm_mu_strategy} if dual else {}
+                mu = s.warm_mu_strategy if s.warm_mu_strategy is not None else ex.spec.mpc_warm_mu_strategy
+                opts = {"mu_strategy": mu} if dual else {}
                 scaling = s.warm_mumps_scaling if s.warm_mumps_scaling is not None else ex.spec.mpc_mumps_scaling
                 if dual and not scaling:
                     opts.update(mumps_scaling=0, mumps_permuting_scaling=0)

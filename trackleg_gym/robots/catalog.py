@@ -454,8 +454,13 @@ for _entry in (
         # nodes gave 15/15 tuning episodes (seeds 90000-90014), 30 of 2050
         # re-plans failed, 163-181 ms median; 71 nodes 369-506 ms (before
         # 80518a3, 31 nodes failed 34 of 420 re-plans)
+        # mpc_warm_mu_strategy "adaptive": on 20 recorded UGV windows
+        # (bench_expert.py --envs ArticulatedUGV --seed 200000 --solvers
+        # ipopt,ipopt-monotone) 60.6 against 160.2 ms median, the same
+        # objectives within 4e-9; tuning seeds 90000-90009: 10/10, 11 of 1360
+        # re-plans failed, 3 iterations median (monotone: 13), 86-98 ms
         expert=ExpertEntry("_build_articulated_ugv", "_x_distance", 6.0, 71, 0.2, 2.0, guess="_ugv_guess_of",
-                           mpc_nodes=31, mpc_mumps_scaling=True),
+                           mpc_nodes=31, mpc_mumps_scaling=True, mpc_warm_mu_strategy="adaptive"),
     ),
 ):
     register_robot(_entry)

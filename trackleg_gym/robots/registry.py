@@ -112,6 +112,9 @@ class ExpertEntry:
         mpc_mumps_scaling: whether MUMPS scales the KKT matrix of the
             receding-horizon expert's warm re-plans
             (``training.mpc.MPCSettings.warm_mumps_scaling``).
+        mpc_warm_mu_strategy: IPOPT's barrier strategy of those warm re-plans,
+            ``"monotone"`` or ``"adaptive"``
+            (``training.mpc.MPCSettings.warm_mu_strategy``).
     """
 
     build: str
@@ -128,6 +131,7 @@ class ExpertEntry:
     mpc_min_horizon: float = 0.3
     mpc_mumps_scaling: bool = False
     mpc_hold_controller: str = "replan"
+    mpc_warm_mu_strategy: str = "monotone"
 
 
 @dataclass(frozen=True)
