@@ -96,6 +96,36 @@ def test_warm_replans_run_mumps_without_scaling_unless_asked(window, monkeypatch
                 assert o["mumps_scaling"] == 0 and o["mumps_permuting_scaling"] == 0
 
 
+def test_warm_replans_take_the_robots_barrier_strategy_unless_asked(window, monkeypatch):
+    """``MPCSettings.warm_mu_strategy`` None is the robot's
+    (``ExpertEntry.mpc_warm_mu_strategy``): monotone on WheelRamp, adaptive
+    on the UGV (2.6x faster on its windows); a setting given wins."""
+    from training.experts import GOAL_TASKS
+
+    assert MPCSettings().warm_mu_strategy is None
+    assert GOAL_TASKS[ENV].mpc_warm_mu_strategy == "monotone"
+    assert GOAL_TASKS["TrackLeg/ArticulatedUGV-v0"].mpc_warm_mu_strategy == "adaptive"
+    ex, _, _, ref, st = window
+    seen = []
+    solve = ex._solve
+
+    def spy(task, warm, max_iter=None, ipopt_options=None, **kw):
+        seen.append(dict(ipopt_options or {}))
+        return solve(task, warm, max_iter=max_iter, ipopt_options=ipopt_options, **kw)
+
+    monkeypatch.setattr(ex, "_solve", spy)
+    for given, want in ((None, "monotone"), ("adaptive", "adaptive"), ("monotone", "monotone")):
+        seen.clear()
+        ctrl = ExpertController(ex, MPCSettings(warm_mu_strategy=given))
+        ctrl.start(ref, st["goal"])
+        for k in range(3):
+            s = ref.interpolate(np.array([0.05 * k]))
+            ctrl.act(s.q[0], s.v[0], st["mode"], 0.05 * k, 0.05)
+        warm = [o for o, r in zip(seen, ctrl.records) if r.warm == "shift"]
+        assert warm, [r.warm for r in ctrl.records]
+        assert all(o["mu_strategy"] == want for o in warm), (given, warm)
+
+
 def test_bad_solver_names_raise(window):
     ex, task, warm, _, _ = window
     with pytest.raises(ValueError, match="solver 'fatrop' is not one of"):
