@@ -72,23 +72,11 @@ def test_warm_replans_run_mumps_without_scaling_unless_asked(window, monkeypatch
     assert not GOAL_TASKS[ENV].mpc_mumps_scaling
     assert GOAL_TASKS["TrackLeg/ArticulatedUGV-v0"].mpc_mumps_scaling
     ex, _, _, ref, st = window
-    seen = []
-    solve = ex._solve
-
-    def spy(task, warm, max_iter=None, ipopt_options=None, **kw):
-        seen.append(dict(ipopt_options or {}))
-        return solve(task, warm, max_iter=max_iter, ipopt_options=ipopt_options, **kw)
-
-    monkeypatch.setattr(ex, "_solve", spy)
+    seen = _options_seen(ex, monkeypatch)
     for scaling in (None, False, True):
         seen.clear()
         ctrl = ExpertController(ex, MPCSettings(warm_mumps_scaling=scaling))
-        ctrl.start(ref, st["goal"])
-        for k in range(3):
-            s = ref.interpolate(np.array([0.05 * k]))
-            ctrl.act(s.q[0], s.v[0], st["mode"], 0.05 * k, 0.05)
-        warm = [o for o, r in zip(seen, ctrl.records) if r.warm == "shift"]
-        assert warm, [r.warm for r in ctrl.records]
+        warm = _warm_options(ctrl, ref, st, seen)
         for o in warm:
             assert o["mu_strategy"] == "monotone"
             assert ("mumps_scaling" in o) is (scaling is not True)
@@ -106,23 +94,11 @@ def test_warm_replans_take_the_robots_barrier_strategy_unless_asked(window, monk
     assert GOAL_TASKS[ENV].mpc_warm_mu_strategy == "monotone"
     assert GOAL_TASKS["TrackLeg/ArticulatedUGV-v0"].mpc_warm_mu_strategy == "adaptive"
     ex, _, _, ref, st = window
-    seen = []
-    solve = ex._solve
-
-    def spy(task, warm, max_iter=None, ipopt_options=None, **kw):
-        seen.append(dict(ipopt_options or {}))
-        return solve(task, warm, max_iter=max_iter, ipopt_options=ipopt_options, **kw)
-
-    monkeypatch.setattr(ex, "_solve", spy)
+    seen = _options_seen(ex, monkeypatch)
     for given, want in ((None, "monotone"), ("adaptive", "adaptive"), ("monotone", "monotone")):
         seen.clear()
         ctrl = ExpertController(ex, MPCSettings(warm_mu_strategy=given))
-        ctrl.start(ref, st["goal"])
-        for k in range(3):
-            s = ref.interpolate(np.array([0.05 * k]))
-            ctrl.act(s.q[0], s.v[0], st["mode"], 0.05 * k, 0.05)
-        warm = [o for o, r in zip(seen, ctrl.records) if r.warm == "shift"]
-        assert warm, [r.warm for r in ctrl.records]
+        warm = _warm_options(ctrl, ref, st, seen)
         assert all(o["mu_strategy"] == want for o in warm), (given, warm)
 
 
@@ -165,3 +141,28 @@ def test_the_last_replans_hold_the_references_final_state(window):
         MPCSettings(hold_nodes=3)
     with pytest.raises(ValueError, match="warm_mu_strategy"):
         MPCSettings(warm_mu_strategy="probing")
+
+
+def _options_seen(ex, monkeypatch) -> list:
+    """The IPOPT options of each of ``ex``'s solves from here on (a spy on ``ex._solve``)."""
+    seen: list = []
+    solve = ex._solve
+
+    def spy(task, warm, max_iter=None, ipopt_options=None, **kw):
+        seen.append(dict(ipopt_options or {}))
+        return solve(task, warm, max_iter=max_iter, ipopt_options=ipopt_options, **kw)
+
+    monkeypatch.setattr(ex, "_solve", spy)
+    return seen
+
+
+def _warm_options(ctrl, ref, st, seen) -> list:
+    """Three control steps of ``ctrl`` on the reference's states: the IPOPT
+    options of its primal-dual warm re-plans (at least one)."""
+    ctrl.start(ref, st["goal"])
+    for k in range(3):
+        s = ref.interpolate(np.array([0.05 * k]))
+        ctrl.act(s.q[0], s.v[0], st["mode"], 0.05 * k, 0.05)
+    warm = [o for o, r in zip(seen, ctrl.records) if r.warm == "shift"]
+    assert warm, [r.warm for r in ctrl.records]
+    return warm

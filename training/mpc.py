@@ -518,30 +518,11 @@ class ExpertController:
             return None, "reference"
         key = last._raw.get("key")
         if key is None or key[0] != task.structure_key():
-            # another structure of the same modes (e.g. the pinned start's
-            # coordinates changed): the previous solution's remainder,
-            # interpolated (primal)
-            if s.warm != "shift":
-                return None, "reference"
-            modes, elapsed = tuple(task.modes()), max(self._elapsed(tau, t), 0.0)
-            if tuple(last.modes) == modes:
-                try:
-                    return _result_tail(last, elapsed), "previous remainder"
-                except ValueError:
-                    return None, "reference"
-            # the robot has entered a later mode of the last plan (early or
-            # late): that plan from the phase of this mode on. The reference
-            # window instead was as far off as its clock lags (the UGV's FW1
-            # touching the step 0.19 s behind the reference: re-plans from
-            # its window ended Infeasible, the robot fell)
-            for k in range(1, len(last.modes)):
-                if tuple(last.modes[k:]) == modes:
-                    a, b = (float(x) for x in last.phase_times[k])
-                    try:
-                        return _result_tail(last, min(max(elapsed, a + 1e-6), b - 1e-6)), "previous next phase"
-                    except ValueError:
-                        break
-            return None, "reference"
+            # another structure (the pinned start's coordinates changed, or
+            # the robot entered a later mode of the last plan): the last
+            # plan's remainder, interpolated (primal)
+            w = self._last_tail(last, task, tau, t) if s.warm == "shift" else None
+            return w if w is not None else (None, "reference")
         if s.warm == "previous":
             return last, "previous"
         from planners.warmstart import shifted
@@ -552,16 +533,32 @@ class ExpertController:
         if w is not None:
             return w, "shift"
         # no shift (the first phase would vanish: a robot late to a switch
-        # the last plan made): that plan's first phase from as far as it goes
-        # on, primal, rather than the reference's window (as far off as the
-        # reference clock lags)
-        if s.warm == "shift" and tuple(last.modes) == tuple(task.modes()) and len(last.phase_times) > 1:
-            b = float(last.phase_times[0][1])
-            try:
-                return _result_tail(last, min(max(self._elapsed(tau, t), 0.0), b - 1e-6)), "previous remainder"
-            except ValueError:
-                pass
-        return None, "reference"
+        # the last plan made): that plan's first phase, from as far as it goes
+        w = self._last_tail(last, task, tau, t) if s.warm == "shift" else None
+        return w if w is not None else (None, "reference")
+
+    def _last_tail(self, last, task, tau: float, t: float | None):
+        """The last good plan from its phase of ``task``'s first mode on, at
+        the time since it clamped into that phase (primal): ``(result,
+        "previous remainder")`` from its own first phase, ``(result,
+        "previous next phase")`` from a later one (the robot entered a later
+        mode of that plan, early or late), None if ``task``'s modes are no
+        tail of the plan's. The reference's window instead is as far off as
+        the reference clock lags: the UGV's FW1 touching the step 0.19 s
+        behind the reference, the re-plans from that window ended
+        Infeasible and the robot fell."""
+        modes, elapsed = tuple(task.modes()), max(self._elapsed(tau, t), 0.0)
+        for k in range(len(last.modes)):
+            if tuple(last.modes[k:]) == modes:
+                a, b = (float(x) for x in last.phase_times[k])
+                lo = a + 1e-6 if k else 0.0
+                hi = b - 1e-6 if k + 1 < len(last.modes) else np.inf  # (the last phase: unclamped)
+                try:
+                    return _result_tail(last, min(max(elapsed, lo), hi)), \
+                        ("previous next phase" if k else "previous remainder")
+                except ValueError:
+                    return None
+        return None
 
     def _shift(self, last, task, tau: float, t: float | None) -> float:
         """How far to shift the last good re-plan: the time since it, but
