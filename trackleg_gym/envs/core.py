@@ -310,6 +310,16 @@ class Core:
                            np.zeros((N, self.nu)))
         return Y[:, self._esl["at_goal"]][:, 0] > 0.5
 
+    def at_rest(self, q, v) -> np.ndarray:
+        """The task's "at rest" (centre-of-mass speed below ``rest_speed``
+        and every link's angular rate below ``rest_rate``) of states (N
+        rows), from the compiled evaluator: (N,) bool."""
+        q, v = np.atleast_2d(q), np.atleast_2d(v)
+        N = q.shape[0]
+        Y = self.evaluator(q, v, np.zeros((N, self.ng)), -np.ones((N, self.nc)), np.zeros((N, self.nc)),
+                           np.zeros((N, self.nu)))
+        return Y[:, self._esl["rest"]][:, 0] > 0.5
+
     # ------------------------------------------------------------------ actions
     def check_actions(self, action, n: int | None) -> tuple[np.ndarray, np.ndarray]:
         """Validate and clip actions. Returns (clipped actions (N, nu), number
