@@ -398,17 +398,21 @@ for _entry in (
             "ellipse centre, rod 2 at rod 1's tip (paper Fig. 8). Only the track is driven. Reach the goal "
             "x, 1-3 m, with both rods upright (an inverted double pendulum on a tracked cart).")),
         planner=PlannerEntry("_tracked_double_pendulum", _REACH, table1=2),
-        # mpc_nodes 51: balancing the rods at 31 nodes (0.15 s apart) the expert
-        # left them swaying past the episode's end in 3 of 4 rollouts (seeds
-        # 10000-10003), at 51 in 1 of 4
+        # (before the LQR hold, mpc_nodes was 51: balancing the rods at rest on 31
+        # nodes, 0.15 s apart, the re-planned hold left them swaying past the
+        # episode's end in 3 of 4 rollouts, seeds 10000-10003, at 51 in 1 of 4)
         # mpc_min_horizon 1 s: the rods come to rest balanced only on a long
         # re-plan (training.mpc.MPCSettings.min_horizon)
         # mpc_hold_controller "lqr": disturbed (action noise 0.02 during the
         # motion only), the re-planned hold rocked the rods at +-1 rad/s to the
         # episode's end (10 % of tuning seeds 90000-90019 at rest); with the
         # reference's LQR in the hold 20/20, also with the noise throughout
-        expert=ExpertEntry("_build_double_pendulum", "_x_distance", (5.0, 2.0, 3.0), 51, mpc_nodes=51,
-                           mpc_min_horizon=1.0, mpc_hold_controller="lqr"),
+        # mpc_nodes 31 and mpc_warm_mu_strategy "adaptive" (with the LQR hold the
+        # re-plans no longer balance the rods at rest): tuning seeds 90000-90019
+        # 20/20 noise-free and 20/20 under noise 0.02, 29.1 ms median re-plan
+        # (51 nodes, monotone: 20/20, 44.6 ms, same session); 21 nodes 15/20 under noise
+        expert=ExpertEntry("_build_double_pendulum", "_x_distance", (5.0, 2.0, 3.0), 51, mpc_nodes=31,
+                           mpc_min_horizon=1.0, mpc_hold_controller="lqr", mpc_warm_mu_strategy="adaptive"),
     ),
     RobotEntry(
         "tracked_bicycle", tracked_bicycle, "tracked_bicycle.urdf",
