@@ -503,16 +503,48 @@ def test_observations_along_a_trajectory_equal_the_env_s():
 
 
 def test_vector_tracking_matches_scalar():
+    """The scalar tracking env (Core.step_one), the one-env vector env (the same
+    path) and a row of a two-env vector env (the batched path) agree step for step,
+    to the truncation at the reference's end plus its hold."""
     ref, acts = _recorded_reference(steps=20)
     venv = gym.make_vec(TE, num_envs=2, reference=ref)
+    venv1 = gym.make_vec(TE, num_envs=1, reference=ref)
     env = gym.make(TE, reference=ref)
     ov, _ = venv.reset(seed=3)
-    np.testing.assert_array_equal(ov[1], env.reset(seed=4)[0])
-    for a in acts[:10]:
-        ov, rv, *_ = venv.step(np.stack([a, a]))
-        o, r, *_ = env.step(a)
+    o0 = env.reset(seed=4)[0]
+    np.testing.assert_array_equal(ov[1], o0)
+    np.testing.assert_array_equal(venv1.reset(seed=4)[0][0], o0)
+    zero = np.zeros_like(acts[0])
+    for k in range(60):
+        a = acts[k] if k < len(acts) else zero
+        ov, rv, tv, trv, iv = venv.step(np.stack([a, a]))
+        o1, r1, t1, tr1, _ = venv1.step(a[None])
+        o, r, te, tr, info = env.step(a)
         np.testing.assert_array_equal(ov[1], o)
-        assert rv[1] == r
+        np.testing.assert_array_equal(o1[0], o)
+        assert rv[1] == r == r1[0] and tv[1] == te == t1[0] and trv[1] == tr == tr1[0]
+        assert iv["reward_tracking"][1] == info["reward_tracking"]
+        if te or tr:
+            break
+    assert tr and not te and k == len(acts) - 1 + env.unwrapped.core.reference_hold_steps
+
+
+def test_a_singular_step_ends_a_tracking_episode_and_keeps_the_state(monkeypatch):
+    ref, acts = _recorded_reference(steps=20)
+    env = gym.make(TE, reference=ref)
+    env.reset(seed=4)
+    env.step(acts[0])
+    q1 = env.unwrapped.state["q"].copy()
+
+    def raising(state, u):
+        raise np.linalg.LinAlgError("singular (test)")
+
+    monkeypatch.setattr(env.unwrapped.core.sim, "step", raising)
+    obs, r, term, trunc, info = env.step(acts[1])
+    assert term and not trunc and info["failure"] == "numerical failure: LinAlgError: singular (test)"
+    assert info["reward_tracking"] == 0.0 and info["reward_failure"] == -1.0 and info["t"] == pytest.approx(0.1)
+    np.testing.assert_array_equal(env.unwrapped.state["q"], q1)
+    assert np.isfinite(obs).all()
 
 
 # ----------------------------------------------------------------------------- CLI

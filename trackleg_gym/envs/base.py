@@ -112,17 +112,10 @@ class TrackLegEnv(gym.Env):
     def step(self, action):
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        if not self.core.tracking:  # the common case, in one pass
-            out = self.core.step_one(self._state, action)
-            if self.render_mode == "human":
-                self.render()
-            return out
-        a, clipped = self.core.check_actions(action, None)
-        self._state, res = self.core.advance(self._state, a, clipped, batched=False)
-        info = self.core.info_one(self._state, res, int(clipped[0]))
+        out = self.core.step_one(self._state, action)
         if self.render_mode == "human":
             self.render()
-        return (res.obs[0], float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0]), info)
+        return out
 
     @property
     def spec(self):

@@ -6,18 +6,19 @@ in numpy arrays:
 
 * :meth:`Core.initial` - a start state, goal and reference from a seeded
   ``np.random.Generator`` and the reset ``options``;
-* :meth:`Core.transition_one` / :meth:`Core.transition_batch` - one control
-  period of the simulator (:mod:`trackleg_gym.sim`);
+* :meth:`Core.transition_batch` - one control period of the simulator
+  (:mod:`trackleg_gym.sim`) for N envs;
 * :meth:`Core.evaluate` - observation, reward terms, success and failure of
   the new states: the verdict of one compiled function of the state
-  (:class:`~trackleg_gym.envs.compiled.Evaluator`), which the scalar fast
-  path (:meth:`Core.step_one`) reads too.
+  (:class:`~trackleg_gym.envs.compiled.Evaluator`);
+* :meth:`Core.step_one` - the same for one env in one pass (the simulator's
+  single-state step, the same evaluator's verdict read in place).
 
-The scalar :class:`~trackleg_gym.envs.base.TrackLegEnv` runs them with N = 1
-(and the simulator's single-state step),
-:class:`~trackleg_gym.envs.vector.TrackLegVectorEnv` with N environments in
-one call of the simulator's batched step, so the two cannot drift apart (a
-test checks that they produce the same trajectories).
+The scalar :class:`~trackleg_gym.envs.base.TrackLegEnv` steps with
+:meth:`Core.step_one`, :class:`~trackleg_gym.envs.vector.TrackLegVectorEnv`
+with N environments in one call of the simulator's batched step; reward,
+success and failure are the evaluator's outputs on both, and a test checks
+that they produce the same trajectories.
 """
 
 from __future__ import annotations
@@ -162,6 +163,7 @@ class Core:
         self._mode_ids: dict[int, tuple[Any, tuple[np.ndarray, str]]] = {}
         # tracking
         self.tracking = bool(tracking)
+        self._first_term = "reward_tracking" if self.tracking else "reward_progress"  # the info's first reward
         # what tracking adds (envs.tracking.TRACKING, passed in by the gym classes above this module)
         self.extension = extension
         if self.tracking and extension is None:
@@ -629,37 +631,6 @@ class Core:
     def _scaled(self, a: np.ndarray) -> np.ndarray:
         return a * self.limits  # actions in [-1, 1] -> N or N m
 
-    def transition_one(self, state: EnvState, a: np.ndarray):
-        """One control period of one env with the simulator's single step.
-
-        Returns (q2, v2, modes2, forces, failures, events, sim_states)."""
-        s = state.sim_states[0]
-        try:
-            s2, info = self.sim.step(s, self._scaled(a[0]))
-        except (np.linalg.LinAlgError, FloatingPointError) as e:  # reported, not swallowed
-            return self._failed_one(state, e)
-        return self._post_one(state, s, s2, info)
-
-    @staticmethod
-    def _failed_one(state: EnvState, e: Exception):
-        s = state.sim_states[0]
-        return (state.q.copy(), state.v.copy(), list(state.modes), state.forces.copy(),
-                [f"numerical failure: {type(e).__name__}: {e}"], [[]], [s])
-
-    def _post_one(self, state: EnvState, s, s2, info):
-        """:meth:`transition_one`'s result from the simulator's step ``s -> s2``."""
-        fail = info.failure
-        q2, v2 = s2.q[None], s2.v[None]
-        if fail is None and not math.isfinite(float(s2.q @ s2.q + s2.v @ s2.v)):
-            if not (np.all(np.isfinite(q2)) and np.all(np.isfinite(v2))):
-                fail = "numerical failure: non-finite state"
-        if fail is not None:
-            return (state.q.copy(), state.v.copy(), list(state.modes), state.forces.copy(),
-                    [_numerical(fail)],
-                    [list(getattr(info, "events", []) or [])], [s])
-        forces = self.forces_row(info.contact_forces or {})[None]
-        return q2, v2, [s2.mode], forces, [None], [list(info.events or [])], [s2]
-
     def transition_batch(self, state: EnvState, a: np.ndarray):
         """One control period of N envs in one batched simulator call.
 
@@ -766,14 +737,9 @@ class Core:
         return StepResult(obs=self.observe(new, Y), reward=reward, terms=terms, terminated=terminated,
                           truncated=truncated, success=success, failure=failure, events=events)
 
-    def advance(self, prev: EnvState, a: np.ndarray, clipped: np.ndarray, batched: bool):
-        """transition + evaluate. Returns (new state, StepResult)."""
-        fn = self.transition_batch if batched else self.transition_one
-        return self._advanced(prev, a, clipped, fn(prev, a))
-
-    def _advanced(self, prev: EnvState, a: np.ndarray, clipped: np.ndarray, tr: tuple):
-        """:meth:`advance` from the transition's result ``tr``."""
-        q2, v2, modes2, forces, failures, events, sim_states = tr
+    def advance(self, prev: EnvState, a: np.ndarray, clipped: np.ndarray):
+        """:meth:`transition_batch` + :meth:`evaluate` of N envs. Returns (new state, StepResult)."""
+        q2, v2, modes2, forces, failures, events, sim_states = self.transition_batch(prev, a)
         feat = self.features(modes2)
         new = EnvState(q=q2, v=v2, modes=modes2, t=prev.t + self.dt, steps=prev.steps + 1,
                        goal=prev.goal, potential=prev.potential, hold=prev.hold, forces=forces,
@@ -794,20 +760,10 @@ class Core:
             self._mode_one_ids[id(mode)] = (mode, out)  # keeps the mode alive: its id stays unique
         return out
 
-    def step_one(self, state: EnvState, action) -> tuple:
-        """One step of one non-tracking env (row 0 of ``state``) with little
-        overhead: the action check, the simulator step, the compiled
-        evaluator's verdict (reward, success, failure: the outputs
-        :meth:`evaluate` reads too, not a second computation) and the info
-        dict in one pass; anything unusual (a failure, a non-finite state)
-        goes the general way. ``state`` is updated in place.
-
-        Returns:
-            (observation (n_obs,) float32, reward, terminated, truncated, info).
-
-        Raises:
-            ValueError: a wrong-shaped or non-finite action.
-        """
+    def _action_list(self, action) -> tuple[list, int]:
+        """One env's action as Python floats, clipped to [-1, 1], and the
+        number of components clipped (:meth:`check_actions` where the input
+        is not already an in-range float vector of the right shape)."""
         nu = self.nu
         if type(action) is np.ndarray and action.shape == (nu,) and action.dtype.kind == "f":
             al = action.tolist()  # Python floats (float32 -> float64 is exact)
@@ -819,69 +775,112 @@ class Core:
                 al = None
         if al is None or not all(-1.0 <= x <= 1.0 for x in al):  # NaN fails the test too
             A, cl = self.check_actions(action, None)  # raises on bad input; clips
-            al, nclip = A[0].tolist(), int(cl[0])
-        else:
-            nclip = 0
+            return A[0].tolist(), int(cl[0])
+        return al, 0
+
+    def step_one(self, state: EnvState, action) -> tuple:
+        """One step of one env (row 0 of ``state``, updated in place): the
+        scalar env's step, tracking or not, and the vector env's with one
+        env. The action check, the simulator's single-state step, the
+        compiled evaluator's verdict (reward terms, success, failure: the
+        outputs :meth:`evaluate` reads for a batch, not a second
+        computation) and the info dict, in one pass.
+
+        A simulator failure (its failure message, a singular system it
+        raises, a non-finite state) keeps the state, as
+        :meth:`transition_batch` does for a row, and sets the evaluator's
+        numerical-failure input: the episode ends with that message.
+
+        Returns:
+            (observation (n_obs,) float32, reward, terminated, truncated, info).
+
+        Raises:
+            ValueError: a wrong-shaped or non-finite action.
+        """
+        al, nclip = self._action_list(action)
         s = state.sim_states[0]
+        events: list = []
         try:
             s2, info = self.sim.step(s, np.array([x * lim for x, lim in zip(al, self._limits_list)]))
         except (np.linalg.LinAlgError, FloatingPointError) as e:  # reported, not swallowed
-            return self._slow_one(state, al, nclip, self._failed_one(state, e))
-        if info.failure is not None:
-            return self._slow_one(state, al, nclip, self._post_one(state, s, s2, info))
-        q2, v2, mode = s2.q, s2.v, s2.mode
+            s2, info, fail = None, None, f"numerical failure: {type(e).__name__}: {e}"
+        else:
+            fail = info.failure
+            if info.events:
+                events = list(info.events)
+        if fail is None:
+            ql, vl = s2.q.tolist(), s2.v.tolist()
+            if not math.isfinite(sum(ql) + sum(vl)):
+                fail = "numerical failure: non-finite state"
+        if fail is None:
+            mode = s2.mode
+            cf = info.contact_forces
+            fl = [cf.get(c, _NO_FORCE) for c in self.contacts]
+        else:  # the state before the step, kept
+            fail = _numerical(fail)
+            s2, mode = s, state.modes[0]
+            ql, vl = state.q[0].tolist(), state.v[0].tolist()
+            fl = [tuple(f) for f in state.forces[0].tolist()]
         feat, mode_text, touching, feat_list = self._mode_one(mode)
-        cf = info.contact_forces
-        ql, vl = q2.tolist(), v2.tolist()
-        if not math.isfinite(sum(ql) + sum(vl)):  # non-finite state: the general path reports it
-            return self._slow_one(state, al, nclip, self._post_one(state, s, s2, info))
-        fl = [cf.get(c, _NO_FORCE) for c in self.contacts]
         fn = self.evaluator.fn  # its input buffer written in place, one call, its output copied once
         fn.x_buffer[:] = (ql + vl + state.goal[0].tolist() + feat_list + [f[1] for f in fl] + al
-                          + [float(state.potential[0]), float(state.hold[0]), 0.0])
+                          + [float(state.potential[0]), float(state.hold[0]), 0.0 if fail is None else 1.0])
         fn.fast_eval()
         y = fn.y_buffer.copy()
         i = self._i_kind  # the verdict (Evaluator), consecutive outputs
         kind, hold, success, progress, effort, r_success, r_failure, reward, pot = y[i : i + len(VERDICT)].tolist()
-        failure = self.failure_text(int(kind), y[self._sl_below].tolist()) if kind > 0.5 else None
-        failed = failure is not None
+        failure = self.failure_text(int(kind), y[self._sl_below].tolist()) if kind > 1.5 else fail
+        terminated = failure is not None or success > 0.5
         success = success > 0.5
-        hold = int(hold)
-        # --- the new state (in place: the scalar env holds the only reference)
-        state.q, state.v = q2[None], v2[None]
-        state.modes = [mode]
-        state.sim_states = [s2]
-        state.forces[0] = fl  # (n_contacts, 2); the array is this state's own
-        state.feat = feat[None]
+        # --- the new state (in place: the env holds the only reference)
+        if fail is None:
+            state.q, state.v = s2.q[None], s2.v[None]
+            state.modes = [mode]
+            state.sim_states = [s2]
+            state.forces[0] = fl  # (n_contacts, 2); the array is this state's own
+            state.feat = feat[None]
         state.t[0] += self.dt
         state.steps[0] += 1
         state.clipped[0] += nclip
-        state.hold[0] = hold
+        state.hold[0] = int(hold)
         state.potential[0] = pot
-        state.evaluated = y[None]
-        info_out = {
+        Y = y[None]
+        state.evaluated = Y
+        truncated = False
+        if self.tracking:
+            sl = self._esl
+            cur = Current(Y[:, sl["ach"]], Y[:, sl["base"]], Y[:, sl["ang"]])
+            first = 0.0 if fail is not None else float(self.extension.reward(self, state, cur)[0])
+            reward = first + effort + r_success + r_failure
+            obs = self.observe(state, Y)[0]
+            ref = int(state.ref_ids[0])
+            end = self.tables[ref].n_steps if ref >= 0 else 0
+            truncated = bool(state.steps[0] >= end + self.reference_hold_steps) and not terminated
+        else:
+            first = progress
+            obs = y[self._sl_obs].astype(np.float32)
+        info_out = self._info(state, mode_text, touching, fl, events, success, failure, nclip,
+                              (first, effort, r_success, r_failure))
+        return obs, reward, terminated, truncated, info_out
+
+    def _info(self, state: EnvState, mode_text: str, touching, forces, events: list, success: bool, failure,
+              clipped: int, terms: tuple) -> dict:
+        """The info dict of one env (row 0) after a reset or a step; ``terms``:
+        (progress or tracking, effort, success, failure) rewards."""
+        k = self._contact_index
+        return {
             "t": float(state.t[0]),
             "mode": mode_text,
-            "contact_forces": {c: cf[c] for c in touching},
-            "events": list(info.events) if info.events else [],
+            "contact_forces": {c: tuple(forces[k[c]]) for c in touching},
+            "events": events,
             "is_success": bool(success),
             "failure": failure,
             "goal": state.goal[0].copy(),
-            "action_clipped": nclip,
+            "action_clipped": int(clipped),
             "action_clipped_total": int(state.clipped[0]),
-            "reward_progress": progress, "reward_effort": effort,
-            "reward_success": float(r_success), "reward_failure": float(r_failure),
+            self._first_term: float(terms[0]), "reward_effort": float(terms[1]),
+            "reward_success": float(terms[2]), "reward_failure": float(terms[3]),
         }
-        return y[self._sl_obs].astype(np.float32), reward, success or failed, False, info_out
-
-    def _slow_one(self, state: EnvState, al: list, nclip: int, tr: tuple) -> tuple:
-        """:meth:`step_one` on the general path (a failure or a non-finite
-        state), from the transition's result ``tr`` (``al``: the clipped action)."""
-        new, res = self._advanced(state, np.array([al], float).reshape(1, self.nu), np.array([nclip]), tr)
-        for k in EnvState.ARRAYS + ("modes", "sim_states", "evaluated"):
-            setattr(state, k, getattr(new, k))
-        info = self.info_one(state, res, nclip)
-        return res.obs[0], float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0]), info
 
     # ------------------------------------------------------------------ rendering
     def renderer(self, width: int, height: int):
@@ -916,28 +915,11 @@ class Core:
         return renderer.frame(q, ghost_q=ghost, goal=self.task.goal_marker(self, state.goal[i]), text=text)
 
     # ------------------------------------------------------------------ info
-    def info_one(self, state: EnvState, res: StepResult | None = None, clipped: int = 0) -> dict:
-        """The info dict of one env (row 0)."""
-        feat, mode_text = self.mode_row(state.modes[0])
-        f = state.forces[0].tolist()
-        info: dict[str, Any] = {
-            "t": float(state.t[0]),
-            "mode": mode_text,
-            "contact_forces": {c: tuple(f[k]) for k, c in enumerate(self.contacts) if feat[k] >= 0},
-            "events": list(res.events[0]) if res is not None else [],
-            "is_success": bool(res.success[0]) if res is not None else False,
-            "failure": res.failure[0] if res is not None else None,
-            "goal": state.goal[0].copy(),
-            "action_clipped": int(clipped),
-            "action_clipped_total": int(state.clipped[0]),
-        }
-        if res is None:
-            for k in (("tracking" if self.tracking else "progress"), "effort", "success", "failure"):
-                info[f"reward_{k}"] = 0.0
-        else:
-            for k, val in res.terms.items():
-                info[f"reward_{k}"] = float(val[0])
-        return info
+    def info_one(self, state: EnvState) -> dict:
+        """The info dict of one env (row 0) at its reset: no events, no reward."""
+        _, mode_text, touching, _ = self._mode_one(state.modes[0])
+        return self._info(state, mode_text, touching, state.forces[0].tolist(), [], False, None, 0,
+                          (0.0, 0.0, 0.0, 0.0))
 
 
 _EVALUATORS: dict = {}

@@ -131,8 +131,8 @@ class TrackLegVectorEnv(VectorEnv):
         self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
         self._state: EnvState | None = None
         self._autoreset = np.zeros(self.num_envs, bool)
-        # one env without a reference: the scalar env's one-pass step (Core.step_one)
-        self._one = self.num_envs == 1 and not self.core.tracking
+        # one env: the scalar env's one-pass step (Core.step_one)
+        self._one = self.num_envs == 1
 
     # ------------------------------------------------------------------ reset
     def _seeds(self, seed) -> list:
@@ -241,7 +241,7 @@ class TrackLegVectorEnv(VectorEnv):
             if self._one and step_idx is None and S.sim_states is not None:
                 new, res = S, self._step_one(S, A, clipped)
             else:
-                new, res = self.core.advance(prev, A[rows], clipped[rows], batched=True)
+                new, res = self.core.advance(prev, A[rows], clipped[rows])
             res.truncated |= (new.steps >= self.max_episode_steps) & ~res.terminated
         if step_idx is None:
             self._state = S = new
