@@ -436,8 +436,12 @@ for _entry in (
             "0.5 kg); the ground is flat up to x = 4 m, then a ramp rises at 15 deg (paper Fig. 10). Climb "
             "onto the ramp and stop with the base at the goal x, 6-10 m, both wheels on the ramp.")),
         planner=PlannerEntry("_wheeled_bicycle", _REACH, table1=4),
+        # mpc_nodes 31 (was 61, the plan's): tuning seeds 90000-90009 10/10 at 31, 41
+        # and 61 nodes, 0 failed re-plans each, 56.1 / 73.6 / 106.4 ms median re-plan
+        # (one session), tracking RMS 0.107 / 0.102 / 0.088 m; the adaptive barrier
+        # at 31 nodes 57.8 ms (no gain)
         expert=ExpertEntry("_build_wheeled_bicycle", "_x_distance", (10.0, 10.0, 7.0), 61, 0.2, 2.0,
-                           mpc_nodes=61),
+                           mpc_nodes=31),
     ),
     RobotEntry(
         "articulated_ugv", articulated_ugv, "articulated_ugv.urdf",
