@@ -18,10 +18,13 @@ collocation rows and per-phase free durations are not in that form.
 
 from __future__ import annotations
 
+import ctypes
 import math
+import os
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
@@ -192,10 +195,44 @@ def _sqp_options(solver: str, tol: float, max_iter: int, verbose: bool, jit: boo
     return o
 
 
+_BLAS_THREADS: int | None = None
+
+
+def blas_threads() -> int | None:
+    """Run the BLAS under IPOPT's MUMPS (CasADi's bundled OpenBLAS) on one
+    thread, once per process, unless ``OPENBLAS_NUM_THREADS`` or
+    ``OMP_NUM_THREADS`` says otherwise; returns the thread count set (None:
+    left to the environment, or no such library in this CasADi build).
+
+    The KKT systems here are small (fronts of tens of rows): a second BLAS
+    thread does not speed a factorization up, but it waits for a core. With
+    the other core busy (a second worker, a test run) one recorded
+    TrackedBicycle re-plan window took 64-197 ms (median 98) over 20 solves
+    with OpenBLAS's default threads, 64-103 ms (median 66) on one thread
+    (2026-12-24, this 2-core machine)."""
+    global _BLAS_THREADS
+    if _BLAS_THREADS is not None:
+        return _BLAS_THREADS or None
+    _BLAS_THREADS = 0
+    if os.environ.get("OPENBLAS_NUM_THREADS") or os.environ.get("OMP_NUM_THREADS"):
+        return None
+    lib = Path(ca.__file__).parent / "libcasadi-tp-openblas.so.0"
+    if not lib.exists():  # another CasADi build: its BLAS keeps its own settings
+        return None
+    fn = getattr(ctypes.CDLL(str(lib)), "openblas_set_num_threads", None)
+    if fn is None:
+        return None
+    fn.argtypes, fn.restype = [ctypes.c_int], None
+    fn(1)
+    _BLAS_THREADS = 1
+    return 1
+
+
 def _solver(e: _Entry, opts: dict, plugin: str = "ipopt") -> tuple[Any, float, bool]:
     key = repr((plugin, sorted(opts.items())))
     if key in e.solvers:
         return e.solvers[key][0], 0.0, True
+    blas_threads()
     t0 = time.perf_counter()
     # common subexpressions merged once: the derivative graphs IPOPT evaluates
     # shrink ~3x (measured: 26 -> 9 ms of function time per iteration, wheeled bicycle)
