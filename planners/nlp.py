@@ -19,6 +19,7 @@ collocation rows and per-phase free durations are not in that form.
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
 import os
 import time
@@ -195,12 +196,10 @@ def _sqp_options(solver: str, tol: float, max_iter: int, verbose: bool, jit: boo
     return o
 
 
-_BLAS_THREADS: int | None = None
-
-
+@functools.cache
 def blas_threads() -> int | None:
     """Run the BLAS under IPOPT's MUMPS (CasADi's bundled OpenBLAS) on one
-    thread, once per process, unless ``OPENBLAS_NUM_THREADS`` or
+    thread, once per process (cached), unless ``OPENBLAS_NUM_THREADS`` or
     ``OMP_NUM_THREADS`` says otherwise; returns the thread count set (None:
     left to the environment, or no such library in this CasADi build).
 
@@ -210,10 +209,6 @@ def blas_threads() -> int | None:
     TrackedBicycle re-plan window took 64-197 ms (median 98) over 20 solves
     with OpenBLAS's default threads, 64-103 ms (median 66) on one thread
     (2026-12-24, this 2-core machine)."""
-    global _BLAS_THREADS
-    if _BLAS_THREADS is not None:
-        return _BLAS_THREADS or None
-    _BLAS_THREADS = 0
     if os.environ.get("OPENBLAS_NUM_THREADS") or os.environ.get("OMP_NUM_THREADS"):
         return None
     lib = Path(ca.__file__).parent / "libcasadi-tp-openblas.so.0"
@@ -224,7 +219,6 @@ def blas_threads() -> int | None:
         return None
     fn.argtypes, fn.restype = [ctypes.c_int], None
     fn(1)
-    _BLAS_THREADS = 1
     return 1
 
 

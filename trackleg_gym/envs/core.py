@@ -803,7 +803,7 @@ class Core:
         try:
             s2, info = self.sim.step(s, np.array([x * lim for x, lim in zip(al, self._limits_list)]))
         except (np.linalg.LinAlgError, FloatingPointError) as e:  # reported, not swallowed
-            s2, info, fail = None, None, f"numerical failure: {type(e).__name__}: {e}"
+            fail = f"numerical failure: {type(e).__name__}: {e}"
         else:
             fail = info.failure
             if info.events:
@@ -818,9 +818,9 @@ class Core:
             fl = [cf.get(c, _NO_FORCE) for c in self.contacts]
         else:  # the state before the step, kept
             fail = _numerical(fail)
-            s2, mode = s, state.modes[0]
+            mode = state.modes[0]
             ql, vl = state.q[0].tolist(), state.v[0].tolist()
-            fl = [tuple(f) for f in state.forces[0].tolist()]
+            fl = state.forces[0].tolist()
         feat, mode_text, touching, feat_list = self._mode_one(mode)
         fn = self.evaluator.fn  # its input buffer written in place, one call, its output copied once
         fn.x_buffer[:] = (ql + vl + state.goal[0].tolist() + feat_list + [f[1] for f in fl] + al
