@@ -369,6 +369,8 @@ class Simulator:
         else:  # an event or a failure: the general path
             q, v, t, ms, y, evs, fail = advance_rows(self._sw, x[None], [ms], [y], [float(state.t)])[0]
             mode = ms.mode
+            if ms.wedge is None:  # the next step's mode step, found by identity (as :meth:`_ms` would find it)
+                self._ms_last = (mode, ms)
         if y is None:  # failed, and the forces at the last good state are not finite either
             cf = {}
         else:

@@ -338,7 +338,7 @@ class ModeSwitches:
         Zeno failure). The contacts in ``stay`` are kept whatever their
         impulse. Returns (q, v, target mode step, lift-off events) or None if
         no such set exists (then the caller's rule applies)."""
-        contacts = self.robot.contacts
+        contacts = self._contacts
         others = [c for c in contacts if c in md and c != sp.contact and c not in stay]
         fixed = tuple(c for c in contacts if c in md and c in stay and c != sp.contact)
         for size in range(len(others) - 1, -1, -1):
@@ -374,7 +374,7 @@ class ModeSwitches:
         plastic impact into the wedge (A no-slip, B normal; sim.wedge). Taken
         if no contact's normal impulse comes out tensile; else None (then A
         is released as for any touch-down)."""
-        contacts = self.robot.contacts
+        contacts = self._contacts
         md = ms.mode.as_dict()
         lifts: list[ContactEvent] = []
         for _ in range(len(contacts)):
@@ -440,10 +440,10 @@ class ModeSwitches:
                 got = ms.mode, (sp.contact, sp.feature)
             elif sp.kind == "wedge-slide":
                 md[sp.contact] = sp.feature
-                got = Mode(tuple((c, md[c]) for c in self.robot.contacts if c in md)), (sp.contact, prev)
+                got = Mode(tuple((c, md[c]) for c in self._contacts if c in md)), (sp.contact, prev)
             else:  # lift-off
                 md.pop(sp.contact, None)
-                got = Mode(tuple((c, md[c]) for c in self.robot.contacts if c in md)), (sp.contact, sp.feature)
+                got = Mode(tuple((c, md[c]) for c in self._contacts if c in md)), (sp.contact, sp.feature)
             self._release_targets[key] = got
         target = self.target(got[0])
         return target, target.release_fn(*got[1])
