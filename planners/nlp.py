@@ -536,7 +536,8 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
         verbose: print IPOPT's log.
         jit: compile the NLP's functions with the C compiler (setup time up,
             evaluation time down).
-        ipopt_options: extra IPOPT options (``{"mu_strategy": "monotone"}``).
+        ipopt_options: extra IPOPT options (``{"mu_strategy": "monotone"}``),
+            over the task's own (``Task.ipopt_options``).
         top_violations: how many violated constraints to name.
         regularization: weight eps of ``eps * integral of sum_i (u_i /
             limit_i)^2 dt`` added to the objective IPOPT sees (it removes flat
@@ -596,7 +597,7 @@ def solve(task: Task, nodes: int | None = None, transcription: str = "trapezoid"
     warm_dual = warm_start is not None and warm_start._raw.get("key") == (task.structure_key(), transcription,
                                                                             constraint_level, tr.elimination)
     if solver == "ipopt":
-        opts = _ipopt_options(tol, max_iter, verbose, warm_dual, jit, ipopt_options)
+        opts = _ipopt_options(tol, max_iter, verbose, warm_dual, jit, {**task.ipopt_options, **(ipopt_options or {})})
         if progress is not None:
             _attach_progress(e, opts, progress, lbg, ubg)
     else:

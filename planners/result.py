@@ -189,25 +189,35 @@ class Result:
             ValueError: a time outside the horizon or not finite.
         """
         ts = np.atleast_1d(np.asarray(t, float))
+        if ts.ndim != 1:
+            raise ValueError(f"interpolate: t has shape {np.shape(t)}: a time or a 1-D array of times")
         if not np.all(np.isfinite(ts)):
             raise ValueError(f"interpolate: t = {t!r} is not finite")
         t0, t1 = float(self.t[0]), float(self.t[-1])
         if np.any(ts < t0 - 1e-9) or np.any(ts > t1 + 1e-9):
             raise ValueError(f"interpolate: t = {t!r} outside the horizon [{t0}, {t1}] s")
-        out = [self._interp1(float(np.clip(x, t0, t1))) for x in ts]
-        arrs = [np.array([o[i] for o in out]) for i in range(4)]
+        tc = np.clip(ts, t0, t1)
+        # the phase in force (phase_at: the first phase whose end is after t, else the last)
+        ends = np.array([float(b) for _, b in self.phase_times])
+        ks = np.minimum(np.searchsorted(ends, tc, side="right"), len(ends) - 1)
+        arrs = [np.empty((len(tc),) + x.shape[1:]) for x in (self.q, self.v, self.a, self.u)]
+        for k in np.unique(ks).tolist():
+            rows = np.flatnonzero(ks == k) if len(ends) > 1 else slice(None)
+            for a, val in zip(arrs, self._interp_phase(k, tc[rows])):
+                a[rows] = val
         if np.ndim(t) == 0:
             arrs = [a[0] for a in arrs]
         return Sample(*arrs)
 
-    def _interp1(self, t: float):
-        k = self.phase_at(t)
+    def _interp_phase(self, k: int, t: np.ndarray):
+        """(q, v, a, u) of phase ``k`` at the times ``t`` (within it), one row per time."""
         sl = self.phase_slice(k)
         tk = self.t[sl]
         N = len(tk)
-        j = int(np.clip(np.searchsorted(tk, t, side="right") - 1, 0, N - 2))
+        j = np.clip(np.searchsorted(tk, t, side="right") - 1, 0, N - 2)
         h = tk[j + 1] - tk[j]
-        tau = (t - tk[j]) / h if h > 0 else 0.0
+        tau = np.divide(t - tk[j], h, out=np.zeros_like(t), where=h > 0)[:, None]
+        h = h[:, None]
         q, v, a, u = (x[sl] for x in (self.q, self.v, self.a, self.u))
         if self.transcription == "hermite-simpson" and self.mid:
             m = self.mid[k]

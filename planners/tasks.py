@@ -348,6 +348,25 @@ def _struct_of(f: Any) -> Any:
         return ("id", id(f))
 
 
+_SOLVE_ARGUMENTS = ("tol", "constr_viol_tol", "max_iter", "print_level", "sb")
+
+
+def _check_ipopt_options(name: str, opts) -> None:
+    """A task's ``ipopt_options``: a mapping of option names to numbers or strings,
+    none of them one :func:`planners.solve` sets from its own arguments."""
+    if not isinstance(opts, Mapping):
+        raise TypeError(f"task {name!r}: ipopt_options must be a mapping of IPOPT option names to values, "
+                        f"not {type(opts).__name__}")
+    for k, v in opts.items():
+        if not isinstance(k, str) or not k:
+            raise TypeError(f"task {name!r}: ipopt_options key {k!r} is not an IPOPT option name (a string)")
+        if k.removeprefix("ipopt.") in _SOLVE_ARGUMENTS:
+            raise ValueError(f"task {name!r}: ipopt_options {k!r} is set by planners.solve's own arguments "
+                             f"(tol, max_iter, verbose); accepted: any other IPOPT option")
+        if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+            raise TypeError(f"task {name!r}: ipopt_options[{k!r}] = {v!r}: a number or a string")
+
+
 @dataclass(frozen=True, eq=False)
 class Task:
     """A trajectory-optimization task (paper Sec. III).
@@ -382,6 +401,10 @@ class Task:
             adds (see :func:`planners.solve`); None = the solver's default.
         rate_regularization: weight of the input-rate regularization (see
             :func:`planners.solve`); None = the solver's default (0).
+        ipopt_options: IPOPT options this task is solved with (``{"mu_strategy":
+            "monotone"}``), under those a caller passes to :func:`planners.solve`
+            (which win); not part of the NLP's structure. ``solve``'s own
+            arguments (tol, max_iter, verbosity) are not accepted here.
         paper_time: the paper's Table I computation time (s), if any.
         paper_nodes: the paper's node count, if any.
         description: one line.
@@ -406,6 +429,7 @@ class Task:
     guess: tuple = ()
     regularization: float | None = None
     rate_regularization: float | None = None
+    ipopt_options: Mapping[str, Any] = field(default_factory=dict)
     paper_time: float | None = None
     paper_nodes: int | None = None
     description: str = ""
@@ -472,6 +496,8 @@ class Task:
                         f"clearance of {cl.body!r}: vertex {f!r} is concave; use its two segments' lines"
                     )
             _body_kind(self.robot, cl.body)
+        _check_ipopt_options(self.name, self.ipopt_options)
+        object.__setattr__(self, "ipopt_options", dict(self.ipopt_options))
         object.__setattr__(self, "initial", dict(self.initial))
         object.__setattr__(self, "final", dict(self.final))
         object.__setattr__(self, "bounds", dict(self.bounds))
@@ -729,6 +755,13 @@ def _tracked_bicycle(rkw, distance=10.0, lift=0.6, horizon=10.0, nodes=101, mu=N
         # optimum (10.19 vs 10.14), 27 instead of 51 (1e-2, 0) or 500+ (1e-6) iterations
         regularization=1e-2,
         rate_regularization=1e-2,
+        # the monotone barrier: 32 iterations instead of 35, one factorization
+        # each (the adaptive strategy's probing solves gone), the same
+        # optimum (10.189750); 1.03-1.17 s against 1.25-1.32 s median of 5
+        # solves (2026-12-24, idle machine, scratch scan of IPOPT options).
+        # Not for the other Table I tasks: the double pendulum 7 instead of 5
+        # iterations, the UGV 97 instead of 14
+        ipopt_options={"mu_strategy": "monotone"},
         paper_time=38.5,
         paper_nodes=101,
         description=f"base x +{distance} m and height +{lift} m in {horizon} s, base level, integral of ||v_base||^2",

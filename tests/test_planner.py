@@ -227,6 +227,50 @@ def test_interpolate_reproduces_nodes_and_checks_range(ellipse):
         r.interpolate(r.t[-1] + 1.0)
 
 
+def test_interpolate_vectorized_equals_pointwise_and_integrates_its_rates(ellipse):
+    """A time array gives, row by row, what each time gives alone; the
+    trapezoid's q between nodes is the integral of its linear v (central
+    differences of q match v linearly interpolated), and a 2-D time array is
+    refused with the shape named."""
+    r = ellipse
+    ts = np.linspace(r.t[0], r.t[-1], 157)
+    s = r.interpolate(ts)
+    for i in (0, 1, 77, 155, 156):
+        one = r.interpolate(float(ts[i]))
+        for a, b in zip(s, one):
+            assert np.array_equal(a[i], b)
+    j = 5
+    tm = 0.5 * (r.t[j] + r.t[j + 1])
+    d = 1e-6
+    qd = (r.interpolate(tm + d).q - r.interpolate(tm - d).q) / (2 * d)
+    v_lin = 0.5 * (r.v[j] + r.v[j + 1])
+    assert np.allclose(qd, v_lin, atol=1e-6)
+    with pytest.raises(ValueError, match=r"shape \(2, 3\)"):
+        r.interpolate(np.zeros((2, 3)))
+
+
+def test_task_ipopt_options_reach_ipopt_under_the_callers():
+    """A task's own IPOPT options solve it as if passed to solve; the caller's win;
+    solve's own arguments and non-scalar values are refused, naming the option."""
+    base = tasks.get("tracked_ellipse")
+    mono = dataclasses.replace(base, ipopt_options={"mu_strategy": "monotone"})
+    r_explicit = solve(base, ipopt_options={"mu_strategy": "monotone"})
+    r_adaptive = solve(base, ipopt_options={"mu_strategy": "adaptive"})
+    assert r_explicit.iterations != r_adaptive.iterations  # else this test could not tell them apart
+    r_task = solve(mono)
+    assert r_task.success and r_task.iterations == r_explicit.iterations
+    assert r_task.objective == r_explicit.objective
+    r_over = solve(mono, ipopt_options={"mu_strategy": "adaptive"})
+    assert r_over.iterations == r_adaptive.iterations
+    with pytest.raises(ValueError, match="'max_iter' is set by planners.solve"):
+        dataclasses.replace(base, ipopt_options={"max_iter": 3})
+    with pytest.raises(TypeError, match=r"ipopt_options\['mu_init'\] = \[1\]"):
+        dataclasses.replace(base, ipopt_options={"mu_init": [1]})
+    with pytest.raises(TypeError, match="mapping"):
+        dataclasses.replace(base, ipopt_options=[("mu_init", 1e-3)])
+    assert tasks.get("tracked_bicycle").ipopt_options == {"mu_strategy": "monotone"}
+
+
 # ----------------------------------------------------------- user tasks, API
 def test_user_task_with_callable_objective_and_path_constraint():
     """A Task built from the classes: roll the rolling ellipse 1 m with a
