@@ -18,6 +18,7 @@ phase switches stay at the same absolute times.
 from __future__ import annotations
 
 import dataclasses
+import weakref
 
 import numpy as np
 
@@ -27,15 +28,47 @@ from .tasks import Task
 __all__ = ["shifted"]
 
 
-def _interp_columns(M: np.ndarray, nodes: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Columns of ``M`` (rows, len(nodes)) linearly interpolated at the
-    fractional node positions ``s`` (clipped to the block's node range)."""
-    if M.shape[1] == 1:
-        return np.repeat(M, len(s), axis=1)
-    s = np.clip(s, nodes[0], nodes[-1])
-    j = np.clip(np.searchsorted(nodes, s, side="right") - 1, 0, len(nodes) - 2)
-    w = (s - nodes[j]) / (nodes[j + 1] - nodes[j])
-    return M[:, j] * (1.0 - w) + M[:, j + 1] * w
+@dataclasses.dataclass(frozen=True)
+class _Group:
+    """The blocks of one phase with one node list, flattened for one gather:
+    per destination entry ``dst`` (block start + p * m + r) its node position
+    ``pos`` (p), its block's row count ``m`` and ``base`` (block start + r)."""
+
+    block: object  # the first block (its phase and nodes)
+    dst: np.ndarray
+    pos: np.ndarray
+    m: np.ndarray
+    base: np.ndarray
+
+
+_GROUPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _groups(tr, which: str) -> list[_Group]:
+    """The shift's gather plan of ``tr``'s x (``"x"``) or g (``"g"``) blocks
+    (phase blocks of at least two nodes, grouped by phase and node list), once
+    per transcription."""
+    per = _GROUPS.setdefault(tr, {})
+    if which in per:
+        return per[which]
+    by: dict[tuple, list] = {}
+    for b in (tr.xblocks if which == "x" else tr.gblocks):
+        if b.phase < 0 or len(b.nodes) < 2:
+            continue
+        by.setdefault((b.phase, tuple(b.nodes)), []).append(b)
+    out = []
+    for blocks in by.values():
+        dst, pos, m, base = [], [], [], []
+        for b in blocks:
+            mb, L = len(b.rows), len(b.nodes)
+            p, r = np.divmod(np.arange(mb * L), mb)
+            dst.append(b.start + np.arange(mb * L))
+            pos.append(p)
+            m.append(np.full(mb * L, mb))
+            base.append(b.start + r)
+        out.append(_Group(blocks[0], *(np.concatenate(a) for a in (dst, pos, m, base))))
+    per[which] = out
+    return out
 
 
 def shifted(result: Result, task: Task, shift: float, transcription: str = "trapezoid",
@@ -108,15 +141,18 @@ def shifted(result: Result, task: Task, shift: float, transcription: str = "trap
         t_new = new_start[k] + nodes * h_new
         return nodes, (t_new - old_start[k]) / h_old
 
-    for blocks, vecs in ((tr.xblocks, ((x, x_new), (lam_x, lx_new))), (tr.gblocks, ((lam_g, lg_new),))):
-        for b in blocks:
-            if b.phase < 0 or len(b.nodes) < 2:
-                continue
-            m = len(b.rows)
-            nodes, s = positions(b)
+    for groups, vecs in ((_groups(tr, "x"), ((x, x_new), (lam_x, lx_new))), (_groups(tr, "g"), ((lam_g, lg_new),))):
+        for g in groups:
+            nodes, sp = positions(g.block)
+            # every block of the group at once: entry (node position p, row r) of a block
+            # from its columns j(p) and j(p) + 1, linearly (clipped to the block's node range)
+            sp = np.clip(sp, nodes[0], nodes[-1])
+            j = np.clip(np.searchsorted(nodes, sp, side="right") - 1, 0, len(nodes) - 2)
+            w = (sp - nodes[j]) / (nodes[j + 1] - nodes[j])
+            src0 = g.base + j[g.pos] * g.m
+            wf = w[g.pos]
             for src, dst in vecs:
-                M = src[b.start:b.start + b.size].reshape(len(b.nodes), m).T
-                dst[b.start:b.start + b.size] = _interp_columns(M, nodes, s).T.reshape(-1)
+                dst[g.dst] = src[src0] * (1.0 - wf) + src[src0 + g.m] * wf
     for pv in tr.phases:
         if pv.free:
             b = tr.xblock("duration", pv.k)

@@ -314,3 +314,29 @@ def test_catalog_api():
 def test_bad_input_is_named(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_link_pose_array_is_link_poses_at_every_row_and_closes_the_chain():
+    """One kinematics call for N configurations gives, row by row, what
+    link_poses gives one at a time; on the double pendulum the second rod's
+    frame sits one first-rod length along the first rod from its origin
+    (a closed form, not the kinematics function); a wrong shape is refused."""
+    r = robots.load("tracked_double_pendulum")
+    q, _ = r.default_state()
+    rng = np.random.default_rng(3)
+    Q = q + 0.4 * rng.standard_normal((6, r.nq))
+    P = r.link_pose_array(Q)
+    assert P.shape == (6, 3, len(r.link_names))
+    for k in range(6):
+        d = r.link_poses(Q[k])
+        for i, ln in enumerate(r.link_names):
+            assert np.array_equal(P[k, :2, i], d[ln][0]) and P[k, 2, i] == d[ln][1]
+    j = next(j for j in r.spec.joints if j.child == "rod2")
+    i1, i2 = r.link_names.index("rod1"), r.link_names.index("rod2")
+    th = P[:, 2, i1]
+    off = np.stack([np.cos(th) * j.origin[0] - np.sin(th) * j.origin[1],
+                    np.sin(th) * j.origin[0] + np.cos(th) * j.origin[1]], axis=1)
+    assert j.origin == (0.5, 0.0)
+    assert np.allclose(P[:, :2, i2], P[:, :2, i1] + off, atol=1e-12)
+    with pytest.raises(ValueError, match=rf"shape \(3,\); expected \(N, {r.nq}\)"):
+        r.link_pose_array(np.zeros(3))

@@ -102,6 +102,91 @@ def test_warm_replans_take_the_robots_barrier_strategy_unless_asked(window, monk
         assert all(o["mu_strategy"] == want for o in warm), (given, warm)
 
 
+@pytest.fixture(scope="module")
+def tdp_window():
+    """The double pendulum's first warm re-plan window (as ``window``), the robot
+    whose warm re-plans run at a looser tolerance (``ExpertEntry.mpc_warm_tol``)."""
+    from planners.warmstart import shifted
+
+    env_id = "TrackLeg/TrackedDoublePendulum-v0"
+    env = gym.make(env_id)
+    env.reset(seed=10_002)
+    st = env.unwrapped.state
+    ex = Expert(env_id, robot=env.unwrapped.robot)
+    ref, _ = ex.plan(st["goal"], st["q"], st["v"], st["mode"])
+    assert ref.success, ref.summary()
+    dt = 0.02
+    ctrl = ExpertController(ex, MPCSettings())
+    ctrl.start(ref, st["goal"])
+    ctrl.act(st["q"], st["v"], st["mode"], 0.0, dt)
+    s = ref.interpolate(np.array([dt]))
+    task, _ = ctrl._task(s.q[0], s.v[0] * 1.05, st["mode"], dt)
+    warm = shifted(ctrl._last, task, dt)
+    assert warm is not None
+    return ex, task, warm, ref, st
+
+
+def test_a_looser_warm_tolerance_gives_the_reference_solution_to_that_tolerance(monkeypatch):
+    """At the double pendulum's warm tolerance (1e-6 on IPOPT's tol and
+    constr_viol_tol) its warm re-plans of one episode, re-solved from the same
+    warm starts, meet every constraint to the planner's SUCCESS_TOL and land
+    on the 1e-8 solutions within that tolerance's reach (the first control,
+    what the controller acts on, and the whole trajectory); on some of them
+    IPOPT stops an iteration earlier (else the tolerance would not be in use)."""
+    from planners.nlp import SUCCESS_TOL
+    from training.evaluate import evaluate
+    from training.experts import GOAL_TASKS
+
+    env_id = "TrackLeg/TrackedDoublePendulum-v0"
+    tol = GOAL_TASKS[env_id].mpc_warm_tol
+    assert tol == 1e-6
+    windows = []
+    solve = Expert._solve
+
+    def spy(self, task, warm, max_iter=None, progress=None, **kw):
+        o = kw.get("ipopt_options") or {}
+        if o.get("tol") == tol and len(windows) < 200:
+            windows.append((self, task, warm, max_iter, {k: v for k, v in o.items()
+                                                         if k not in ("tol", "constr_viol_tol")}))
+        return solve(self, task, warm, max_iter, progress, **kw)
+
+    monkeypatch.setattr(Expert, "_solve", spy)
+    rep = evaluate(env_id, "expert", episodes=1, seed=10_003, progress=False)
+    monkeypatch.undo()
+    assert rep.success_rate == 1.0 and len(windows) >= 20, (rep.summary(), len(windows))
+    earlier = 0
+    for ex, task, warm, max_iter, opts in windows[::max(1, len(windows) // 12)]:
+        ref = solve(ex, task, warm, max_iter, ipopt_options=opts)
+        fast = solve(ex, task, warm, max_iter, ipopt_options={**opts, "tol": tol, "constr_viol_tol": tol})
+        assert ref.success and fast.success, (ref.status, fast.status)
+        assert fast.max_violation <= SUCCESS_TOL
+        earlier += fast.iterations < ref.iterations
+        lim = ex.robot.effort_limits
+        # within the looser tolerance (seen: at most 4e-9 on the first control, 7e-9 m or rad)
+        assert np.max(np.abs(fast.u[0] - ref.u[0]) / lim) < tol
+        assert np.max(np.abs(fast.u - ref.u) / lim) < 10 * tol
+        assert np.max(np.abs(fast.q - ref.q)) < tol
+        assert abs(fast.objective - ref.objective) <= tol * max(1.0, abs(ref.objective))
+    assert earlier >= 1
+
+
+def test_warm_replans_take_the_robots_tolerance_unless_asked(window, tdp_window, monkeypatch):
+    """``MPCSettings.warm_tol`` None is the robot's (``ExpertEntry.mpc_warm_tol``):
+    1e-6 on the double pendulum's primal-dual warm re-plans, nothing added on
+    WheelRamp's (the expert's 1e-8); a setting given wins; a bad one is refused."""
+    for win, given, want in ((tdp_window, None, 1e-6), (tdp_window, 1e-8, 1e-8), (window, None, None),
+                             (window, 1e-7, 1e-7)):
+        ex, _, _, ref, st = win
+        seen = _options_seen(ex, monkeypatch)
+        ctrl = ExpertController(ex, MPCSettings(warm_tol=given))
+        warm = _warm_options(ctrl, ref, st, seen)
+        for o in warm:
+            assert o.get("tol") == want and o.get("constr_viol_tol") == want, (given, o)
+        monkeypatch.undo()
+    with pytest.raises(ValueError, match=r"warm_tol=0\.0 must be in \(0, 1e-3\]"):
+        MPCSettings(warm_tol=0.0)
+
+
 def test_bad_solver_names_raise(window):
     ex, task, warm, _, _ = window
     with pytest.raises(ValueError, match="solver 'fatrop' is not one of"):

@@ -390,6 +390,8 @@ class GoalTask:
             (:attr:`training.mpc.MPCSettings.warm_mu_strategy`).
         mpc_mumps_scaling: MUMPS scales the KKT matrix of its warm re-plans
             (:attr:`training.mpc.MPCSettings.warm_mumps_scaling`).
+        mpc_warm_tol: IPOPT tolerance of its warm re-plans, None = the
+            planner's (:attr:`training.mpc.MPCSettings.warm_tol`).
     """
 
     # every field from the robot's ExpertEntry (:func:`_goal_task`), which
@@ -410,6 +412,7 @@ class GoalTask:
     mpc_mumps_scaling: bool
     mpc_hold_controller: str
     mpc_warm_mu_strategy: str
+    mpc_warm_tol: float | None
 
 
 def _base_x(robot, q) -> float:

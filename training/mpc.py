@@ -149,6 +149,17 @@ class MPCSettings:
             ipopt-monotone,ipopt-noscale``), but the UGV's re-plans failed
             44 of 355 times and 1 of 3 held-out episodes fell. Cold and
             primal-only re-plans keep IPOPT's defaults.
+        warm_tol: IPOPT's ``tol`` and ``constr_viol_tol`` of a re-plan
+            warm-started from a solution and its multipliers; None = the
+            robot's (``ExpertEntry.mpc_warm_tol``: the double pendulum's
+            1e-6, the others' None, i.e. the expert's ``tol``, 1e-8). At
+            1e-6 the double pendulum's warm re-plans stop after 2 IPOPT
+            iterations instead of 3 on about half of its windows, 1.2x
+            faster on the same 40 recorded windows (16.8 against 20.6 ms
+            median), first controls within 7e-8 of the 1e-8 solutions; the
+            bicycles' windows gain nothing (1.01x and 0.99x). The result
+            must still meet ``planners.nlp.SUCCESS_TOL`` (1e-6) on every
+            constraint to count as solved.
         ipopt_options: extra IPOPT options of the re-plans, ``((name, value), ...)``.
         wedge_gap: a wheel wedged in a concave corner (touching the feature
             its next reference phase rolls on within this distance, m) is
@@ -170,6 +181,7 @@ class MPCSettings:
     hold_controller: str | None = None
     warm_mu_strategy: str | None = None
     warm_mumps_scaling: bool | None = None
+    warm_tol: float | None = None
     ipopt_options: tuple = ()
     max_extension: float = 0.5
     wedge_gap: float = 1e-5
@@ -187,6 +199,8 @@ class MPCSettings:
             raise ValueError(f"horizon={self.horizon} must be > 0 (s) or None")
         if self.warm_mu_strategy not in (None, "monotone", "adaptive"):
             raise ValueError(f"warm_mu_strategy={self.warm_mu_strategy!r}: one of 'monotone', 'adaptive'")
+        if self.warm_tol is not None and not (np.isfinite(self.warm_tol) and 0 < self.warm_tol <= 1e-3):
+            raise ValueError(f"warm_tol={self.warm_tol!r} must be in (0, 1e-3] or None (the robot's)")
         if self.hold_nodes < 5:
             raise ValueError(f"hold_nodes={self.hold_nodes} must be >= 5")
         if self.hold_controller not in (None, "replan", "lqr"):
@@ -357,6 +371,9 @@ class ExpertController:
                 scaling = s.warm_mumps_scaling if s.warm_mumps_scaling is not None else ex.spec.mpc_mumps_scaling
                 if dual and not scaling:
                     opts.update(mumps_scaling=0, mumps_permuting_scaling=0)
+                wtol = s.warm_tol if s.warm_tol is not None else ex.spec.mpc_warm_tol
+                if dual and wtol is not None:
+                    opts.update(tol=float(wtol), constr_viol_tol=float(wtol))
                 opts.update(dict(s.ipopt_options))
                 r = ex._guarded(task, ex._solve(task, w, max_iter=s.max_iter if dual else s.primal_max_iter,
                                                 ipopt_options=opts or None))

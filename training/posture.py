@@ -74,7 +74,8 @@ def implausible_posture(robot, result, bounds: dict | None = None, *, tip_angle:
     # the posture checks on at most 9 nodes (evenly spaced, the last included)
     Qp = Q[np.unique(np.linspace(0, Q.shape[0] - 1, min(Q.shape[0], 9)).round().astype(int))]
     N = Qp.shape[0]
-    poses = [robot.link_poses(q) for q in Qp]
+    P = robot.link_pose_array(Qp)  # (N, [x, y, angle], link)
+    li = {ln: i for i, ln in enumerate(robot.link_names)}
     out: list[str] = []
 
     def often(flags: np.ndarray) -> bool:
@@ -85,7 +86,7 @@ def implausible_posture(robot, result, bounds: dict | None = None, *, tip_angle:
         if e.link == base:
             continue
         major = 0.0 if e.a >= e.b else math.pi / 2  # the major axis in the link frame
-        ang = np.array([p[e.link][1] + major for p in poses])
+        ang = P[:, 2, li[e.link]] + major
         # |cos| of the major axis's angle to the horizontal: 0 when it is vertical
         flags = np.abs(np.cos(ang)) <= math.sin(tip_angle)
         if often(flags):
@@ -94,8 +95,8 @@ def implausible_posture(robot, result, bounds: dict | None = None, *, tip_angle:
     rods = [r for r in robot.spec.rods if r.link == base]
     if rods and robot.terrain is not None:
         gaps = np.full(N, math.inf)
-        for j, p in enumerate(poses):
-            c, th = p[base]
+        for j in range(N):
+            c, th = P[j, :2, li[base]], float(P[j, 2, li[base]])
             R = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
             for r in rods:
                 for pt in (r.start, r.end):

@@ -282,6 +282,27 @@ class Robot:
         K = np.asarray(self._fun_kin(np.asarray(q, float)))
         return {ln: (K[:2, i].copy(), float(K[2, i])) for i, ln in enumerate(self._links)}
 
+    @property
+    def link_names(self) -> tuple[str, ...]:
+        """The links in the order of :meth:`link_pose_array`'s last axis."""
+        return tuple(self._links)
+
+    def link_pose_array(self, Q) -> np.ndarray:
+        """World poses of every link frame at N configurations in one call of
+        the kinematics function (what :meth:`link_poses` gives one at a
+        time): shape (N, 3, links), ``[x, y, angle]`` per link in the order
+        of :attr:`link_names`.
+
+        Raises:
+            ValueError: ``Q`` not of shape (N, nq).
+        """
+        Q = np.asarray(Q, float)
+        if Q.ndim != 2 or Q.shape[1] != self.nq or Q.shape[0] == 0:
+            raise ValueError(f"link_pose_array: Q has shape {Q.shape}; expected (N, {self.nq}) with N >= 1")
+        L = len(self._links)
+        K = np.asarray(self._fun_kin(Q.T))  # (3, L * N): the function evaluated column block by block
+        return K.reshape(3, Q.shape[0], L).transpose(1, 0, 2)
+
     def com(self, q) -> np.ndarray:
         return np.asarray(self._fun_com(np.asarray(q, float))).ravel()
 

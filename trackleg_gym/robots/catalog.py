@@ -411,8 +411,12 @@ for _entry in (
         # re-plans no longer balance the rods at rest): tuning seeds 90000-90019
         # 20/20 noise-free and 20/20 under noise 0.02, 29.1 ms median re-plan
         # (51 nodes, monotone: 20/20, 44.6 ms, same session); 21 nodes 15/20 under noise
+        # mpc_warm_tol 1e-6: 2 instead of 3 IPOPT iterations on about half of the warm
+        # re-plans, 1.2x on 40 recorded windows (tuning seeds 90010-90011, the same
+        # windows re-solved 5 times each), first controls within 7e-8 of the 1e-8 ones
         expert=ExpertEntry("_build_double_pendulum", "_x_distance", (5.0, 2.0, 3.0), 51, mpc_nodes=31,
-                           mpc_min_horizon=1.0, mpc_hold_controller="lqr", mpc_warm_mu_strategy="adaptive"),
+                           mpc_min_horizon=1.0, mpc_hold_controller="lqr", mpc_warm_mu_strategy="adaptive",
+                           mpc_warm_tol=1e-6),
     ),
     RobotEntry(
         "tracked_bicycle", tracked_bicycle, "tracked_bicycle.urdf",

@@ -115,6 +115,9 @@ class ExpertEntry:
         mpc_warm_mu_strategy: IPOPT's barrier strategy of those warm re-plans,
             ``"monotone"`` or ``"adaptive"``
             (``training.mpc.MPCSettings.warm_mu_strategy``).
+        mpc_warm_tol: IPOPT's ``tol`` and ``constr_viol_tol`` of those warm
+            re-plans; None = the expert's planner tolerance (1e-8)
+            (``training.mpc.MPCSettings.warm_tol``).
     """
 
     build: str
@@ -132,6 +135,7 @@ class ExpertEntry:
     mpc_mumps_scaling: bool = False
     mpc_hold_controller: str = "replan"
     mpc_warm_mu_strategy: str = "monotone"
+    mpc_warm_tol: float | None = None
 
 
 @dataclass(frozen=True)
