@@ -14,6 +14,7 @@ numerically into the exact signed distance and names the nearest feature.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import casadi as ca
@@ -65,6 +66,18 @@ class Terrain:
     # ------------------------------------------------------------------ features
     @property
     def segments(self) -> list[Segment]:
+        """The segments left to right (a new list each call; built once per terrain)."""
+        return list(self._segments)
+
+    @property
+    def features(self) -> dict[str, Feature]:
+        """Name -> :class:`Feature`, segments then vertices (a new dict each call; built once)."""
+        return dict(self._features)
+
+    # (a frozen terrain's segments and features, built on first use: the planner's
+    # tasks and the mode lookups read them many times per re-plan)
+    @functools.cached_property
+    def _segments(self) -> tuple[Segment, ...]:
         pts = [tuple(map(float, p)) for p in self.points]
         out = []
         for i in range(len(pts) - 1):
@@ -78,11 +91,11 @@ class Terrain:
                 k = (_EXTENT - b[0]) / t[0]
                 b = (b[0] + k * t[0], b[1] + k * t[1])
             out.append(Segment(a, b))
-        return out
+        return tuple(out)
 
-    @property
-    def features(self) -> dict[str, Feature]:
-        segs = self.segments
+    @functools.cached_property
+    def _features(self) -> dict[str, Feature]:
+        segs = self._segments
         feats = {f"seg{i}": Feature(f"seg{i}", "segment", i, segment=s) for i, s in enumerate(segs)}
         for i in range(1, len(self.points) - 1):
             t0, t1 = segs[i - 1].tangent_vec, segs[i].tangent_vec
@@ -92,7 +105,7 @@ class Terrain:
         return feats
 
     def feature(self, name: str) -> Feature:
-        feats = self.features
+        feats = self._features
         if name not in feats:
             raise ValueError(
                 f"terrain {self.name!r} has no feature {name!r}; accepted: {sorted(feats)}"
