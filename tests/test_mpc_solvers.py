@@ -185,6 +185,10 @@ def test_warm_replans_take_the_robots_tolerance_unless_asked(window, tdp_window,
         monkeypatch.undo()
     with pytest.raises(ValueError, match=r"warm_tol=0\.0 must be in \(0, 1e-3\]"):
         MPCSettings(warm_tol=0.0)
+    from trackleg_gym.robots.registry import ExpertEntry
+
+    with pytest.raises(ValueError, match=r"mpc_warm_tol=-1\.0 must be in"):
+        ExpertEntry("_build_double_pendulum", "_x_distance", 3.0, 51, mpc_warm_tol=-1.0)
 
 
 def test_bad_solver_names_raise(window):

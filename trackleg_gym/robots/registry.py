@@ -29,6 +29,7 @@ removing a record adds or removes its rows):
 
 from __future__ import annotations
 
+import math
 import pkgutil
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -136,6 +137,11 @@ class ExpertEntry:
     mpc_hold_controller: str = "replan"
     mpc_warm_mu_strategy: str = "monotone"
     mpc_warm_tol: float | None = None
+
+    def __post_init__(self):
+        t = self.mpc_warm_tol
+        if t is not None and not (isinstance(t, (int, float)) and math.isfinite(t) and 0 < t <= 1e-3):
+            raise ValueError(f"ExpertEntry: mpc_warm_tol={t!r} must be in (0, 1e-3] or None (the planner's)")
 
 
 @dataclass(frozen=True)
