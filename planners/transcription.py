@@ -909,15 +909,24 @@ class Transcription:
         """As :meth:`view`, but ``q``, ``v``, ``a`` (nq, nodes) and ``lam``
         (the full model's nc, nodes) of the full model also when coordinates
         are eliminated (reconstructed in closed form)."""
-        pv = self.phases[phase]
-        red = pv.red
-        if red is None or name not in ("q", "v", "a", "lam"):
+        if self.phases[phase].red is None or name not in ("q", "v", "a", "lam"):
             return self.view(x, name, phase, mid)
-        parts = [self.view(x, nm, phase, mid) for nm in ("q", "v", "a", "u", "lam")]
+        return self.views_full(x, phase, mid)[name]
+
+    def views_full(self, x: np.ndarray, phase: int, mid: bool = False) -> dict[str, np.ndarray]:
+        """:meth:`view_full` of ``q``, ``v``, ``a``, ``u`` and ``lam`` at once
+        (one closed-form reconstruction of the eliminated coordinates for all
+        four where :meth:`view_full` would make one per name)."""
+        red = self.phases[phase].red
+        names = ("q", "v", "a", "u", "lam")
+        parts = [self.view(x, nm, phase, mid) for nm in names]
+        if red is None:
+            return dict(zip(names, parts))
         n = parts[0].shape[1]
         C = self.view(x, "rolling constant", phase) if red.nconst else np.zeros((0, 1))
-        out = red.to_full(*parts, ca.DM(C), n)[("q", "v", "a", "lam").index(name)]
-        return np.asarray(out).reshape(-1, n)
+        full = red.to_full(*parts, ca.DM(C), n)
+        got = dict(zip(("q", "v", "a", "lam"), full))
+        return {nm: (parts[3] if nm == "u" else np.asarray(got[nm]).reshape(-1, n)) for nm in names}
 
     def set_full(self, x: np.ndarray, name: str, phase: int, value, mid: bool = False) -> None:
         """As :meth:`set`, with ``q``, ``v``, ``a`` and ``lam`` given in the full
