@@ -15,20 +15,18 @@ from training.mpc import ExpertController, MPCSettings
 ENV = "TrackLeg/WheelRamp-v0"
 
 
-@pytest.fixture(scope="module")
-def window():
-    """A small robot's first re-plan after one control period: its task, the
+def _first_replan_window(env_id: str, seed: int, dt: float):
+    """A robot's first re-plan after one control period: its task, the
     previous re-plan shifted by that period (primal and multipliers, the
-    controller's warm start), the expert and the reference."""
+    controller's warm start), the expert, the reference and the env's state."""
     from planners.warmstart import shifted
 
-    env = gym.make(ENV)
-    env.reset(seed=10_001)
+    env = gym.make(env_id)
+    env.reset(seed=seed)
     st = env.unwrapped.state
-    ex = Expert(ENV, robot=env.unwrapped.robot)
+    ex = Expert(env_id, robot=env.unwrapped.robot)
     ref, _ = ex.plan(st["goal"], st["q"], st["v"], st["mode"])
     assert ref.success, ref.summary()
-    dt = 0.05
     ctrl = ExpertController(ex, MPCSettings())
     ctrl.start(ref, st["goal"])
     ctrl.act(st["q"], st["v"], st["mode"], 0.0, dt)
@@ -38,6 +36,12 @@ def window():
     warm = shifted(ctrl._last, task, dt)
     assert warm is not None and warm._raw["key"][0] == task.structure_key()
     return ex, task, warm, ref, st
+
+
+@pytest.fixture(scope="module")
+def window():
+    """A small robot's first re-plan window (:func:`_first_replan_window`)."""
+    return _first_replan_window(ENV, 10_001, 0.05)
 
 
 NOSCALE = {"mu_strategy": "monotone", "mumps_scaling": 0, "mumps_permuting_scaling": 0}
@@ -104,26 +108,9 @@ def test_warm_replans_take_the_robots_barrier_strategy_unless_asked(window, monk
 
 @pytest.fixture(scope="module")
 def tdp_window():
-    """The double pendulum's first warm re-plan window (as ``window``), the robot
-    whose warm re-plans run at a looser tolerance (``ExpertEntry.mpc_warm_tol``)."""
-    from planners.warmstart import shifted
-
-    env_id = "TrackLeg/TrackedDoublePendulum-v0"
-    env = gym.make(env_id)
-    env.reset(seed=10_002)
-    st = env.unwrapped.state
-    ex = Expert(env_id, robot=env.unwrapped.robot)
-    ref, _ = ex.plan(st["goal"], st["q"], st["v"], st["mode"])
-    assert ref.success, ref.summary()
-    dt = 0.02
-    ctrl = ExpertController(ex, MPCSettings())
-    ctrl.start(ref, st["goal"])
-    ctrl.act(st["q"], st["v"], st["mode"], 0.0, dt)
-    s = ref.interpolate(np.array([dt]))
-    task, _ = ctrl._task(s.q[0], s.v[0] * 1.05, st["mode"], dt)
-    warm = shifted(ctrl._last, task, dt)
-    assert warm is not None
-    return ex, task, warm, ref, st
+    """The double pendulum's first re-plan window, the robot whose warm
+    re-plans run at a looser tolerance (``ExpertEntry.mpc_warm_tol``)."""
+    return _first_replan_window("TrackLeg/TrackedDoublePendulum-v0", 10_002, 0.02)
 
 
 def test_a_looser_warm_tolerance_gives_the_reference_solution_to_that_tolerance(monkeypatch):
@@ -144,10 +131,8 @@ def test_a_looser_warm_tolerance_gives_the_reference_solution_to_that_tolerance(
     solve = Expert._solve
 
     def spy(self, task, warm, max_iter=None, progress=None, **kw):
-        o = kw.get("ipopt_options") or {}
-        if o.get("tol") == tol and len(windows) < 200:
-            windows.append((self, task, warm, max_iter, {k: v for k, v in o.items()
-                                                         if k not in ("tol", "constr_viol_tol")}))
+        if kw.get("tol") == tol and len(windows) < 200:
+            windows.append((self, task, warm, max_iter, dict(kw.get("ipopt_options") or {})))
         return solve(self, task, warm, max_iter, progress, **kw)
 
     monkeypatch.setattr(Expert, "_solve", spy)
@@ -157,7 +142,7 @@ def test_a_looser_warm_tolerance_gives_the_reference_solution_to_that_tolerance(
     earlier = 0
     for ex, task, warm, max_iter, opts in windows[::max(1, len(windows) // 12)]:
         ref = solve(ex, task, warm, max_iter, ipopt_options=opts)
-        fast = solve(ex, task, warm, max_iter, ipopt_options={**opts, "tol": tol, "constr_viol_tol": tol})
+        fast = solve(ex, task, warm, max_iter, ipopt_options=opts, tol=tol)
         assert ref.success and fast.success, (ref.status, fast.status)
         assert fast.max_violation <= SUCCESS_TOL
         earlier += fast.iterations < ref.iterations
@@ -172,16 +157,17 @@ def test_a_looser_warm_tolerance_gives_the_reference_solution_to_that_tolerance(
 
 def test_warm_replans_take_the_robots_tolerance_unless_asked(window, tdp_window, monkeypatch):
     """``MPCSettings.warm_tol`` None is the robot's (``ExpertEntry.mpc_warm_tol``):
-    1e-6 on the double pendulum's primal-dual warm re-plans, nothing added on
-    WheelRamp's (the expert's 1e-8); a setting given wins; a bad one is refused."""
+    1e-6 on the double pendulum's primal-dual warm re-plans, the expert's 1e-8
+    on WheelRamp's (as IPOPT receives them); a setting given wins; a bad one is refused."""
     for win, given, want in ((tdp_window, None, 1e-6), (tdp_window, 1e-8, 1e-8), (window, None, None),
                              (window, 1e-7, 1e-7)):
         ex, _, _, ref, st = win
-        seen = _options_seen(ex, monkeypatch)
+        want = ex.settings.tol if want is None else want
+        seen = _ipopt_seen(monkeypatch)
         ctrl = ExpertController(ex, MPCSettings(warm_tol=given))
         warm = _warm_options(ctrl, ref, st, seen)
         for o in warm:
-            assert o.get("tol") == want and o.get("constr_viol_tol") == want, (given, o)
+            assert o.get("ipopt.tol") == want and o.get("ipopt.constr_viol_tol") == want, (given, o)
         monkeypatch.undo()
     with pytest.raises(ValueError, match=r"warm_tol=0\.0 must be in \(0, 1e-3\]"):
         MPCSettings(warm_tol=0.0)
@@ -242,6 +228,22 @@ def _options_seen(ex, monkeypatch) -> list:
         return solve(task, warm, max_iter=max_iter, ipopt_options=ipopt_options, **kw)
 
     monkeypatch.setattr(ex, "_solve", spy)
+    return seen
+
+
+def _ipopt_seen(monkeypatch) -> list:
+    """The IPOPT options each solve from here on runs with, as ``planners.solve``
+    builds them (a spy on ``planners.nlp._ipopt_options``)."""
+    import planners.nlp as nlp
+
+    seen: list = []
+    make = nlp._ipopt_options
+
+    def spy(*a, **k):
+        seen.append(make(*a, **k))
+        return seen[-1]
+
+    monkeypatch.setattr(nlp, "_ipopt_options", spy)
     return seen
 
 

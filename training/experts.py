@@ -812,14 +812,16 @@ class Expert:
                     final=final, constraints=cons, clearances=clear, objective=objective,
                     params={"goal": [float(g) for g in np.atleast_1d(goal)]})
 
-    def _solve(self, task, warm, max_iter: int | None = None, progress=None, **kw):
+    def _solve(self, task, warm, max_iter: int | None = None, progress=None, tol: float | None = None, **kw):
+        """``planners.solve`` with this expert's settings (``tol``: IPOPT's
+        tolerance instead of ``settings.tol``)."""
         from planners import solve
 
         s = self.settings
         if progress is not None:
             kw["progress"] = progress
-        return solve(task, transcription=s.transcription, warm_start=warm,
-                     constraint_level=s.constraint_level, tol=s.tol, max_iter=max_iter or s.max_iter, **kw)
+        return solve(task, transcription=s.transcription, warm_start=warm, constraint_level=s.constraint_level,
+                     tol=s.tol if tol is None else tol, max_iter=max_iter or s.max_iter, **kw)
 
     def _nearest(self, goal, modes) -> Any:
         best, bd = None, np.inf

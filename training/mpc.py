@@ -372,11 +372,9 @@ class ExpertController:
                 if dual and not scaling:
                     opts.update(mumps_scaling=0, mumps_permuting_scaling=0)
                 wtol = s.warm_tol if s.warm_tol is not None else ex.spec.mpc_warm_tol
-                if dual and wtol is not None:
-                    opts.update(tol=float(wtol), constr_viol_tol=float(wtol))
                 opts.update(dict(s.ipopt_options))
                 r = ex._guarded(task, ex._solve(task, w, max_iter=s.max_iter if dual else s.primal_max_iter,
-                                                ipopt_options=opts or None))
+                                                tol=wtol if dual else None, ipopt_options=opts or None))
                 attempts += 1
                 iters += max(int(r.iterations), 0)
                 status = r.status

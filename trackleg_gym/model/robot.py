@@ -278,8 +278,9 @@ class Robot:
         return p + ca.mtimes(rot(th), ca.DM(point))
 
     def link_poses(self, q) -> dict[str, tuple[np.ndarray, float]]:
-        """Numeric world pose (origin, angle) of every link frame."""
-        K = np.asarray(self._fun_kin(np.asarray(q, float)))
+        """Numeric world pose (origin, angle) of every link frame (:meth:`link_pose_array`
+        of one configuration)."""
+        K = self.link_pose_array(np.asarray(q, float).reshape(1, -1))[0]
         return {ln: (K[:2, i].copy(), float(K[2, i])) for i, ln in enumerate(self._links)}
 
     @property
