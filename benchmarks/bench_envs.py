@@ -53,6 +53,13 @@ BATCH_SIZES = (1, 64, 1024)
 WARMUP = 1.0  # s of stepping before each measurement (set by --warmup)
 
 
+def _libraries() -> int:
+    """Compiled libraries in the compile cache (a row that adds some measured compiles)."""
+    from trackleg_gym.sim.compiled import cache_dir
+
+    return len(list(cache_dir().glob("tl_*.so")))
+
+
 def _time_loop(step, seconds: float, min_iters: int = 2) -> tuple[int, float]:
     # warm up: the first visits of contact modes build and compile their steps (cached on
     # disk, but a fresh subprocess still derives each mode's equations once)
@@ -219,6 +226,7 @@ def main(argv=None) -> int:
     for name in args.ids.split(","):
         env_id = f"TrackLeg/{name}-v0"
         reps = []  # per repetition: (peer sim-s/s, [(steps/s, sim-s/s) per column])
+        libs0 = _libraries()
         for _ in range(max(1, args.repeat)):
             peer = [bench_scalar(mj_make, args.seconds)[1]] if mj_sim else []
             row = [bench_scalar(lambda env_id=env_id: gym.make(env_id), args.seconds)]
@@ -245,6 +253,10 @@ def main(argv=None) -> int:
             spread = [f"{min(row[c][1] / r for r, row, _ in reps):.2f}-{max(row[c][1] / r for r, row, _ in reps):.2f}x"
                       for c in range(len(cols))]
             print(f"{'  (range over repeats)':37s} " + " ".join(f"{x:>22s}" for x in spread), flush=True)
+        built = _libraries() - libs0
+        if built:
+            print(f"  ({built} libraries compiled into the cache during this row: its figures include compile "
+                  "time; run it again)", flush=True)
         if reps[0][2]:
             i64 = cols.index("batched 64") if "batched 64" in cols else None
             for ts in PEER_STEPS:

@@ -49,7 +49,8 @@ print(json.dumps({"obs": out, "warnings": [f"{type(x.message).__name__}: {x.mess
 
 
 def _run_env(cache, env_id="TrackLeg/TrackedEllipse-v0"):
-    envv = dict(os.environ, TRACKLEG_CACHE_DIR=str(cache))
+    # (every function compiled at once: the runs are too short to compile any on demand)
+    envv = dict(os.environ, TRACKLEG_CACHE_DIR=str(cache), TRACKLEG_COMPILE_AFTER="0")
     p = subprocess.run([sys.executable, "-c", _ENV_RUN, env_id], capture_output=True, text=True, env=envv,
                        timeout=900, check=False)
     assert p.returncode == 0, f"exit {p.returncode}\n{p.stderr[-3000:]}"
@@ -170,11 +171,12 @@ def test_unwritable_cache_warns_with_the_reason(tmp_path, monkeypatch):
     blocker.write_text("x")
     monkeypatch.setenv("TRACKLEG_CACHE_DIR", str(blocker / "cache"))
     monkeypatch.setattr(compiled, "_DEGRADED", set())
+    monkeypatch.setattr(compiled, "COMPILE_AFTER", 1)  # compiled (tried) at its first input
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
         a = compiled.compile_function("k3", lambda: _square_plus(2), 2, 4)
+        np.testing.assert_allclose(a(np.array([1.0, 2.0])), [2, 5, np.sin(1), np.sin(2)])
     assert a.backend == "casadi"
-    np.testing.assert_allclose(a(np.array([1.0, 2.0])), [2, 5, np.sin(1), np.sin(2)])
     msgs = [str(x.message) for x in w if x.category.__name__ == "DegradedWarning"]
     assert len(msgs) == 1 and str(blocker / "cache") in msgs[0]
 

@@ -80,6 +80,7 @@ def test_mode_step_caches_stay_bounded_and_release_what_they_drop(monkeypatch, s
     cache either), and a mode that comes back gets a step that computes the same."""
     monkeypatch.setattr(modestep, "MODE_STEP_CACHE_SIZE", size)
     monkeypatch.setattr(robot_mod, "DYNAMICS_KEPT", 0)  # the robot holds none itself: only the steps do
+    monkeypatch.setattr(compiled, "COMPILE_AFTER", 0)  # libraries to watch: every function compiled at once
     # a mass no other test uses: libraries of its own (a library is shared by every
     # simulator of an equal robot, so another test's live simulator could hold it)
     r = robots.load("wheel_ramp", wheel_mass=1.0 + 1 / 8192)

@@ -60,7 +60,7 @@ def test_batched_step_on_lanes_equals_scalar_step(name):
     """A batch of LANE_MIN_ROWS + 3 states (random inputs and rates) through
     the lane kernel equals the scalar compiled step row by row."""
     r = robots.load(name)
-    s = sim.Simulator(r, dt=0.05)
+    s = sim.Simulator(r, dt=0.05, backend="c")  # (compiled at once, not on demand)
     st = s.initial_state(*r.default_state())
     ms = s.mode_step(st.mode)
     if ms.fn.lanes() is None:

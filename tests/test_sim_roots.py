@@ -9,12 +9,15 @@ import numpy as np
 import pytest
 
 from trackleg_gym import robots, sim
+from trackleg_gym.sim import compiled
 from trackleg_gym.sim.roots import find_crossing
+
+pytestmark = pytest.mark.skipif(compiled._compiler() is None, reason="needs a C compiler (the compiled search)")
 
 
 def _setup():
     r = robots.load("rolling_ellipse")
-    s = sim.Simulator(r, dt=0.05)
+    s = sim.Simulator(r, dt=0.05, backend="c")  # (compiled at once, not on demand)
     q, v = r.default_state()
     q = q.copy()
     q[0] = 0.002  # x, m: rolling left through x = 0 within a sub-step
@@ -22,8 +25,7 @@ def _setup():
     v[2] = 2.0  # theta rate (rad/s): rolls towards -x
     q, v = sim.project_state(r, q, v)
     fn = s.mode_step().sub_fn()
-    if not fn.has_crossing:
-        pytest.skip("no compiled crossing search (casadi backend)")
+    assert fn.has_crossing
     return r, fn, np.concatenate([q, v, np.zeros(r.nu), [0.0]])
 
 

@@ -30,6 +30,17 @@ library's to about 1e-13 relative (bit for bit without the vector sin/cos).
 else ``"casadi"`` (with one :class:`~trackleg_gym.errors.DegradedWarning` per
 process and reason).
 
+Compiled on demand (``"auto"``): a function whose library is in the cache is
+loaded at once; one that is not runs on the CasADi virtual machine (bit for
+bit the same results as its generated C) until it has evaluated
+:data:`COMPILE_AFTER` inputs, and is compiled only then, in place. A robot
+with many contact modes (the articulated UGV) reaches hundreds of mode
+entries, release probes and wedge steps that a run uses a few times each; a
+compile costs 0.3-1 s, the virtual machine 30-100 us per call more than the C,
+so compiling those would cost more than it saves. The lane kernel is built
+alike, after :data:`LANES_AFTER` rows of large batches. ``backend="c"``
+compiles at once.
+
 Each cached library has a manifest (size and SHA-256) written atomically
 beside it; a library is loaded only from bytes that match it (an older file
 with no manifest is loaded in a child process first), and a damaged one is
@@ -69,6 +80,34 @@ PARALLEL_MIN_ROWS = 256
 """Batches of at least this many rows run on several OpenMP threads."""
 LANE_MIN_ROWS = 16
 """Batches of at least this many rows use the SIMD lane kernel (built on first use)."""
+
+
+def _count_setting(name: str, default: int) -> int:
+    env = os.environ.get(name)
+    if env is None or env == "":
+        return default
+    try:
+        n = int(env)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise ValueError(f"{name} = {env!r} is not accepted: need an integer >= 0 (0: compile at once)")
+    return n
+
+
+COMPILE_AFTER = _count_setting("TRACKLEG_COMPILE_AFTER", 256)
+"""Inputs (a call: one; a batch: its rows) a function of the ``"auto"``
+backend whose library is not in the cache evaluates on the CasADi virtual
+machine before it is compiled (``$TRACKLEG_COMPILE_AFTER``, default 256; 0
+compiles at once). At 256 the virtual machine costs a function at most
+~25 ms more than its C would, against 0.3-1 s for compiling it (measured on
+the UGV's mode steps and entries, 2-core Xeon)."""
+LANES_AFTER = _count_setting("TRACKLEG_LANES_AFTER", 8192)
+"""Rows a compiled function evaluates in batches of at least
+:data:`LANE_MIN_ROWS` before its lane kernel, if not in the cache, is built
+(``$TRACKLEG_LANES_AFTER``, default 8192; 0 builds it on the first such
+batch): it saves ~0.5 us per row against the scalar library and costs 1-2 s
+to compile."""
 
 # idle OpenMP workers sleep instead of spinning: spinning threads on a busy
 # machine (other processes, or a vector env in several processes) can slow a
@@ -226,39 +265,75 @@ class CompiledFunction:
     """
 
     def __init__(self, nx: int, ny: int, backend: str, lib=None, fun: ca.Function | None = None,
-                 path: Path | None = None, lane_builder: Callable[[], Callable | None] | None = None):
+                 path: Path | None = None, lane_builder: Callable[[bool], Callable | None] | None = None,
+                 promote: Callable[[], CompiledFunction | None] | None = None):
         self.nx, self.ny, self.backend = nx, ny, backend
         self.path = path
         self._fun = fun
         self._lib = lib
         self._lane_builder = lane_builder
         self._lanes: Callable | None = None
+        self._lane_rows = 0  # rows of large batches so far (the lane kernel is built after lanes_after)
+        self.lanes_after = LANES_AFTER
+        self._promote = promote  # compiles this function (a "casadi" one waiting for COMPILE_AFTER inputs)
+        self._uses = 0
         self._x = np.zeros(nx)
         self._maps: dict[int, ca.Function] = {}
         self.threads = _default_threads()
+        self._y = np.zeros(ny)
+        self._root = None
         if lib is not None:
-            vp, ci = ctypes.c_void_p, ctypes.c_int
-            self._eval = _function(lib, "tl_eval", ci, vp, vp)
-            self._batch = _function(lib, "tl_batch", ci, ctypes.c_longlong, vp, vp, ci)
-            if self._eval is None or self._batch is None:
-                raise AttributeError(f"{path}: tl_eval or tl_batch missing from the library")
-            self._y = np.zeros(ny)
-            self._xp = self._x.ctypes.data
-            self._yp = self._y.ctypes.data
-            self.fast_eval = functools.partial(self._eval, self._xp, self._yp)
-            self._root = _function(lib, "tl_root", ci, vp, vp, vp, vp)  # (libraries built before it have none)
-            if self._root is not None:
-                self._root_batch = _function(lib, "tl_root_batch", ci, ctypes.c_longlong, vp, vp, vp, vp, ci)
-                self._rx = np.zeros(nx)
-                self._rpar = np.zeros(7)
-                self._rout = np.zeros(2)
-                self._rptr = (self._rx.ctypes.data, self._rpar.ctypes.data, self._rout.ctypes.data)
+            self._attach(lib, path)
         else:
-            self._y = np.zeros(ny)
             self.fast_eval = self._eval_buffers
-            self._root = None
         self.x_buffer = self._x
         self.y_buffer = self._y
+
+    def _attach(self, lib, path: Path | None) -> None:
+        """Evaluate through the compiled library ``lib`` from now on (the
+        buffers stay the same arrays)."""
+        vp, ci = ctypes.c_void_p, ctypes.c_int
+        ev = _function(lib, "tl_eval", ci, vp, vp)
+        batch = _function(lib, "tl_batch", ci, ctypes.c_longlong, vp, vp, ci)
+        if ev is None or batch is None:
+            raise AttributeError(f"{path}: tl_eval or tl_batch missing from the library")
+        self._eval, self._batch = ev, batch
+        self._xp = self._x.ctypes.data
+        self._yp = self._y.ctypes.data
+        root = _function(lib, "tl_root", ci, vp, vp, vp, vp)  # (libraries built before it have none)
+        if root is not None:
+            self._root_batch = _function(lib, "tl_root_batch", ci, ctypes.c_longlong, vp, vp, vp, vp, ci)
+            self._rx = np.zeros(self.nx)
+            self._rpar = np.zeros(7)
+            self._rout = np.zeros(2)
+            self._rptr = (self._rx.ctypes.data, self._rpar.ctypes.data, self._rout.ctypes.data)
+        self._root = root
+        self.path = path
+        self.fast_eval = functools.partial(ev, self._xp, self._yp)
+        self._lib = lib
+        self.backend = "c"
+
+    def _count(self, n: int) -> bool:
+        """Count ``n`` inputs of a function waiting to be compiled; at
+        :data:`COMPILE_AFTER`, compile it (in place). True if it now runs
+        compiled."""
+        self._uses += n
+        if self._uses < COMPILE_AFTER:
+            return False
+        promote, self._promote = self._promote, None
+        if promote is None:  # (another thread is compiling it)
+            return self._lib is not None
+        try:
+            got = promote()
+        except BaseException:  # (an interrupt: compile at a later call)
+            self._promote = promote
+            raise
+        if got is None:  # compiling failed (a DegradedWarning said why): the virtual machine for good
+            return False
+        self._lane_builder = got._lane_builder
+        self._attach(got._lib, got.path)
+        self._maps.clear()
+        return True
 
     @property
     def has_crossing(self) -> bool:
@@ -298,33 +373,47 @@ class CompiledFunction:
         return out[:, 0].copy(), Y, out[:, 1] != 0.0
 
     def _eval_buffers(self) -> int:
+        # (the fast_eval of a function on the virtual machine; one who kept it keeps a working call
+        # once the function is compiled)
+        if self._lib is not None or (self._promote is not None and self._count(1)):
+            return self._eval(self._xp, self._yp)
         self._y[:] = np.asarray(self._fun(self._x)).ravel()
         return 0
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         """Evaluate at one input vector (float64, length nx); returns a new array."""
-        if self._lib is not None:
+        if self._lib is not None or (self._promote is not None and self._count(1)):
             self._x[:] = x
             self._eval(self._xp, self._yp)
             return self._y.copy()
         return np.asarray(self._fun(x)).ravel()
 
-    def lanes(self) -> Callable | None:
-        """The lane kernel ``f(n, X, Y, threads)`` (built and loaded on the
-        first call; None if disabled or unavailable)."""
+    def lanes(self, build: bool = True) -> Callable | None:
+        """The lane kernel ``f(n, X, Y, threads)`` (loaded from the cache, or
+        built if ``build``, on the first call; None if disabled, unavailable
+        or, with ``build=False``, not in the cache)."""
         if self._lane_builder is not None:
-            b, self._lane_builder = self._lane_builder, None
-            self._lanes = b()
+            f = self._lane_builder(build)
+            if f is not None or build:
+                self._lane_builder = None
+                self._lanes = f
+            return f
         return self._lanes
 
     def batch(self, X: np.ndarray) -> np.ndarray:
         """Evaluate at the rows of ``X`` (N, nx); returns (N, ny)."""
         X = np.ascontiguousarray(X, dtype=float)
         N = X.shape[0]
-        if self._lib is not None:
+        if self._lib is not None or (self._promote is not None and self._count(N)):
             Y = np.empty((N, self.ny))
             if N >= LANE_MIN_ROWS and (self._lanes is not None or self._lane_builder is not None):
-                f = self.lanes()
+                f = self._lanes
+                if f is None:
+                    # from the cache on the first large batch; built once LANES_AFTER rows have come
+                    first = self._lane_rows == 0
+                    self._lane_rows += N
+                    if first or self._lane_rows >= self.lanes_after:
+                        f = self.lanes(self._lane_rows >= self.lanes_after)
                 if f is not None:
                     f(N, X.ctypes.data, Y.ctypes.data, self.threads)
                     return Y
@@ -633,8 +722,10 @@ def _cpu_key() -> str:
     return _CPU_KEY
 
 
-def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny: int, width: int):
-    """Build (or load from the cache) the lane kernel of ``build()``; None on failure."""
+def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny: int, width: int,
+                 allow: bool = True):
+    """Load from the cache or, if ``allow``, build the lane kernel of
+    ``build()``; None on failure (or not cached and not ``allow``)."""
     from . import lanes as _lanes
 
     d = cache_dir()
@@ -651,7 +742,7 @@ def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny:
 
     with _LOCK, _file_lock(d, so.stem):
         f = _load_cached(so, "tl_lanes", load)
-        if f is not None:
+        if f is not None or not allow:
             return f
         try:
             fun = build()
@@ -677,6 +768,10 @@ def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny:
 def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: int,
                      backend: str = "auto") -> CompiledFunction:
     """A compiled ``y = f(x)``.
+
+    With ``backend="auto"`` a function whose library is not in the cache
+    starts on the CasADi virtual machine and is compiled in place after
+    :data:`COMPILE_AFTER` inputs (module doc); ``"c"`` compiles at once.
 
     Args:
         key: a string that determines the function completely (hashed into
@@ -704,47 +799,73 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
     d = cache_dir()
     so = d / f"tl_{h}.so"
     width = _lane_width()
-    lane_builder = (lambda: _build_lanes(h, cc, build, nx, ny, width)) if width > 1 else None
+    lane_builder = (lambda allow: _build_lanes(h, cc, build, nx, ny, width, allow)) if width > 1 else None
+    def loader(lib):
+        cf = _load(so, nx, ny, lane_builder, lib=lib)
+        if backend == "c":  # compiled at once, its lane kernel too
+            cf.lanes_after = 0
+        return cf
+
     # a Ctrl-C inside CasADi's code generation would surface as a RuntimeError
     # and be taken for a compiler failure (a slow fallback, the run going on)
     with _LOCK, _file_lock(d, so.stem), interruptible():
-        cf = _load_cached(so, "tl_batch", lambda lib: _load(so, nx, ny, lane_builder, lib=lib))
+        cf = _load_cached(so, "tl_batch", loader)
         if cf is not None:
             return cf
         fun = build()
         if not fun.sparsity_out(0).is_dense():  # C code would write a compressed vector
             xs = ca.MX.sym("x", fun.size1_in(0))
             fun = ca.Function(fun.name(), [xs], [ca.densify(fun(xs))])
-        try:
-            d.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=d) as tmp:
-                src = Path(tmp) / "tl_step.c"
-                cwd = os.getcwd()
-                os.chdir(tmp)
-                try:
-                    fun.generate("tl_step.c", {"with_header": False})
-                finally:
-                    os.chdir(cwd)
-                with open(src, "a") as fh:
-                    fh.write(_DRIVER.format(nx=nx, ny=ny, sz_arg=fun.sz_arg(), sz_res=fun.sz_res(),
-                                            sz_iw=fun.sz_iw(), sz_w=fun.sz_w(), name=fun.name(),
-                                            pmin=PARALLEL_MIN_ROWS))
-                out = Path(tmp) / "tl_step.so"
-                flags = os.environ.get("TRACKLEG_CFLAGS", "-O1").split()
-                cmd = [cc, *flags, "-fPIC", "-shared", "-fopenmp", str(src), "-o", str(out), "-lm"]
-                p = subprocess.run(cmd, capture_output=True, text=True, check=False)
-                if p.returncode != 0:
-                    raise RuntimeError(f"compiling the step failed: {' '.join(cmd)}\n{p.stderr[-2000:]}")
-                _publish(out, so)  # atomic: concurrent processes see a whole file
-            cf = _load_cached(so, "tl_batch", lambda lib: _load(so, nx, ny, lane_builder, lib=lib))
-            if cf is None:
-                raise RuntimeError(f"the library {so} just built does not load")
-            return cf
-        except (OSError, RuntimeError) as e:
-            if backend == "c":
-                raise
-            _degraded(f"compiling into the cache {d} failed ({_one_line(e)})")
-            return CompiledFunction(nx, ny, "casadi", fun=fun)
+        if backend == "c" or COMPILE_AFTER == 0:
+            return _compile_or_degrade(fun, cc, so, nx, ny, loader, backend)
+
+    def promote() -> CompiledFunction | None:
+        with _LOCK, _file_lock(d, so.stem), interruptible():
+            got = _load_cached(so, "tl_batch", loader)  # (another process may have built it meanwhile)
+            if got is not None:
+                return got
+            got = _compile_or_degrade(fun, cc, so, nx, ny, loader, "auto")
+            return got if got.backend == "c" else None
+
+    return CompiledFunction(nx, ny, "casadi", fun=fun, promote=promote)
+
+
+def _compile_or_degrade(fun: ca.Function, cc: str, so: Path, nx: int, ny: int, loader: Callable,
+                        backend: str) -> CompiledFunction:
+    """Generate C for ``fun``, compile it into the cache as ``so`` and load it
+    (``loader``); if that fails: raise for ``backend="c"``, else the
+    ``"casadi"`` function with a DegradedWarning. The caller holds the locks."""
+    d = so.parent
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=d) as tmp:
+            src = Path(tmp) / "tl_step.c"
+            cwd = os.getcwd()
+            os.chdir(tmp)
+            try:
+                fun.generate("tl_step.c", {"with_header": False})
+            finally:
+                os.chdir(cwd)
+            with open(src, "a") as fh:
+                fh.write(_DRIVER.format(nx=nx, ny=ny, sz_arg=fun.sz_arg(), sz_res=fun.sz_res(),
+                                        sz_iw=fun.sz_iw(), sz_w=fun.sz_w(), name=fun.name(),
+                                        pmin=PARALLEL_MIN_ROWS))
+            out = Path(tmp) / "tl_step.so"
+            flags = os.environ.get("TRACKLEG_CFLAGS", "-O1").split()
+            cmd = [cc, *flags, "-fPIC", "-shared", "-fopenmp", str(src), "-o", str(out), "-lm"]
+            p = subprocess.run(cmd, capture_output=True, text=True, check=False)
+            if p.returncode != 0:
+                raise RuntimeError(f"compiling the step failed: {' '.join(cmd)}\n{p.stderr[-2000:]}")
+            _publish(out, so)  # atomic: concurrent processes see a whole file
+        cf = _load_cached(so, "tl_batch", loader)
+        if cf is None:
+            raise RuntimeError(f"the library {so} just built does not load")
+        return cf
+    except (OSError, RuntimeError) as e:
+        if backend == "c":
+            raise
+        _degraded(f"compiling into the cache {d} failed ({_one_line(e)})")
+        return CompiledFunction(nx, ny, "casadi", fun=fun)
 
 
 def _one_line(e: BaseException) -> str:

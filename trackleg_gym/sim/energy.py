@@ -77,8 +77,8 @@ class EnergyCheck:
         key = "energy.v1|" + repr(robot.spec)
         self.fn = _compiled.compile_function(key, build, 2 * n, 1, backend)
         self._x = np.empty(2 * n)
-        fast = getattr(self.fn, "fast_eval", None)
-        self._fast = (fast, self.fn.x_buffer, self.fn.y_buffer) if fast is not None else None
+        # (the function, not its fast_eval: compiled on demand, the function changes its fast_eval)
+        self._fast = (self.fn, self.fn.x_buffer, self.fn.y_buffer)
         # the input's work u . B^T dq as sums over B's nonzero entries (B selects coordinates)
         self._work = [[(int(j), float(self.B[j, i])) for j in np.flatnonzero(self.B[:, i])]
                       for i in range(robot.nu)]
@@ -91,7 +91,7 @@ class EnergyCheck:
             x = f[1]
             x[: self.n] = q
             x[self.n :] = v
-            f[0]()
+            f[0].fast_eval()
             return float(f[2][0])
         x = self._x
         x[: self.n] = q
@@ -179,7 +179,7 @@ def checked_step(sim, state, u):
         xb = fast[1]
         xb[:n] = q1
         xb[n:] = v1
-        fast[0]()
+        fast[0].fast_eval()
         e1 = fast[2].item(0)
         w = 0.0
         ul = u.tolist()

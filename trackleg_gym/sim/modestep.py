@@ -120,6 +120,13 @@ class ModeStep:
         self.q_shape, self.u_shape = (n,), (robot.nu,)
         self.fast = self._fast_call()
 
+    def fast_path(self) -> tuple | None:
+        """:attr:`fast` made again if the step function has been compiled
+        since it was made (compiled on demand, :mod:`trackleg_gym.sim.compiled`)."""
+        if self.fast is None and self.fn.backend == "c":
+            self.fast = self._fast_call()
+        return self.fast
+
     def _fast_call(self) -> tuple | None:
         """What :meth:`Simulator.step`'s no-event path needs to call the
         compiled step without per-call allocations (C backend only; None

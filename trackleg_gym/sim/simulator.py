@@ -329,6 +329,8 @@ class Simulator:
         last = self._ms_last  # (:meth:`_ms` inlined: the mode step of the last mode, by identity)
         ms = last[1] if last[0] is mode else (self._ms(mode) if type(mode) is Mode else None)
         fast = ms.fast if ms is not None else None
+        if fast is None and ms is not None:  # (a step function compiled since: its fast path from now on)
+            fast = ms.fast_path()
         if (fast is not None and type(u) is np.ndarray and u.dtype == _F64 and u.shape == ms.u_shape
                 and type(q0) is np.ndarray and type(v0) is np.ndarray and q0.shape == ms.q_shape
                 and v0.shape == ms.q_shape):

@@ -1,0 +1,148 @@
+"""Compiled on demand: a function of the "auto" backend whose library is not in
+the cache runs on the CasADi virtual machine until it has evaluated
+COMPILE_AFTER inputs, then is compiled in place; the results are the same bit
+for bit before and after, and a simulator stepping through it takes its fast
+path once its step is compiled."""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from trackleg_gym import robots
+from trackleg_gym.errors import DegradedWarning
+from trackleg_gym.sim import Simulator, compiled
+
+pytestmark = pytest.mark.skipif(compiled._compiler() is None, reason="needs a C compiler")
+
+
+def _fun(n):
+    x = ca.SX.sym("x", n)
+    return ca.Function("f", [x], [ca.vertcat(x * x + 1, ca.sin(x) * ca.exp(x[0]))])
+
+
+@pytest.fixture
+def fresh_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("TRACKLEG_CACHE_DIR", str(tmp_path))
+    return tmp_path
+
+
+def _libs(d):
+    return sorted(p.name for p in d.glob("tl_*.so"))
+
+
+def test_a_function_runs_on_the_virtual_machine_until_its_inputs_reach_the_threshold(fresh_cache, monkeypatch):
+    monkeypatch.setattr(compiled, "COMPILE_AFTER", 6)
+    key = f"test-on-demand-{os.getpid()}"
+    f = compiled.compile_function(key, lambda: _fun(3), 3, 6)
+    X = np.random.default_rng(0).normal(size=(8, 3))
+    ref = np.asarray(_fun(3)(X.T)).T  # the CasADi function itself
+    fe = f.fast_eval  # kept by a caller before the function is compiled
+    assert f.backend == "casadi" and _libs(fresh_cache) == []
+    y0 = f(X[0])
+    Y = f.batch(X[1:5])  # 1 + 4 inputs: still below 6
+    assert f.backend == "casadi" and _libs(fresh_cache) == []
+    np.testing.assert_array_equal(y0, ref[0])
+    np.testing.assert_array_equal(Y, ref[1:5])
+    f.x_buffer[:] = X[5]
+    fe()  # the sixth input: compiled now, in place
+    assert f.backend == "c" and len(_libs(fresh_cache)) == 1
+    np.testing.assert_array_equal(f.y_buffer, ref[5])
+    np.testing.assert_array_equal(f(X[6]), ref[6])
+    np.testing.assert_array_equal(f.batch(X), ref)
+    f.x_buffer[:] = X[7]
+    assert fe() == 0  # the fast call kept from before still evaluates (now compiled)
+    np.testing.assert_array_equal(f.y_buffer, ref[7])
+    assert f.has_crossing
+    # another process (here: a second lookup) loads the library at once
+    g = compiled.compile_function(key, lambda: _fun(3), 3, 6)
+    assert g.backend == "c"
+
+
+def test_zero_threshold_and_the_c_backend_compile_at_once(fresh_cache, monkeypatch):
+    monkeypatch.setattr(compiled, "COMPILE_AFTER", 0)
+    f = compiled.compile_function(f"test-on-demand-zero-{os.getpid()}", lambda: _fun(2), 2, 4)
+    assert f.backend == "c" and len(_libs(fresh_cache)) == 1
+    monkeypatch.setattr(compiled, "COMPILE_AFTER", 1000)
+    g = compiled.compile_function(f"test-on-demand-c-{os.getpid()}", lambda: _fun(2), 2, 4, backend="c")
+    assert g.backend == "c" and len(_libs(fresh_cache)) == 2
+
+
+def test_the_lane_kernel_waits_for_its_rows_on_the_auto_backend(fresh_cache, monkeypatch):
+    if compiled._lane_width() < 2:
+        pytest.skip("lane kernels disabled on this machine")
+    monkeypatch.setattr(compiled, "COMPILE_AFTER", 0)
+    monkeypatch.setattr(compiled, "LANES_AFTER", 3 * compiled.LANE_MIN_ROWS)
+    f = compiled.compile_function(f"test-on-demand-lanes-{os.getpid()}", lambda: _fun(3), 3, 6)
+    X = np.random.default_rng(1).normal(size=(compiled.LANE_MIN_ROWS, 3))
+    ref = np.asarray(_fun(3)(X.T)).T
+    lanes = [p for p in _libs(fresh_cache) if p.endswith("_lanes.so")]
+    for _ in range(2):
+        np.testing.assert_allclose(f.batch(X), ref, rtol=1e-13, atol=1e-15)
+    assert [p for p in _libs(fresh_cache) if p.endswith("_lanes.so")] == lanes == []
+    np.testing.assert_allclose(f.batch(X), ref, rtol=1e-13, atol=1e-15)  # 3 x 16 rows: built now
+    assert len([p for p in _libs(fresh_cache) if p.endswith("_lanes.so")]) == 1
+
+
+def test_a_compile_that_fails_later_degrades_with_a_warning_and_keeps_the_results(fresh_cache, monkeypatch):
+    monkeypatch.setattr(compiled, "COMPILE_AFTER", 2)
+    monkeypatch.setattr(compiled, "_DEGRADED", set())
+    monkeypatch.setenv("CC", "false")  # a compiler that fails, found only when the function is compiled
+    f = compiled.compile_function(f"test-on-demand-fail-{os.getpid()}", lambda: _fun(2), 2, 4)
+    assert f.backend == "casadi"
+    x = np.array([0.3, -0.7])
+    ref = np.asarray(_fun(2)(x)).ravel()
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        for _ in range(4):
+            np.testing.assert_array_equal(f(x), ref)
+    assert f.backend == "casadi" and _libs(fresh_cache) == []
+    msgs = [str(m.message) for m in w if issubclass(m.category, DegradedWarning)]
+    assert len(msgs) == 1 and "compiling into the cache" in msgs[0]
+
+
+def test_a_simulator_on_functions_compiled_on_demand_steps_bit_for_bit_as_compiled(fresh_cache, monkeypatch):
+    """The wheel on the ramp with a contact event: on a fresh cache (every function on the
+    virtual machine first, compiled after 40 inputs) the same states as with backend "c",
+    and the fast path of Simulator.step in use once the step is compiled."""
+    monkeypatch.setattr(compiled, "COMPILE_AFTER", 40)
+    r = robots.load("wheel_ramp")
+    q0, v0 = r.default_state()
+    # (a robot object of its own: the mode steps of one robot are cached per robot object)
+    sim_a = Simulator(r, dt=0.02)
+    ms = sim_a.mode_step()
+    assert ms.fn.backend == "casadi" and ms.fast is None
+    rc = robots.load("wheel_ramp")
+    sim_c = Simulator(rc, dt=0.02, backend="c")
+    sa = sim_a.initial_state(q0, v0)
+    sc = sim_c.initial_state(q0, v0)
+    events = 0
+    used: dict = {}
+    for k in range(120):
+        u = np.array([4.0 * np.sin(0.1 * k)])
+        sa, ia = sim_a.step(sa, u)
+        sc, ic = sim_c.step(sc, u)
+        np.testing.assert_array_equal(sa.q, sc.q)
+        np.testing.assert_array_equal(sa.v, sc.v)
+        assert sa.mode == sc.mode
+        events += len(ia.events)
+        used[sa.mode] = used.get(sa.mode, 0) + 1
+    assert events > 0  # (the event loop's functions went through the virtual machine too)
+    busiest = sim_a.mode_step(max(used, key=used.get))
+    assert max(used.values()) > 50
+    assert busiest.fn.backend == "c" and busiest.fast is not None  # compiled after 40 inputs, its fast path taken
+
+
+def test_threshold_settings_are_checked(monkeypatch):
+    monkeypatch.setenv("TRACKLEG_COMPILE_AFTER", "soon")
+    with pytest.raises(ValueError, match="TRACKLEG_COMPILE_AFTER = 'soon' is not accepted"):
+        compiled._count_setting("TRACKLEG_COMPILE_AFTER", 256)
+    monkeypatch.setenv("TRACKLEG_LANES_AFTER", "-1")
+    with pytest.raises(ValueError, match="TRACKLEG_LANES_AFTER = '-1' is not accepted"):
+        compiled._count_setting("TRACKLEG_LANES_AFTER", 8192)
+    monkeypatch.setenv("TRACKLEG_COMPILE_AFTER", "")
+    assert compiled._count_setting("TRACKLEG_COMPILE_AFTER", 256) == 256
