@@ -72,20 +72,21 @@ def test_zero_threshold_and_the_c_backend_compile_at_once(fresh_cache, monkeypat
     assert g.backend == "c" and len(_libs(fresh_cache)) == 2
 
 
-def test_the_lane_kernel_waits_for_its_rows_on_the_auto_backend(fresh_cache, monkeypatch):
-    if compiled._lane_width() < 2:
-        pytest.skip("lane kernels disabled on this machine")
-    monkeypatch.setattr(compiled, "COMPILE_AFTER", 0)
-    monkeypatch.setattr(compiled, "LANES_AFTER", 3 * compiled.LANE_MIN_ROWS)
-    f = compiled.compile_function(f"test-on-demand-lanes-{os.getpid()}", lambda: _fun(3), 3, 6)
+def test_a_batch_for_the_lane_kernel_compiles_at_once(fresh_cache, monkeypatch):
+    """Batches of LANE_MIN_ROWS or more run on the lane kernel (last bits differ from the
+    scalar C): such a batch compiles the function at once, so a run's results do not depend
+    on what the cache held; smaller batches count their rows."""
+    monkeypatch.setattr(compiled, "COMPILE_AFTER", 1000)
+    f = compiled.compile_function(f"test-on-demand-batch-{os.getpid()}", lambda: _fun(3), 3, 6)
     X = np.random.default_rng(1).normal(size=(compiled.LANE_MIN_ROWS, 3))
     ref = np.asarray(_fun(3)(X.T)).T
-    lanes = [p for p in _libs(fresh_cache) if p.endswith("_lanes.so")]
-    for _ in range(2):
-        np.testing.assert_allclose(f.batch(X), ref, rtol=1e-13, atol=1e-15)
-    assert [p for p in _libs(fresh_cache) if p.endswith("_lanes.so")] == lanes == []
-    np.testing.assert_allclose(f.batch(X), ref, rtol=1e-13, atol=1e-15)  # 3 x 16 rows: built now
-    assert len([p for p in _libs(fresh_cache) if p.endswith("_lanes.so")]) == 1
+    np.testing.assert_array_equal(f.batch(X[:-1]), ref[:-1])  # below the lane size: counted, VM
+    assert f.backend == "casadi" and _libs(fresh_cache) == []
+    g = compiled.compile_function(f"test-on-demand-batch-{os.getpid()}", lambda: _fun(3), 3, 6, backend="c")
+    np.testing.assert_array_equal(f.batch(X), g.batch(X))  # the same kernel as compiled at once
+    assert f.backend == "c"
+    if compiled._lane_width() > 1:
+        assert any(p.endswith("_lanes.so") for p in _libs(fresh_cache))
 
 
 def test_a_compile_that_fails_later_degrades_with_a_warning_and_keeps_the_results(fresh_cache, monkeypatch):
@@ -141,8 +142,8 @@ def test_threshold_settings_are_checked(monkeypatch):
     monkeypatch.setenv("TRACKLEG_COMPILE_AFTER", "soon")
     with pytest.raises(ValueError, match="TRACKLEG_COMPILE_AFTER = 'soon' is not accepted"):
         compiled._count_setting("TRACKLEG_COMPILE_AFTER", 256)
-    monkeypatch.setenv("TRACKLEG_LANES_AFTER", "-1")
-    with pytest.raises(ValueError, match="TRACKLEG_LANES_AFTER = '-1' is not accepted"):
-        compiled._count_setting("TRACKLEG_LANES_AFTER", 8192)
+    monkeypatch.setenv("TRACKLEG_COMPILE_AFTER", "-1")
+    with pytest.raises(ValueError, match="TRACKLEG_COMPILE_AFTER = '-1' is not accepted"):
+        compiled._count_setting("TRACKLEG_COMPILE_AFTER", 256)
     monkeypatch.setenv("TRACKLEG_COMPILE_AFTER", "")
     assert compiled._count_setting("TRACKLEG_COMPILE_AFTER", 256) == 256

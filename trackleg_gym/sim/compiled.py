@@ -37,9 +37,11 @@ bit the same results as its generated C) until it has evaluated
 with many contact modes (the articulated UGV) reaches hundreds of mode
 entries, release probes and wedge steps that a run uses a few times each; a
 compile costs 0.3-1 s, the virtual machine 30-100 us per call more than the C,
-so compiling those would cost more than it saves. The lane kernel is built
-alike, after :data:`LANES_AFTER` rows of large batches. ``backend="c"``
-compiles at once.
+so compiling those would cost more than it saves. A batch of at least
+:data:`LANE_MIN_ROWS` rows compiles the function at once: such batches run on
+the lane kernel, whose results differ from the scalar C in the last bits, so
+a run takes the same path on an empty cache as on a full one and its results
+do not depend on what the cache held. ``backend="c"`` compiles at once.
 
 Each cached library has a manifest (size and SHA-256) written atomically
 beside it; a library is loaded only from bytes that match it (an older file
@@ -96,18 +98,13 @@ def _count_setting(name: str, default: int) -> int:
 
 
 COMPILE_AFTER = _count_setting("TRACKLEG_COMPILE_AFTER", 256)
-"""Inputs (a call: one; a batch: its rows) a function of the ``"auto"``
-backend whose library is not in the cache evaluates on the CasADi virtual
-machine before it is compiled (``$TRACKLEG_COMPILE_AFTER``, default 256; 0
-compiles at once). At 256 the virtual machine costs a function at most
-~25 ms more than its C would, against 0.3-1 s for compiling it (measured on
-the UGV's mode steps and entries, 2-core Xeon)."""
-LANES_AFTER = _count_setting("TRACKLEG_LANES_AFTER", 8192)
-"""Rows a compiled function evaluates in batches of at least
-:data:`LANE_MIN_ROWS` before its lane kernel, if not in the cache, is built
-(``$TRACKLEG_LANES_AFTER``, default 8192; 0 builds it on the first such
-batch): it saves ~0.5 us per row against the scalar library and costs 1-2 s
-to compile."""
+"""Inputs (a call: one; a batch below :data:`LANE_MIN_ROWS` rows: its rows;
+a larger batch: all of them) a function of the ``"auto"`` backend whose
+library is not in the cache evaluates on the CasADi virtual machine before it
+is compiled (``$TRACKLEG_COMPILE_AFTER``, default 256; 0 compiles at once). At
+256 the virtual machine costs a function at most ~25 ms more than its C
+would, against 0.3-1 s for compiling it (measured on the UGV's mode steps and
+entries, 2-core Xeon)."""
 
 # idle OpenMP workers sleep instead of spinning: spinning threads on a busy
 # machine (other processes, or a vector env in several processes) can slow a
@@ -273,8 +270,6 @@ class CompiledFunction:
         self._lib = lib
         self._lane_builder = lane_builder
         self._lanes: Callable | None = None
-        self._lane_rows = 0  # rows of large batches so far (the lane kernel is built after lanes_after)
-        self.lanes_after = LANES_AFTER
         self._promote = promote  # compiles this function (a "casadi" one waiting for COMPILE_AFTER inputs)
         self._uses = 0
         self._x = np.zeros(nx)
@@ -388,32 +383,24 @@ class CompiledFunction:
             return self._y.copy()
         return np.asarray(self._fun(x)).ravel()
 
-    def lanes(self, build: bool = True) -> Callable | None:
-        """The lane kernel ``f(n, X, Y, threads)`` (loaded from the cache, or
-        built if ``build``, on the first call; None if disabled, unavailable
-        or, with ``build=False``, not in the cache)."""
+    def lanes(self) -> Callable | None:
+        """The lane kernel ``f(n, X, Y, threads)`` (built and loaded on the
+        first call; None if disabled or unavailable)."""
         if self._lane_builder is not None:
-            f = self._lane_builder(build)
-            if f is not None or build:
-                self._lane_builder = None
-                self._lanes = f
-            return f
+            b, self._lane_builder = self._lane_builder, None
+            self._lanes = b()
         return self._lanes
 
     def batch(self, X: np.ndarray) -> np.ndarray:
         """Evaluate at the rows of ``X`` (N, nx); returns (N, ny)."""
         X = np.ascontiguousarray(X, dtype=float)
         N = X.shape[0]
-        if self._lib is not None or (self._promote is not None and self._count(N)):
+        # (a batch for the lane kernel compiles the function at once: module doc)
+        if self._lib is not None or (self._promote is not None
+                                     and self._count(N if N < LANE_MIN_ROWS else COMPILE_AFTER)):
             Y = np.empty((N, self.ny))
             if N >= LANE_MIN_ROWS and (self._lanes is not None or self._lane_builder is not None):
-                f = self._lanes
-                if f is None:
-                    # from the cache on the first large batch; built once LANES_AFTER rows have come
-                    first = self._lane_rows == 0
-                    self._lane_rows += N
-                    if first or self._lane_rows >= self.lanes_after:
-                        f = self.lanes(self._lane_rows >= self.lanes_after)
+                f = self.lanes()
                 if f is not None:
                     f(N, X.ctypes.data, Y.ctypes.data, self.threads)
                     return Y
@@ -722,10 +709,8 @@ def _cpu_key() -> str:
     return _CPU_KEY
 
 
-def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny: int, width: int,
-                 allow: bool = True):
-    """Load from the cache or, if ``allow``, build the lane kernel of
-    ``build()``; None on failure (or not cached and not ``allow``)."""
+def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny: int, width: int):
+    """Build (or load from the cache) the lane kernel of ``build()``; None on failure."""
     from . import lanes as _lanes
 
     d = cache_dir()
@@ -742,7 +727,7 @@ def _build_lanes(h: str, cc: str, build: Callable[[], ca.Function], nx: int, ny:
 
     with _LOCK, _file_lock(d, so.stem):
         f = _load_cached(so, "tl_lanes", load)
-        if f is not None or not allow:
+        if f is not None:
             return f
         try:
             fun = build()
@@ -799,12 +784,9 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
     d = cache_dir()
     so = d / f"tl_{h}.so"
     width = _lane_width()
-    lane_builder = (lambda allow: _build_lanes(h, cc, build, nx, ny, width, allow)) if width > 1 else None
+    lane_builder = (lambda: _build_lanes(h, cc, build, nx, ny, width)) if width > 1 else None
     def loader(lib):
-        cf = _load(so, nx, ny, lane_builder, lib=lib)
-        if backend == "c":  # compiled at once, its lane kernel too
-            cf.lanes_after = 0
-        return cf
+        return _load(so, nx, ny, lane_builder, lib=lib)
 
     # a Ctrl-C inside CasADi's code generation would surface as a RuntimeError
     # and be taken for a compiler failure (a slow fallback, the run going on)
