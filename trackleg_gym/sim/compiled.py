@@ -67,6 +67,7 @@ import tempfile
 import threading
 import warnings
 import weakref
+from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 
@@ -105,6 +106,19 @@ is compiled (``$TRACKLEG_COMPILE_AFTER``, default 256; 0 compiles at once). At
 256 the virtual machine costs a function at most ~25 ms more than its C
 would, against 0.3-1 s for compiling it (measured on the UGV's mode steps and
 entries, 2-core Xeon)."""
+
+PENDING_GRAPHS = 32
+"""Functions waiting to be compiled keep their CasADi graph (~0.1-0.2 MB
+each for the UGV's mode functions) for the virtual machine; at most this
+many do, the most recently used ones: the graph of another is dropped, and
+if that function is used again it is compiled then (it came back; making
+its graph again costs 10-30 ms each time). A long run of a robot with many
+contact modes meets hundreds of rarely used functions; holding every graph
+grew the UGV's memory by 45 MB in 300k random-action steps."""
+_GRAPHS: OrderedDict[int, weakref.ref] = OrderedDict()  # the functions that hold a graph, least recent first
+_USES: dict[str, int] = {}
+"""Inputs evaluated so far by the functions waiting to be compiled, per
+library name (a few bytes per function a process has met)."""
 
 # idle OpenMP workers sleep instead of spinning: spinning threads on a busy
 # machine (other processes, or a vector env in several processes) can slow a
@@ -205,6 +219,19 @@ CASADI_SYMBOL_EXPORT int tl_root_batch(long long n, double* X, const double* P, 
 """
 
 
+def _hold_graph(f: CompiledFunction) -> None:
+    """Mark ``f``'s graph most recently used; drop the least recently used
+    graphs past :data:`PENDING_GRAPHS`."""
+    k = id(f)
+    ref = _GRAPHS.pop(k, None)
+    _GRAPHS[k] = ref if ref is not None and ref() is f else weakref.ref(f)
+    while len(_GRAPHS) > PENDING_GRAPHS:
+        _, old = _GRAPHS.popitem(last=False)
+        g = old()
+        if g is not None:
+            g._drop_graph()
+
+
 def cache_dir() -> Path:
     """Directory of the compiled step libraries."""
     env = os.environ.get("TRACKLEG_CACHE_DIR")
@@ -263,7 +290,8 @@ class CompiledFunction:
 
     def __init__(self, nx: int, ny: int, backend: str, lib=None, fun: ca.Function | None = None,
                  path: Path | None = None, lane_builder: Callable[[bool], Callable | None] | None = None,
-                 promote: Callable[[], CompiledFunction | None] | None = None):
+                 promote: Callable[[ca.Function], CompiledFunction | None] | None = None,
+                 rebuild: Callable[[], ca.Function] | None = None):
         self.nx, self.ny, self.backend = nx, ny, backend
         self.path = path
         self._fun = fun
@@ -271,7 +299,10 @@ class CompiledFunction:
         self._lane_builder = lane_builder
         self._lanes: Callable | None = None
         self._promote = promote  # compiles this function (a "casadi" one waiting for COMPILE_AFTER inputs)
-        self._uses = 0
+        self._use_key = path.stem if path is not None else None  # (its inputs so far: _USES)
+        self._rebuild = rebuild  # makes the graph again (PENDING_GRAPHS)
+        if rebuild is not None:
+            _hold_graph(self)
         self._x = np.zeros(nx)
         self._maps: dict[int, ca.Function] = {}
         self.threads = _default_threads()
@@ -309,26 +340,46 @@ class CompiledFunction:
         self.backend = "c"
 
     def _count(self, n: int) -> bool:
-        """Count ``n`` inputs of a function waiting to be compiled; at
-        :data:`COMPILE_AFTER`, compile it (in place). True if it now runs
-        compiled."""
-        self._uses += n
-        if self._uses < COMPILE_AFTER:
-            return False
+        """Count ``n`` inputs of a function waiting to be compiled (per
+        function key and process: a mode step evicted from its bounded cache
+        and made again goes on counting); at :data:`COMPILE_AFTER`, compile
+        it (in place). True if it now runs compiled."""
+        key = self._use_key
+        uses = _USES[key] = _USES.get(key, 0) + n
+        if uses < COMPILE_AFTER and self._fun is not None:  # (a function back after its graph was dropped:
+            return False  # compiled now)
         promote, self._promote = self._promote, None
         if promote is None:  # (another thread is compiling it)
             return self._lib is not None
         try:
-            got = promote()
+            got = promote(self._fun if self._fun is not None else self._rebuild())  # (not held: compiled now)
         except BaseException:  # (an interrupt: compile at a later call)
             self._promote = promote
             raise
         if got is None:  # compiling failed (a DegradedWarning said why): the virtual machine for good
+            self._graph()
+            self._rebuild = None  # (and its graph kept)
+            _GRAPHS.pop(id(self), None)
             return False
         self._lane_builder = got._lane_builder
         self._attach(got._lib, got.path)
+        _GRAPHS.pop(id(self), None)
+        self._rebuild = None
+        self._fun = None
         self._maps.clear()
         return True
+
+    def _graph(self) -> ca.Function:
+        """The CasADi function (made again if :data:`PENDING_GRAPHS` dropped it)."""
+        if self._rebuild is not None:
+            if self._fun is None:
+                self._fun = self._rebuild()
+            _hold_graph(self)
+        return self._fun
+
+    def _drop_graph(self) -> None:
+        self._fun = None
+        self._maps.clear()
 
     @property
     def has_crossing(self) -> bool:
@@ -372,7 +423,7 @@ class CompiledFunction:
         # once the function is compiled)
         if self._lib is not None or (self._promote is not None and self._count(1)):
             return self._eval(self._xp, self._yp)
-        self._y[:] = np.asarray(self._fun(self._x)).ravel()
+        self._y[:] = np.asarray(self._graph()(self._x)).ravel()
         return 0
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
@@ -381,7 +432,7 @@ class CompiledFunction:
             self._x[:] = x
             self._eval(self._xp, self._yp)
             return self._y.copy()
-        return np.asarray(self._fun(x)).ravel()
+        return np.asarray(self._graph()(x)).ravel()
 
     def lanes(self) -> Callable | None:
         """The lane kernel ``f(n, X, Y, threads)`` (built and loaded on the
@@ -410,7 +461,8 @@ class CompiledFunction:
         if N == 0:
             return np.empty((0, self.ny))
         if N not in self._maps:
-            self._maps[N] = self._fun.map(N, "thread", self.threads) if N > 1 else self._fun
+            fun = self._graph()
+            self._maps[N] = fun.map(N, "thread", self.threads) if N > 1 else fun
         return np.asarray(self._maps[N](X.T)).reshape(self.ny, N).T.copy()
 
 
@@ -794,14 +846,11 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
         cf = _load_cached(so, "tl_batch", loader)
         if cf is not None:
             return cf
-        fun = build()
-        if not fun.sparsity_out(0).is_dense():  # C code would write a compressed vector
-            xs = ca.MX.sym("x", fun.size1_in(0))
-            fun = ca.Function(fun.name(), [xs], [ca.densify(fun(xs))])
+        fun = _dense(build())
         if backend == "c" or COMPILE_AFTER == 0:
             return _compile_or_degrade(fun, cc, so, nx, ny, loader, backend)
 
-    def promote() -> CompiledFunction | None:
+    def promote(fun: ca.Function) -> CompiledFunction | None:
         with _LOCK, _file_lock(d, so.stem), interruptible():
             got = _load_cached(so, "tl_batch", loader)  # (another process may have built it meanwhile)
             if got is not None:
@@ -809,7 +858,16 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
             got = _compile_or_degrade(fun, cc, so, nx, ny, loader, "auto")
             return got if got.backend == "c" else None
 
-    return CompiledFunction(nx, ny, "casadi", fun=fun, promote=promote)
+    # (the closures hold build, not the graph: PENDING_GRAPHS bounds the graphs kept)
+    return CompiledFunction(nx, ny, "casadi", fun=fun, path=so, promote=promote, rebuild=lambda: _dense(build()))
+
+
+def _dense(fun: ca.Function) -> ca.Function:
+    """``fun`` with a dense output (generated C would write a compressed vector)."""
+    if fun.sparsity_out(0).is_dense():
+        return fun
+    xs = ca.MX.sym("x", fun.size1_in(0))
+    return ca.Function(fun.name(), [xs], [ca.densify(fun(xs))])
 
 
 def _compile_or_degrade(fun: ca.Function, cc: str, so: Path, nx: int, ny: int, loader: Callable,
