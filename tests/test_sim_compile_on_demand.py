@@ -29,6 +29,7 @@ def _fun(n):
 def fresh_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("TRACKLEG_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(compiled, "_USES", {})  # (inputs counted per function key and process)
+    monkeypatch.setattr(compiled, "_DROPS", {})
     return tmp_path
 
 
@@ -64,28 +65,28 @@ def test_a_function_runs_on_the_virtual_machine_until_its_inputs_reach_the_thres
     assert g.backend == "c"
 
 
-def test_the_count_goes_on_when_the_same_function_is_made_again(fresh_cache, monkeypatch):
-    """A mode step evicted from its bounded cache and made again: its functions' inputs
-    add up per key, so a mode that keeps coming back gets compiled."""
+def test_a_function_made_again_in_the_process_is_compiled_at_once(fresh_cache, monkeypatch):
+    """A mode step evicted from its bounded cache and made again: its functions came back,
+    so they are compiled then (a graph is not made at each return)."""
     monkeypatch.setattr(compiled, "COMPILE_AFTER", 10)
     key = f"test-on-demand-again-{os.getpid()}"
     x = np.array([0.1, 0.2])
-    for _ in range(3):
-        f = compiled.compile_function(key, lambda: _fun(2), 2, 4)
-        assert f.backend == "casadi"
-        for _ in range(4):
-            f(x)
-    assert f.backend == "c"  # the 10th input of the third one
-    assert compiled.compile_function(key, lambda: _fun(2), 2, 4).backend == "c"
+    f = compiled.compile_function(key, lambda: _fun(2), 2, 4)
+    assert f.backend == "casadi"
+    y = f(x)
+    g = compiled.compile_function(key, lambda: _fun(2), 2, 4)
+    assert g.backend == "c" and len(_libs(fresh_cache)) == 1
+    np.testing.assert_array_equal(g(x), y)
 
 
 def test_only_the_most_recently_used_waiting_graphs_are_kept(fresh_cache, monkeypatch):
     """PENDING_GRAPHS bounds the memory of functions waiting to be compiled: the least
-    recently used one's graph is dropped; used again, that function is compiled (its graph
-    made again for the C code), with the same results."""
+    recently used one's graph is dropped and made again when it is used again; back after
+    its graph was dropped twice, the function is compiled; the same results throughout."""
     monkeypatch.setattr(compiled, "COMPILE_AFTER", 1000)
     monkeypatch.setattr(compiled, "PENDING_GRAPHS", 2)
     monkeypatch.setattr(compiled, "_GRAPHS", compiled.OrderedDict())
+    monkeypatch.setattr(compiled, "_DROPS", {})
     made = []
 
     def build(k):
@@ -101,10 +102,14 @@ def test_only_the_most_recently_used_waiting_graphs_are_kept(fresh_cache, monkey
         np.testing.assert_array_equal(fs[k](xs[k]), refs[k])
     assert made == [0, 1, 2]
     assert all(f.backend == "casadi" for f in fs)
-    np.testing.assert_array_equal(fs[0](xs[0]), refs[0])  # back: compiled now
-    assert made == [0, 1, 2, 0] and fs[0].backend == "c" and fs[0]._fun is None
-    assert len(_libs(fresh_cache)) == 1
-    assert fs[1]._fun is not None and fs[2]._fun is not None and len(compiled._GRAPHS) == 2
+    np.testing.assert_array_equal(fs[0](xs[0]), refs[0])  # back: its graph made again, the second's dropped
+    assert made == [0, 1, 2, 0] and fs[0]._fun is not None and fs[1]._fun is None
+    np.testing.assert_array_equal(fs[2](xs[2]), refs[2])
+    np.testing.assert_array_equal(fs[1](xs[1]), refs[1])  # made again; drops the first's graph a second time
+    assert made == [0, 1, 2, 0, 1] and fs[0]._fun is None and _libs(fresh_cache) == []
+    np.testing.assert_array_equal(fs[0](xs[0]), refs[0])  # back after two drops: compiled now
+    assert made == [0, 1, 2, 0, 1, 0] and fs[0].backend == "c" and fs[0]._fun is None
+    assert len(_libs(fresh_cache)) == 1 and len(compiled._GRAPHS) == 2
 
 
 def test_zero_threshold_and_the_c_backend_compile_at_once(fresh_cache, monkeypatch):

@@ -33,7 +33,9 @@ process and reason).
 Compiled on demand (``"auto"``): a function whose library is in the cache is
 loaded at once; one that is not runs on the CasADi virtual machine (bit for
 bit the same results as its generated C) until it has evaluated
-:data:`COMPILE_AFTER` inputs, and is compiled only then, in place. A robot
+:data:`COMPILE_AFTER` inputs, and is compiled only then, in place (or when
+it is made a second time in the process, or its graph was dropped twice:
+:data:`PENDING_GRAPHS`). A robot
 with many contact modes (the articulated UGV) reaches hundreds of mode
 entries, release probes and wedge steps that a run uses a few times each; a
 compile costs 0.3-1 s, the virtual machine 30-100 us per call more than the C,
@@ -107,18 +109,23 @@ is compiled (``$TRACKLEG_COMPILE_AFTER``, default 256; 0 compiles at once). At
 would, against 0.3-1 s for compiling it (measured on the UGV's mode steps and
 entries, 2-core Xeon)."""
 
-PENDING_GRAPHS = 32
-"""Functions waiting to be compiled keep their CasADi graph (~0.1-0.2 MB
+PENDING_GRAPHS = 8
+"""Functions waiting to be compiled keep their CasADi graph (~0.15-0.2 MB
 each for the UGV's mode functions) for the virtual machine; at most this
-many do, the most recently used ones: the graph of another is dropped, and
-if that function is used again it is compiled then (it came back; making
-its graph again costs 10-30 ms each time). A long run of a robot with many
-contact modes meets hundreds of rarely used functions; holding every graph
-grew the UGV's memory by 45 MB in 300k random-action steps."""
+many do, the most recently used ones: the graph of another is dropped and
+made again (10-30 ms) if the function is used again; used again after its
+graph was dropped twice, it is compiled. A long run of a robot with many
+contact modes meets hundreds of rarely used functions: holding every graph
+grew the UGV's memory by 45 MB in 300k random-action steps, and 32 graphs
+left its 1e6-step plateau ~7 MB above compiling everything at once."""
 _GRAPHS: OrderedDict[int, weakref.ref] = OrderedDict()  # the functions that hold a graph, least recent first
+_DROPS: dict[str, int] = {}  # graphs dropped per library name (PENDING_GRAPHS)
 _USES: dict[str, int] = {}
 """Inputs evaluated so far by the functions waiting to be compiled, per
-library name (a few bytes per function a process has met)."""
+library name (a few bytes per function a process has met). A function made
+again in the same process (its mode step evicted from the bounded cache and
+made again) is compiled at once: it came back, and making its graph at each
+return grew a 1e6-step UGV soak's memory by 20 MB."""
 
 # idle OpenMP workers sleep instead of spinning: spinning threads on a busy
 # machine (other processes, or a vector env in several processes) can slow a
@@ -340,14 +347,14 @@ class CompiledFunction:
         self.backend = "c"
 
     def _count(self, n: int) -> bool:
-        """Count ``n`` inputs of a function waiting to be compiled (per
-        function key and process: a mode step evicted from its bounded cache
-        and made again goes on counting); at :data:`COMPILE_AFTER`, compile
-        it (in place). True if it now runs compiled."""
+        """Count ``n`` inputs of a function waiting to be compiled; at
+        :data:`COMPILE_AFTER`, or if its graph was dropped twice
+        (:data:`PENDING_GRAPHS`), compile it (in place). True if it now runs
+        compiled."""
         key = self._use_key
         uses = _USES[key] = _USES.get(key, 0) + n
-        if uses < COMPILE_AFTER and self._fun is not None:  # (a function back after its graph was dropped:
-            return False  # compiled now)
+        if uses < COMPILE_AFTER and (self._fun is not None or _DROPS.get(key, 0) < 2):
+            return False  # (back after its graph was dropped twice: compiled now)
         promote, self._promote = self._promote, None
         if promote is None:  # (another thread is compiling it)
             return self._lib is not None
@@ -380,6 +387,8 @@ class CompiledFunction:
     def _drop_graph(self) -> None:
         self._fun = None
         self._maps.clear()
+        if self._use_key is not None:
+            _DROPS[self._use_key] = _DROPS.get(self._use_key, 0) + 1
 
     @property
     def has_crossing(self) -> bool:
@@ -847,8 +856,11 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
         if cf is not None:
             return cf
         fun = _dense(build())
-        if backend == "c" or COMPILE_AFTER == 0:
+        # (made again in this process, as a mode step evicted from its bounded cache: it came back,
+        # compiled now, so that its graph is not made at each return)
+        if backend == "c" or COMPILE_AFTER == 0 or so.stem in _USES:
             return _compile_or_degrade(fun, cc, so, nx, ny, loader, backend)
+        _USES[so.stem] = 0
 
     def promote(fun: ca.Function) -> CompiledFunction | None:
         with _LOCK, _file_lock(d, so.stem), interruptible():
