@@ -1,6 +1,7 @@
-"""Compiled on demand: a function of the "auto" backend whose library is not in
-the cache runs on the CasADi virtual machine until it has evaluated
-COMPILE_AFTER inputs, then is compiled in place; the results are the same bit
+"""Compiled on demand ($TRACKLEG_COMPILE_AFTER > 0; the default 0 compiles at
+once): a function of the "auto" backend whose library is not in the cache
+runs on the CasADi virtual machine until it has evaluated COMPILE_AFTER
+inputs, then is compiled in place; the results are the same bit
 for bit before and after, and a simulator stepping through it takes its fast
 path once its step is compiled."""
 

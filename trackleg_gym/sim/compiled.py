@@ -30,8 +30,9 @@ library's to about 1e-13 relative (bit for bit without the vector sin/cos).
 else ``"casadi"`` (with one :class:`~trackleg_gym.errors.DegradedWarning` per
 process and reason).
 
-Compiled on demand (``"auto"``): a function whose library is in the cache is
-loaded at once; one that is not runs on the CasADi virtual machine (bit for
+Compiled on demand (``"auto"`` with ``$TRACKLEG_COMPILE_AFTER`` > 0; by
+default every function is compiled at once): a function whose library is in
+the cache is loaded at once; one that is not runs on the CasADi virtual machine (bit for
 bit the same results as its generated C) until it has evaluated
 :data:`COMPILE_AFTER` inputs, and is compiled only then, in place (or when
 it is made a second time in the process, or its graph was dropped twice:
@@ -100,14 +101,16 @@ def _count_setting(name: str, default: int) -> int:
     return n
 
 
-COMPILE_AFTER = _count_setting("TRACKLEG_COMPILE_AFTER", 256)
+COMPILE_AFTER = _count_setting("TRACKLEG_COMPILE_AFTER", 0)
 """Inputs (a call: one; a batch below :data:`LANE_MIN_ROWS` rows: its rows;
 a larger batch: all of them) a function of the ``"auto"`` backend whose
 library is not in the cache evaluates on the CasADi virtual machine before it
-is compiled (``$TRACKLEG_COMPILE_AFTER``, default 256; 0 compiles at once). At
-256 the virtual machine costs a function at most ~25 ms more than its C
-would, against 0.3-1 s for compiling it (measured on the UGV's mode steps and
-entries, 2-core Xeon)."""
+is compiled (``$TRACKLEG_COMPILE_AFTER``; default 0: compiled at once). 256
+suits short runs on an empty cache (the UGV's first 2000 steps 1.5x faster):
+the virtual machine then costs a function at most ~25 ms more than its C
+would, against 0.3-1 s for compiling it. It is not the default because the
+cache then fills over several runs instead of one, and a long run or a
+benchmark keeps meeting compiles for longer (docs/reliability.md)."""
 
 PENDING_GRAPHS = 8
 """Functions waiting to be compiled keep their CasADi graph (~0.15-0.2 MB
@@ -815,9 +818,10 @@ def compile_function(key: str, build: Callable[[], ca.Function], nx: int, ny: in
                      backend: str = "auto") -> CompiledFunction:
     """A compiled ``y = f(x)``.
 
-    With ``backend="auto"`` a function whose library is not in the cache
-    starts on the CasADi virtual machine and is compiled in place after
-    :data:`COMPILE_AFTER` inputs (module doc); ``"c"`` compiles at once.
+    With ``backend="auto"`` and :data:`COMPILE_AFTER` > 0 a function whose
+    library is not in the cache starts on the CasADi virtual machine and is
+    compiled in place after that many inputs (module doc); ``"c"`` compiles
+    at once.
 
     Args:
         key: a string that determines the function completely (hashed into
