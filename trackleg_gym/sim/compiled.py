@@ -299,7 +299,7 @@ class CompiledFunction:
     """
 
     def __init__(self, nx: int, ny: int, backend: str, lib=None, fun: ca.Function | None = None,
-                 path: Path | None = None, lane_builder: Callable[[bool], Callable | None] | None = None,
+                 path: Path | None = None, lane_builder: Callable[[], Callable | None] | None = None,
                  promote: Callable[[ca.Function], CompiledFunction | None] | None = None,
                  rebuild: Callable[[], ca.Function] | None = None):
         self.nx, self.ny, self.backend = nx, ny, backend
@@ -366,9 +366,10 @@ class CompiledFunction:
         except BaseException:  # (an interrupt: compile at a later call)
             self._promote = promote
             raise
-        if got is None:  # compiling failed (a DegradedWarning said why): the virtual machine for good
-            self._graph()
-            self._rebuild = None  # (and its graph kept)
+        if got is None:  # compiling failed (a DegradedWarning said why): the virtual machine for good,
+            if self._fun is None:  # its graph kept
+                self._fun = self._rebuild()
+            self._rebuild = None
             _GRAPHS.pop(id(self), None)
             return False
         self._lane_builder = got._lane_builder
