@@ -26,6 +26,15 @@ scalar env and ``SyncVectorEnv`` of 64 against ``batched 64`` (``--peer-dir``
 points elsewhere; ``--no-peer`` skips it). Run::
 
     .venv/bin/python benchmarks/bench_envs.py [--seconds 2] [--warmup 1] [--ids TrackedEllipse,...] [--repeat 3]
+                                              [--settle 20]
+
+``--settle S`` first steps each row's envs (scalar and every batched size) with
+random actions, S seconds each per round, until a round compiles no new
+library into the cache (at most ``--settle-max`` seconds per row), so that the
+row measures the steady state. Robots with many contact modes (the articulated
+UGV) meet new mode entries, release probes and wedge steps for minutes on a
+fresh cache; without settling, their rows include compile time (the row then
+says how many libraries it compiled).
 
 The machine here has 2 cores and is shared: compare the ratios of one run, not
 absolute figures across runs. Each cell's ratio is against the peer measured
@@ -94,6 +103,33 @@ def bench_scalar(make, seconds: float, seed: int = 0) -> tuple[float, float]:
     return n / el, n / el * dt
 
 
+def settle(env_id: str, sizes: list[int], seconds: float, max_seconds: float) -> tuple[int, float, bool]:
+    """Step ``env_id``'s scalar env and its vector envs of ``sizes`` with random
+    actions, ``seconds`` each per round, until a round adds no library to the
+    compile cache or ``max_seconds`` have passed. Returns (libraries compiled,
+    seconds, settled)."""
+    global WARMUP
+    saved, WARMUP = WARMUP, 0.0
+    t0, built, rnd = time.perf_counter(), 0, 0
+    try:
+        while True:
+            rnd += 1
+            libs0 = _libraries()
+            bench_scalar(lambda: gym.make(env_id), seconds, seed=rnd)
+            for n in sizes:
+                bench_batched(env_id, n, seconds, seed=rnd)
+            new = _libraries() - libs0
+            built += new
+            el = time.perf_counter() - t0
+            print(f"  settling {env_id}: round {rnd}, {new} libraries compiled ({built} in {el:.0f} s)", flush=True)
+            if new == 0:
+                return built, el, True
+            if el >= max_seconds:
+                return built, el, False
+    finally:
+        WARMUP = saved
+
+
 def bench_subproc(env_id: str, workers: int, seconds: float) -> tuple[float, float]:
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
@@ -112,10 +148,10 @@ def bench_subproc(env_id: str, workers: int, seconds: float) -> tuple[float, flo
     return n * workers / el, n * workers / el * dt
 
 
-def bench_batched(env_id: str, N: int, seconds: float) -> tuple[float, float]:
+def bench_batched(env_id: str, N: int, seconds: float, seed: int = 0) -> tuple[float, float]:
     venv = gym.make_vec(env_id, num_envs=N, vectorization_mode="vector_entry_point")
-    venv.reset(seed=0)
-    rng = np.random.default_rng(0)
+    venv.reset(seed=seed)
+    rng = np.random.default_rng(seed)
     shape = venv.action_space.shape
 
     def step():
@@ -193,6 +229,10 @@ def main(argv=None) -> int:
     ap.add_argument("--peer-dir", default=os.path.join(here, "..", "..", "shared", "peers", "mujoco"),
                     help="directory of the same-robot MuJoCo peer (peer_env.py)")
     ap.add_argument("--no-peer", action="store_true", help="skip the same-robot MuJoCo peer")
+    ap.add_argument("--settle", type=float, default=0.0,
+                    help="before each row, step its envs in rounds of this many s each until a round compiles "
+                         "no new library (0: off)")
+    ap.add_argument("--settle-max", type=float, default=900.0, help="at most this many s of settling per row")
     args, _ = ap.parse_known_args(argv)  # run_all.py passes every benchmark the same flags
     global WARMUP
     WARMUP = args.warmup
@@ -226,6 +266,11 @@ def main(argv=None) -> int:
     for name in args.ids.split(","):
         env_id = f"TrackLeg/{name}-v0"
         reps = []  # per repetition: (peer sim-s/s, [(steps/s, sim-s/s) per column])
+        if args.settle > 0:
+            built, el, ok = settle(env_id, sizes, args.settle, args.settle_max)
+            if not ok:
+                print(f"  (not settled: {built} libraries compiled in {el:.0f} s, the last round still compiled; "
+                      "the row may include compile time)", flush=True)
         libs0 = _libraries()
         for _ in range(max(1, args.repeat)):
             peer = [bench_scalar(mj_make, args.seconds)[1]] if mj_sim else []

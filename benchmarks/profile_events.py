@@ -11,6 +11,10 @@ benchmark against a peer: compare two trees in the same minutes
 (``PYTHONPATH=<tree>``), and repeat (docs/simulator-events.md). It wraps the
 compiled functions' C entry points, which are private to
 :mod:`trackleg_gym.sim.compiled`: a measuring tool, not library code.
+
+Its last line is a bound: the env step with the simulator's Python taken
+away (env layer + compiled C, the ctypes calls included), i.e. what the
+present compiled functions would allow if the whole event round ran in C.
 """
 import argparse
 import functools
@@ -94,3 +98,7 @@ print(f"{name} {'scalar' if N == 0 else f'batched {N}'}: {u(tot):6.1f} us per en
       f" = compiled C {u(T['c']):6.1f} + Python {u(acc['sim'] - T['c']):6.1f}"
       f" | compiled calls/step {T['ncalls']/steps:5.1f}"
       + (f" | events/step {nev[0]/steps:.2f}" if N == 0 else ""))
+# the bound a compiled event round could reach: the same env layer and compiled C, no Python in the simulator
+bound = tot - acc["sim"] + T["c"]
+print(f"  without the simulator's Python (env layer + compiled C): {u(bound):6.1f} us per env step, "
+      f"{tot / bound:.2f}x faster than now")
