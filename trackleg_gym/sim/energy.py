@@ -76,9 +76,6 @@ class EnergyCheck:
 
         key = "energy.v1|" + repr(robot.spec)
         self.fn = _compiled.compile_function(key, build, 2 * n, 1, backend)
-        self._x = np.empty(2 * n)
-        # (the function, not its fast_eval: compiled on demand, the function changes its fast_eval)
-        self._fast = (self.fn, self.fn.x_buffer, self.fn.y_buffer)
         # the input's work u . B^T dq as sums over B's nonzero entries (B selects coordinates)
         self._work = [[(int(j), float(self.B[j, i])) for j in np.flatnonzero(self.B[:, i])]
                       for i in range(robot.nu)]
@@ -86,17 +83,13 @@ class EnergyCheck:
 
     def energy(self, q, v) -> float:
         """Kinetic plus potential energy (J)."""
-        f = self._fast
-        if f is not None:
-            x = f[1]
-            x[: self.n] = q
-            x[self.n :] = v
-            f[0].fast_eval()
-            return float(f[2][0])
-        x = self._x
+        # (through the function's buffers and its current fast_eval: compiled on demand, it changes)
+        fn = self.fn
+        x = fn.x_buffer
         x[: self.n] = q
         x[self.n :] = v
-        return float(self.fn(x)[0])
+        fn.fast_eval()
+        return float(fn.y_buffer[0])
 
     def energy_batch(self, Q: np.ndarray, V: np.ndarray) -> np.ndarray:
         return self.fn.batch(np.hstack([Q, V]))[:, 0]
@@ -173,14 +166,13 @@ def checked_step(sim, state, u):
         e0 = last[2]
     else:
         e0 = chk.energy(q0, v0)
-    fast = chk._fast
-    if fast is not None and type(u) is np.ndarray and u.dtype == np.float64:  # the common case, inlined
-        n = chk.n
-        xb = fast[1]
+    if type(u) is np.ndarray and u.dtype == np.float64:  # the common case, inlined
+        n, fn = chk.n, chk.fn
+        xb = fn.x_buffer
         xb[:n] = q1
         xb[n:] = v1
-        fast[0].fast_eval()
-        e1 = fast[2].item(0)
+        fn.fast_eval()
+        e1 = fn.y_buffer.item(0)
         w = 0.0
         ul = u.tolist()
         for i, col in enumerate(chk._work):
